@@ -1,0 +1,150 @@
+"""Homography decomposition, disambiguation, and the epipole from parallax.
+
+``H0 = R0 + t0 n*^T`` with ``t0 = b0/d*`` (MATH.md, "Proposition 3"). OpenCV's
+``decomposeHomographyMat(G, K)`` uses exactly this convention and returns four
+solutions. Two are removed by the visibility filter, which must be given
+``K^-1``-normalised points. The last ambiguity is removed by the parallax of
+off-plane points when there are some: the true epipole ``e0 ∝ K t0`` is the
+point where the lines through ``x_j(0)`` and ``G0 x*_j`` meet. With plane points
+only, the ambiguity is genuine and a normal hint decides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vs_env.cameras import homogeneous
+from vs_env.geometry.homography import conditioning_transform
+
+__all__ = ["Decomposition", "decompose_collineation", "epipole_from_parallax", "parallax_coefficients"]
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """One solution ``H = R + t n^T``: R = R0 (pose of F* in F), t = b0/d*, n = n* (in F*)."""
+
+    R: np.ndarray
+    t: np.ndarray
+    n: np.ndarray
+
+
+def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
+    """Epipole e0 (homogeneous, unit norm) in the current image, or None.
+
+    For an off-plane point j, ``x_j(0)``, ``G0 x*_j`` and ``e0`` are collinear
+    (Mezouar & Chaumette, eq. (28)), so e0 is the common point of the lines
+    ``x_j × G0 x*_j``: the null vector of their stack. Needs two off-plane
+    points with parallax; returns None otherwise (no translation, or every
+    point on the plane). Computed in Hartley-conditioned coordinates.
+    """
+    x_star_off = np.asarray(x_star_off, float).reshape(-1, 2)
+    x_off = np.asarray(x_off, float).reshape(-1, 2)
+    if len(x_off) < 2:
+        return None
+    h = homogeneous(x_star_off) @ np.asarray(G0, float).T
+    transferred = h[:, :2] / h[:, 2:3]
+    parallax = np.linalg.norm(transferred - x_off, axis=1)
+    keep = parallax > min_parallax_px
+    if keep.sum() < 2:
+        return None
+    T = conditioning_transform(np.vstack([x_off[keep], transferred[keep]]))
+    a = homogeneous(x_off[keep]) @ T.T
+    b = h[keep] @ T.T
+    lines = np.cross(a, b)
+    lines /= np.linalg.norm(lines, axis=1, keepdims=True)
+    _, sv, Vt = np.linalg.svd(lines)
+    if len(lines) >= 3 and sv[1] < 1e-10 * sv[0]:
+        return None  # all parallax lines coincide: the epipole is not determined
+    e = np.linalg.solve(T, Vt[-1])
+    return e / np.linalg.norm(e)
+
+
+def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
+    """tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (MATH.md, "Image trajectories").
+
+    ``tau = -(a . c)/(c . c)`` with ``a = G0 x* × x`` and ``c = e0 × x``: the
+    least-squares solution of ``a + tau c = 0``. The paper's
+    ``sign(-a_1/c_1) |a|/|c|`` reads the sign off the first component only and
+    flips for points on the epipole's image row; this form does not.
+    Points of the plane get tau = 0 up to noise; points whose image coincides
+    with the epipole (c = 0) carry no parallax and get tau = 0.
+    """
+    xs = homogeneous(np.asarray(x_star, float).reshape(-1, 2))
+    xc = homogeneous(np.asarray(x, float).reshape(-1, 2))
+    a = np.cross(xs @ np.asarray(G0, float).T, xc)
+    c = np.cross(np.asarray(e0, float)[None, :], xc)
+    cc = np.einsum("ij,ij->i", c, c)
+    return np.where(cc > 1e-300, -np.einsum("ij,ij->i", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
+
+
+def _collinearity_residual(e, G0, x_star_off, x_off) -> float:
+    """Sum of |det[x_j, G0 x*_j, e]| with unit vectors: zero for the true epipole."""
+    a = homogeneous(x_off)
+    b = homogeneous(x_star_off) @ G0.T
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    e = e / np.linalg.norm(e)
+    return float(np.abs(np.cross(a, b) @ e).sum())
+
+
+def decompose_collineation(
+    G0,
+    K,
+    x_star_plane,
+    x_plane,
+    x_star_off=None,
+    x_off=None,
+    normal_hint=(0.0, 0.0, 1.0),
+):
+    """The decomposition of a normalised G0 that fits the images.
+
+    Steps (MATH.md, "Proposition 3"):
+
+    1. ``cv2.decomposeHomographyMat(G0, K)``: four solutions.
+    2. ``cv2.filterHomographyDecompByVisibleRefpoints`` with K^-1-normalised
+       plane points keeps the one or two with every point in front of both
+       cameras (it always keeps the true one).
+    3. With off-plane points, the parallax test: keep the solution whose
+       epipole ``K t`` best makes every ``x_j(0)``, ``G0 x*_j`` and the epipole
+       collinear.
+    4. Otherwise the ambiguity is genuine; keep the solution whose normal n* is
+       closest to ``normal_hint`` (default: the optical axis of the desired
+       camera, which usually faces the target).
+
+    Returns ``(chosen, candidates)``: the chosen :class:`Decomposition` and the
+    list of those the visibility filter kept. A pure rotation (t = 0) yields one
+    solution with t = 0.
+    """
+    G0 = np.asarray(G0, float)
+    K = np.asarray(K, float)
+    Kinv = np.linalg.inv(K)
+    _, Rs, ts, ns = cv2.decomposeHomographyMat(G0, K)
+    sols = [Decomposition(np.asarray(R, float), np.asarray(t, float).ravel(), np.asarray(n, float).ravel()) for R, t, n in zip(Rs, ts, ns)]
+    m_star = (homogeneous(np.asarray(x_star_plane, float)) @ Kinv.T)[:, :2]
+    m = (homogeneous(np.asarray(x_plane, float)) @ Kinv.T)[:, :2]
+    keep = cv2.filterHomographyDecompByVisibleRefpoints(
+        Rs,
+        ns,
+        m_star.reshape(-1, 1, 2).astype(np.float32),  # OpenCV requires CV_32FC2; a sign test
+        m.reshape(-1, 1, 2).astype(np.float32),
+    )
+    if keep is None or len(keep) == 0:
+        raise ValueError(
+            "no decomposition of the homography keeps every plane point in front of both cameras: "
+            "the correspondences are inconsistent, or K-hat is too far from the true K"
+        )
+    cands = [sols[int(i)] for i in np.asarray(keep).ravel()]
+    if len(cands) == 1:
+        return cands[0], cands
+    # With no translation the candidates differ only by the arbitrary normal.
+    if max(np.linalg.norm(c.t) for c in cands) < 1e-12:
+        return cands[0], cands
+    if x_star_off is not None and len(x_star_off) >= 1:
+        res = [_collinearity_residual(K @ c.t, G0, np.asarray(x_star_off, float), np.asarray(x_off, float)) for c in cands]
+        return cands[int(np.argmin(res))], cands
+    hint = np.asarray(normal_hint, float)
+    hint = hint / np.linalg.norm(hint)
+    return cands[int(np.argmax([c.n @ hint for c in cands]))], cands
