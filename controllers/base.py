@@ -1,0 +1,325 @@
+"""The agent protocol shared by every controller, and the plumbing of analytic servo laws.
+
+An agent offers
+
+* ``reset(observation, info)``: start an episode; it reads only the reset
+  ``info``'s *assumed* quantities (``assumed_camera`` = K-hat, ``d_star_hat``,
+  ``action_scale``, ``dt``, ``on_plane``), never ``info["ground_truth"]``;
+* ``act(observation) -> action``: the normalised action ``twist / action_scale``
+  in the env's ``Box(-1, 1, (6,))``;
+* ``predict(observation, state=None, episode_start=None, deterministic=True)``:
+  stable-baselines3's signature, so ``evaluate_policy`` serves every agent.
+
+Batches. An observation whose ``features`` has a leading axis, ``(B, 2N)``, is
+a batch from a vector env; the action is then ``(B, 6)``. The agent keeps one
+episode context per sub-env. ``reset`` accepts three forms of ``info``:
+
+* one dict (single env);
+* a gymnasium vector env's dict of arrays (``info["assumed_camera"][i]``); a
+  ``"_assumed_camera"`` mask, as gymnasium writes after an autoreset, selects
+  which sub-envs start a new episode: the others keep their context, so
+  calling ``reset(obs, infos)`` after every vector step is safe;
+* a list of dicts, one per sub-env (stable-baselines3's ``VecEnv.reset_infos``).
+
+SB3's ``VecEnv.reset()`` returns observations only. :meth:`Agent.attach` gives the
+agent the VecEnv, whose ``reset_infos[i]`` it reads at every ``episode_start[i]``
+in :meth:`Agent.predict`. Without ``attach`` (or an explicit ``camera=`` and
+``d_star_hat=``), ``predict`` keeps the previous episode's assumed camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vs_env.cameras import Camera
+
+__all__ = ["Agent", "ServoAgent", "EpisodeContext", "adaptive_gain", "split_infos"]
+
+#: Keys of the reset info an agent may read. ``ground_truth`` is deliberately absent.
+ASSUMED_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "on_plane")
+
+
+@dataclass
+class EpisodeContext:
+    """What one sub-env's agent knows for the current episode (assumed values only)."""
+
+    camera: Camera | None = None
+    d_star_hat: float | None = None
+    action_scale: np.ndarray | None = None
+    dt: float = 0.01
+    on_plane: np.ndarray | None = None
+    steps: int = 0
+    #: Twist of the first step, for the smooth start (ViSP's ``e(0)`` term).
+    first_twist: np.ndarray | None = None
+    #: Controller-specific memory (e.g. PBVS's previous plane normal).
+    memory: dict = field(default_factory=dict)
+
+
+def split_infos(info, n: int) -> list[dict | None]:
+    """Per-sub-env reset infos from any of the three forms (see the module docstring).
+
+    Entry i is None when sub-env i does not start a new episode.
+    """
+    if isinstance(info, (list, tuple)):
+        if len(info) != n:
+            raise ValueError(f"got {len(info)} infos for a batch of {n} observations")
+        return [dict(i) if i is not None else None for i in info]
+    if not isinstance(info, dict):
+        raise ValueError(f"info must be a dict or a list of dicts, got {type(info).__name__}")
+    if n == 0:
+        return []
+    batched = n > 1 or _looks_batched(info)
+    if not batched:
+        return [info]
+    out: list[dict | None] = []
+    started = np.asarray(info.get("_assumed_camera", np.ones(n, bool)), bool).reshape(-1)
+    for i in range(n):
+        if not started[i]:
+            out.append(None)
+            continue
+        out.append({k: info[k][i] for k in ASSUMED_KEYS if k in info})
+    return out
+
+
+def _looks_batched(info: dict) -> bool:
+    cam = info.get("assumed_camera")
+    return isinstance(cam, np.ndarray) and cam.dtype == object
+
+
+def adaptive_gain(err_inf: float, gain_zero: float, gain_inf: float, slope_zero: float) -> float:
+    """ViSP's adaptive gain ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf``.
+
+    ``x`` is the infinity norm of the task error; ``l0 = lambda(0)``,
+    ``linf = lambda(inf)`` and ``l0' = -lambda'(0)`` (ViSP, ``vpAdaptiveGain``).
+    A large gain near convergence removes the slow exponential tail without
+    producing huge velocities when the error is large.
+    """
+    if gain_zero == gain_inf:
+        return float(gain_inf)
+    return float((gain_zero - gain_inf) * np.exp(-slope_zero * err_inf / (gain_zero - gain_inf)) + gain_inf)
+
+
+def _check_positive(name: str, value, allow_zero: bool = False):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        need = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {need}, got {value!r}")
+    return v
+
+
+class Agent:
+    """Base of every agent: batching, episode contexts, SB3's ``predict``.
+
+    Subclasses implement :meth:`_act_one` (one sub-env, float64 observation
+    dict without batch axis -> normalised (6,) action).
+    """
+
+    #: Registry name (set by each controller class).
+    name = "agent"
+
+    def __init__(self, *, camera: Camera | None = None, d_star_hat: float | None = None):
+        if camera is not None and not isinstance(camera, Camera):
+            raise ValueError(f"camera must be a vs_env Camera (the assumed K-hat), got {type(camera).__name__}")
+        self._override_camera = camera
+        self._override_d_star = None if d_star_hat is None else _check_positive("d_star_hat", d_star_hat)
+        self._contexts: list[EpisodeContext] = []
+        self._vec_env = None
+
+    # -- protocol ------------------------------------------------------------------
+
+    def reset(self, observation, info) -> None:
+        """Start an episode (or, batched, the sub-envs whose info says they restarted)."""
+        obs, batched = self._as_batch(observation)
+        n = len(obs["features"])
+        infos = split_infos(info, n)
+        self._ensure_contexts(n)
+        for i, inf in enumerate(infos):
+            if inf is not None:
+                self._contexts[i] = self._context_from_info(inf)
+
+    def act(self, observation) -> np.ndarray:
+        """Normalised action(s): (6,) for one observation, (B, 6) for a batch, float32."""
+        obs, batched = self._as_batch(observation)
+        n = len(obs["features"])
+        if len(self._contexts) != n:
+            raise ValueError(
+                f"the agent holds {len(self._contexts)} episode contexts but got a batch of {n} observations; "
+                "call reset(observation, info) (or attach(vec_env) and use predict) first"
+            )
+        actions = np.empty((n, 6), dtype=np.float32)
+        for i in range(n):
+            one = {k: v[i] for k, v in obs.items()}
+            actions[i] = self._step_context(self._contexts[i], one)
+        return actions if batched else actions[0]
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """stable-baselines3's policy signature: returns ``(actions, state)``.
+
+        At ``episode_start[i]`` the context of sub-env i restarts: with an
+        attached VecEnv (:meth:`attach`) it is rebuilt from ``reset_infos[i]``,
+        otherwise the assumed camera of the previous episode (or of the
+        constructor) is kept and only the step counter and memory restart.
+        The agents are deterministic, so ``deterministic`` is ignored; ``state``
+        is passed through (they are not recurrent).
+        """
+        obs, batched = self._as_batch(observation)
+        n = len(obs["features"])
+        fresh = len(self._contexts) != n
+        self._ensure_contexts(n)
+        if episode_start is None:
+            starts = np.full(n, fresh)
+        else:
+            starts = np.asarray(episode_start, bool).reshape(-1)
+        if len(starts) != n:
+            raise ValueError(f"episode_start has {len(starts)} entries for a batch of {n} observations")
+        infos = getattr(self._vec_env, "reset_infos", None)
+        for i in np.flatnonzero(starts):
+            if infos is not None and i < len(infos) and infos[i]:
+                self._contexts[i] = self._context_from_info(infos[i])
+            elif self._contexts[i].camera is not None:
+                self._contexts[i] = self._restart(self._contexts[i])
+        return self.act(observation), state
+
+    def attach(self, vec_env):
+        """Read each sub-env's reset info from ``vec_env.reset_infos`` at episode starts (SB3 VecEnv)."""
+        if not hasattr(vec_env, "reset_infos"):
+            raise ValueError("attach needs a stable-baselines3 VecEnv (it has reset_infos)")
+        self._vec_env = vec_env
+        return self
+
+    # -- subclass hooks --------------------------------------------------------------
+
+    def _act_one(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- internals -------------------------------------------------------------------
+
+    def _step_context(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        a = self._act_one(ctx, obs)
+        ctx.steps += 1
+        return a
+
+    def _contexts_ready(self) -> bool:
+        return len(self._contexts) > 0 and all(c.camera is not None for c in self._contexts)
+
+    def _ensure_contexts(self, n: int) -> None:
+        if len(self._contexts) != n:
+            self._contexts = [self._default_context() for _ in range(n)]
+
+    def _default_context(self) -> EpisodeContext:
+        return EpisodeContext(camera=self._override_camera, d_star_hat=self._override_d_star)
+
+    def _restart(self, ctx: EpisodeContext) -> EpisodeContext:
+        return EpisodeContext(
+            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane
+        )
+
+    def _context_from_info(self, info: dict) -> EpisodeContext:
+        camera = self._override_camera if self._override_camera is not None else info.get("assumed_camera")
+        if camera is None:
+            raise ValueError("the reset info has no 'assumed_camera' and the agent was built without camera=")
+        if not isinstance(camera, Camera):
+            raise ValueError(f"info['assumed_camera'] must be a vs_env Camera, got {type(camera).__name__}")
+        d_star = self._override_d_star if self._override_d_star is not None else info.get("d_star_hat")
+        if d_star is None:
+            raise ValueError("the reset info has no 'd_star_hat' and the agent was built without d_star_hat=")
+        if "action_scale" not in info:
+            raise ValueError("the reset info has no 'action_scale': the agent cannot normalise its twist")
+        scale = np.asarray(info["action_scale"], dtype=float).reshape(-1)
+        if scale.shape != (6,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(f"info['action_scale'] must be 6 positive finite numbers, got {scale}")
+        on_plane = info.get("on_plane")
+        return EpisodeContext(
+            camera=camera,
+            d_star_hat=_check_positive("d_star_hat", d_star),
+            action_scale=scale,
+            dt=_check_positive("dt", info.get("dt", 0.01)),
+            on_plane=None if on_plane is None else np.asarray(on_plane, bool).reshape(-1),
+        )
+
+    @staticmethod
+    def _as_batch(observation) -> tuple[dict, bool]:
+        if not isinstance(observation, dict) or "features" not in observation:
+            raise ValueError("observation must be the env's Dict observation (with a 'features' entry)")
+        feats = np.asarray(observation["features"])
+        if feats.ndim not in (1, 2):
+            raise ValueError(f"observation['features'] must be (2N,) or (B, 2N), got shape {feats.shape}")
+        batched = feats.ndim == 2
+        obs = {}
+        for k, v in observation.items():
+            a = np.asarray(v, dtype=float)
+            obs[k] = a if batched else a[None]
+        return obs, batched
+
+
+class ServoAgent(Agent):
+    """Shared gain, saturation and smooth start of the analytic servo laws.
+
+    Parameters
+    ----------
+    gain : float, default 1.0
+        lambda (1/s), the proportional gain. With ``gain_zero`` set it is the
+        adaptive gain's value at large errors, ``lambda(inf)``.
+    gain_zero : float or None, default None
+        ``lambda(0)``: set it to switch on ViSP's adaptive gain
+        :func:`adaptive_gain` on the infinity norm of the task error.
+    gain_slope : float, default 0.1
+        ``-lambda'(0)`` of the adaptive gain, per unit of error (px for IBVS).
+    saturate : bool, default True
+        Scale the whole twist down so that no normalised component exceeds 1
+        (keeps its direction; the env would otherwise clip each component).
+    smooth_start : float, default 0.0
+        mu (1/s) of ViSP's smooth start ``T(t) = T_raw(t) - exp(-mu t) T_raw(0)``,
+        which starts the motion from zero velocity; 0 switches it off.
+    camera, d_star_hat : optional overrides of the reset info's assumed values.
+    """
+
+    def __init__(
+        self,
+        *,
+        gain: float = 1.0,
+        gain_zero: float | None = None,
+        gain_slope: float = 0.1,
+        saturate: bool = True,
+        smooth_start: float = 0.0,
+        camera: Camera | None = None,
+        d_star_hat: float | None = None,
+    ):
+        super().__init__(camera=camera, d_star_hat=d_star_hat)
+        self.gain = _check_positive("gain", gain)
+        self.gain_zero = None if gain_zero is None else _check_positive("gain_zero", gain_zero)
+        self.gain_slope = _check_positive("gain_slope", gain_slope, allow_zero=True)
+        self.saturate = bool(saturate)
+        self.smooth_start = _check_positive("smooth_start", smooth_start, allow_zero=True)
+
+    def lam(self, err_inf: float) -> float:
+        """The gain for a task error of infinity norm ``err_inf``."""
+        if self.gain_zero is None:
+            return self.gain
+        return adaptive_gain(err_inf, self.gain_zero, self.gain, self.gain_slope)
+
+    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        """The camera twist ``[v; w]`` (m/s, rad/s, camera frame) before normalisation."""
+        raise NotImplementedError
+
+    def _act_one(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        if ctx.camera is None or ctx.d_star_hat is None or ctx.action_scale is None:
+            raise ValueError(
+                "the agent has no episode context (assumed camera, d_star_hat, action_scale): "
+                "call reset(observation, info) first, or attach(vec_env) before predict"
+            )
+        T = self.twist(ctx, obs)
+        if self.smooth_start > 0.0:
+            if ctx.first_twist is None:
+                ctx.first_twist = T.copy()
+            T = T - np.exp(-self.smooth_start * ctx.steps * ctx.dt) * ctx.first_twist
+        a = T / ctx.action_scale
+        peak = np.max(np.abs(a))
+        if self.saturate and peak > 1.0:
+            a = a / peak
+        return np.clip(a, -1.0, 1.0)
