@@ -1,0 +1,371 @@
+"""The Gymnasium environment against its contract and against ground truth.
+
+Oracles: Gymnasium's and SB3's env checkers (warnings are errors), two
+instances stepped in lockstep, separate processes, a pickle round trip, and
+the ground-truth camera moved exactly along the planned camera path (the
+features it sees must be the planned reference).
+"""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from scipy.spatial.transform import Rotation
+
+import vs_env
+from vs_env import ENV_IDS
+from vs_env.geometry.se3 import inverse_pose, make_pose, skew
+
+try:
+    from vs_env.cameras import UnifiedCamera  # noqa: F401
+
+    HAVE_UNIFIED = True
+except ImportError:  # pragma: no cover
+    HAVE_UNIFIED = False
+
+
+def _ids():
+    out = []
+    for env_id in ENV_IDS:
+        marks = []
+        if "Omni" in env_id and not HAVE_UNIFIED:
+            marks.append(pytest.mark.skip(reason="vs_env.cameras.UnifiedCamera is not available yet"))
+        out.append(pytest.param(env_id, marks=marks))
+    return out
+
+
+def se3_log(M: np.ndarray) -> np.ndarray:
+    """Body twist xi (6,) with exp(xi^) = M (independent of vs_env: scipy + the closed-form V^-1)."""
+    w = Rotation.from_matrix(M[:3, :3]).as_rotvec()
+    th = np.linalg.norm(w)
+    W = skew(w)
+    if th < 1e-10:
+        Vinv = np.eye(3) - 0.5 * W
+    else:
+        Vinv = np.eye(3) - 0.5 * W + (1 - th * np.sin(th) / (2 * (1 - np.cos(th)))) / th**2 * (W @ W)
+    return np.concatenate([Vinv @ M[:3, 3], w])
+
+
+def planned_wMc(env, info, t):
+    """The ground-truth camera pose on the plan's camera path at normalised time t.
+
+    The plan gives (R(t), b(t)/d*) with X = R X* + b (MATH.md): cMo(t) = [R, d* b/d*] cdMo.
+    """
+    gt = info["ground_truth"]
+    R, b = env.unwrapped.path.camera_path(t)
+    cMo = make_pose(R, b * gt["d_star"]) @ gt["cdMo"]
+    wMo = gt["wMc"] @ gt["cMo"]
+    return wMo @ inverse_pose(cMo)
+
+
+def follow_plan(env, info, n_extra=0):
+    """Step the env with the exact constant twists that reach the next planned pose; yield each step."""
+    u = env.unwrapped
+    T, dt = info["plan_duration"], info["dt"]
+    n = int(np.ceil(T / dt)) + n_extra
+    for k in range(n):
+        target = planned_wMc(env, info, min((k + 1) * dt / T, 1.0))
+        twist = se3_log(inverse_pose(u.robot.wMc) @ target) / dt
+        action = twist / info["action_scale"]
+        assert np.abs(action).max() <= 1.0, "the plan must stay within the action bounds for this oracle"
+        out = env.step(action)
+        yield out
+        if out[2] or out[3]:
+            return
+
+
+@pytest.mark.parametrize("env_id", _ids())
+def test_gymnasium_check_env_without_warnings(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        try:
+            check_env(env.unwrapped, skip_render_check=True)
+        finally:
+            env.close()
+
+
+@pytest.mark.parametrize("env_id", _ids())
+def test_sb3_check_env_without_warnings(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id)
+        try:
+            sb3_check_env(env.unwrapped, warn=True)
+        finally:
+            env.close()
+
+
+def _rollout(env, seed, n=40):
+    obs, info = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    trace = [obs]
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(env.action_space.sample() * 0.3)
+        trace.append((obs, r, term, trunc, info["termination"], info["ground_truth"]["wMc"]))
+        if term or trunc:
+            break
+    return trace
+
+
+@pytest.mark.parametrize("env_id", _ids())
+def test_two_instances_in_lockstep_are_equal(env_id):
+    a, b = gym.make(env_id), gym.make(env_id)
+    try:
+        assert data_equivalence(_rollout(a, 7), _rollout(b, 7), exact=True)
+        # A different seed gives a different episode.
+        assert not data_equivalence(_rollout(a, 8, 2)[0], _rollout(b, 7, 2)[0])
+    finally:
+        a.close(), b.close()
+
+
+_SCRIPT = """
+import hashlib, numpy as np, gymnasium as gym, vs_env
+env = gym.make({env_id!r}, noise_px=0.3)
+obs, info = env.reset(seed=123)
+h = hashlib.sha256()
+rng = np.random.default_rng(5)
+for k in range(30):
+    for key in sorted(obs):
+        h.update(obs[key].tobytes())
+    obs, r, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, 6))
+    h.update(np.float64(r).tobytes())
+print(h.hexdigest())
+"""
+
+
+@pytest.mark.parametrize("env_id", ["vs_env/FreeCamera-v0", "vs_env/EyeInHand-v0"])
+def test_same_seed_bit_identical_in_separate_processes(env_id):
+    digests = [
+        subprocess.run([sys.executable, "-c", _SCRIPT.format(env_id=env_id)], capture_output=True, text=True, check=True).stdout
+        for _ in range(2)
+    ]
+    assert digests[0] == digests[1] and len(digests[0].strip()) == 64
+
+
+@pytest.mark.parametrize("env_id", _ids())
+def test_pickle_round_trip_continues_identically(env_id):
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step(np.full(6, 0.1))
+    clone = pickle.loads(pickle.dumps(env))
+    try:
+        action = np.array([0.2, -0.1, 0.05, 0.0, 0.1, -0.2])
+        assert data_equivalence(env.step(action)[:4], clone.step(action)[:4], exact=True)
+        assert data_equivalence(env.reset(seed=11), clone.reset(seed=11), exact=True)
+    finally:
+        env.close(), clone.close()
+
+
+def test_reference_equals_features_at_reset_and_along_the_plan():
+    """The key oracle: a camera moved exactly along the plan sees features == reference (1e-6 px)."""
+    # A tight success tolerance: the episode runs to the plan's end.
+    env = gym.make("vs_env/FreeCamera-v0", target="plane8", success_tol_px=1e-4, settle_time=0.0)
+    try:
+        for seed in (0, 1, 2):
+            obs, info = env.reset(seed=seed)
+            u = env.unwrapped
+            np.testing.assert_allclose(u.current_features, u.current_reference, atol=1e-9)
+            assert np.array_equal(obs["features"], obs["reference"])
+            worst, steps = 0.0, 0
+            for obs, _, term, trunc, step_info in follow_plan(env, info):
+                worst = max(worst, np.abs(u.current_features - u.current_reference).max())
+                # The observation is the float32 rounding of the same numbers.
+                assert np.array_equal(obs["features"], u.current_features.reshape(-1).astype(np.float32))
+                steps += 1
+            assert worst < 1e-6, worst
+            assert steps > 300
+            # At the end of the plan the camera is at the desired pose.
+            assert step_info["termination"] == "success"
+            np.testing.assert_allclose(step_info["ground_truth"]["cMo"], step_info["ground_truth"]["cdMo"], atol=1e-9)
+    finally:
+        env.close()
+
+
+def test_reference_velocity_is_the_derivative_of_the_reference():
+    env = gym.make("vs_env/FreeCamera-v0", target="nonplanar9")
+    try:
+        obs, info = env.reset(seed=4)
+        T, dt = info["plan_duration"], info["dt"]
+        p = env.unwrapped.path
+        k = 150
+        t, h = k * dt / T, 1e-6
+        fd = (p.points(t + h) - p.points(t - h)) / (2 * h) / T
+        for _ in range(k):
+            obs, *_ = env.step(np.zeros(6))
+        np.testing.assert_allclose(obs["reference_velocity"], fd.reshape(-1).astype(np.float32), rtol=1e-4, atol=1e-3)
+        np.testing.assert_allclose(obs["phase"], [k * dt / T], rtol=1e-6)
+        np.testing.assert_allclose(obs["reference_depth"], info["d_star_hat"] * p.depth_ratios(t), rtol=1e-6)
+        assert info["on_plane"].sum() == 3  # the virtual plane of Section 8.3
+    finally:
+        env.close()
+
+
+def test_info_contract_and_ground_truth_depths():
+    env = gym.make("vs_env/FreeCamera-v0", calibration_error=0.1)
+    try:
+        obs, info = env.reset(seed=0, options={"depth_error": 2.0})
+        gt = info["ground_truth"]
+        assert info["assumed_camera"].K[0, 0] == pytest.approx(1.1 * gt["K"][0, 0])
+        assert info["d_star_hat"] == pytest.approx(2.0 * gt["d_star"])
+        assert info["action_scale"].shape == (6,) and info["n_points"] == 4
+        np.testing.assert_allclose(gt["wMc"] @ gt["cMo"], np.eye(4), atol=1e-12)  # free camera: world = object
+        X_c = env.unwrapped.target.points @ gt["cMo"][:3, :3].T + gt["cMo"][:3, 3]
+        np.testing.assert_allclose(gt["depths"], X_c[:, 2], rtol=1e-12)
+        uv = X_c[:, :2] / X_c[:, 2:] @ gt["K"][:2, :2].T + gt["K"][:2, 2]
+        np.testing.assert_allclose(obs["features"], uv.reshape(-1).astype(np.float32), atol=1e-4)
+        _, _, _, _, step_info = env.step(np.zeros(6))
+        assert set(step_info) >= {"termination", "tracking_error_px", "error_px", "is_success", "ground_truth"}
+        assert set(step_info["ground_truth"]) >= {"wMc", "cMo", "K", "depths", "cdMo"}
+    finally:
+        env.close()
+
+
+def test_actions_are_clipped_and_non_finite_actions_raise():
+    a, b = gym.make("vs_env/FreeCamera-v0").unwrapped, gym.make("vs_env/FreeCamera-v0").unwrapped
+    a.reset(seed=1), b.reset(seed=1)
+    big = np.array([5.0, -3.0, 0.5, 2.0, -9.0, 0.1])
+    assert data_equivalence(a.step(big)[:4], b.step(np.clip(big, -1, 1))[:4], exact=True)
+    for bad in (np.nan, np.inf, -np.inf):
+        with pytest.raises(ValueError, match="NaN or inf"):
+            a.step(np.array([0, 0, bad, 0, 0, 0.0]))
+    with pytest.raises(ValueError, match="shape"):
+        a.step(np.zeros(5))
+
+
+def test_bad_kwargs_and_options_raise_value_error():
+    with pytest.raises(ValueError, match="robot"):
+        gym.make("vs_env/FreeCamera-v0", robot="ur5")
+    with pytest.raises(ValueError, match="dt"):
+        gym.make("vs_env/FreeCamera-v0", dt=float("nan"))
+    env = gym.make("vs_env/FreeCamera-v0")
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(seed=0, options={"rotation": 3})
+    with pytest.raises(ValueError, match="calibration_error"):
+        env.reset(seed=0, options={"calibration_error": [0.1, 0.2]})
+    with pytest.raises(ValueError, match="rigid"):
+        env.reset(seed=0, options={"cMo": np.ones((4, 4)), "cdMo": np.eye(4)})
+
+
+def test_pure_roll_about_the_optical_axis_reaches_success_along_the_plan():
+    env = gym.make("vs_env/FreeCamera-v0")
+    try:
+        obs, info = env.reset(seed=0, options={"rotation_deg": 170.0, "axis": [0, 0, 1], "translation": 0.0})
+        gt = info["ground_truth"]
+        rel = gt["cMo"] @ inverse_pose(gt["cdMo"])
+        assert np.degrees(np.linalg.norm(Rotation.from_matrix(rel[:3, :3]).as_rotvec())) == pytest.approx(170.0)
+        *_, (obs, _, term, _, step_info) = follow_plan(env, info)
+        assert step_info["termination"] == "success"
+    finally:
+        env.close()
+
+
+#: A small displacement (the planner needs two different images).
+SMALL = {"rotation_deg": 3.0, "axis": [0, 0, 1], "translation": 0.01}
+
+
+def _constant_twist_until_end(env, action, n=2000):
+    for _ in range(n):
+        _, r, term, trunc, info = env.step(np.asarray(action, float))
+        if term or trunc:
+            return info, r
+    return info, r
+
+
+def test_free_camera_failure_terminations():
+    """feature_lost, too_close and collision, each in a constructed case."""
+    env = gym.make("vs_env/FreeCamera-v0")
+    try:
+        env.reset(seed=0, options=SMALL)
+        info, r = _constant_twist_until_end(env, [1, 0, 0, 0, 0, 0])  # sideways: the target leaves the image
+        assert info["termination"] == "feature_lost" and r < -5
+    finally:
+        env.close()
+    # Straight at the target, with a field of view wide enough to keep it in the image.
+    env = gym.make("vs_env/FreeCamera-v0", fov_deg=110.0)
+    try:
+        env.reset(seed=0, options=SMALL)
+        info, _ = _constant_twist_until_end(env, [0, 0, 1, 0, 0, 0])
+        assert info["termination"] == "too_close"
+        assert info["ground_truth"]["depths"].min() < 0.1
+    finally:
+        env.close()
+    env = gym.make("vs_env/FreeCamera-v0", min_depth=0.005, fov_deg=160.0)
+    try:
+        env.reset(seed=0, options=SMALL)
+        info, _ = _constant_twist_until_end(env, [0, 0, 1, 0, 0, 0])
+        assert info["termination"] == "collision"
+    finally:
+        env.close()
+
+
+def test_truncation_at_max_episode_steps():
+    env = gym.make("vs_env/FreeCamera-v0", max_episode_steps=7)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(6))[3] for _ in range(7)]
+    assert flags == [False] * 6 + [True]
+
+
+def test_compute_reward_is_vectorised_and_matches_step():
+    for reward in ("tracking", "goal"):
+        env = gym.make("vs_env/FreeCamera-v0", reward=reward)
+        env.reset(seed=2)
+        ach, tgt, rewards, infos = [], [], [], []
+        for action in (np.full(6, 0.2), np.zeros(6), np.array([1.0, 0, 0, 0, 0, 0])):
+            obs, r, _, _, info = env.step(action)
+            np.testing.assert_array_equal(obs["achieved_goal"], obs["features"])
+            np.testing.assert_array_equal(obs["desired_goal"], obs["reference" if reward == "tracking" else "desired"])
+            # Independent recomputation: -0.01 * mean feature distance in pixels.
+            d = (obs["features"].astype(float) - obs["desired_goal"].astype(float)).reshape(-1, 2)
+            assert r == pytest.approx(-0.01 * np.linalg.norm(d, axis=1).mean(), rel=1e-12)
+            ach.append(obs["achieved_goal"]), tgt.append(obs["desired_goal"]), rewards.append(r), infos.append(info)
+        batch = env.unwrapped.compute_reward(np.array(ach), np.array(tgt), infos)
+        np.testing.assert_array_equal(batch, rewards)
+        assert env.unwrapped.compute_reward(np.array(ach), np.array(tgt)).shape == (3,)
+        env.close()
+
+
+def test_make_vec_async():
+    envs = gym.make_vec("vs_env/FreeCamera-v0", num_envs=2, vectorization_mode="async")
+    try:
+        obs, info = envs.reset(seed=[0, 1])
+        assert obs["features"].shape == (2, 8)
+        assert not np.array_equal(obs["features"][0], obs["features"][1])
+        obs, r, term, trunc, info = envs.step(np.zeros((2, 6), np.float32))
+        assert r.shape == (2,) and "ground_truth" in info
+    finally:
+        envs.close()
+
+
+def test_close_twice_and_many_cycles_do_not_leak():
+    import resource
+
+    import pybullet
+
+    env = gym.make("vs_env/EyeInHand-v0")
+    cid = env.unwrapped.sim.client._client
+    env.close()
+    env.close()
+    assert not pybullet.getConnectionInfo(cid)["isConnected"]
+
+    def cycles(n):
+        for _ in range(n):
+            e = vs_env.envs.VisualServoEnv(robot="free", render_mode="rgb_array")
+            e.close()
+
+    # Each cycle connects a PyBullet client (about 10 ms); benchmarks/perf_env.py runs 1000.
+    cycles(50)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    cycles(250)
+    grown_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert grown_kb < 5_000, f"RSS grew by {grown_kb} kB over 250 create/close cycles"

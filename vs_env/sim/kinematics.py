@@ -1,0 +1,128 @@
+"""Small-matrix kinematics on the per-step hot path, in plain floats.
+
+``vs_env.geometry.se3`` is the reference implementation (scipy Rotation); these
+helpers compute the same quantities without scipy's per-call overhead, because
+the free-flying camera must run tens of thousands of steps per second. The
+tests check them against ``se3`` to 1e-12.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["twist_exp_fast", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls"]
+
+
+def twist_exp_fast(v, w, dt: float) -> np.ndarray:
+    """``exp(dt [v; w]^)`` (4, 4): the pose increment of a constant body twist held for dt.
+
+    Closed-form SE(3) exponential: ``R = exp([w dt]x)`` (Rodrigues) and
+    ``p = V (v dt)`` with the left Jacobian
+    ``V = I + (1 - cos th)/th^2 [u]x + (th - sin th)/th^3 [u]x^2``, ``u = w dt``.
+    Same result as :func:`vs_env.geometry.se3.twist_exp`.
+    """
+    vx, vy, vz = v[0] * dt, v[1] * dt, v[2] * dt
+    wx, wy, wz = w[0] * dt, w[1] * dt, w[2] * dt
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < 1e-16:
+        # Taylor series: A = sin th/th, B = (1 - cos th)/th^2, C = (th - sin th)/th^3
+        A, B, C = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        th = math.sqrt(th2)
+        s, c = math.sin(th), math.cos(th)
+        A, B, C = s / th, (1.0 - c) / th2, (th - s) / (th2 * th)
+    # [u]x^2 = u u^T - th^2 I
+    xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
+    r00, r01, r02 = 1.0 - B * (yy + zz), -A * wz + B * xy, A * wy + B * xz
+    r10, r11, r12 = A * wz + B * xy, 1.0 - B * (xx + zz), -A * wx + B * yz
+    r20, r21, r22 = -A * wy + B * xz, A * wx + B * yz, 1.0 - B * (xx + yy)
+    v00, v01, v02 = 1.0 - C * (yy + zz), -B * wz + C * xy, B * wy + C * xz
+    v10, v11, v12 = B * wz + C * xy, 1.0 - C * (xx + zz), -B * wx + C * yz
+    v20, v21, v22 = -B * wy + C * xz, B * wx + C * yz, 1.0 - C * (xx + yy)
+    return np.array(
+        [
+            [r00, r01, r02, v00 * vx + v01 * vy + v02 * vz],
+            [r10, r11, r12, v10 * vx + v11 * vy + v12 * vz],
+            [r20, r21, r22, v20 * vx + v21 * vy + v22 * vz],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def quat_to_matrix(q) -> list:
+    """Rotation matrix rows of a unit quaternion ``(x, y, z, w)`` (PyBullet's order)."""
+    x, y, z, w = q
+    n = x * x + y * y + z * z + w * w
+    s = 2.0 / n
+    xx, yy, zz = x * x * s, y * y * s, z * z * s
+    xy, xz, yz = x * y * s, x * z * s, y * z * s
+    wx, wy, wz = w * x * s, w * y * s, w * z * s
+    return [
+        [1.0 - yy - zz, xy - wz, xz + wy],
+        [xy + wz, 1.0 - xx - zz, yz - wx],
+        [xz - wy, yz + wx, 1.0 - xx - yy],
+    ]
+
+
+def pose_from_pybullet(position, orientation) -> np.ndarray:
+    """(4, 4) pose from a PyBullet ``(position, quaternion xyzw)`` pair."""
+    R = quat_to_matrix(orientation)
+    return np.array(
+        [
+            [R[0][0], R[0][1], R[0][2], position[0]],
+            [R[1][0], R[1][1], R[1][2], position[1]],
+            [R[2][0], R[2][1], R[2][2], position[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def matrix_to_quat(R) -> tuple:
+    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, float)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    return (float(x), float(y), float(z), float(w))
+
+
+def rotation_error(R_target, R) -> np.ndarray:
+    """Rotation vector of ``R_target R^T`` (world frame): the angular error driving IK."""
+    E = R_target @ R.T
+    c = np.clip(0.5 * (np.trace(E) - 1.0), -1.0, 1.0)
+    th = math.acos(c)
+    axis = np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    s = math.sin(th)
+    if s < 1e-9:
+        if c > 0:
+            return 0.5 * axis
+        # th ~ pi: axis from the symmetric part
+        M = 0.5 * (E + np.eye(3))
+        k = int(np.argmax(np.diag(M)))
+        u = M[:, k] / math.sqrt(max(M[k, k], 1e-300))
+        return th * u
+    return (th / (2.0 * s)) * axis
+
+
+def dls(J: np.ndarray, twist: np.ndarray, damping: float):
+    """Damped least squares ``qdot = J^T (J J^T + lambda^2 I)^-1 T`` by SVD.
+
+    Returns ``(qdot, sigma_min)``; sigma_min is the smallest singular value of
+    J (the distance to a singularity). With ``sigma >> lambda`` the solution is
+    the exact pseudo-inverse one (relative deviation ``lambda^2/sigma^2``).
+    """
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    qdot = Vt.T @ ((S / (S * S + damping * damping)) * (U.T @ twist))
+    return qdot, float(S[-1])

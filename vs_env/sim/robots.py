@@ -1,0 +1,275 @@
+"""Robots that carry the camera: a kinematic free-flying camera and PyBullet arms.
+
+Every robot exposes the camera pose ``wMc`` (OpenCV camera axes) and
+``apply_twist(twist, dt)``, which moves the camera by the twist ``[v; w]``
+expressed in the camera frame and returns ``None`` or a termination reason
+(``"joint_limit"``, ``"singularity"``).
+
+The arm maps the twist to joint velocities with damped least squares on the
+camera Jacobian (``calculateJacobian`` at the camera point):
+
+    qdot = J^T (J J^T + lambda^2 I)^-1 [wRc v; wRc w],
+
+then scales ``qdot`` uniformly so that no joint exceeds its URDF velocity limit
+(the camera keeps its direction of motion, slower), and
+* ``control="kinematic"`` integrates ``q += qdot dt`` and sets the joints
+  (``resetJointState``): exact and fast;
+* ``control="dynamic"`` commands PyBullet velocity motors (URDF effort limits)
+  and runs ``stepSimulation``.
+A joint leaving its URDF position range is clamped and ends the episode
+(``joint_limit``); ``sigma_min(J) < singular_threshold`` ends it too
+(``singularity``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vs_env.geometry.se3 import inverse_pose, make_pose
+from vs_env.sim.kinematics import dls, pose_from_pybullet, rotation_error, twist_exp_fast
+
+__all__ = ["Robot", "FreeCamera", "Arm", "ArmSpec", "ARMS", "ROBOTS"]
+
+ROBOTS = ("xarm6", "panda", "free")
+
+
+class Robot:
+    """A camera carrier."""
+
+    name: str
+    #: True when the camera pose comes from a PyBullet body (the arm).
+    needs_sim: bool = False
+
+    @property
+    def wMc(self) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def apply_twist(self, twist: np.ndarray, dt: float):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def collides(self) -> bool:
+        return False
+
+
+class FreeCamera(Robot):
+    """A kinematic free-flying camera: ``wMc <- wMc exp(dt [v; w]^)``, exact for a constant twist."""
+
+    name = "free"
+
+    def __init__(self):
+        self._wMc = np.eye(4)
+
+    @property
+    def wMc(self) -> np.ndarray:
+        return self._wMc
+
+    def set_pose(self, wMc: np.ndarray) -> None:
+        self._wMc = np.array(wMc, dtype=float)
+
+    def apply_twist(self, twist, dt: float):
+        self._wMc = self._wMc @ twist_exp_fast(twist[:3], twist[3:], dt)
+        return None
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """Where the camera sits on an arm of pybullet_data.
+
+    ``eMc`` is the camera pose in the URDF frame of ``ee_link`` (OpenCV axes,
+    optical axis along the flange's z). It is offset from the flange: off the
+    last joint's axis, so a roll about the optical axis moves the wrist, and
+    never exactly on a joint (TinyRenderer hangs with the eye on a joint).
+    """
+
+    urdf: str
+    ee_link: str
+    arm_joints: tuple  # names of the joints the controller drives
+    home: tuple  # joint angles the IK starts from (elbow up, flange down)
+    camera_offset: tuple  # eMc translation (m)
+    fixed_joint_values: tuple = ()  # (name, value) of other movable joints (fingers)
+
+
+ARMS = {
+    "xarm6": ArmSpec(
+        urdf="xarm/xarm6_robot.urdf",
+        ee_link="link6",
+        arm_joints=("joint1", "joint2", "joint3", "joint4", "joint5", "joint6"),
+        home=(0.0, -0.3, -1.2, 0.0, 1.5, 0.0),
+        camera_offset=(0.0, 0.05, 0.02),
+    ),
+    "panda": ArmSpec(
+        urdf="franka_panda/panda.urdf",
+        ee_link="panda_hand",
+        arm_joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
+        home=(0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785),
+        camera_offset=(0.05, 0.0, 0.03),
+        fixed_joint_values=(("panda_finger_joint1", 0.02), ("panda_finger_joint2", 0.02)),
+    ),
+}
+
+
+class Arm(Robot):
+    """An eye-in-hand arm of pybullet_data (xArm6 or Franka Panda), see the module docstring.
+
+    Parameters
+    ----------
+    sim : :class:`~vs_env.sim.pybullet_sim.PyBullet`
+    name : "xarm6" | "panda"
+    control : "kinematic" | "dynamic"
+    damping : DLS damping lambda (default 1e-3: relative twist error lambda^2/sigma^2 ~ 1e-6 away from singularities).
+    singular_threshold : smallest singular value of the 6xn camera Jacobian (m or rad per rad) below which
+        the arm is declared singular (default 5e-3).
+    """
+
+    needs_sim = True
+
+    def __init__(self, sim, name: str = "xarm6", control: str = "kinematic", wMb=None, damping: float = 1e-3,
+                 singular_threshold: float = 5e-3):
+        self.sim, self.name, self.control = sim, name, control
+        self.spec = spec = ARMS[name]
+        self.damping, self.singular_threshold = float(damping), float(singular_threshold)
+        c = sim.client
+        self.uid = sim.load_urdf("robot", spec.urdf, np.eye(4) if wMb is None else wMb, fixed_base=True)
+        names, movable, lower, upper, vmax, effort = {}, [], [], [], [], []
+        link_index = None
+        for j in range(c.getNumJoints(self.uid)):
+            info = c.getJointInfo(self.uid, j)
+            names[info[1].decode()] = j
+            if info[12].decode() == spec.ee_link:
+                link_index = j
+            if info[2] != c.JOINT_FIXED:
+                movable.append(j)
+        if link_index is None:
+            raise ValueError(f"link {spec.ee_link!r} not found in {spec.urdf}")
+        self.ee_index = link_index
+        self.movable = movable  # every non-fixed joint, the columns of calculateJacobian
+        self.joints = [names[n] for n in spec.arm_joints]
+        self.cols = [movable.index(j) for j in self.joints]
+        for j in self.joints:
+            info = c.getJointInfo(self.uid, j)
+            lower.append(info[8]), upper.append(info[9]), effort.append(info[10]), vmax.append(info[11])
+        self.q_lower, self.q_upper = np.array(lower), np.array(upper)
+        self.qd_max, self.effort = np.array(vmax), np.array(effort)
+        self.n = len(self.joints)
+        self._fixed = {names[n]: v for n, v in spec.fixed_joint_values}
+        for j, v in self._fixed.items():
+            c.resetJointState(self.uid, j, v)
+        # The camera in the link's centre-of-mass frame: getLinkState gives the COM pose in double
+        # precision (the URDF link frame comes back rounded to float32), and calculateJacobian
+        # takes its point in the COM frame.
+        ls = c.getLinkState(self.uid, self.ee_index)
+        linkMcom = pose_from_pybullet(ls[2], ls[3])
+        eMc = make_pose(np.eye(3), spec.camera_offset)
+        self.comMc = inverse_pose(linkMcom) @ eMc
+        self._local = [float(x) for x in self.comMc[:3, 3]]
+        # Bound client functions: BulletClient.__getattr__ costs a microsecond per call.
+        self._reset_states = c.resetJointStatesMultiDof
+        self._link_state = c.getLinkState
+        self._jacobian = c.calculateJacobian
+        self._joint_states = c.getJointStates
+        self._motor = c.setJointMotorControlArray
+        self._q_all = [0.0] * len(movable)
+        for j, v in self._fixed.items():
+            self._q_all[movable.index(j)] = v
+        self._zeros = [0.0] * len(movable)
+        self.q = np.array(spec.home, float)
+        self.set_joints(self.q)
+
+    # -- state -------------------------------------------------------------------------
+
+    def set_joints(self, q) -> None:
+        q = np.asarray(q, float)
+        self.q = q.copy()
+        self._reset_states(self.uid, self.joints, [[x] for x in q.tolist()], [[0.0]] * self.n)
+        self._update_pose()
+
+    def _update_pose(self) -> None:
+        ls = self._link_state(self.uid, self.ee_index, computeForwardKinematics=True)
+        self._wMc = pose_from_pybullet(ls[0], ls[1]) @ self.comMc
+
+    @property
+    def wMc(self) -> np.ndarray:
+        return self._wMc
+
+    def jacobian(self, q=None) -> np.ndarray:
+        """(6, n) world-frame Jacobian [J_v; J_w] of the camera centre w.r.t. the arm joints."""
+        q = self.q if q is None else q
+        qa = self._q_all
+        for i, c in enumerate(self.cols):
+            qa[c] = float(q[i])
+        Jv, Jw = self._jacobian(self.uid, self.ee_index, self._local, qa, self._zeros, self._zeros)
+        return np.array((Jv, Jw)).reshape(6, -1)[:, self.cols]
+
+    def joint_velocities(self, twist_c: np.ndarray):
+        """DLS joint velocities for a camera twist, with the velocity limits applied; and sigma_min."""
+        R = self._wMc[:3, :3]
+        T_w = np.concatenate([R @ twist_c[:3], R @ twist_c[3:]])
+        qdot, sigma_min = dls(self.jacobian(), T_w, self.damping)
+        ratio = float(np.max(np.abs(qdot) / self.qd_max))
+        if ratio > 1.0:
+            qdot = qdot / ratio
+        return qdot, sigma_min
+
+    def apply_twist(self, twist, dt: float):
+        qdot, sigma_min = self.joint_velocities(twist)
+        if sigma_min < self.singular_threshold:
+            return "singularity"
+        if self.control == "kinematic":
+            q = self.q + qdot * dt
+            out = (q < self.q_lower) | (q > self.q_upper)
+            if out.any():
+                self.set_joints(np.clip(q, self.q_lower, self.q_upper))
+                return "joint_limit"
+            self.set_joints(q)
+            return None
+        self._motor(self.uid, self.joints, self.sim.client.VELOCITY_CONTROL,
+                    targetVelocities=qdot.tolist(), forces=self.effort.tolist())
+        self.sim.step()
+        self.q = np.array([s[0] for s in self._joint_states(self.uid, self.joints)])
+        self._update_pose()
+        if np.any(self.q < self.q_lower - 1e-3) or np.any(self.q > self.q_upper + 1e-3):
+            return "joint_limit"
+        return None
+
+    def collides(self) -> bool:
+        """Arm links (beyond the base) touching the table or the target."""
+        sim = self.sim
+        sim.detect_collisions()
+        for other in ("table", "target"):
+            if other in sim.bodies and any(cp[3] > 0 for cp in sim.contacts("robot", other)):
+                return True
+        return False
+
+    # -- inverse kinematics ------------------------------------------------------------
+
+    def solve_ik(self, wMc_target: np.ndarray, q_seed=None, max_iter: int = 200, tol: float = 1e-10):
+        """Joint angles that put the camera at ``wMc_target``, or None.
+
+        Damped Newton iterations on the pose error (position, rotation vector),
+        from ``q_seed`` (default: home). The answer is accepted only when the
+        forward kinematics gives the pose back (position and rotation errors
+        below 1e-9 m / rad) inside the URDF joint ranges. The arm is left at
+        the answer (or at its last iterate).
+        """
+        q = np.array(self.spec.home if q_seed is None else q_seed, float)
+        p_t, R_t = wMc_target[:3, 3], wMc_target[:3, :3]
+        for _ in range(max_iter):
+            self.set_joints(q)
+            e = np.concatenate([p_t - self._wMc[:3, 3], rotation_error(R_t, self._wMc[:3, :3])])
+            err = float(np.linalg.norm(e))
+            if err < tol:
+                break
+            step, _ = dls(self.jacobian(q), e, 1e-2 if err > 1e-3 else 1e-6)
+            nrm = np.linalg.norm(step)
+            if nrm > 0.5:
+                step *= 0.5 / nrm
+            q = q + step
+        self.set_joints(q)
+        e = np.concatenate([p_t - self._wMc[:3, 3], rotation_error(R_t, self._wMc[:3, :3])])
+        if np.linalg.norm(e[:3]) > 1e-9 or np.linalg.norm(e[3:]) > 1e-9:
+            return None
+        if np.any(q < self.q_lower) or np.any(q > self.q_upper):
+            return None
+        return q
