@@ -185,6 +185,13 @@ def estimate_collineation(
     ld = lines @ np.linalg.inv(Td)
     Gc = dlt_collineation(src, dst, ls, ld)
     G = np.linalg.solve(Td, Gc @ Ts)
+    sv = np.linalg.svd(G, compute_uv=False)
+    if sv[2] < 1e-9 * sv[0]:
+        # A unique but singular fit: e.g. three of four points on one line.
+        raise ValueError(
+            "the correspondences give a singular homography (degenerate layout: three of four points "
+            "collinear?); use 4 features with no 3 collinear"
+        )
     return G / np.linalg.norm(G), inliers
 
 

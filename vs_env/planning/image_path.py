@@ -92,7 +92,15 @@ class PerspectiveImagePath(ImagePath):
         m_star = self._hs @ camera.K_inv.T
         # Z*_i / d* = 1 / (tau_i + n*^T m*_i), from tau_i = (d* - n*^T X*_i)/Z*_i
         denom = self.tau + m_star @ self.n_star
-        self.Z_star_over_d = np.where(denom > 0, 1.0 / np.where(denom > 0, denom, 1.0), np.nan)
+        # Under a poor K-hat the off-plane estimate can come out non-positive; such points fall
+        # back to the depth of their ray's intersection with the plane, 1/(n*^T m*), and if that
+        # is not in front either, to d-hat* itself (Z* = d*, as plain IBVS assumes). They are
+        # flagged in ``depth_fallback``: an estimate for L-hat, never a NaN.
+        plane_denom = m_star @ self.n_star
+        self.depth_fallback = ~(denom > 1e-9)
+        denom = np.where(self.depth_fallback, plane_denom, denom)
+        denom = np.where(denom > 1e-9, denom, 1.0)
+        self.Z_star_over_d = 1.0 / denom
         self.lines_star = None if lines_star is None else np.asarray(lines_star, float)
 
     # -- internals ---------------------------------------------------------------------

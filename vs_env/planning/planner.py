@@ -122,13 +122,9 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
         # Under a pure rotation every point, on the plane or not, moves by the infinite homography.
         on_plane = np.ones(len(x0), dtype=bool)
     n_plane = int(on_plane.sum())
-    virtual = n_plane == 3 and len(ls) == 0 and motion != "rotation"
+    virtual = n_plane == 3 and len(ls) == 0 and len(x0) >= 8 and motion != "rotation"
 
     if virtual:
-        if len(x0) < 8:
-            raise ValueError(
-                f"a 3-point virtual plane needs at least 8 points in all for the fundamental matrix, got {len(x0)}"
-            )
         F, _ = fundamental_matrix(xs, x0, ransac=ransac)
         G0, e_img = virtual_plane_collineation(F, xs[on_plane], x0[on_plane])
     else:
@@ -148,15 +144,23 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
     m_star = homogeneous(xs) @ Kinv.T
     m0 = homogeneous(x0) @ Kinv.T
     P, O = on_plane, ~on_plane
-    # Exact scale and sign (MATH.md, "Scale normalisation"); lines only: det H > 0.
-    H = Kinv @ G0 @ K
-    if P.any():
-        H0 = normalise_euclidean_homography(H, m_star[P], m0[P])
-    else:
-        H0 = H / np.linalg.svd(H, compute_uv=False)[1]
-        H0 = H0 * np.sign(np.linalg.det(H0))
-    G0 = K @ H0 @ Kinv
-
+    if motion == "general":
+        # Exact scale and sign with K-hat (MATH.md, "Scale normalisation"); lines only: det H > 0.
+        # Props 1 and 2 fix their own scale from G0 alone (cube root of det, rank-1 root).
+        H = Kinv @ G0 @ K
+        if P.any():
+            H0 = normalise_euclidean_homography(H, m_star[P], m0[P])
+        else:
+            H0 = H / np.linalg.svd(H, compute_uv=False)[1]
+            H0 = H0 * np.sign(np.linalg.det(H0))
+        G0 = K @ H0 @ Kinv
+    if motion == "general" and np.linalg.det(H0) <= 0:
+        # det H0 = d/d*: the initial camera is on the far side of the reference plane. A real
+        # board is not seen through from behind, and OpenCV's decomposition assumes d > 0.
+        raise ValueError(
+            "the initial camera is behind the reference plane (det H0 = d/d* <= 0): the plane's "
+            "points are seen from its back side; Prop. 3 needs both cameras on the same side"
+        )
     if motion == "rotation":
         path = RotationPath(G0, K, n_star_hint=normal_hint)
     elif motion == "translation":
@@ -166,21 +170,19 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
             dec, _ = decompose_collineation(G0, K, xs[P], x0[P], xs[O] if O.any() else None, x0[O] if O.any() else None, normal_hint)
         else:
             dec = _decompose_lines_only(G0, K, normal_hint)
-        rec = dec.R + np.outer(dec.t, dec.n)
-        if np.linalg.norm(rec - H0) > 1e-6 * np.linalg.norm(H0):
-            raise ValueError("the homography has no exact Euclidean decomposition with this K-hat (det H0 <= 0?)")
         path = GeneralPath(dec.R, dec.t, dec.n, K)
 
     tau = np.zeros(len(x0))
+    G0 = path.G(np.zeros(1))[0]  # exact scale, whatever the proposition
     if O.any():
         e_scale = path.e0  # K t0
         if e_img is None:
             e_img = epipole_from_parallax(G0, xs[O], x0[O])
         if e_img is not None and np.linalg.norm(e_scale) > 1e-12:
-            # Direction from the images (exact under a wrong K-hat), scale and sign from K-hat t0,
-            # so that tau keeps its meaning (d* - n*^T X*)/Z* used by the depth ratios.
-            e0 = e_img * (e_img @ e_scale) / (e_img @ e_img)
-            path.e0 = e0
+            # Direction from the images (exact under a wrong K-hat: MATH.md), length and sign from
+            # K-hat t0, so that tau keeps its meaning (d* - n*^T X*)/Z* used by the depth ratios.
+            sign = 1.0 if e_img @ e_scale >= 0 else -1.0
+            path.e0 = sign * e_img * np.linalg.norm(e_scale) / np.linalg.norm(e_img)
         tau[O] = parallax_coefficients(G0, path.e0, xs[O], x0[O]) if np.linalg.norm(path.e0) > 0 else 0.0
 
     lines_star = ls if len(ls) else None
@@ -209,6 +211,3 @@ def _check_in_front(path: PerspectiveImagePath) -> None:
             f"the planned path takes point {pi} behind the camera (Z <= 0) at t = {t[ti]:.3f}; "
             "the decomposition or K-hat is inconsistent with the images"
         )
-    if np.any(~np.isfinite(path.Z_star_over_d)):
-        bad = np.flatnonzero(~np.isfinite(path.Z_star_over_d)).tolist()
-        raise PlanningError(f"points {bad} get a non-positive desired depth from the plan; check on_plane")

@@ -1,0 +1,156 @@
+"""Homography, decomposition, epipole and fundamental-matrix tools against ground truth and OpenCV."""
+
+import cv2
+import numpy as np
+import pytest
+
+from scenes import random_scene
+from vs_env.cameras import homogeneous
+from vs_env.geometry import (
+    decompose_collineation,
+    epipole_current,
+    epipole_from_parallax,
+    estimate_collineation,
+    fundamental_matrix,
+    log_so3,
+    normalise_collineation,
+    parallax_coefficients,
+    skew,
+    twist_exp,
+    virtual_plane_collineation,
+)
+
+
+def _true_G(sc):
+    return sc.K @ sc.H(0.0) @ np.linalg.inv(sc.K)
+
+
+def _same_up_to_scale(A, B, tol):
+    A = A / np.linalg.norm(A)
+    B = B / np.linalg.norm(B)
+    return min(np.abs(A - B).max(), np.abs(A + B).max()) < tol
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_float64_dlt_is_exact_where_opencv_is_float32(seed):
+    sc = random_scene(np.random.default_rng(seed), n_plane=8, n_off=0)
+    G, inl = estimate_collineation(sc.desired, sc.initial)
+    assert inl.all()
+    assert _same_up_to_scale(G, _true_G(sc), 1e-11)
+    Gcv, _ = cv2.findHomography(sc.desired, sc.initial, 0)
+    assert _same_up_to_scale(Gcv, _true_G(sc), 1e-5)  # peer library agrees to its own precision
+
+
+def test_ransac_rejects_outliers_and_is_seeded():
+    rng = np.random.default_rng(3)
+    sc = random_scene(rng, n_plane=20, n_off=0)
+    x0 = sc.initial.copy()
+    x0[[2, 7, 11]] += [[40.0, -25.0], [-60.0, 10.0], [15.0, 80.0]]
+    G_plain, _ = estimate_collineation(sc.desired, x0)
+    assert not _same_up_to_scale(G_plain, _true_G(sc), 1e-4)
+    G, inl = estimate_collineation(sc.desired, x0, ransac=True)
+    assert inl.tolist() == [i not in (2, 7, 11) for i in range(20)]
+    assert _same_up_to_scale(G, _true_G(sc), 1e-10)
+    G2, inl2 = estimate_collineation(sc.desired, x0, ransac=True)
+    np.testing.assert_array_equal(G, G2)
+    np.testing.assert_array_equal(inl, inl2)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_decomposition_picks_the_truth_with_off_plane_points(seed):
+    sc = random_scene(np.random.default_rng(seed + 100), n_plane=5, n_off=4)
+    P, O = sc.on_plane, ~sc.on_plane
+    G, _ = estimate_collineation(sc.desired[P], sc.initial[P])
+    G0, _ = normalise_collineation(G * -7.0, sc.K, sc.desired[P], sc.initial[P])
+    dec, cands = decompose_collineation(G0, sc.K, sc.desired[P], sc.initial[P], sc.desired[O], sc.initial[O])
+    assert 1 <= len(cands) <= 2
+    np.testing.assert_allclose(dec.R, sc.R0, atol=1e-8)
+    np.testing.assert_allclose(dec.t, sc.b0 / sc.d_star, atol=1e-8)
+    np.testing.assert_allclose(dec.n, sc.n_star, atol=1e-8)
+    # The true solution is always among those the visibility filter keeps.
+    assert any(np.allclose(c.R, sc.R0, atol=1e-8) for c in cands)
+
+
+def test_epipole_and_tau_from_parallax():
+    sc = random_scene(np.random.default_rng(7), n_plane=5, n_off=5)
+    P, O = sc.on_plane, ~sc.on_plane
+    G0 = _true_G(sc)
+    e = epipole_from_parallax(G0, sc.desired[O], sc.initial[O])
+    e_true = sc.K @ sc.b0 / sc.d_star
+    assert _same_up_to_scale(e, e_true, 1e-9)
+    tau = parallax_coefficients(G0, e_true, sc.desired, sc.initial)
+    tau_true = (sc.d_star - sc.Xs @ sc.n_star) / sc.Xs[:, 2]
+    np.testing.assert_allclose(tau, tau_true, atol=1e-9)
+    assert np.abs(tau[P]).max() < 1e-9
+    # No parallax, no epipole.
+    assert epipole_from_parallax(G0, sc.desired[P], sc.initial[P]) is None
+
+
+def test_tau_sign_for_points_on_the_epipole_row():
+    """The paper's sign(-a1/c1)|a|/|c| flips for points on the epipole's image row; ours does not."""
+    sc = random_scene(np.random.default_rng(8), n_plane=5, n_off=3)
+    G0 = _true_G(sc)
+    e = sc.K @ sc.b0 / sc.d_star
+    # Move an off-plane point so its initial image lies on the epipole's row (v = e_v).
+    e_px = e[:2] / e[2]
+    X = sc.points_3d(0.0)[5].copy()
+    X[1] = (e_px[1] - sc.K[1, 2]) / sc.K[1, 1] * X[2]  # y so that v equals e_v (no skew term in v)
+    Xs = np.linalg.solve(sc.R0, X - sc.b0)
+    x_star = (Xs / Xs[2] @ sc.K.T)[:2]
+    x0 = (X / X[2] @ sc.K.T)[:2]
+    tau = parallax_coefficients(G0, e, x_star[None], x0[None])[0]
+    tau_true = (sc.d_star - Xs @ sc.n_star) / Xs[2]
+    assert tau == pytest.approx(tau_true, abs=1e-9)
+
+
+def test_fundamental_matrix_against_ground_truth_and_opencv():
+    sc = random_scene(np.random.default_rng(9), n_plane=4, n_off=8)
+    F, _ = fundamental_matrix(sc.desired, sc.initial)
+    t = sc.b0
+    F_true = np.linalg.inv(sc.K).T @ skew(t) @ sc.R0 @ np.linalg.inv(sc.K)  # x^T F x* = 0
+    assert _same_up_to_scale(F, F_true, 1e-8)
+    assert _same_up_to_scale(epipole_current(F), sc.K @ t, 1e-8)
+    Fcv, _ = cv2.findFundamentalMat(sc.desired, sc.initial, cv2.FM_8POINT)
+    assert _same_up_to_scale(Fcv, F_true, 1e-5)
+
+
+def test_virtual_plane_collineation_is_the_plane_homography():
+    rng = np.random.default_rng(10)
+    sc = random_scene(rng, n_plane=0 + 4, n_off=8)
+    idx = [4, 6, 9]  # three off-plane points define another plane
+    X3 = sc.Xs[idx]
+    n = np.cross(X3[1] - X3[0], X3[2] - X3[0])
+    n /= np.linalg.norm(n)
+    d = n @ X3[0]
+    F, _ = fundamental_matrix(sc.desired, sc.initial)
+    G, e = virtual_plane_collineation(F, sc.desired[idx], sc.initial[idx])
+    G_true = sc.K @ (sc.R0 + np.outer(sc.b0 / d, n)) @ np.linalg.inv(sc.K)
+    assert _same_up_to_scale(G, G_true, 1e-8)
+    assert _same_up_to_scale(e, sc.K @ sc.b0, 1e-8)
+
+
+def test_twist_exp_matches_matrix_exponential():
+    from scipy.linalg import expm
+
+    xi = np.array([0.3, -0.2, 0.5, 0.7, -0.4, 1.1])
+    A = np.zeros((4, 4))
+    A[:3, :3] = skew(xi[3:])
+    A[:3, 3] = xi[:3]
+    np.testing.assert_allclose(twist_exp(xi, 0.37), expm(0.37 * A), atol=1e-12)
+    np.testing.assert_allclose(log_so3(twist_exp(xi, 0.1)[:3, :3]), 0.1 * xi[3:], atol=1e-12)
+
+
+def test_bad_inputs():
+    pts = np.array([[0.0, 0], [100, 0], [0, 100], [100, 100]])
+    with pytest.raises(ValueError, match="at least 4"):
+        estimate_collineation(pts[:3], pts[:3])
+    with pytest.raises(ValueError, match="differ in shape"):
+        estimate_collineation(pts, pts[:3])
+    with pytest.raises(ValueError, match="line at infinity"):
+        estimate_collineation(lines_star=np.array([[0, 0, 1.0]] * 4), lines=np.array([[0, 0, 1.0]] * 4))
+    with pytest.raises(ValueError, match="at least 8"):
+        fundamental_matrix(pts, pts)
+    with pytest.raises(ValueError, match="sign"):
+        # Plane points whose images need opposite signs: some would be behind the camera.
+        normalise_collineation(np.diag([1.0, 1.0, 1.0]) + np.array([[0, 0, 0], [0, 0, 0], [0.01, 0, 0]]),
+                               np.eye(3), [[0.0, 0.0], [-200.0, 0.0]], [[0.0, 0.0], [1e4, 0.0]])

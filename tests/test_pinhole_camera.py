@@ -1,0 +1,118 @@
+"""PinholeCamera against OpenCV's projection and finite differences of a moving camera."""
+
+import cv2
+import numpy as np
+import pytest
+
+from vs_env.cameras import PinholeCamera, fov_intrinsics, intrinsics
+from vs_env.geometry import inverse_pose, transform, twist_exp
+
+K = intrinsics(812.0, 744.0, 330.2, 251.7, skew=2.5)
+
+
+def _points(rng, n=10):
+    return np.c_[rng.uniform(-0.6, 0.6, (n, 2)), rng.uniform(0.5, 3.0, n)]
+
+
+def test_project_matches_opencv():
+    rng = np.random.default_rng(1)
+    P = _points(rng, 50)
+    cam = PinholeCamera(K)
+    # cv2.projectPoints has no skew term: check the skewed K against the written-out model,
+    # and the zero-skew K against OpenCV.
+    uv = cam.project(P)
+    m = P[:, :2] / P[:, 2:3]
+    by_hand = np.c_[K[0, 0] * m[:, 0] + K[0, 1] * m[:, 1] + K[0, 2], K[1, 1] * m[:, 1] + K[1, 2]]
+    np.testing.assert_allclose(uv, by_hand, atol=1e-9)
+    cam0 = PinholeCamera(intrinsics(812.0, 744.0, 330.2, 251.7))
+    ref0, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), cam0.K, None)
+    np.testing.assert_allclose(cam0.project(P), ref0.reshape(-1, 2), atol=1e-8)
+
+
+def test_lift_inverts_project():
+    rng = np.random.default_rng(2)
+    P = _points(rng)
+    cam = PinholeCamera(K)
+    np.testing.assert_allclose(cam.lift(cam.project(P)), P / P[:, 2:3], atol=1e-12)
+
+
+def test_interaction_matrix_matches_finite_differences_of_a_moving_camera():
+    """L_px s_dot: move the camera by exp(dt [v; w]) and re-project the fixed points."""
+    rng = np.random.default_rng(3)
+    cam = PinholeCamera(K)
+    P = _points(rng, 6)
+    L = cam.interaction_matrix(cam.project(P), P[:, 2])
+    assert L.shape == (12, 6)
+    h = 1e-6
+    for k in range(6):
+        twist = np.zeros(6)
+        twist[k] = 1.0
+        # Points fixed in the world: in the moved camera, X' = (c M c')^-1 X.
+        Xp = transform(inverse_pose(twist_exp(twist, h)), P)
+        Xm = transform(inverse_pose(twist_exp(twist, -h)), P)
+        fd = (cam.project(Xp) - cam.project(Xm)).reshape(-1) / (2 * h)
+        np.testing.assert_allclose(L[:, k], fd, rtol=1e-6, atol=1e-4)
+
+
+def test_interaction_matrix_row_order():
+    cam = PinholeCamera(intrinsics(500, 500, 320, 240))
+    uv = np.array([[320.0, 240.0], [420.0, 240.0]])
+    L = cam.interaction_matrix(uv, 2.0)
+    # Point 0 at the principal point: its u-row is [-f/Z, 0, 0, 0, -f, 0].
+    np.testing.assert_allclose(L[0], [-250, 0, 0, 0, -500, 0])
+    # Point 1 (x = 0.2): the v-row's last entry is -f x = -100.
+    assert L[3, 5] == pytest.approx(-100.0)
+
+
+def test_fov_intrinsics_centre():
+    K0 = fov_intrinsics(60.0, 320, 240)
+    assert K0[0, 2] == 159.5 and K0[1, 2] == 119.5
+    assert K0[1, 1] == pytest.approx(120.0 / np.tan(np.radians(30.0)))
+
+
+@pytest.mark.parametrize(
+    "K_bad, msg",
+    [
+        (np.eye(2), "shape"),
+        (np.array([[500, 0, 320], [0, 500, 240], [0, 0, 2.0]]), "last row"),
+        (np.array([[0, 0, 320], [0, 500, 240], [0, 0, 1.0]]), "singular"),
+        (np.array([[np.nan, 0, 320], [0, 500, 240], [0, 0, 1.0]]), "finite"),
+    ],
+)
+def test_bad_K(K_bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        PinholeCamera(K_bad)
+
+
+def test_bad_points():
+    cam = PinholeCamera(K)
+    with pytest.raises(ValueError, match="behind"):
+        cam.project([[0.0, 0.0, -1.0]])
+    with pytest.raises(ValueError, match="NaN"):
+        cam.project([[0.0, np.nan, 1.0]])
+    with pytest.raises(ValueError, match="shape"):
+        cam.project(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="one depth per point"):
+        cam.interaction_matrix(np.zeros((3, 2)), [1.0, 2.0])
+    with pytest.raises(ValueError, match="zero"):
+        cam.interaction_matrix(np.zeros((1, 2)), 0.0)
+
+
+def test_project_masked_never_raises_and_flags():
+    cam = PinholeCamera(K, 640, 480)
+    P = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [5.0, 0.0, 1.0]])
+    uv, vis = cam.project_masked(P)
+    assert vis.tolist() == [True, False, False]
+    assert np.all(np.isfinite(uv))
+
+
+def test_project_line_contains_projected_points():
+    rng = np.random.default_rng(4)
+    cam = PinholeCamera(K)
+    P1, P2 = _points(rng, 5), _points(rng, 5)
+    lines = cam.project_line(P1, P2)
+    for s in np.linspace(0, 1, 5):  # points of the segments, all in front of the camera
+        X = P1 + s * (P2 - P1)
+        uv = cam.project(X)
+        d = np.einsum("ij,ij->i", lines, np.c_[uv, np.ones(len(uv))])
+        np.testing.assert_allclose(d, 0.0, atol=1e-8)
