@@ -11,7 +11,7 @@ only, the ambiguity is genuine and a normal hint decides.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -29,6 +29,7 @@ class Decomposition:
     R: np.ndarray
     t: np.ndarray
     n: np.ndarray
+    visibility_fallback: bool = False
 
 
 def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
@@ -115,7 +116,10 @@ def decompose_collineation(
        camera, which usually faces the target).
 
     Returns ``(chosen, candidates)``: the chosen :class:`Decomposition` and the
-    list of those the visibility filter kept. A pure rotation (t = 0) yields one
+    list of those the visibility filter kept. If the filter keeps none (a
+    wrong K-hat can put a few plane points behind a camera for every
+    solution), the solutions with the fewest violations are kept and the
+    chosen one has ``visibility_fallback = True``. A pure rotation (t = 0) yields one
     solution with t = 0.
     """
     G0 = np.asarray(G0, float)
@@ -131,12 +135,17 @@ def decompose_collineation(
         m_star.reshape(-1, 1, 2).astype(np.float32),  # OpenCV requires CV_32FC2; a sign test
         m.reshape(-1, 1, 2).astype(np.float32),
     )
-    if keep is None or len(keep) == 0:
-        raise ValueError(
-            "no decomposition of the homography keeps every plane point in front of both cameras: "
-            "the correspondences are inconsistent, or K-hat is too far from the true K"
-        )
+    visibility_fallback = keep is None or len(keep) == 0
+    if visibility_fallback:
+        # Under a wrong K-hat the estimated plane can put a few points behind a camera for every
+        # solution. The end points of the plan stay exact whatever solution is used, so degrade
+        # gracefully: keep the solutions that violate visibility for the fewest points.
+        mh_star, mh = homogeneous(m_star), homogeneous(m)
+        bad = [int(np.sum(mh_star @ s.n <= 0) + np.sum(mh @ (s.R @ s.n) <= 0)) for s in sols]
+        keep = [i for i, b in enumerate(bad) if b == min(bad)]
     cands = [sols[int(i)] for i in np.asarray(keep).ravel()]
+    if visibility_fallback:
+        cands = [replace(c, visibility_fallback=True) for c in cands]
     if len(cands) == 1:
         return cands[0], cands
     # With no translation the candidates differ only by the arbitrary normal.

@@ -48,7 +48,7 @@ def fundamental_matrix(x_star, x, ransac: bool = False, ransac_threshold_px: flo
     a = homogeneous(x_star[inliers]) @ Ts.T
     b = homogeneous(x[inliers]) @ Tc.T
     A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)  # b^T F a = vec(b a^T) . vec(F)
-    _, sv, Vt = np.linalg.svd(A)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
     if len(A) > 8 and sv[7] < 1e-8 * sv[0]:
         raise ValueError("the points do not determine a fundamental matrix (a critical configuration, e.g. all on one plane)")
     Fc = Vt[-1].reshape(3, 3)

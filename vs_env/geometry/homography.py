@@ -97,7 +97,7 @@ def dlt_collineation(src=None, dst=None, src_lines=None, dst_lines=None) -> np.n
     if n_corr < 4:
         raise ValueError(f"a homography needs at least 4 point or line correspondences, got {n_corr}")
     A = A / np.maximum(np.linalg.norm(A, axis=1, keepdims=True), 1e-300)
-    _, sv, Vt = np.linalg.svd(A)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)  # A is (3N, 9): never form the (3N, 3N) U
     # Rank 8 is required: a second null direction means the layout is degenerate
     # (three of four points collinear, parallel lines, ...).
     if sv[7] < 1e-8 * sv[0]:

@@ -107,12 +107,14 @@ class PerspectiveImagePath(ImagePath):
 
     def _h(self, q):
         """(T, N, 3) homogeneous points at exact scale: alpha_i x_i."""
-        Gx = np.einsum("tij,nj->tni", self._path.G(q), self._hs)
-        return Gx + (1.0 - q)[:, None, None] * self.tau[None, :, None] * self.e0[None, None, :]
+        Gx = np.matmul(self._path.G(q), self._hs.T).transpose(0, 2, 1)  # matmul: einsum is 10x slower here
+        if not self.tau.any():
+            return Gx
+        return Gx + ((1.0 - q)[:, None, None] * self.tau[None, :, None]) * self.e0
 
     def _hdot(self, q, dq):
-        dGx = np.einsum("tij,nj->tni", self._path.dG_dq(q), self._hs)
-        return dq[:, None, None] * (dGx - self.tau[None, :, None] * self.e0[None, None, :])
+        dGx = np.matmul(self._path.dG_dq(q), self._hs.T).transpose(0, 2, 1)
+        return dq[:, None, None] * (dGx - self.tau[:, None] * self.e0)
 
     # -- public ------------------------------------------------------------------------
 

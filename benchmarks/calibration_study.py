@@ -1,0 +1,97 @@
+"""The calibration-error study of Mezouar & Chaumette's Section 7.2, done honestly.
+
+The paper claims that the Prop. 3 path does not depend on K-hat. It does
+(MATH.md, "Calibration"): the end points stay exact, the middle moves. For
+random 60-120° motions with translation, this plans each scene with the true K
+and with a wrong K-hat, and reports the deviation of the planned mid-path
+points (t in [0.25, 0.75]) from the true-K plan.
+
+    python -m benchmarks.calibration_study [--scenes 200] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from benchmarks.scenes import random_scene
+from vs_env.cameras import PinholeCamera
+from vs_env.planning import plan_image_path
+
+#: (label, relative errors on fx, fy, cx, cy)
+CASES = [
+    ("+50% on all", (0.5, 0.5, 0.5, 0.5)),
+    ("+50% / -50% on the two axes", (0.5, -0.5, 0.5, -0.5)),
+    ("+90% on all", (0.9, 0.9, 0.9, 0.9)),
+    ("+90% / -90% on the two axes", (0.9, -0.9, 0.9, -0.9)),
+]
+
+
+def wrong_K(K, rel):
+    Kh = K.copy()
+    for (i, j), r in zip([(0, 0), (1, 1), (0, 2), (1, 2)], rel):
+        Kh[i, j] *= 1.0 + r
+    return Kh
+
+
+def run(n_scenes: int = 200, seed: int = 0) -> dict:
+    t_mid = np.linspace(0.25, 0.75, 11)
+    out = {}
+    for label, rel in CASES:
+        devs, refused, ends = [], 0, []
+        for k in range(n_scenes):
+            sc = random_scene(np.random.default_rng([seed, k]), angle_range=(60, 120))
+            true = plan_image_path(sc.initial, sc.desired, PinholeCamera(sc.K), on_plane=sc.on_plane)
+            try:
+                path = plan_image_path(sc.initial, sc.desired, PinholeCamera(wrong_K(sc.K, rel)), on_plane=sc.on_plane)
+            except ValueError:
+                refused += 1  # the wrong K-hat has no consistent plan (a point behind a camera)
+                continue
+            devs.append(np.linalg.norm(path.points(t_mid) - true.points(t_mid), axis=-1).ravel())
+            ends.append(max(np.abs(path.points(0.0) - sc.initial).max(), np.abs(path.points(1.0) - sc.desired).max()))
+        d = np.concatenate(devs) if devs else np.array([np.nan])
+        out[label] = {
+            "scenes": n_scenes,
+            "refused": refused,
+            "median_px": float(np.median(d)),
+            "p90_px": float(np.percentile(d, 90)),
+            "max_px": float(d.max()),
+            "end_point_error_px": float(max(ends)) if ends else float("nan"),
+        }
+    return out
+
+
+def to_markdown(res: dict) -> str:
+    lines = [
+        "| error in K-hat | median deviation (px) | 90th percentile (px) | max (px) | end-point error (px) | plans refused |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, r in res.items():
+        lines.append(
+            f"| {label} | {r['median_px']:.1f} | {r['p90_px']:.1f} | {r['max_px']:.0f} | {r['end_point_error_px']:.1e} | {r['refused']}/{r['scenes']} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    res = run(a.scenes, a.seed)
+    md = to_markdown(res)
+    print(md)
+    if a.out:
+        os.makedirs(a.out, exist_ok=True)
+        with open(os.path.join(a.out, "calibration_study.json"), "w") as f:
+            json.dump(res, f, indent=2)
+        with open(os.path.join(a.out, "calibration_study.md"), "w") as f:
+            f.write(md + "\n")
+
+
+if __name__ == "__main__":
+    main()
