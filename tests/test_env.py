@@ -146,10 +146,10 @@ print(h.hexdigest())
 @pytest.mark.parametrize("env_id", ["vs_env/FreeCamera-v0", "vs_env/EyeInHand-v0"])
 def test_same_seed_bit_identical_in_separate_processes(env_id):
     digests = [
-        subprocess.run([sys.executable, "-c", _SCRIPT.format(env_id=env_id)], capture_output=True, text=True, check=True).stdout
+        subprocess.run([sys.executable, "-c", _SCRIPT.format(env_id=env_id)], capture_output=True, text=True, check=True).stdout.split()[-1]
         for _ in range(2)
-    ]
-    assert digests[0] == digests[1] and len(digests[0].strip()) == 64
+    ]  # the last line: PyBullet prints its argv on connecting
+    assert digests[0] == digests[1] and len(digests[0]) == 64
 
 
 @pytest.mark.parametrize("env_id", _ids())
@@ -369,3 +369,19 @@ def test_close_twice_and_many_cycles_do_not_leak():
     cycles(250)
     grown_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
     assert grown_kb < 5_000, f"RSS grew by {grown_kb} kB over 250 create/close cycles"
+
+
+@pytest.mark.parametrize("env_id", _ids())
+def test_rgb_array_render_and_instance_metadata(env_id):
+    env = gym.make(env_id, render_mode="rgb_array", width=160, height=120, dt=0.02)
+    try:
+        env.reset(seed=0)
+        env.step(np.zeros(6))
+        img = env.render()
+        assert img.shape == (120, 320, 3) and img.dtype == np.uint8
+        # The camera half shows the annotated target (not a blank frame) and differs from the external view.
+        assert img[:, :160].std() > 5 and not np.array_equal(img[:, :160], img[:, 160:])
+        assert env.unwrapped.metadata["render_fps"] == 50
+        assert vs_env.envs.VisualServoEnv.metadata["render_fps"] == 100  # the class-level dict is untouched
+    finally:
+        env.close()

@@ -197,16 +197,26 @@ class VisualServoEnv(gym.Env):
         self.wMo = np.eye(4) if robot == "free" else make_pose(np.eye(3), ARM_TARGET_POSITION)
         self._Xw = self.target.points @ self.wMo[:3, :3].T + self.wMo[:3, 3]
         self._Lw = self.target.line_ends @ self.wMo[:3, :3].T + self.wMo[:3, 3]
-        self.sim = None
-        needs_sim = robot != "free" or features == "rendered" or render_mode == "rgb_array"
-        if needs_sim:
-            from vs_env.sim.pybullet_sim import PyBullet
-            from vs_env.sim.targets import build_table, build_target_body
+        # Two scenes: ``sim`` holds the robot (physics, collisions, the external view);
+        # ``camera_sim`` only the static scene the camera sees (target, table), so that the
+        # camera image neither pays for rendering the arm's meshes nor sees the free camera's
+        # marker. An eye-in-hand camera looking out of the flange does not see its own arm.
+        self.sim = self.camera_sim = None
+        from vs_env.sim.targets import build_table, build_target_body
 
-            self.sim = PyBullet(dt=self.dt)
-            build_target_body(self.sim, self.target, self.wMo)
+        def scene():
+            from vs_env.sim.pybullet_sim import PyBullet
+
+            sim = PyBullet(dt=self.dt)
+            build_target_body(sim, self.target, self.wMo)
             if robot != "free":
-                build_table(self.sim)
+                build_table(sim)
+            return sim
+
+        if robot != "free" or render_mode == "rgb_array":
+            self.sim = scene()
+        if features == "rendered" or (render_mode == "rgb_array" and camera == "pinhole"):
+            self.camera_sim = scene()
         self.robot = FreeCamera() if robot == "free" else Arm(self.sim, robot, control)
         self._detector = None
         if features == "rendered":
@@ -348,7 +358,7 @@ class VisualServoEnv(gym.Env):
     def _detect(self, wMc):
         from vs_env.sim.rendering import render_camera
 
-        img = render_camera(self.sim, self.camera.K, self.camera.width, self.camera.height, wMc)
+        img = render_camera(self.camera_sim, self.camera.K, self.camera.width, self.camera.height, wMc)
         self._last_image = img
         pts, found, lines, lfound = self._detector.detect(img)
         self._detected_lines = (lines, lfound)
@@ -736,7 +746,7 @@ class VisualServoEnv(gym.Env):
         if self.is_unified:
             cam_img = np.full((H, W, 3), 60, np.uint8)  # PyBullet cannot render a catadioptric image
         else:
-            cam_img = render_camera(self.sim, self.camera.K, W, H, wMc)
+            cam_img = render_camera(self.camera_sim, self.camera.K, W, H, wMc)
         traj = self._ref[:: max(1, self._n_plan // 50)]
         k = min(self._k, self._n_plan)
         img = annotate(cam_img, self._s, self._ref[k], self._desired, traj, self._vis)
@@ -752,9 +762,10 @@ class VisualServoEnv(gym.Env):
 
     def close(self):
         """Free the PyBullet client; safe to call twice."""
-        if self.sim is not None:
-            self.sim.close()
-            self.sim = None
+        for sim in (self.sim, self.camera_sim):
+            if sim is not None:
+                sim.close()
+        self.sim = self.camera_sim = None
 
     # -- pickling: rebuild from the constructor kwargs and replay the episode state ---------
 

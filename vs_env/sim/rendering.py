@@ -25,6 +25,10 @@ from vs_env.geometry.se3 import inverse_pose
 __all__ = ["view_matrix", "projection_matrix", "intrinsics_from_projection", "render_camera", "annotate", "look_at"]
 
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+#: TinyRenderer samples pixel i at window coordinate x_w = i and returns rows top-down,
+#: j = H - 1 - y_w (measured: with the OpenGL half-pixel convention the rendered discs sat
+#: +0.5 px in u and -0.5 px in v from the analytic projection). So u = x_w, v = H - 1 - y_w.
+_DX, _DY = 0.0, 1.0
 
 
 def view_matrix(wMc: np.ndarray) -> list:
@@ -38,8 +42,8 @@ def projection_matrix(K: np.ndarray, width: int, height: int, near: float = 0.01
     fy, cy = K[1, 1], K[1, 2]
     W, H = float(width), float(height)
     P = np.array([
-        [2 * fx / W, -2 * s / W, 1 - 2 * (cx + 0.5) / W, 0.0],
-        [0.0, 2 * fy / H, 2 * (cy + 0.5) / H - 1, 0.0],
+        [2 * fx / W, -2 * s / W, 1 - 2 * (cx + _DX) / W, 0.0],
+        [0.0, 2 * fy / H, 2 * (cy + _DY) / H - 1, 0.0],
         [0.0, 0.0, -(far + near) / (far - near), -2 * far * near / (far - near)],
         [0.0, 0.0, -1.0, 0.0],
     ])
@@ -51,9 +55,9 @@ def intrinsics_from_projection(proj: list, width: int, height: int) -> np.ndarra
     P = np.asarray(proj, float).reshape(4, 4).T
     W, H = float(width), float(height)
     fx, s = P[0, 0] * W / 2, -P[0, 1] * W / 2
-    cx = (1 - P[0, 2]) * W / 2 - 0.5
+    cx = (1 - P[0, 2]) * W / 2 - _DX
     fy = P[1, 1] * H / 2
-    cy = (P[1, 2] + 1) * H / 2 - 0.5
+    cy = (P[1, 2] + 1) * H / 2 - _DY
     return np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 

@@ -156,14 +156,15 @@ class Arm(Robot):
         self._fixed = {names[n]: v for n, v in spec.fixed_joint_values}
         for j, v in self._fixed.items():
             c.resetJointState(self.uid, j, v)
-        # The camera in the link's centre-of-mass frame: getLinkState gives the COM pose in double
-        # precision (the URDF link frame comes back rounded to float32), and calculateJacobian
-        # takes its point in the COM frame.
+        # getLinkState's URDF link frame comes back rounded to float32, its centre-of-mass pose in
+        # double precision: the camera pose is composed from the latter, wMc = wMcom comMc.
+        # calculateJacobian takes its point in the URDF link frame (checked against finite
+        # differences of the forward kinematics in tests/test_sim.py).
         ls = c.getLinkState(self.uid, self.ee_index)
         linkMcom = pose_from_pybullet(ls[2], ls[3])
         eMc = make_pose(np.eye(3), spec.camera_offset)
         self.comMc = inverse_pose(linkMcom) @ eMc
-        self._local = [float(x) for x in self.comMc[:3, 3]]
+        self._local = [float(x) for x in eMc[:3, 3]]
         # Bound client functions: BulletClient.__getattr__ costs a microsecond per call.
         self._reset_states = c.resetJointStatesMultiDof
         self._link_state = c.getLinkState
