@@ -28,7 +28,7 @@ from vs_env._checks import check_choice
 
 from controllers.base import EpisodeContext, ServoAgent
 
-__all__ = ["IBVS", "IBVSDesired", "IBVSMean", "pinv", "point_features", "visible_mask"]
+__all__ = ["IBVS", "IBVSDesired", "IBVSMean", "pinv", "point_features", "visible_mask", "interaction_matrix"]
 
 #: Singular values below this fraction of the largest are dropped by :func:`pinv`:
 #: a degenerate L-hat (e.g. the mean matrix at a 180° roll, which has a zero
@@ -67,14 +67,30 @@ def visible_mask(obs: dict, n: int) -> np.ndarray:
     return vis > 0.5
 
 
-def reference_depths(obs: dict, n: int) -> np.ndarray:
-    """(N,) planned depths ``d-hat* rho-hat_i(t)`` from the observation, validated."""
-    if "reference_depth" not in obs:
-        raise ValueError("the observation has no 'reference_depth' entry; the controller needs it")
-    Z = np.asarray(obs["reference_depth"], dtype=float).reshape(-1)
+def reference_depths(obs: dict, n: int, key: str = "reference_depth") -> np.ndarray:
+    """(N,) planned depths ``d-hat* rho-hat_i(t)`` (or distances) from the observation, validated."""
+    if key not in obs:
+        raise ValueError(f"the observation has no {key!r} entry; the controller needs it")
+    Z = np.asarray(obs[key], dtype=float).reshape(-1)
     if Z.shape != (n,) or not np.all(np.isfinite(Z)):
-        raise ValueError(f"observation['reference_depth'] must be {n} finite depths, got {Z}")
+        raise ValueError(f"observation[{key!r}] must be {n} finite values, got {Z}")
     return Z
+
+
+def is_central_catadioptric(camera) -> bool:
+    return getattr(camera, "xi", 0.0) != 0.0
+
+
+def interaction_matrix(camera, uv, Z=None, distance=None) -> np.ndarray:
+    """The assumed camera's pixel interaction matrix at depths Z, or at distances |X| (unified camera).
+
+    A catadioptric camera sees points with Z <= 0, where a depth does not fix
+    the point (``Z = 0`` on the camera plane, and the sign of Z must match the
+    ray); the distance ``|X|`` always does, so it is preferred when given.
+    """
+    if distance is not None and is_central_catadioptric(camera):
+        return camera.interaction_matrix(uv, distance=distance)
+    return camera.interaction_matrix(uv, Z)
 
 
 class IBVS(ServoAgent):
@@ -89,7 +105,9 @@ class IBVS(ServoAgent):
         Point depths in L-hat: ``"d_star"`` takes d-hat* for every point, the
         usual choice when nothing else is known; ``"reference"`` takes the
         observation's planned depths ``d-hat* rho-hat_i(t)`` (at the desired
-        features from the plan's end, i.e. estimated ``Z*_i``).
+        features from the plan's end, i.e. estimated ``Z*_i``). With a unified
+        (catadioptric) assumed camera, the distances ``|X_i|`` take the place
+        of the depths: d-hat*, or the observation's ``reference_distance``.
     gain, gain_zero, gain_slope, saturate, smooth_start, camera, d_star_hat :
         see :class:`~controllers.base.ServoAgent`.
 
@@ -104,10 +122,14 @@ class IBVS(ServoAgent):
         self.evaluation = check_choice(evaluation, EVALUATIONS, "interaction-matrix evaluation")
         self.depth = check_choice(depth, DEPTHS, "depth source")
 
-    def _depths(self, ctx: EpisodeContext, obs: dict, n: int) -> np.ndarray:
-        if self.depth == "reference":
-            return reference_depths(obs, n)
-        return np.full(n, ctx.d_star_hat)
+    def _L(self, ctx: EpisodeContext, obs: dict, uv: np.ndarray, vis: np.ndarray) -> np.ndarray:
+        n = len(vis)
+        if is_central_catadioptric(ctx.camera):
+            # The unified camera's points may lie at Z <= 0: give it distances |X| (d-hat* when unknown).
+            dist = reference_depths(obs, n, "reference_distance") if self.depth == "reference" else np.full(n, ctx.d_star_hat)
+            return interaction_matrix(ctx.camera, uv, distance=dist[vis])
+        Z = reference_depths(obs, n) if self.depth == "reference" else np.full(n, ctx.d_star_hat)
+        return interaction_matrix(ctx.camera, uv, Z[vis])
 
     def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
         s = point_features(obs, "features")
@@ -116,15 +138,13 @@ class IBVS(ServoAgent):
         vis = visible_mask(obs, n)
         if not vis.any():
             return np.zeros(6)
-        Z = self._depths(ctx, obs, n)[vis]
         s, s_star = s[vis], s_star[vis]
-        cam = ctx.camera
         if self.evaluation == "current":
-            L = cam.interaction_matrix(s, Z)
+            L = self._L(ctx, obs, s, vis)
         elif self.evaluation == "desired":
-            L = cam.interaction_matrix(s_star, Z)
+            L = self._L(ctx, obs, s_star, vis)
         else:
-            L = 0.5 * (cam.interaction_matrix(s, Z) + cam.interaction_matrix(s_star, Z))
+            L = 0.5 * (self._L(ctx, obs, s, vis) + self._L(ctx, obs, s_star, vis))
         e = (s - s_star).reshape(-1)
         return -self.lam(float(np.max(np.abs(e)))) * (pinv(L) @ e)
 

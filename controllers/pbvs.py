@@ -31,9 +31,11 @@ import numpy as np
 
 from vs_env.geometry import (
     decompose_collineation,
+    fundamental_matrix,
     log_so3,
     normalise_collineation,
     project_to_so3,
+    virtual_plane_collineation,
 )
 
 from controllers.base import EpisodeContext, ServoAgent
@@ -54,15 +56,21 @@ def homography_pose(camera, x_star, x, on_plane=None, normal_hint=(0.0, 0.0, 1.0
     x_star = np.asarray(x_star, float)
     x = np.asarray(x, float)
     P = np.ones(len(x), bool) if on_plane is None else np.asarray(on_plane, bool)
-    if P.sum() < MIN_PLANE_POINTS:
+    if P.sum() >= MIN_PLANE_POINTS:
+        # OpenCV's least-squares fit (float32 inside, ~1e-7 relative) is 5x faster than the float64 DLT
+        # and far more precise than a servo loop needs; the float64 DLT is for the planner's oracles.
+        G, _ = cv2.findHomography(x_star[P], x[P], 0)
+        if G is None or not np.all(np.isfinite(G)):
+            raise ValueError("the plane points do not determine a homography (collinear or coincident points?)")
+    elif P.sum() == 3 and len(x) >= 8:
+        # The seed's Section 8.3: the plane through 3 points, from a fundamental matrix of all points.
+        F, _ = fundamental_matrix(x_star, x)
+        G, _ = virtual_plane_collineation(F, x_star[P], x[P])
+    else:
         raise ValueError(
-            f"PBVS needs at least {MIN_PLANE_POINTS} visible reference-plane points for the homography, got {int(P.sum())}"
+            f"PBVS needs at least {MIN_PLANE_POINTS} visible reference-plane points for the homography "
+            f"(or 3 and at least 8 points in all), got {int(P.sum())} of {len(x)}"
         )
-    # OpenCV's least-squares fit (float32 inside, ~1e-7 relative) is 5x faster than the float64 DLT
-    # and far more precise than a servo loop needs; the float64 DLT is for the planner's oracles.
-    G, _ = cv2.findHomography(x_star[P], x[P], 0)
-    if G is None or not np.all(np.isfinite(G)):
-        raise ValueError("the plane points do not determine a homography (collinear or coincident points?)")
     G0, H0 = normalise_collineation(G, camera.K, x_star[P], x[P])
     if _near_rotation(H0):
         # OpenCV's decomposeHomographyMat returns (R, t = 0, n = 0) for a nearly orthogonal H,

@@ -15,7 +15,10 @@ K-hat or d-hat*.
 
 The interaction matrix comes from the assumed camera model
 (``camera.interaction_matrix``), so the law is the same for the pinhole and the
-unified (catadioptric) camera.
+unified (catadioptric) camera. For the latter the planned points may pass
+behind the camera plane (Z <= 0), where a depth does not fix the point; the
+env's ``reference_distance`` (``d-hat* |X_i(t)|/d*``) does, and is used when
+present.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import EpisodeContext, ServoAgent
-from controllers.ibvs import pinv, point_features, reference_depths, visible_mask
+from controllers.ibvs import interaction_matrix, is_central_catadioptric, pinv, point_features, reference_depths, visible_mask
 
 __all__ = ["PlannedIBVS"]
 
@@ -61,7 +64,12 @@ class PlannedIBVS(ServoAgent):
         vis = visible_mask(obs, n)
         if not vis.any():
             return np.zeros(6)
-        L_pinv = pinv(ctx.camera.interaction_matrix(s_ref[vis], Z_ref[vis]))
+        if is_central_catadioptric(ctx.camera) and "reference_distance" in obs:
+            dist = reference_depths(obs, n, "reference_distance")
+            L = interaction_matrix(ctx.camera, s_ref[vis], distance=dist[vis])
+        else:
+            L = interaction_matrix(ctx.camera, s_ref[vis], Z_ref[vis])
+        L_pinv = pinv(L)
         e = (s[vis] - s_ref[vis]).reshape(-1)
         T = -self.lam(float(np.max(np.abs(e)))) * (L_pinv @ e)
         if self.feedforward:
