@@ -1,0 +1,145 @@
+"""Speed of the environments: steps per second, reset time, renderer limit, lifecycle leak check.
+
+``perf_env()`` returns a dict of figures; ``python -m benchmarks.perf_env`` prints it as JSON.
+
+* Steps per second are timed around ``env.step`` only (resets excluded and
+  reported separately as ``reset_ms``), with small seeded random actions
+  (uniform in +-0.05), through ``gymnasium.make`` (so with Gymnasium's
+  default wrappers), for every registered id with analytic features and for
+  the rendered mode at 320x240 and 640x480.
+* ``renderer_limit_320x240``: bare ``getCameraImage`` calls per second on the
+  camera's own scene: what the rendered mode can at best approach.
+* ``PandaReach-v3`` (panda-gym) runs side by side, timed the same way, when
+  an interpreter with panda-gym is available: ``$VS_PANDA_PYTHON``, else
+  ``/tmp/pgvenv/bin/python`` (a throwaway ``venv --system-site-packages``,
+  so that the project's own environment is untouched). Otherwise the entry
+  says why it is missing.
+* ``lifecycle``: RSS growth over 1000 create/close cycles of an env that owns
+  PyBullet clients.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["steps_per_second", "perf_env", "panda_reach_steps_per_second"]
+
+
+def steps_per_second(env, n_steps: int, seed: int = 0, action_scale: float = 0.05) -> dict:
+    """Time ``n_steps`` env steps (resets excluded); returns steps/s and the mean reset time."""
+    rng = np.random.default_rng(seed)
+    shape = env.action_space.shape
+    actions = (rng.uniform(-action_scale, action_scale, (n_steps,) + shape)).astype(env.action_space.dtype)
+    t0 = time.perf_counter()
+    env.reset(seed=seed)
+    reset_times = [time.perf_counter() - t0]
+    step_time = 0.0
+    for k in range(n_steps):
+        t = time.perf_counter()
+        _, _, term, trunc, _ = env.step(actions[k])
+        step_time += time.perf_counter() - t
+        if term or trunc:
+            t = time.perf_counter()
+            env.reset()
+            reset_times.append(time.perf_counter() - t)
+    return {"steps_per_s": n_steps / step_time, "reset_ms": 1e3 * float(np.mean(reset_times)), "steps": n_steps}
+
+
+_PANDA_SNIPPET = r"""
+import json, sys, time, numpy as np, gymnasium as gym, panda_gym
+sys.path.insert(0, {root!r})
+from benchmarks.perf_env import steps_per_second
+env = gym.make("PandaReach-v3")
+out = steps_per_second(env, {n})
+out["panda_gym"] = panda_gym.__version__
+print(json.dumps(out))
+"""
+
+
+def panda_reach_steps_per_second(n_steps: int = 2000) -> dict:
+    """PandaReach-v3 timed like our envs, in an interpreter that has panda-gym (see the module docstring)."""
+    python = os.environ.get("VS_PANDA_PYTHON", "/tmp/pgvenv/bin/python")
+    if not os.path.exists(python):
+        return {"unavailable": f"no interpreter with panda-gym at {python} (set VS_PANDA_PYTHON)"}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.run([python, "-c", _PANDA_SNIPPET.format(root=root, n=n_steps)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"unavailable": f"panda-gym failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def renderer_limit(width: int, height: int, n: int = 50) -> float:
+    """Bare TinyRenderer frames per second of the eye-in-hand camera's scene."""
+    import gymnasium as gym
+
+    from vs_env.sim.rendering import render_camera
+
+    env = gym.make("vs_env/EyeInHand-v0", features="rendered", width=width, height=height).unwrapped
+    env.reset(seed=0)
+    wMc = env.robot.wMc
+    t = time.perf_counter()
+    for _ in range(n):
+        render_camera(env.camera_sim, env.camera.K, width, height, wMc)
+    fps = n / (time.perf_counter() - t)
+    env.close()
+    return fps
+
+
+def lifecycle(n: int = 1000) -> dict:
+    from vs_env.envs import VisualServoEnv
+
+    def cycles(k):
+        for _ in range(k):
+            VisualServoEnv(robot="free", render_mode="rgb_array").close()
+
+    cycles(50)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t = time.perf_counter()
+    cycles(n)
+    return {
+        "cycles": n,
+        "rss_growth_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before,
+        "ms_per_cycle": 1e3 * (time.perf_counter() - t) / n,
+    }
+
+
+def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, with_lifecycle: bool = True) -> dict:
+    """All speed figures of the environments (see the module docstring). ``quick`` divides the counts by 10."""
+    import gymnasium as gym
+
+    import vs_env
+
+    if quick:
+        n_steps, n_rendered = max(200, n_steps // 10), max(20, n_rendered // 10)
+    out = {"analytic": {}, "rendered": {}}
+    for env_id in vs_env.ENV_IDS:
+        env = gym.make(env_id)
+        n = n_steps if "Free" in env_id else max(200, n_steps // 4)
+        out["analytic"][env_id] = steps_per_second(env, n)
+        env.close()
+    for env_id in ("vs_env/EyeInHand-v0", "vs_env/FreeCamera-v0"):
+        for w, h in ((320, 240), (640, 480)):
+            env = gym.make(env_id, features="rendered", width=w, height=h)
+            out["rendered"][f"{env_id} {w}x{h}"] = steps_per_second(env, n_rendered)
+            env.close()
+    out["renderer_limit_fps"] = {"320x240": renderer_limit(320, 240), "640x480": renderer_limit(640, 480)}
+    out["PandaReach-v3"] = panda_reach_steps_per_second(max(500, n_steps // 10))
+    ref = out["PandaReach-v3"].get("steps_per_s")
+    if ref:
+        out["ratio_to_PandaReach"] = {k: v["steps_per_s"] / ref for k, v in out["analytic"].items()}
+    if with_lifecycle:
+        out["lifecycle"] = lifecycle(100 if quick else 1000)
+    out["machine"] = {"cpus": os.cpu_count(), "loadavg_1min": os.getloadavg()[0], "python": sys.version.split()[0]}
+    return out
+
+
+if __name__ == "__main__":
+    quick = "--quick" in sys.argv
+    print(json.dumps(perf_env(quick=quick), indent=2))
