@@ -60,6 +60,9 @@ from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, FEATURE_HEIGHT, TARG
 
 __all__ = ["VisualServoEnv", "TERMINATIONS", "MAX_DEPTH", "CAMERA_RADIUS"]
 
+# Bare ufunc reductions: ndarray.sum/min/max go through a Python wrapper that costs as much as the work.
+_sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
+
 TERMINATIONS = ("feature_lost", "joint_limit", "singularity", "collision", "too_close", "success")
 FAILURES = frozenset(TERMINATIONS[:-1])
 #: Upper bound of the depth observations (m).
@@ -233,7 +236,7 @@ class VisualServoEnv(gym.Env):
         self._all_visible.setflags(write=False)
         self._scale_list = self.action_scale.tolist()
         self._wMo_is_identity = bool(np.array_equal(self.wMo, np.eye(4)))
-        self._ones32 = np.ones(self.N, np.float32)
+        self._eye4 = np.eye(4)
         self._k = None  # no episode yet
 
     # -- construction helpers ----------------------------------------------------------
@@ -535,6 +538,7 @@ class VisualServoEnv(gym.Env):
                 self._desired_lines32 = np.clip(ep["ld"].reshape(-1), *b["desired_lines"]).astype(f32)
         self._n_plan = n_plan
         self._plan_t = t
+        self._build_observation_template()
         self._cdMo = _readonly(ep["cdMo"])
         # Put the camera at the initial pose.
         if isinstance(self.robot, Arm):
@@ -558,41 +562,58 @@ class VisualServoEnv(gym.Env):
     def _lines_key(self):
         return "conics" if self.is_unified else "lines"
 
-    def _observation(self) -> dict:
-        i = min(self._k, self._n_plan)
-        p = self._plan
-        obs = {
-            "features": self._s.reshape(-1).astype(np.float32),
-            "reference": p["reference"][i].copy(),
-            "reference_velocity": p["reference_velocity"][i].copy(),
-            "desired": self._desired32.copy(),
-            "reference_depth": p["reference_depth"][i].copy(),
-            "phase": p["phase"][i].copy(),
-            "visible": self._ones32.copy() if self._vis is self._all_visible else self._vis.astype(np.float32),
+    def _build_observation_template(self) -> None:
+        """One float32 row per plan instant holding every observation key; the static keys filled.
+
+        A step then copies one row, writes the current features into it and hands out
+        views of that fresh buffer (one copy instead of one per key).
+        """
+        p, n = self._plan, self._n_plan + 1
+        static = {
+            "desired": np.broadcast_to(self._desired32, (n, 2 * self.N)),
+            "visible": np.ones((n, self.N), np.float32),
+            "desired_goal": p["reference"] if self._reward_row == 0 else np.broadcast_to(self._desired32, (n, 2 * self.N)),
         }
         if self.M:
             key = self._lines_key
+            static["desired_" + key] = np.broadcast_to(self._desired_lines32, (n, len(self._desired_lines32)))
+        layout, start = [], 0
+        for key, space in self.observation_space.spaces.items():
+            size = space.shape[0]
+            layout.append((key, start, start + size))
+            start += size
+        template = np.zeros((n, start), np.float32)
+        for key, a, b in layout:
+            src = p.get(key, static.get(key))
+            if src is not None:
+                template[:, a:b] = src
+        self._layout = layout
+        self._slices = {key: slice(a, b) for key, a, b in layout}
+        self._template = template
+
+    def _observation(self) -> dict:
+        i = self._k if self._k < self._n_plan else self._n_plan
+        buf = self._template[i].copy()
+        sl = self._slices
+        buf[sl["features"]] = self._s.reshape(-1)
+        buf[sl["achieved_goal"]] = buf[sl["features"]]
+        if self._vis is not self._all_visible:
+            buf[sl["visible"]] = self._vis
+        if self.M:
+            key = self._lines_key
             if self.is_unified:
-                obs[key] = _upper(self._lines).reshape(-1).astype(np.float32)
+                buf[sl[key]] = _upper(self._lines).reshape(-1)
             else:
                 lo, hi = self._bounds["lines"]
-                obs[key] = np.clip(self._lines.reshape(-1), lo, hi).astype(np.float32)
-            obs["reference_" + key] = p["reference_" + key][i].copy()
-            obs["desired_" + key] = self._desired_lines32.copy()
-        if self.is_unified:
-            obs["reference_distance"] = p["reference_distance"][i].copy()
-        # Goal-conditioned aliases (SB3's HER and check_env): features, and the reward's target.
-        obs["achieved_goal"] = obs["features"].copy()
-        obs["desired_goal"] = (obs["reference"] if self._reward_row == 0 else obs["desired"]).copy()
-        return obs
+                buf[sl[key]] = np.clip(self._lines.reshape(-1), lo, hi)
+        return {key: buf[a:b] for key, a, b in self._layout}
 
     def _ground_truth(self) -> dict:
         wMc = self.robot.wMc
         R = wMc[:3, :3]
-        cMw = np.zeros((4, 4))
+        cMw = self._eye4.copy()
         cMw[:3, :3] = R.T
         cMw[:3, 3] = -(wMc[:3, 3] @ R)
-        cMw[3, 3] = 1.0
         gt = {"wMc": wMc.copy(), "cMo": cMw if self._wMo_is_identity else cMw @ self.wMo, "K": self.camera.K.copy(), "depths": self._P[:, 2].copy(),
               "cdMo": self._cdMo.copy()}
         if isinstance(self.robot, Arm):
@@ -632,10 +653,10 @@ class VisualServoEnv(gym.Env):
         R, t = wMc[:3, :3], wMc[:3, 3]
         P = (self._Xw - t) @ R  # X_c = wRc^T (X_w - t_wc)
         self._P = P
-        zmin = float(P[:, 2].min())
+        zmin = float(_min(P[:, 2]))
         if self._fast and zmin > 1e-9:
             uv = (P[:, :2] / P[:, 2:3]) @ self._K2T + self._c
-            all_in = bool((np.abs(uv - self._mid) <= self._half).all())
+            all_in = bool(_max(np.abs(uv - self._mid) - self._half, axis=None) <= 0.0)
             vis = self._all_visible if all_in else self._project(P)[1]
         else:
             uv, vis, _ = self._measure(wMc, self._noise, P)
@@ -651,8 +672,8 @@ class VisualServoEnv(gym.Env):
         # Squared feature distances to the reference s*(t) (row 0) and to the desired image (row 1).
         i = self._k if self._k < self._n_plan else self._n_plan
         D = self._s - self._targets[i]
-        DD = (D * D).sum(axis=2)
-        dd_max = DD.max(axis=1).tolist()
+        D *= D
+        dd_max = _max(_sum(D, axis=2), axis=1).tolist()
         tracking_px, error_px = math.sqrt(dd_max[0]), math.sqrt(dd_max[1])
 
         if reason is None:
@@ -702,9 +723,10 @@ class VisualServoEnv(gym.Env):
         ``info["termination"]`` is added. :meth:`step` computes its reward with
         this very function on the float32 observation, so the two agree exactly.
         """
-        a = np.asarray(achieved_goal, np.float64)
-        d = (a - np.asarray(desired_goal, np.float64)).reshape(a.shape[:-1] + (self.N, 2))
-        r = np.sqrt((d * d).sum(axis=-1)).sum(axis=-1) * (-self.reward_scale / self.N)
+        d = np.subtract(achieved_goal, desired_goal, dtype=np.float64)
+        d = d.reshape(d.shape[:-1] + (self.N, 2))
+        d *= d
+        r = _sum(np.sqrt(_sum(d, axis=-1)), axis=-1) * (-self.reward_scale / self.N)
         if info is None:
             return r
         if isinstance(info, dict):
