@@ -56,13 +56,13 @@ def run_case(options: dict, gain: float = GAIN) -> dict:
     agent = make_controller("planned-ibvs", gain=gain)
     agent.reset(obs, info)
     n = len(obs["visible"])
-    feats, refs = [obs["features"].reshape(n, 2)], [obs["reference"].reshape(n, 2)]
+    feats, refs = [np.array(obs["features"], float).reshape(n, 2)], [np.array(obs["reference"], float).reshape(n, 2)]
     desired = obs["desired"].reshape(n, 2)
     termination = None
     while True:
         obs, _, term, trunc, inf = env.step(agent.act(obs))
-        feats.append(obs["features"].reshape(n, 2))
-        refs.append(obs["reference"].reshape(n, 2))
+        feats.append(np.array(obs["features"], float).reshape(n, 2))
+        refs.append(np.array(obs["reference"], float).reshape(n, 2))
         if term or trunc:
             termination = inf["termination"]
             break
