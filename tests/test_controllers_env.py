@@ -181,16 +181,19 @@ def test_planned_ibvs_converges_on_large_general_motions():
 
 
 @pytest.mark.parametrize("robot", ["free", "arm"])
-def test_planned_ibvs_converges_with_bad_calibration(robot):
+@pytest.mark.parametrize("gain, plan_s", [(4.0, 4.0), (2.0, 8.0)])
+def test_planned_ibvs_converges_with_bad_calibration(robot, gain, plan_s):
     """K-hat 30% off (fx, fy, cx, cy) and d-hat* = 2 d*, on a 170° roll.
 
     The plan computed with K-hat is not the image of any rigid motion (MATH.md,
     Prop. 3: the paper's calibration independence is false), so the tracking
-    error is large: measured 36 px (free) and 38 px (arm) with lambda = 4. The
-    goal image is still reached, because the plan's end points are exact.
+    error is large; it scales like 1/(lambda T): measured 36 px on both robots
+    for lambda T = 16 s (and 18 px for lambda = 4, T = 8 s). The goal image is
+    still reached, because the plan's end points are exact. With lambda = 1
+    the arm ends in a singularity and the free camera needs T = 8 s.
     """
-    env = env_for(ROBOTS[robot], success_tol_px=0.5)
-    r = run(env, make_controller("planned-ibvs", gain=4.0),
+    env = env_for(ROBOTS[robot], success_tol_px=0.5, plan_duration=plan_s)
+    r = run(env, make_controller("planned-ibvs", gain=gain),
             {"cdMo": CDMO, "cMo": roll_cMo(170.0), "calibration_error": 0.3, "depth_error": 2.0})
     assert r["info"]["d_star_hat"] == pytest.approx(2.0 * r["info"]["ground_truth"]["d_star"])
     assert r["termination"] == "success" and r["final_error"] < 0.5
