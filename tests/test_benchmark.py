@@ -1,0 +1,178 @@
+"""The benchmark: identical results across backends, resume, summaries, CLI errors."""
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from benchmarks.metrics import planned_camera_centres
+from benchmarks.report import markdown_table, summarise
+from benchmarks.runner import COLUMNS, read_rows, resolve_controllers, run_benchmark
+from benchmarks.suites import SUITES, Suite, episode_seed, get_suite
+
+# A small suite: short episodes on the free camera, a roll and a general motion.
+SMALL = Suite(
+    "test-small", 1, "vs_env/FreeCamera-v0", "test",
+    (("roll 120°", {"rotation_deg": 120.0, "axis": (0, 0, 1), "translation": 0.0}),
+     ("general 60°", {"rotation_deg": 60.0, "translation": 0.05})),
+    env_kwargs={"max_episode_steps": 150, "plan_duration": 1.0},
+)
+CONTROLLERS = ["planned-ibvs", "ibvs"]
+
+
+def _rows_without_wall(path):
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    i = rows[0].index("wall_s")
+    return [r[:i] + r[i + 1:] for r in rows]
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(out), episodes=4, seed=3, backend="serial", progress=False)
+    return out
+
+
+def test_serial_run_is_repeatable_and_complete(serial_run, tmp_path):
+    rows = read_rows(serial_run / "episodes.csv")
+    assert [(r["controller"], int(r["episode"])) for r in rows] == [(c, i) for c in CONTROLLERS for i in range(4)]
+    assert list(rows[0]) == list(COLUMNS)
+    run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(tmp_path), episodes=4, seed=3, backend="serial", progress=False)
+    assert _rows_without_wall(tmp_path / "episodes.csv") == _rows_without_wall(serial_run / "episodes.csv")
+
+
+def test_process_backend_gives_identical_rows(serial_run, tmp_path):
+    run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(tmp_path), episodes=4, seed=3, backend="process",
+                  workers=2, progress=False)
+    assert _rows_without_wall(tmp_path / "episodes.csv") == _rows_without_wall(serial_run / "episodes.csv")
+
+
+def test_ray_backend_gives_identical_rows(serial_run, tmp_path):
+    pytest.importorskip("ray")
+    run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(tmp_path), episodes=4, seed=3, backend="ray",
+                  workers=2, progress=False)
+    assert _rows_without_wall(tmp_path / "episodes.csv") == _rows_without_wall(serial_run / "episodes.csv")
+
+
+def test_interrupted_run_resumes(serial_run, tmp_path):
+    # Simulate an interruption: the run wrote its config and the first rows only.
+    full = (serial_run / "episodes.csv").read_text().splitlines()
+    run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(tmp_path), episodes=4, seed=3, backend="serial", progress=False)
+    (tmp_path / "episodes.csv").write_text("\n".join(full[:4]) + "\n")
+    rows = run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(tmp_path), episodes=4, seed=3, backend="serial",
+                         progress=False)
+    assert len(rows) == 8
+    assert _rows_without_wall(tmp_path / "episodes.csv") == _rows_without_wall(serial_run / "episodes.csv")
+    # The kept rows were not re-run: their wall times are the interrupted run's.
+    kept = [r.split(",")[-1] for r in full[1:4]]
+    assert [r.split(",")[-1] for r in (tmp_path / "episodes.csv").read_text().splitlines()[1:4]] == kept
+
+
+def test_a_different_run_in_the_same_folder_is_refused(serial_run):
+    with pytest.raises(ValueError, match="different run"):
+        run_benchmark(SMALL, resolve_controllers(CONTROLLERS), str(serial_run), episodes=4, seed=4, backend="serial",
+                      progress=False)
+
+
+def test_episode_seeds_are_fixed_per_suite_index_and_seed():
+    a = get_suite("roll").episodes(None, 0)
+    b = get_suite("roll").episodes(None, 0)
+    assert [e.seed for e in a] == [e.seed for e in b]
+    assert len({e.seed for e in a}) == len(a)
+    assert episode_seed("roll", 1, 0, 0) != episode_seed("roll", 1, 0, 1) != episode_seed("large", 1, 0, 0)
+    assert set(SUITES) >= {"default", "roll", "large", "calibration", "noise", "nonplanar", "omni", "rendered"}
+
+
+def test_summary_on_hand_built_episodes():
+    rows = [
+        {"controller": "a", "success": "true", "termination": "success", "final_error_px": "0.5", "max_retreat_m": "0.0"},
+        {"controller": "a", "success": "false", "termination": "feature_lost", "final_error_px": "300", "max_retreat_m": "2.0"},
+        {"controller": "a", "success": "true", "termination": "success", "final_error_px": "0.1", "max_retreat_m": "1.0"},
+        {"controller": "b", "success": "false", "termination": "scenario_error", "final_error_px": "nan", "max_retreat_m": "nan"},
+    ]
+    for r in rows:
+        for k in COLUMNS:
+            r.setdefault(k, "1.0")
+    s = summarise(rows)
+    assert s["a"]["episodes"] == 3 and s["a"]["success_rate"] == pytest.approx(2 / 3)
+    assert s["a"]["final_error_px"] == {"median": 0.5, "mean": pytest.approx(100.2), "max": 300.0}
+    assert s["a"]["max_retreat_m"]["median"] == 1.0
+    assert s["a"]["terminations"] == {"feature_lost": 1, "success": 2}
+    # NaN metrics (no valid scenario) are left out of the statistics, never averaged in.
+    assert s["b"]["final_error_px"] == {"median": None, "mean": None, "max": None}
+    assert s["b"]["success_rate"] == 0.0
+    md = markdown_table(s, "x", "env", 0)
+    assert "| `a` | 3 | 67% | 0.5 |" in md
+
+
+def test_planned_camera_centres_are_the_geodesic_end_points():
+    from vs_env.geometry import exp_so3, inverse_pose, make_pose
+
+    cdMo = make_pose(np.eye(3), [0.0, 0.0, 0.5])
+    cMo = make_pose(exp_so3([0.3, -0.2, 1.0]), [0.05, 0.02, 0.6])
+    c = planned_camera_centres(cMo, cdMo)
+    np.testing.assert_allclose(c[-1], 0.0, atol=1e-12)  # ends at the desired camera
+    np.testing.assert_allclose(c[0], (cdMo @ inverse_pose(cMo))[:3, 3], atol=1e-12)
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=120)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--suite", "nope"], "valid choices: default"),
+        (["--controllers", "ibvs,magic"], "valid choices: ibvs"),
+        (["--backend", "gpu"], "valid choices: serial, process, ray"),
+        (["--controllers", "/nonexistent/policy.zip"], "cannot read policy file"),
+        (["--env", "vs_env/Nope-v0"], "valid choices: vs_env/"),
+        (["--episodes", "0"], "--episodes must be >= 1"),
+        (["--set", "ibvs:gain=fast"], "gain"),
+    ],
+)
+def test_cli_rejects_bad_arguments(args, needle, tmp_path):
+    p = _cli(*args, "--out", str(tmp_path / "o"))
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("vs-bench: error:"), p.stderr
+    assert needle in lines[0]
+
+
+def test_cli_rejects_unwritable_output(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    p = _cli("--out", str(blocker / "sub"))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "cannot write to output folder" in p.stderr
+
+
+def test_cli_end_to_end_writes_every_output(tmp_path):
+    out = tmp_path / "bench"
+    p = _cli("--suite", "roll", "--episodes", "2", "--controllers", "planned-ibvs", "--backend", "serial",
+             "--quiet", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["suite"] == "roll" and doc["env_id"] == "vs_env/FreeCamera-v0" and doc["seed"] == 0
+    assert set(doc["versions"]) >= {"numpy", "pybullet", "gymnasium", "git_commit"}
+    c = doc["controllers"]["planned-ibvs"]
+    assert c["episodes"] == 2 and 0.0 <= c["success_rate"] <= 1.0
+    for k in ("final_error_px", "max_tracking_error_px"):
+        assert set(c[k]) == {"median", "mean", "max"}
+    rows = read_rows(out / "episodes.csv")
+    assert len(rows) == 2
+    # The summary agrees with the rows it was made from.
+    fe = [float(r["final_error_px"]) for r in rows]
+    assert c["final_error_px"]["max"] == pytest.approx(max(fe)) and not math.isnan(c["final_error_px"]["mean"])
+    for png in ("success_rate.png", "error_curves.png", "image_trajectories.png", "camera_paths.png"):
+        assert (out / png).stat().st_size > 1000
+    assert "planned-ibvs" in (out / "summary.md").read_text()
+    assert "| `planned-ibvs` | 2 |" in p.stdout
