@@ -81,6 +81,12 @@ def make_controller(name: str, **params) -> Agent:
         raise ValueError(
             f"controller {name!r} has no parameter {', '.join(unknown)}; valid: {', '.join(sorted(known))}"
         )
+    # Strings (from a CLI or a config file) are converted to the parameter's type: bool("false") is True.
+    defaults = controller_parameters(name)
+    params = {
+        k: _convert(k, v, defaults[k]) if isinstance(v, str) and k in defaults and not isinstance(defaults[k], str) else v
+        for k, v in params.items()
+    }
     return cls(**params)
 
 

@@ -73,6 +73,11 @@ def split_infos(info, n: int) -> list[dict | None]:
     batched = n > 1 or _looks_batched(info)
     if not batched:
         return [info]
+    if "assumed_camera" in info and not _looks_batched(info):
+        raise ValueError(
+            f"a batch of {n} observations needs one reset info per sub-env: a vector env's dict of arrays "
+            "or a list of dicts, not a single env's info"
+        )
     out: list[dict | None] = []
     started = np.asarray(info.get("_assumed_camera", np.ones(n, bool)), bool).reshape(-1)
     for i in range(n):
@@ -203,9 +208,6 @@ class Agent:
         a = self._act_one(ctx, obs)
         ctx.steps += 1
         return a
-
-    def _contexts_ready(self) -> bool:
-        return len(self._contexts) > 0 and all(c.camera is not None for c in self._contexts)
 
     def _ensure_contexts(self, n: int) -> None:
         if len(self._contexts) != n:

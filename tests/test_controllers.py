@@ -68,6 +68,9 @@ def test_cli_strings_are_converted_to_the_parameter_types():
     assert params == {"gain": 2.0, "saturate": False, "gain_zero": 4.0, "depth": "reference"}
     assert make_controller("ibvs", **params).gain_zero == 4.0
     assert parse_parameters("pbvs", ["gain_zero=none"]) == {"gain_zero": None}
+    # Strings given straight to make_controller are converted too (bool("false") would be True).
+    agent = make_controller("planned-ibvs", saturate="false", gain="3")
+    assert agent.saturate is False and agent.gain == 3.0
 
 
 @pytest.mark.parametrize(
@@ -108,6 +111,9 @@ def test_bad_observations_raise_value_errors(name):
         agent.act({k: v for k, v in obs.items() if k not in ("desired", "reference")})
     with pytest.raises(ValueError, match="assumed_camera"):
         make_controller(name).reset(obs, {k: v for k, v in info.items() if k != "assumed_camera"})
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    with pytest.raises(ValueError, match="one reset info per sub-env"):
+        make_controller(name).reset(batch, info)
 
 
 class _SpyInfo(dict):
