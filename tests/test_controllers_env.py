@@ -19,7 +19,7 @@ import pytest
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
-from test_controllers_harness import FreeCameraHarness
+from test_controllers_harness import FreeCameraHarness, max_retreat
 
 import vs_env  # noqa: F401  (registers the ids)
 from controllers import make_controller
@@ -85,14 +85,7 @@ def _harness_retreat(env, angle, steps=200):
     u = env.unwrapped
     h = FreeCameraHarness(u.target.points, roll_cMo(angle), CDMO, K=u.camera.K, dt=u.dt,
                           plan_duration=u.plan_duration, action_scale=u.action_scale)
-    obs, info = h.reset()
-    agent = make_controller("ibvs")
-    agent.reset(obs, info)
-    z0, zmax = h.depths().mean(), 0.0
-    for _ in range(steps):
-        obs, _ = h.step(agent.act(obs))
-        zmax = max(zmax, h.depths().mean() - z0)
-    return zmax
+    return max_retreat(make_controller("ibvs"), h, steps)
 
 
 @pytest.mark.parametrize("angle, retreat_m", [(160.0, 1.01), (170.0, 1.43), (175.0, 1.84)])

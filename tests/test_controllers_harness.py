@@ -129,6 +129,17 @@ def run_episode(agent, harness, steps):
     return {"error": np.array(err), "tracking": np.array(track), "retreat": zmax - z0, "crashed": crashed}
 
 
+def max_retreat(agent, harness, steps):
+    """Largest rise of the mean true point depth over ``steps`` steps (m): the camera retreat."""
+    obs, info = harness.reset()
+    agent.reset(obs, info)
+    z0, zmax = harness.depths().mean(), 0.0
+    for _ in range(steps):
+        obs, _ = harness.step(agent.act(obs))
+        zmax = max(zmax, harness.depths().mean() - z0)
+    return zmax
+
+
 # -- the harness itself, against ground truth ------------------------------------------------------
 
 

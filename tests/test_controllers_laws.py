@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_controllers_harness import SQUARE4, FreeCameraHarness, roll_pose
+from test_controllers_harness import SQUARE4, FreeCameraHarness, max_retreat, roll_pose
 
 from controllers import IBVS, make_controller
 
@@ -33,14 +33,7 @@ class TrueDepthIBVS(IBVS):
 def _retreat(agent_factory, angle, steps=150):
     cMo, cdMo = roll_pose(angle, translation=TINY)
     h = FreeCameraHarness(SQUARE4, cMo, cdMo, action_scale=np.full(6, 1e4))
-    agent = agent_factory(h)
-    obs, info = h.reset()
-    agent.reset(obs, info)
-    z0, zmax = h.depths().mean(), 0.0
-    for _ in range(steps):
-        obs, _ = h.step(agent.act(obs))
-        zmax = max(zmax, h.depths().mean() - z0)
-    return zmax
+    return max_retreat(agent_factory(h), h, steps)
 
 
 @pytest.mark.parametrize("angle, recorded_m, digits", [(160.0, 4.9, 0.05), (170.0, 11.0, 0.5), (175.0, 24.0, 0.5)])
