@@ -288,11 +288,11 @@ class CatadioptricImagePath(ImagePath):
 
     def _h(self, q):
         """(T, N, 3): ``h_i = H(q) X*_s,i + tau_i (1 - q) t0 = X_i(t)/|X*_i|``."""
-        hx = np.einsum("tij,nj->tni", self._path.G(q), self.Xs_star)
+        hx = self.Xs_star @ np.swapaxes(self._path.G(q), 1, 2)  # (T, N, 3); matmul beats einsum here
         return hx + (1.0 - q)[:, None, None] * self.tau[None, :, None] * self.t0[None, None, :]
 
     def _hdot(self, q, dq):
-        dhx = np.einsum("tij,nj->tni", self._path.dG_dq(q), self.Xs_star)
+        dhx = self.Xs_star @ np.swapaxes(self._path.dG_dq(q), 1, 2)
         return dq[:, None, None] * (dhx - self.tau[None, :, None] * self.t0[None, None, :])
 
     def _line_normals(self, q):
@@ -315,8 +315,12 @@ class CatadioptricImagePath(ImagePath):
         it equals ``camera.interaction_matrix(x, Z) T_plan`` for the planned twist.
         """
         _, q, dq, scalar = self._q(t)
-        J = self._cam._dm_dX(self._h(q))  # (T, N, 2, 3)
-        mdot = np.einsum("tnij,tnj->tni", J, self._hdot(q, dq))
+        h, hd = self._h(q), self._hdot(q, dq)
+        rho = np.linalg.norm(h, axis=-1)
+        D = h[..., 2] + self.xi * rho
+        Ddot = hd[..., 2] + self.xi * np.einsum("...i,...i->...", h, hd) / rho
+        m = h[..., :2] / D[..., None]
+        mdot = (hd[..., :2] - m * Ddot[..., None]) / D[..., None]  # dm/dh h', written out
         return self._out(mdot @ self._cam.K2.T, scalar)
 
     def sphere_points(self, t):
