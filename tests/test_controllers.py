@@ -11,6 +11,8 @@ import inspect
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.linalg import logm
 from test_controllers_harness import K_TRUE, SQUARE4, FreeCameraHarness, roll_pose
 
@@ -340,12 +342,17 @@ def test_homography_pose_recovers_the_true_pose(angle, axis, translation):
     assert np.allclose(nh, cdMo[:3, 2] * np.sign(cdMo[:3, 2] @ cdMo[:3, 3]), atol=5e-5)
 
 
-def test_decomposition_with_a_known_normal_is_exact():
-    R = exp_so3([0.1, -0.2, 0.3])
-    t, n = np.array([0.2, -0.1, 0.05]), np.array([0.1, 0.2, 0.97])
-    n /= np.linalg.norm(n)
+@settings(max_examples=25, deadline=None)
+@given(
+    rotvec=st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3),
+    t=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+    n=st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).filter(lambda v: np.linalg.norm(v) > 0.1),
+)
+def test_decomposition_with_a_known_normal_is_exact(rotvec, t, n):
+    R, t = exp_so3(rotvec), np.array(t)
+    n = np.array(n) / np.linalg.norm(n)
     Rh, th, nh = decompose_with_normal(R + np.outer(t, n), n)
-    assert np.allclose(Rh, R, atol=1e-12) and np.allclose(th, t, atol=1e-12)
+    assert np.allclose(Rh, R, atol=1e-10) and np.allclose(th, t, atol=1e-10)
 
 
 def test_pbvs_twist_is_the_gain_times_the_pose_error():
