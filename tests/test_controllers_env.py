@@ -296,3 +296,14 @@ def test_episodes_are_bit_identical_for_the_same_seed():
             obs, *_ = env.step(act)
         runs.append((np.stack(acts), obs["features"]))
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
+
+
+def test_latency_benchmark_reports_every_controller():
+    """benchmarks/perf_controllers.run (used by vs-perf): one entry per controller, 8 points; speed is not asserted."""
+    from benchmarks.perf_controllers import run as perf
+
+    res = perf(n_calls=20, batch=2)
+    assert res["points"] == 8
+    assert sorted(res["controllers"]) == sorted(["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "pbvs"])
+    for r in res["controllers"].values():
+        assert 0.0 < r["act_best_us"] <= r["act_median_us"] <= r["act_p99_us"]
