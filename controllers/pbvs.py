@@ -22,6 +22,12 @@ optical axis of the desired camera; later steps keep the one closest to the
 previous step's normal, so the estimate does not jump between the two
 branches. Off-plane points, when there are any (``on_plane`` in the reset
 info), decide by parallax instead.
+
+Near convergence H is nearly a rotation; OpenCV then returns ``t = 0, n = 0``,
+which its own visibility filter rejects, so :func:`decompose_with_normal`
+takes over with the previous normal. A target with only 3 reference-plane
+points and at least 8 points in all (``nonplanar9``) uses the virtual plane
+through the 3 (seed, Section 8.3), from a fundamental matrix.
 """
 
 from __future__ import annotations
@@ -139,6 +145,6 @@ class PBVS(ServoAgent):
         R, t, nrm = homography_pose(ctx.camera, s_star[vis], s[vis], plane[vis], hint)
         ctx.memory["normal"] = nrm
         b = ctx.d_star_hat * t
-        theta_u = log_so3(R)  # = -log(R^T): the rotation that brings F onto F*
+        theta_u = log_so3(R)  # = -log(c*R_c): the rotation that brings F onto F*
         lam = self.lam(float(max(np.max(np.abs(b)), np.max(np.abs(theta_u)))))
         return lam * np.concatenate([b, theta_u])
