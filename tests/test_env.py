@@ -167,10 +167,11 @@ def test_pickle_round_trip_continues_identically(env_id):
         env.close(), clone.close()
 
 
-def test_reference_equals_features_at_reset_and_along_the_plan():
+@pytest.mark.parametrize("camera", ["pinhole", pytest.param("unified", marks=pytest.mark.skipif(not HAVE_UNIFIED, reason="no UnifiedCamera"))])
+def test_reference_equals_features_at_reset_and_along_the_plan(camera):
     """The key oracle: a camera moved exactly along the plan sees features == reference (1e-6 px)."""
     # A tight success tolerance: the episode runs to the plan's end.
-    env = gym.make("vs_env/FreeCamera-v0", target="plane8", success_tol_px=1e-4, settle_time=0.0)
+    env = gym.make("vs_env/FreeCamera-v0", camera=camera, target="plane8", success_tol_px=1e-4, settle_time=0.0)
     try:
         for seed in (0, 1, 2):
             obs, info = env.reset(seed=seed)
@@ -188,6 +189,31 @@ def test_reference_equals_features_at_reset_and_along_the_plan():
             # At the end of the plan the camera is at the desired pose.
             assert step_info["termination"] == "success"
             np.testing.assert_allclose(step_info["ground_truth"]["cMo"], step_info["ground_truth"]["cdMo"], atol=1e-9)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("camera", ["pinhole", pytest.param("unified", marks=pytest.mark.skipif(not HAVE_UNIFIED, reason="no UnifiedCamera"))])
+def test_lines_and_conics_follow_the_plan(camera):
+    """Along the planned camera path, the measured lines (pinhole) or conics (unified) are the planned ones."""
+    env = gym.make("vs_env/FreeCamera-v0", camera=camera, target="lines4")
+    key = "conics" if camera == "unified" else "lines"
+    try:
+        obs, info = env.reset(seed=5)
+        u = env.unwrapped
+        assert obs[key].shape == ((24,) if key == "conics" else (12,))
+        T, dt = info["plan_duration"], info["dt"]
+        worst = 0.0
+        for k, (obs, *_rest) in enumerate(follow_plan(env, info)):
+            t = min((k + 1) * dt / T, 1.0)
+            if camera == "unified":
+                C = u.path.conics(t)
+                planned = C / np.linalg.norm(C, axis=(1, 2), keepdims=True)
+            else:
+                planned = u.path.lines(t)
+            worst = max(worst, np.abs(u._lines - planned).max())
+            np.testing.assert_allclose(obs["reference_" + key], obs[key], atol=1e-4)
+        assert worst < 1e-9, worst
     finally:
         env.close()
 
@@ -383,5 +409,62 @@ def test_rgb_array_render_and_instance_metadata(env_id):
         assert img[:, :160].std() > 5 and not np.array_equal(img[:, :160], img[:, 160:])
         assert env.unwrapped.metadata["render_fps"] == 50
         assert vs_env.envs.VisualServoEnv.metadata["render_fps"] == 100  # the class-level dict is untouched
+    finally:
+        env.close()
+
+
+def test_lost_features_keep_their_last_seen_value():
+    env = gym.make("vs_env/FreeCamera-v0", allow_feature_loss=True, max_episode_steps=400)
+    try:
+        obs, _ = env.reset(seed=0, options=SMALL)
+        prev = obs
+        for _ in range(400):
+            obs, _, term, trunc, info = env.step(np.array([1.0, 0, 0, 0, 0, 0]))
+            lost = obs["visible"].reshape(-1) == 0
+            if lost.any():
+                break
+            prev = obs
+        assert lost.any() and not term, "a feature must leave the image without ending the episode"
+        f, p = obs["features"].reshape(-1, 2), prev["features"].reshape(-1, 2)
+        np.testing.assert_array_equal(f[lost], p[lost])
+        assert not np.array_equal(f[~lost], p[~lost])
+        assert info["termination"] is None
+    finally:
+        env.close()
+
+
+def test_pixel_noise_has_the_requested_spread_and_calibration_error_per_parameter():
+    env = gym.make("vs_env/FreeCamera-v0", noise_px=0.5)
+    try:
+        obs, info = env.reset(seed=0, options={"calibration_error": [0.1, -0.2, 0.05, 0.0]})
+        K, K_hat = info["ground_truth"]["K"], info["assumed_camera"].K
+        np.testing.assert_allclose(np.diag(K_hat)[:2], np.diag(K)[:2] * [1.1, 0.8])
+        np.testing.assert_allclose(K_hat[:2, 2], K[:2, 2] * [1.05, 1.0])
+        res = []
+        for _ in range(200):
+            obs, _, _, _, info = env.step(np.zeros(6))
+            res.append(obs["features"].reshape(-1, 2) - _true_pixels(env, info))
+        res = np.concatenate(res)
+        assert abs(res.mean()) < 0.05 and abs(res.std() - 0.5) < 0.05
+    finally:
+        env.close()
+
+
+def _true_pixels(env, info):
+    gt = info["ground_truth"]
+    X = env.unwrapped.target.points @ gt["cMo"][:3, :3].T + gt["cMo"][:3, 3]
+    return X[:, :2] / X[:, 2:] @ gt["K"][:2, :2].T + gt["K"][:2, 2]
+
+
+def test_after_the_plan_the_reference_is_the_desired_image_at_rest():
+    env = gym.make("vs_env/FreeCamera-v0", timing="min_energy", plan_duration=0.5)
+    try:
+        obs, info = env.reset(seed=0)
+        for k in range(60):
+            obs, *_ = env.step(np.zeros(6))
+            if k == 10:
+                assert np.abs(obs["reference_velocity"]).max() > 1.0  # min-energy: never at rest on the plan
+        np.testing.assert_array_equal(obs["reference"], obs["desired"])
+        assert not obs["reference_velocity"].any() and obs["phase"][0] == 1.0
     finally:
         env.close()

@@ -237,6 +237,7 @@ class VisualServoEnv(gym.Env):
         self._scale_list = self.action_scale.tolist()
         self._wMo_is_identity = bool(np.array_equal(self.wMo, np.eye(4)))
         self._eye4 = np.eye(4)
+        self._xi = float(getattr(self.camera, "xi", 0.0))
         self._k = None  # no episode yet
 
     # -- construction helpers ----------------------------------------------------------
@@ -502,8 +503,8 @@ class VisualServoEnv(gym.Env):
     def _start_episode(self, ep) -> None:
         self._episode = ep
         self._noise = ep["noise_px"]
-        # The fast path: pinhole projection inline, no noise, no rendering.
-        self._fast = not self.is_unified and self._detector is None and self._noise == 0.0
+        # The fast path: inline projection (pinhole or unified), no noise, no rendering.
+        self._fast = self._detector is None and self._noise == 0.0
         path, T, dt = ep["path"], self.plan_duration, self.dt
         n_plan = int(math.ceil(T / dt - 1e-9))
         t = np.minimum(np.arange(n_plan + 1) * dt / T, 1.0)
@@ -653,9 +654,18 @@ class VisualServoEnv(gym.Env):
         R, t = wMc[:3, :3], wMc[:3, 3]
         P = (self._Xw - t) @ R  # X_c = wRc^T (X_w - t_wc)
         self._P = P
-        zmin = float(_min(P[:, 2]))
-        if self._fast and zmin > 1e-9:
-            uv = (P[:, :2] / P[:, 2:3]) @ self._K2T + self._c
+        if self.is_unified:
+            # Unified model inline: m = (X, Y) / (Z + xi |X|); too_close measures |X|.
+            rho = np.sqrt(_sum(P * P, axis=1))
+            Dm = P[:, 2] + self._xi * rho
+            zmin = float(_min(rho))
+            front = float(_min(Dm - 1e-9 * rho)) > 0.0
+        else:
+            Dm = P[:, 2:3]
+            zmin = float(_min(P[:, 2]))
+            front = zmin > 1e-9
+        if self._fast and front:
+            uv = (P[:, :2] / (Dm[:, None] if self.is_unified else Dm)) @ self._K2T + self._c
             all_in = bool(_max(np.abs(uv - self._mid) - self._half, axis=None) <= 0.0)
             vis = self._all_visible if all_in else self._project(P)[1]
         else:
@@ -700,12 +710,11 @@ class VisualServoEnv(gym.Env):
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
         return obs, reward, terminated, truncated, info
 
-    def _check_failure(self, t_wc, zmin, all_visible):
+    def _check_failure(self, t_wc, dmin, all_visible):
         # The camera housing against the board, in the object frame.
         c_o = t_wc if self._wMo_is_identity else (t_wc - self.wMo[:3, 3]) @ self.wMo[:3, :3]
         if self._housing_hits_board(c_o) or self.robot.collides():
             return "collision"
-        dmin = float(np.sqrt((self._P * self._P).sum(axis=1)).min()) if self.is_unified else zmin
         if dmin < self.min_depth:
             return "too_close"
         if not all_visible and not self.allow_feature_loss:

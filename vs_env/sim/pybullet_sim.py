@@ -7,6 +7,10 @@ bodies, and is closed exactly once (``close`` is idempotent).
 
 from __future__ import annotations
 
+import os
+import sys
+from contextlib import contextmanager
+
 import numpy as np
 
 from vs_env.sim.kinematics import matrix_to_quat
@@ -33,7 +37,8 @@ class PyBullet:
         from pybullet_utils.bullet_client import BulletClient
 
         self._p = pybullet
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        with _quiet_stdout():  # PyBullet prints "argv[0]=" on C stdout at every connection
+            self.client = BulletClient(connection_mode=pybullet.DIRECT)
         self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.n_substeps = int(n_substeps) if n_substeps else max(1, int(np.ceil(dt * 240.0 - 1e-9)))
         self.client.setTimeStep(dt / self.n_substeps)
@@ -157,3 +162,22 @@ class PyBullet:
 def pose_to_pybullet(wMb: np.ndarray) -> tuple[list, tuple]:
     wMb = np.asarray(wMb, float)
     return [float(x) for x in wMb[:3, 3]], matrix_to_quat(wMb[:3, :3])
+
+
+@contextmanager
+def _quiet_stdout():
+    """Silence the C-level stdout (file descriptor 1) for the duration of the block."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):  # no real fd 1 (embedded interpreters)
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
