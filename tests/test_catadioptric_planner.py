@@ -132,6 +132,22 @@ def test_lines_only_plan_matches_ground_truth(xi):
         _plan(sc, cam).conics(0.5)  # planned without conics
 
 
+@pytest.mark.parametrize("motion", ["rotation", "translation"])
+@pytest.mark.parametrize("xi", XIS)
+def test_pure_rotation_and_pure_translation_match_ground_truth(motion, xi):
+    rng = np.random.default_rng(int(35 * xi) + len(motion))
+    if motion == "rotation":
+        sc = random_scene(rng, xi, translation=0.0, angle=(100.0, 160.0))
+    else:
+        sc = random_scene(rng, xi, angle=(0.0, 0.0), translation=0.4)
+    cam = UnifiedCamera(sc.K, xi, 1024, 768)
+    path = plan_image_path(sc.pixels(0.0), sc.pixels(1.0), cam, on_plane=sc.on_plane, motion=motion)
+    assert path.motion == motion
+    t = np.linspace(0, 1, 21)
+    X = np.array([sc.X(q) for q in q_of(t, "min_acceleration")])
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-6)
+
+
 # -- derivatives ----------------------------------------------------------------------------
 
 
@@ -291,6 +307,25 @@ def test_bad_input_is_refused():
     Xc[2] = 0.4 * Xc[0] + 0.7 * Xc[1]
     with pytest.raises(ValueError, match="degenerate"):
         catadioptric_homography(cam, project(sc.K, xi, Xc), project(sc.K, xi, Xc + [0.1, 0.0, 0.0]))
+
+
+def test_direct_calls_validate_their_arguments():
+    sc = random_scene(np.random.default_rng(71), 0.8)
+    cam = UnifiedCamera(sc.K, 0.8, 1024, 768)
+    x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+    with pytest.raises(ValueError, match="on_plane"):
+        plan_catadioptric_path(x0, xs, cam, sc.on_plane[:-1], "general", "min_energy")
+    with pytest.raises(ValueError, match="motion"):
+        plan_catadioptric_path(x0, xs, cam, sc.on_plane, "screw", "min_energy")
+    with pytest.raises(ValueError, match="timing"):
+        plan_catadioptric_path(x0, xs, cam, sc.on_plane, "general", "fast")
+    with pytest.raises(ValueError, match="differ in shape"):
+        plan_catadioptric_path(x0[:-1], xs, cam, sc.on_plane, "general", "min_energy")
+    with pytest.raises(ValueError, match="normal_hint"):
+        plan_catadioptric_path(x0, xs, cam, sc.on_plane, "general", "min_energy", normal_hint=(0.0, 0.0, np.nan))
+    path = plan_catadioptric_path(x0, xs, cam, sc.on_plane, "general", "min_energy")
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        path.points(1.5)
 
 
 def test_planning_is_deterministic_and_ransac_rejects_outliers():

@@ -29,14 +29,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vs_env._checks import as_points
+from vs_env._checks import as_points, check_choice
 from vs_env.cameras import FOV_EPS, Camera, UnifiedCamera
 from vs_env.geometry.decomposition import Decomposition
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
 from vs_env.geometry.se3 import project_to_so3
 from vs_env.planning.collineation import GeneralPath, TranslationPath
 from vs_env.planning.image_path import ImagePath
-from vs_env.planning.planner import PlanningError
+from vs_env.planning.planner import MOTIONS, PlanningError
+from vs_env.planning.timing import TIMING_LAWS
 
 __all__ = [
     "CatadioptricImagePath",
@@ -278,10 +279,13 @@ class CatadioptricImagePath(ImagePath):
         denom = self.tau + self.Xs_star @ self.n_star
         # As for the pinhole path: under a poor K-hat an off-plane estimate can come out
         # non-positive; such points fall back to their ray's intersection with the plane,
-        # 1/(n*^T X*_s), flagged in ``depth_fallback`` (an estimate for L-hat, never a NaN).
+        # 1/(n*^T X*_s), and where the ray misses the plane (behind the mirror: only the
+        # normal hint of a pure rotation, where depths are unobservable, allows it) to the
+        # distance d*. All are flagged in ``depth_fallback``: an estimate for L-hat, never a NaN.
         self.depth_fallback = ~(denom > 1e-9)
         denom = np.where(self.depth_fallback, self.Xs_star @ self.n_star, denom)
-        self.dist_star_over_d = np.where(denom > 1e-9, 1.0 / np.where(denom > 1e-9, denom, 1.0), np.nan)
+        denom = np.where(denom > 1e-9, denom, 1.0)
+        self.dist_star_over_d = 1.0 / denom
         self.h_star = None if h_star is None else np.asarray(h_star, float)
 
     # -- internals ---------------------------------------------------------------------
@@ -400,9 +404,17 @@ def plan_catadioptric_path(
     line would pass through the camera centre.
     """
     cam = as_unified(camera)
+    check_choice(motion, MOTIONS, "motion")
+    check_choice(timing, tuple(TIMING_LAWS), "timing law")
     x0 = as_points(x0, 2, "initial points")
     xs = as_points(xs, 2, "desired points")
-    on_plane = np.asarray(on_plane, bool)
+    if x0.shape != xs.shape:
+        raise ValueError(f"initial and desired points differ in shape: {x0.shape} vs {xs.shape}")
+    on_plane = np.ones(len(x0), bool) if on_plane is None else np.asarray(on_plane)
+    if on_plane.shape != (len(x0),):
+        raise ValueError(f"on_plane must be a (N,) bool mask with N = {len(x0)} points, got shape {on_plane.shape}")
+    on_plane = on_plane.astype(bool)
+    hint = _unit(normal_hint)
     have_conics = initial_conics is not None or desired_conics is not None
     h_star, h0 = _normals_pair(cam, desired_conics, initial_conics)
 
@@ -429,7 +441,7 @@ def plan_catadioptric_path(
         H0 = H0 * np.sign(np.linalg.det(H0))
 
     if motion == "rotation":
-        path = GeneralPath(project_to_so3(H0), np.zeros(3), _unit(normal_hint), np.eye(3))
+        path = GeneralPath(project_to_so3(H0), np.zeros(3), hint, np.eye(3))
         path.motion = "rotation"
     else:
         if np.linalg.det(H0) <= 0:
@@ -443,7 +455,7 @@ def plan_catadioptric_path(
             path.motion = "translation"
         else:
             dec = decompose_sphere_homography(
-                H0, Xs_star[P], Xs_star[O] if O.any() else None, Xs0[O] if O.any() else None, normal_hint
+                H0, Xs_star[P], Xs_star[O] if O.any() else None, Xs0[O] if O.any() else None, hint
             )
             path = GeneralPath(dec.R, dec.t, dec.n, np.eye(3))
 
@@ -499,9 +511,6 @@ def _check_visible(path: CatadioptricImagePath) -> None:
             f"the planned path takes point {pi} {where} at t = {t[ti]:.3f}; "
             "the images admit no plan that keeps it visible, or K-hat/xi-hat is inconsistent with them"
         )
-    if np.any(~np.isfinite(path.dist_star_over_d)):
-        bad = np.flatnonzero(~np.isfinite(path.dist_star_over_d)).tolist()
-        raise PlanningError(f"points {bad} get a non-positive desired distance from the plan; check on_plane")
     if path.h_star is not None:
         hl = np.linalg.norm(path._line_normals(q), axis=-1)
         if np.any(hl <= 1e-12 * np.max(hl)):
