@@ -5,10 +5,8 @@ tests only), the independent free-camera harness of test_controllers_harness
 (exact SE(3) integration, analytic projection) for the retreat of IBVS, and
 stable-baselines3's ``evaluate_policy`` for the agent protocol.
 
-Rolls about the optical axis carry a 1 mm translation: the planner rejects
-exact pure rotations (OpenCV's decomposeHomographyMat returns n = 0 for a
-rotation, which decompose_collineation's visibility filter then refuses), a
-limitation reported to the planner's owner, not hidden here.
+Rolls are exact pure rotations about the optical axis of a fronto-parallel,
+centred desired camera, as in MATH.md's roll table.
 """
 
 from __future__ import annotations
@@ -32,7 +30,7 @@ ROBOTS = {"free": "vs_env/FreeCamera-v0", "arm": "vs_env/EyeInHand-v0"}
 
 
 def roll_cMo(angle_deg, cdMo=CDMO):
-    cdMc = make_pose(exp_so3([0.0, 0.0, np.radians(angle_deg)]), np.full(3, 1e-3))
+    cdMc = make_pose(exp_so3([0.0, 0.0, np.radians(angle_deg)]), np.zeros(3))
     return inverse_pose(cdMc) @ cdMo
 
 
@@ -77,7 +75,7 @@ def test_planned_ibvs_converges_on_rolls_up_to_180(robot, angle):
     assert r["termination"] == "success"
     assert r["final_error"] < 0.5
     assert r["max_tracking"] < 1.0
-    assert r["retreat"] < 2e-3  # the 1 mm offset of the start pose, nothing more
+    assert r["retreat"] < 1e-6
 
 
 def _harness_retreat(env, angle, steps=200):
@@ -104,14 +102,22 @@ def test_ibvs_retreats_then_converges_on_the_free_camera(angle, retreat_m):
     assert r["retreat"] == pytest.approx(_harness_retreat(env, angle), rel=0.01)
 
 
-def test_ibvs_never_converges_at_180_on_the_free_camera():
+@pytest.mark.parametrize("name", ["ibvs", "ibvs-mean"])
+def test_ibvs_and_mean_ibvs_never_converge_at_180_on_the_free_camera(name):
+    """MATH.md: at exactly 180° neither L at the current features nor the mean matrix converges.
+
+    ``ibvs`` commands a pure retreat along the optical axis (the image only
+    shrinks: measured 71 m in the 15 s episode); the mean matrix has a zero
+    roll column, so ``ibvs-mean`` cannot turn the image at all.
+    """
     env = env_for(ROBOTS["free"], v_max=5.0, w_max=10.0, plan_duration=10.0)
-    r = run(env, make_controller("ibvs"), {"cdMo": CDMO, "cMo": roll_cMo(180.0)})
-    # The camera backs off along the optical axis (the roll barely starts) until the image
-    # shrinks to a dot: measured 11.0 m (22 d*), then feature_lost.
-    assert r["termination"] == "feature_lost"
-    assert r["final_error"] > 100.0
-    assert r["retreat"] > 10.0
+    r = run(env, make_controller(name), {"cdMo": CDMO, "cMo": roll_cMo(180.0)})
+    assert r["termination"] is None  # truncated
+    assert r["final_error"] > 50.0
+    if name == "ibvs":
+        assert r["retreat"] > 50.0
+    else:
+        assert r["retreat"] < 1e-6
 
 
 @pytest.mark.parametrize("angle", [160.0, 180.0])
@@ -222,7 +228,7 @@ def test_mean_ibvs_and_pbvs_converge_on_a_large_roll(name):
     env = env_for(ROBOTS["free"], v_max=5.0, w_max=10.0, plan_duration=10.0)
     r = run(env, make_controller(name), {"cdMo": CDMO, "cMo": roll_cMo(170.0)})
     assert r["termination"] == "success"
-    assert r["retreat"] < 2e-3
+    assert r["retreat"] < 1e-6
 
 
 # -- the agent protocol with vector envs ----------------------------------------------------------

@@ -168,8 +168,7 @@ def test_harness_images_follow_the_plan_when_fed_the_planned_twist():
 
 def test_harness_pose_after_a_constant_twist_matches_closed_form():
     """A pure roll twist held for 1 s rotates the image about the principal point by that angle."""
-    # The planner cannot plan a null motion (the visibility filter of the decomposition rejects H = I),
-    # so start 10 degrees off; the image rotation is measured from the initial image.
+    # Start 10 degrees off so that there is a plan; the image rotation is measured from the initial image.
     cMo, cdMo = roll_pose(10.0)
     h = FreeCameraHarness(SQUARE4, cMo, cdMo, dt=0.01, plan_duration=1.0, action_scale=np.full(6, 1.0))
     obs0, _ = h.reset()

@@ -15,8 +15,6 @@ from test_controllers_harness import SQUARE4, FreeCameraHarness, max_retreat, ro
 
 from controllers import IBVS, make_controller
 
-#: Rolls carry a 1 mm translation: the planner rejects exact pure rotations (see test_controllers_env).
-TINY = (1e-3, 1e-3, 1e-3)
 
 
 class TrueDepthIBVS(IBVS):
@@ -31,7 +29,7 @@ class TrueDepthIBVS(IBVS):
 
 
 def _retreat(agent_factory, angle, steps=150):
-    cMo, cdMo = roll_pose(angle, translation=TINY)
+    cMo, cdMo = roll_pose(angle)
     h = FreeCameraHarness(SQUARE4, cMo, cdMo, action_scale=np.full(6, 1e4))
     return max_retreat(agent_factory(h), h, steps)
 

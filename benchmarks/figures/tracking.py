@@ -3,8 +3,7 @@
 Mezouar & Chaumette, Section 8.2, Figs. 9 and 10: (a) planned image
 trajectories, (b) followed trajectories, (c) error to the desired image,
 (d) tracking error to the plan. Here on ``vs_env/FreeCamera-v0`` with the
-``square4`` target, a 170° roll about the optical axis (1 mm off, see
-tests/test_controllers_env.py), and two rows:
+``square4`` target, a 170° roll about the optical axis, and two rows:
 
 * correct calibration: K-hat = K, d-hat* = d*;
 * bad calibration: K-hat 30% off on fx, fy, cx and cy, and d-hat* = 2 d*
@@ -44,7 +43,7 @@ CASES = [
 
 def roll_poses(angle_deg: float, depth: float = 0.5):
     cdMo = inverse_pose(make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, depth]))
-    cdMc = make_pose(exp_so3([0.0, 0.0, np.radians(angle_deg)]), np.full(3, 1e-3))
+    cdMc = make_pose(exp_so3([0.0, 0.0, np.radians(angle_deg)]), np.zeros(3))
     return inverse_pose(cdMc) @ cdMo, cdMo
 
 
