@@ -39,11 +39,11 @@ def test_points_match_ground_truth_along_the_pose_path(seed, xi, timing):
     q = q_of(t, timing)
     X = np.array([sc.X(qi) for qi in q])
     assert (X[..., 2] < 0).any()  # the oracle covers points behind the camera plane
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-8)  # MATH.md: 1e-8 px on exact data (the issue asks 1e-6)
     np.testing.assert_allclose(path.depth_ratios(t), X[..., 2] / sc.d_star, rtol=0, atol=1e-9)
     np.testing.assert_allclose(path.distance_ratios(t), np.linalg.norm(X, axis=-1) / sc.d_star, rtol=1e-9)
     np.testing.assert_allclose(path.alphas(t), np.linalg.norm(X, axis=-1) / np.linalg.norm(sc.Xs, axis=1), rtol=1e-9)
-    np.testing.assert_allclose(path.points(0.0), sc.pixels(0.0), atol=1e-6)
+    np.testing.assert_allclose(path.points(0.0), sc.pixels(0.0), atol=1e-8)
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -55,7 +55,7 @@ def test_170_degree_rotation_with_points_behind_the_camera_plane(xi):
     t = np.linspace(0, 1, 101)
     X = np.array([sc.X(qi) for qi in q_of(t, "min_acceleration")])
     assert (X[..., 2] < 0).any()
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-8)
     R, b = path.camera_path(t)
     R_true, b_true = zip(*[sc.pose(qi) for qi in q_of(t, "min_acceleration")])
     np.testing.assert_allclose(R, np.array(R_true), atol=1e-9)
@@ -145,7 +145,7 @@ def test_pure_rotation_and_pure_translation_match_ground_truth(motion, xi):
     assert path.motion == motion
     t = np.linspace(0, 1, 21)
     X = np.array([sc.X(q) for q in q_of(t, "min_acceleration")])
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-8)
 
 
 # -- derivatives ----------------------------------------------------------------------------
