@@ -350,6 +350,20 @@ def test_nonplanar_target_with_a_three_point_virtual_plane():
     np.testing.assert_allclose(path.depth_ratios(0.5), rho_gt, rtol=1e-6)
 
 
+def test_ransac_outliers_do_not_spoil_the_off_plane_points():
+    """Plane points rejected by RANSAC are planned off the plane but never vote for the epipole."""
+    sc = random_scene(np.random.default_rng(80), n_plane=12, n_off=3)
+    x0 = sc.initial.copy()
+    x0[[1, 4]] += [[25.0, -18.0], [-30.0, 22.0]]
+    path = plan_image_path(x0, sc.desired, PinholeCamera(sc.K), on_plane=sc.on_plane, ransac=True)
+    good = np.setdiff1d(np.arange(15), [1, 4])
+    np.testing.assert_allclose(path.points(T_GRID)[:, good], gt_pixels(sc, T_GRID, "min_acceleration")[:, good], atol=1e-6)
+    # The outliers fit no rigid motion: they end at their desired images, and start at the
+    # point of their epipolar line that the least-squares tau gives (not at the bad measurement).
+    np.testing.assert_allclose(path.points(1.0)[[1, 4]], sc.desired[[1, 4]], atol=1e-6)
+    assert np.all(np.linalg.norm(path.points(0.0)[[1, 4]] - x0[[1, 4]], axis=1) < 40.0)
+
+
 # -- bad input -----------------------------------------------------------------------------
 
 

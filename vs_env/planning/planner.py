@@ -121,6 +121,7 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
     if motion == "rotation":
         # Under a pure rotation every point, on the plane or not, moves by the infinite homography.
         on_plane = np.ones(len(x0), dtype=bool)
+    declared_off = ~on_plane  # RANSAC outliers must not vote for the epipole
     n_plane = int(on_plane.sum())
     virtual = n_plane == 3 and len(ls) == 0 and len(x0) >= 8 and motion != "rotation"
 
@@ -167,7 +168,8 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
         path = TranslationPath(G0, K, m_star[P] if P.any() else np.array([[0.0, 0.0, 1.0]]))
     else:
         if P.any():
-            dec, _ = decompose_collineation(G0, K, xs[P], x0[P], xs[O] if O.any() else None, x0[O] if O.any() else None, normal_hint)
+            D = declared_off
+            dec, _ = decompose_collineation(G0, K, xs[P], x0[P], xs[D] if D.any() else None, x0[D] if D.any() else None, normal_hint)
         else:
             dec = _decompose_lines_only(G0, K, normal_hint)
         path = GeneralPath(dec.R, dec.t, dec.n, K)
@@ -177,7 +179,8 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
     if O.any():
         e_scale = path.e0  # K t0
         if e_img is None:
-            e_img = epipole_from_parallax(G0, xs[O], x0[O])
+            D = declared_off
+            e_img = epipole_from_parallax(G0, xs[D], x0[D]) if D.any() else None
         if e_img is not None and np.linalg.norm(e_scale) > 1e-12:
             # Direction from the images (exact under a wrong K-hat: MATH.md), length and sign from
             # K-hat t0, so that tau keeps its meaning (d* - n*^T X*)/Z* used by the depth ratios.
