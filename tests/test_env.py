@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 import vs_env
 from vs_env import ENV_IDS
+from vs_env.envs import VisualServoEnv
 from vs_env.geometry.se3 import inverse_pose, make_pose, skew
 
 try:
@@ -340,6 +341,11 @@ def test_truncation_at_max_episode_steps():
     env.reset(seed=0)
     flags = [env.step(np.zeros(6))[3] for _ in range(7)]
     assert flags == [False] * 6 + [True]
+    # Longer than the default 600 (1.5 T/dt): the constructor kwarg (make() would consume the name).
+    for env in (VisualServoEnv(robot="free", max_episode_steps=650), gym.make("vs_env/FreeCamera-v0", time_limit=6.5)):
+        env.reset(seed=0, options=SMALL)
+        flags = [env.step(np.zeros(6))[3] for _ in range(650)]
+        assert not any(flags[:-1]) and flags[-1]
 
 
 def test_compute_reward_is_vectorised_and_matches_step():
@@ -386,7 +392,7 @@ def test_close_twice_and_many_cycles_do_not_leak():
 
     def cycles(n):
         for _ in range(n):
-            e = vs_env.envs.VisualServoEnv(robot="free", render_mode="rgb_array")
+            e = VisualServoEnv(robot="free", render_mode="rgb_array")
             e.close()
 
     # Each cycle connects a PyBullet client (about 10 ms); benchmarks/perf_env.py runs 1000.
@@ -408,7 +414,7 @@ def test_rgb_array_render_and_instance_metadata(env_id):
         # The camera half shows the annotated target (not a blank frame) and differs from the external view.
         assert img[:, :160].std() > 5 and not np.array_equal(img[:, :160], img[:, 160:])
         assert env.unwrapped.metadata["render_fps"] == 50
-        assert vs_env.envs.VisualServoEnv.metadata["render_fps"] == 100  # the class-level dict is untouched
+        assert VisualServoEnv.metadata["render_fps"] == 100  # the class-level dict is untouched
     finally:
         env.close()
 

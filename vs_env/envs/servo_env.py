@@ -95,7 +95,12 @@ class VisualServoEnv(gym.Env):
     control : "kinematic" (default) | "dynamic" (velocity motors + stepSimulation; arms only).
     dt : control period (s), default 0.01 (100 Hz).
     plan_duration : T (s) of the planned reference, default 4.0.
-    max_episode_steps : default ``round(1.5 T / dt)``.
+    max_episode_steps : the env's own time limit, default ``round(1.5 T / dt)`` (600). Note that
+        ``gymnasium.make(id, max_episode_steps=n)`` consumes the name: it wraps the env in a
+        ``TimeLimit(n)``, which can only shorten episodes; to lengthen them raise ``plan_duration``
+        or ``time_limit``, or construct ``VisualServoEnv(max_episode_steps=n)`` directly.
+    time_limit : episode length in seconds (default ``1.5 plan_duration``), used when
+        ``max_episode_steps`` is not given; unlike it, it passes through ``gymnasium.make``.
     noise_px : std of Gaussian pixel noise on every measured feature (default 0).
     reward : "tracking" (default: distance to s*(t)) | "goal" (distance to s*(1)).
     reward_scale : reward per pixel of mean feature distance (default 0.01, so reward = -0.01 * mean px).
@@ -130,6 +135,7 @@ class VisualServoEnv(gym.Env):
         dt: float = 0.01,
         plan_duration: float = 4.0,
         max_episode_steps: int | None = None,
+        time_limit: float | None = None,
         noise_px: float = 0.0,
         reward: str = "tracking",
         reward_scale: float = 0.01,
@@ -173,7 +179,11 @@ class VisualServoEnv(gym.Env):
             raise ValueError("features='rendered' needs a pinhole camera: PyBullet renders perspective images only")
 
         self.dt, self.plan_duration = float(dt), float(plan_duration)
-        self.max_episode_steps = int(round(1.5 * plan_duration / dt)) if max_episode_steps is None else int(max_episode_steps)
+        if time_limit is not None and not (isinstance(time_limit, (int, float)) and math.isfinite(time_limit) and time_limit > 0):
+            raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+        if max_episode_steps is None:
+            max_episode_steps = int(round((1.5 * plan_duration if time_limit is None else time_limit) / dt))
+        self.max_episode_steps = int(max_episode_steps)
         if self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
         self.noise_px, self.reward_type, self.reward_scale = float(noise_px), reward, float(reward_scale)
