@@ -18,18 +18,22 @@ import time
 __all__ = ["run_all", "bench_throughput"]
 
 
-def bench_throughput(episodes: int = 8, workers: int | None = None) -> dict:
-    """Episodes/s of the runner on the default suite with planned-ibvs: process pool vs serial."""
+def bench_throughput(episodes: int = 20, workers: int | None = None) -> dict:
+    """Episodes/s of the runner on the default suite (planned-ibvs and ibvs): process pool vs serial.
+
+    The process pool starts fresh interpreters (spawn), which costs about a second each, so
+    it pays off from a few dozen episodes on; the figure includes that start-up.
+    """
     from benchmarks.runner import resolve_controllers, run_benchmark
     from benchmarks.suites import get_suite
 
-    suite, specs = get_suite("default"), resolve_controllers(["planned-ibvs"])
+    suite, specs = get_suite("default"), resolve_controllers(["planned-ibvs", "ibvs"])
     out = {}
     for backend in ("serial", "process"):
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             run_benchmark(suite, specs, d, episodes, 0, backend, workers, progress=False)
-            out[f"{backend}_episodes_per_s"] = episodes / (time.perf_counter() - t0)
+            out[f"{backend}_episodes_per_s"] = len(specs) * episodes / (time.perf_counter() - t0)
     out["process_speedup"] = out["process_episodes_per_s"] / out["serial_episodes_per_s"]
     out["workers"] = workers or os.cpu_count()
     return out
@@ -50,5 +54,5 @@ def run_all(quick: bool = False) -> dict:
     res["environment"] = _optional("benchmarks.perf_env", "perf_env", quick=quick, with_lifecycle=not quick)
     res["controllers"] = _optional("benchmarks.perf_controllers", "run")
     res["catadioptric_planner"] = _optional("benchmarks.perf_catadioptric", "run")
-    res["benchmark"] = bench_throughput(episodes=4 if quick else 8)
+    res["benchmark"] = bench_throughput(episodes=10 if quick else 20)
     return res
