@@ -19,7 +19,7 @@ key                    shape    content
 ``phase``              (1,)     ``t/T`` clipped to [0, 1]
 ``visible``            (N,)     1.0 when the feature is measured in this image, else 0.0
 ``lines`` ...          (3M,)    pinhole line targets: current, ``reference_lines``, ``desired_lines``, ``(a, b, c)`` with a^2 + b^2 = 1
-``conics`` ...         (6M,)    unified camera line targets: upper triangle of the unit-Frobenius conic (and ``reference_conics``, ``desired_conics``)
+``conics`` ...         (6M,)    unified camera line targets: upper triangle of the unit-Frobenius conic in image-normalised coordinates (and ``reference_conics``, ``desired_conics``)
 ``reference_distance`` (N,)     unified camera only: ``d-hat* |X_i(t)|/d*`` (m), for its interaction matrix
 =====================  =======  ==============================================================
 
@@ -325,6 +325,20 @@ class VisualServoEnv(gym.Env):
             return C / np.linalg.norm(C, axis=(1, 2), keepdims=True)
         return normalise_lines(np.cross(L[:, 0], L[:, 1]) @ cam.K_inv)
 
+    def _conic_obs(self, C) -> np.ndarray:
+        """(..., 6) observation of pixel conics: ``S^T C S`` in image-normalised coordinates.
+
+        ``x_px = S x_n`` with ``S = [[s, 0, c_u], [0, s, c_v], [0, 0, 1]]``, ``s = max(W, H)/2``
+        and ``c`` the image centre: a fixed similarity (no K), so that the entries are of order 1
+        (pixel conics have entries ~1/f^2). Scaled to unit Frobenius norm, upper triangle
+        ``[c00, c01, c02, c11, c12, c22]``; the sign is that of eq. (6)'s conic (quadratic in h).
+        """
+        W, H = self.camera.width, self.camera.height
+        S = np.array([[max(W, H) / 2.0, 0.0, (W - 1) / 2.0], [0.0, max(W, H) / 2.0, (H - 1) / 2.0], [0.0, 0.0, 1.0]])
+        Cn = S.T @ np.asarray(C, float) @ S
+        Cn = Cn / np.linalg.norm(Cn, axis=(-2, -1), keepdims=True)
+        return _upper(Cn)
+
     def _lines_visible(self, wMc) -> np.ndarray:
         L = (self._Lw - wMc[:3, 3]) @ wMc[:3, :3]
         _, vis = self._project(L.reshape(-1, 3))
@@ -540,10 +554,8 @@ class VisualServoEnv(gym.Env):
         self._desired = ep["sd"].copy()
         if self.M:
             if self.is_unified:
-                C = path.conics(t)
-                C = C / np.linalg.norm(C, axis=(2, 3), keepdims=True)
-                self._plan["reference_conics"] = _upper(C).reshape(n_plan + 1, -1).astype(f32)
-                self._desired_lines32 = _upper(ep["ld"]).reshape(-1).astype(f32)
+                self._plan["reference_conics"] = self._conic_obs(path.conics(t)).reshape(n_plan + 1, -1).astype(f32)
+                self._desired_lines32 = self._conic_obs(ep["ld"]).reshape(-1).astype(f32)
             else:
                 self._plan["reference_lines"] = np.clip(path.lines(t).reshape(n_plan + 1, -1), *b["reference_lines"]).astype(f32)
                 self._desired_lines32 = np.clip(ep["ld"].reshape(-1), *b["desired_lines"]).astype(f32)
@@ -613,7 +625,7 @@ class VisualServoEnv(gym.Env):
         if self.M:
             key = self._lines_key
             if self.is_unified:
-                buf[sl[key]] = _upper(self._lines).reshape(-1)
+                buf[sl[key]] = self._conic_obs(self._lines).reshape(-1)
             else:
                 lo, hi = self._bounds["lines"]
                 buf[sl[key]] = np.clip(self._lines.reshape(-1), lo, hi)
