@@ -280,6 +280,12 @@ def test_bad_kwargs_and_options_raise_value_error():
         env.reset(seed=0, options={"rotation": 3})
     with pytest.raises(ValueError, match="calibration_error"):
         env.reset(seed=0, options={"calibration_error": [0.1, 0.2]})
+    with pytest.raises(ValueError, match="axis"):
+        env.reset(seed=0, options={"axis": [0, 0, 0]})
+    with pytest.raises(ValueError, match="rotation_deg"):
+        env.reset(seed=0, options={"rotation_deg": float("nan")})
+    with pytest.raises(ValueError, match="pure rotation"):
+        env.reset(seed=0, options={"motion": "rotation", "translation": 0.1})
     with pytest.raises(ValueError, match="rigid"):
         env.reset(seed=0, options={"cMo": np.ones((4, 4)), "cdMo": np.eye(4)})
 
@@ -472,5 +478,33 @@ def test_after_the_plan_the_reference_is_the_desired_image_at_rest():
                 assert np.abs(obs["reference_velocity"]).max() > 1.0  # min-energy: never at rest on the plan
         np.testing.assert_array_equal(obs["reference"], obs["desired"])
         assert not obs["reference_velocity"].any() and obs["phase"][0] == 1.0
+    finally:
+        env.close()
+
+
+def test_motion_options_sample_pure_rotations_and_translations():
+    env = gym.make("vs_env/FreeCamera-v0")
+    try:
+        _, info = env.reset(seed=0, options={"motion": "rotation", "rotation_deg": 40.0})
+        gt = info["ground_truth"]
+        centre = lambda cMo: -cMo[:3, :3].T @ cMo[:3, 3]  # noqa: E731
+        np.testing.assert_allclose(centre(gt["cMo"]), centre(gt["cdMo"]), atol=1e-12)
+        assert info["motion"] == "rotation"
+        _, info = env.reset(seed=0, options={"motion": "translation", "translation": 0.08})
+        gt = info["ground_truth"]
+        np.testing.assert_allclose(gt["cMo"][:3, :3], gt["cdMo"][:3, :3], atol=1e-12)
+        assert np.linalg.norm(centre(gt["cMo"]) - centre(gt["cdMo"])) == pytest.approx(0.08)
+    finally:
+        env.close()
+
+
+def test_panda_follows_the_plan():
+    env = gym.make("vs_env/EyeInHand-v0", robot="panda")
+    try:
+        _, info = env.reset(seed=1)
+        u = env.unwrapped
+        worst = max(np.abs(u.current_features - u.current_reference).max() for _ in follow_plan(env, info))
+        # Kinematic control is explicit Euler on the joints: a first-order, sub-0.1 px drift.
+        assert worst < 0.1
     finally:
         env.close()

@@ -70,16 +70,26 @@ def sample_desired(rng, cfg: ScenarioConfig, centre=np.zeros(3)) -> np.ndarray:
 
 
 def draw_knobs(rng, cfg: ScenarioConfig, motion: str, rotation_deg=None, axis=None, translation=None):
-    """(theta_rad, axis (3,), t (3,)) from the options, random where not given."""
+    """(theta_rad, axis (3,), t (3,)) from the options, random where not given (ValueError on bad knobs)."""
     if rotation_deg is None:
         rotation_deg = rng.uniform(*cfg.rotation_range_deg)
-    elif np.ndim(rotation_deg) == 1:
-        lo, hi = rotation_deg
-        rotation_deg = rng.uniform(lo, hi)
-    a = _unit(rng) if axis is None else np.asarray(axis, float) / np.linalg.norm(axis)
+    else:
+        r = np.asarray(rotation_deg, float)
+        if not np.all(np.isfinite(r)) or r.shape not in ((), (2,)):
+            raise ValueError(f"rotation_deg must be a finite angle or a (low, high) range in degrees, got {rotation_deg!r}")
+        rotation_deg = rng.uniform(r[0], r[1]) if r.shape == (2,) else float(r)
+    if axis is None:
+        a = _unit(rng)
+    else:
+        a = np.asarray(axis, float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-12:
+            raise ValueError(f"axis must be a finite non-zero 3-vector (in the desired camera frame), got {axis!r}")
+        a = a / np.linalg.norm(a)
     if translation is None:
         translation = rng.uniform(*cfg.translation_range)
     t = np.asarray(translation, float)
+    if t.shape not in ((), (3,)) or not np.all(np.isfinite(t)):
+        raise ValueError(f"translation must be a finite magnitude (m) or a 3-vector in the desired camera frame, got {translation!r}")
     if t.ndim == 0:
         t = float(t) * _unit(rng)
     theta = np.radians(float(rotation_deg))

@@ -415,6 +415,10 @@ class VisualServoEnv(gym.Env):
                 "the observation space depends on the target: make another env with target=..."
             )
         motion = check_choice(opts.get("motion", self.motion), ("general", "rotation", "translation"), "motion")
+        if motion == "rotation" and np.any(np.asarray(opts.get("translation", 0.0), float) != 0):
+            raise ValueError("motion='rotation' plans a pure rotation: the translation option must be 0 (or absent)")
+        if motion == "translation" and np.any(np.asarray(opts.get("rotation_deg", 0.0), float) != 0):
+            raise ValueError("motion='translation' plans a pure translation: rotation_deg must be 0 (or absent)")
         noise = float(opts.get("noise_px", self.noise_px))
         if not (math.isfinite(noise) and noise >= 0):
             raise ValueError(f"noise_px must be a non-negative finite number, got {noise}")
