@@ -99,7 +99,7 @@ _DEFAULT = (
 
 #: Every suite gives agents 10 s (2.5 plan durations): plain IBVS has no plan to finish with,
 #: and its exponential tail must not be cut off by a time limit tuned to the planner.
-_BASE = {"max_episode_steps": 1000}
+_BASE = {"time_limit": 10.0}  # seconds (gym.make would consume max_episode_steps itself)
 
 SUITES: dict[str, Suite] = {
     s.name: s

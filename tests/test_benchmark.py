@@ -20,7 +20,7 @@ SMALL = Suite(
     "test-small", 1, "vs_env/FreeCamera-v0", "test",
     (("roll 120°", {"rotation_deg": 120.0, "axis": (0, 0, 1), "translation": 0.0}),
      ("general 60°", {"rotation_deg": 60.0, "translation": 0.05})),
-    env_kwargs={"max_episode_steps": 150, "plan_duration": 1.0},
+    env_kwargs={"time_limit": 1.5, "plan_duration": 1.0},
 )
 CONTROLLERS = ["planned-ibvs", "ibvs"]
 
