@@ -26,7 +26,7 @@ key                    shape    content
 Bounds: ``features`` and ``desired`` lie in the image ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``;
 ``reference`` in the image grown by one image size on each side; ``reference_velocity``
 in ``+-max(W, H)/dt`` (a feature crossing the image in one step); depths in
-``[0, MAX_DEPTH]`` m. Values are clipped to the bounds (documented, never silently NaN).
+``[0, MAX_DEPTH]`` m (``[-MAX_DEPTH, MAX_DEPTH]`` for the unified camera, which sees points with Z < 0). Values are clipped to the bounds (documented, never silently NaN).
 
 Action: ``Box(-1, 1, (6,))``; the camera twist ``[v; w]`` (camera frame) is
 ``clip(action, -1, 1) * action_scale`` with ``action_scale = [v_max]*3 + [w_max]*3``
@@ -280,7 +280,8 @@ class VisualServoEnv(gym.Env):
             "reference": (ref_lo, ref_hi),
             "reference_velocity": (np.full(2 * N, -vmax), np.full(2 * N, vmax)),
             "desired": (img_lo, img_hi),
-            "reference_depth": (np.zeros(N), np.full(N, MAX_DEPTH)),
+            # A unified camera sees points behind its Z = 0 plane (xi > 0): their depth is negative.
+            "reference_depth": (np.full(N, -MAX_DEPTH if self.is_unified else 0.0), np.full(N, MAX_DEPTH)),
             "phase": (np.zeros(1), np.ones(1)),
             "visible": (np.zeros(N), np.ones(N)),
         }
