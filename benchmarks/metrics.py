@@ -34,6 +34,8 @@ METRICS = (
     "steps",
 )
 
+#: Below this planned camera-centre path length (m) the path-length ratio is not reported (NaN).
+MIN_PLANNED_LENGTH = 0.01
 #: A joint within this fraction of its range from a limit counts as a limit hit for the step.
 JOINT_LIMIT_MARGIN = 0.01
 
@@ -153,7 +155,8 @@ def episode_metrics(rec: EpisodeRecorder) -> dict:
         "mean_tracking_error_px": float(np.mean(rec.trk)),
         "convergence_time_s": conv,
         "path_length_m": length,
-        "path_length_ratio": length / planned if planned > 1e-9 else math.nan,
+        # A pure roll barely moves the camera centre: a ratio to a ~0 planned length means nothing.
+        "path_length_ratio": length / planned if planned > MIN_PLANNED_LENGTH else math.nan,
         "max_retreat_m": retreat,
         "min_depth_m": float(np.min(rec.zmin)),
         "visibility_loss_steps": int(rec.vis_loss),
