@@ -498,13 +498,15 @@ def test_motion_options_sample_pure_rotations_and_translations():
         env.close()
 
 
-def test_panda_follows_the_plan():
-    env = gym.make("vs_env/EyeInHand-v0", robot="panda")
+@pytest.mark.parametrize("robot", ["xarm6", "panda"])
+def test_arm_follows_the_plan(robot):
+    env = gym.make("vs_env/EyeInHand-v0", robot=robot)
     try:
         _, info = env.reset(seed=1)
         u = env.unwrapped
         worst = max(np.abs(u.current_features - u.current_reference).max() for _ in follow_plan(env, info))
-        # Kinematic control is explicit Euler on the joints: a first-order, sub-0.1 px drift.
-        assert worst < 0.1
+        # Kinematic control (Euler + one Newton step per step) leaves a second-order drift:
+        # measured 5e-5 px over the 400 steps (the free camera is exact to 1e-9).
+        assert worst < 1e-3
     finally:
         env.close()

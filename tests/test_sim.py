@@ -110,14 +110,14 @@ def _twist_errors(dt, robot="xarm6", control="kinematic", n=15):
 def test_arm_camera_twist_matches_the_command(robot):
     """Finite difference of the camera pose vs the commanded twist, away from limits.
 
-    Kinematic control integrates q += qdot dt with qdot from the Jacobian at the
-    start of the step (explicit Euler), so the twist error is first order in dt:
-    ten times smaller dt must give ten times smaller error.
+    Kinematic control integrates q += qdot dt (explicit Euler, first order) and then takes one
+    Newton step toward the exact pose of the constant twist with the same Jacobian, which
+    leaves a second-order error: ten times smaller dt must give a hundred times smaller error.
     """
     e1, e2 = _twist_errors(0.01, robot), _twist_errors(0.001, robot)
-    assert e1.max() < 0.02
+    assert e1.max() < 2e-4
     ratio = e1 / e2
-    assert np.all((ratio > 7) & (ratio < 13)), ratio
+    assert np.all((ratio > 70) & (ratio < 130)), ratio
 
 
 def test_dynamic_control_follows_the_command_roughly():

@@ -12,8 +12,10 @@ camera Jacobian (``calculateJacobian`` at the camera point):
 
 then scales ``qdot`` uniformly so that no joint exceeds its URDF velocity limit
 (the camera keeps its direction of motion, slower), and
-* ``control="kinematic"`` integrates ``q += qdot dt`` and sets the joints
-  (``resetJointState``): exact and fast;
+* ``control="kinematic"`` integrates ``q += qdot dt``, corrects it with one
+  Newton step toward the pose ``wMc exp(dt [v; w]^)`` of the constant twist
+  (reusing the step's Jacobian), and sets the joints (``resetJointState``):
+  near exact (relative twist error ~1e-5 at dt = 10 ms) and fast;
 * ``control="dynamic"`` commands PyBullet velocity motors (URDF effort limits)
   and runs ``stepSimulation``.
 A joint leaving its URDF position range is clamped and ends the episode
@@ -175,6 +177,7 @@ class Arm(Robot):
         for j, v in self._fixed.items():
             self._q_all[movable.index(j)] = v
         self._zeros = [0.0] * len(movable)
+        self._err = np.zeros(6)
         self.q = np.array(spec.home, float)
         self.set_joints(self.q)
 
@@ -183,7 +186,7 @@ class Arm(Robot):
     def set_joints(self, q) -> None:
         q = np.asarray(q, float)
         self.q = q.copy()
-        self._reset_states(self.uid, self.joints, [[x] for x in q.tolist()], [[0.0]] * self.n)
+        self._reset_states(self.uid, self.joints, [[x] for x in q.tolist()])
         self._update_pose()
 
     def _update_pose(self) -> None:
@@ -203,22 +206,42 @@ class Arm(Robot):
         Jv, Jw = self._jacobian(self.uid, self.ee_index, self._local, qa, self._zeros, self._zeros)
         return np.array((Jv, Jw)).reshape(6, -1)[:, self.cols]
 
-    def joint_velocities(self, twist_c: np.ndarray):
-        """DLS joint velocities for a camera twist, with the velocity limits applied; and sigma_min."""
+    def joint_velocities(self, twist_c):
+        """DLS joint velocities for a camera twist, with the velocity limits applied.
+
+        Returns ``(qdot, sigma_min, scale, factors)``: ``scale <= 1`` is the uniform factor the
+        velocity limits imposed on the twist, and ``factors`` the SVD ``(U, S, Vt)`` of J.
+        """
+        twist_c = np.asarray(twist_c, float)
         R = self._wMc[:3, :3]
         T_w = np.concatenate([R @ twist_c[:3], R @ twist_c[3:]])
-        qdot, sigma_min = dls(self.jacobian(), T_w, self.damping)
+        U, S, Vt = np.linalg.svd(self.jacobian(), full_matrices=False)
+        gain = S / (S * S + self.damping * self.damping)
+        qdot = Vt.T @ (gain * (U.T @ T_w))
         ratio = float(np.max(np.abs(qdot) / self.qd_max))
-        if ratio > 1.0:
-            qdot = qdot / ratio
-        return qdot, sigma_min
+        scale = 1.0 / ratio if ratio > 1.0 else 1.0
+        return qdot * scale, float(S[-1]), scale, (U, gain, Vt)
 
     def apply_twist(self, twist, dt: float):
-        qdot, sigma_min = self.joint_velocities(twist)
+        qdot, sigma_min, scale, (U, gain, Vt) = self.joint_velocities(twist)
         if sigma_min < self.singular_threshold:
             return "singularity"
         if self.control == "kinematic":
+            tw = np.asarray(twist, float) * scale
+            wMc_target = self._wMc @ twist_exp_fast(tw[:3], tw[3:], dt)
             q = self.q + qdot * dt
+            if not (np.any(q < self.q_lower) or np.any(q > self.q_upper)):
+                # One Newton step toward the exact pose of the constant twist, with this step's
+                # Jacobian: the explicit Euler error (first order in dt) becomes second order.
+                self.set_joints(q)
+                W = self._wMc
+                E = wMc_target[:3, :3] @ W[:3, :3].T
+                # The residual rotation is tiny (second order in dt): its rotation vector is vee(E - E^T)/2
+                # to 1e-12, no need for the full logarithm.
+                e = self._err
+                e[:3] = wMc_target[:3, 3] - W[:3, 3]
+                e[3], e[4], e[5] = 0.5 * (E[2, 1] - E[1, 2]), 0.5 * (E[0, 2] - E[2, 0]), 0.5 * (E[1, 0] - E[0, 1])
+                q = q + Vt.T @ (gain * (U.T @ e))
             out = (q < self.q_lower) | (q > self.q_upper)
             if out.any():
                 self.set_joints(np.clip(q, self.q_lower, self.q_upper))
