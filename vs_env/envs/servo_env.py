@@ -21,7 +21,12 @@ key                    shape    content
 ``lines`` ...          (3M,)    pinhole line targets: current, ``reference_lines``, ``desired_lines``, ``(a, b, c)`` with a^2 + b^2 = 1
 ``conics`` ...         (6M,)    unified camera line targets: upper triangle of the unit-Frobenius conic in image-normalised coordinates (and ``reference_conics``, ``desired_conics``)
 ``reference_distance`` (N,)     unified camera only: ``d-hat* |X_i(t)|/d*`` (m), for its interaction matrix
+``achieved_goal``      (2N,)    = ``features`` (goal-conditioned convention of SB3's HER)
+``desired_goal``       (2N,)    = ``reference`` (``reward="tracking"``) or ``desired`` (``"goal"``)
 =====================  =======  ==============================================================
+
+The planned arrays are computed once per episode at reset (every step of the plan), so a
+step only indexes them. A feature that is not visible keeps its last seen value.
 
 Bounds: ``features`` and ``desired`` lie in the image ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``;
 ``reference`` in the image grown by one image size on each side; ``reference_velocity``
