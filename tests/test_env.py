@@ -152,7 +152,7 @@ def test_two_instances_in_lockstep_are_equal(env_id):
 
 _SCRIPT = """
 import hashlib, numpy as np, gymnasium as gym, vs_env
-env = gym.make({env_id!r}, noise_px=0.3)
+env = gym.make({env_id!r}, noise_px=0.3, **{kwargs!r})
 obs, info = env.reset(seed=123)
 h = hashlib.sha256()
 rng = np.random.default_rng(5)
@@ -165,10 +165,11 @@ print(h.hexdigest())
 """
 
 
-@pytest.mark.parametrize("env_id", ["vs_env/FreeCamera-v0", "vs_env/EyeInHand-v0"])
-def test_same_seed_bit_identical_in_separate_processes(env_id):
+@pytest.mark.parametrize("env_id, kwargs", [("vs_env/FreeCamera-v0", {}), ("vs_env/EyeInHand-v0", {}),
+                                            ("vs_env/FreeCamera-v0", {"features": "rendered", "width": 160, "height": 120})])
+def test_same_seed_bit_identical_in_separate_processes(env_id, kwargs):
     digests = [
-        subprocess.run([sys.executable, "-c", _SCRIPT.format(env_id=env_id)], capture_output=True, text=True, check=True).stdout.split()[-1]
+        subprocess.run([sys.executable, "-c", _SCRIPT.format(env_id=env_id, kwargs=kwargs)], capture_output=True, text=True, check=True).stdout.split()[-1]
         for _ in range(2)
     ]  # the last line: PyBullet prints its argv on connecting
     assert digests[0] == digests[1] and len(digests[0]) == 64
@@ -419,7 +420,7 @@ def test_close_twice_and_many_cycles_do_not_leak():
 
     def cycles(n):
         for _ in range(n):
-            e = VisualServoEnv(robot="free", render_mode="rgb_array")
+            e = VisualServoEnv(robot="free", features="rendered")  # one PyBullet client
             e.close()
 
     # Each cycle connects a PyBullet client (about 10 ms); benchmarks/perf_env.py runs 1000.
