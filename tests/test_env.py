@@ -424,11 +424,11 @@ def test_close_twice_and_many_cycles_do_not_leak():
             e.close()
 
     # Each cycle connects a PyBullet client (about 10 ms); benchmarks/perf_env.py runs 1000.
-    cycles(50)
+    cycles(40)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    cycles(250)
+    cycles(160)
     grown_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
-    assert grown_kb < 5_000, f"RSS grew by {grown_kb} kB over 250 create/close cycles"
+    assert grown_kb < 3_000, f"RSS grew by {grown_kb} kB over 160 create/close cycles"
 
 
 @pytest.mark.parametrize("env_id", _ids())
