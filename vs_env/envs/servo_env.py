@@ -505,10 +505,11 @@ class VisualServoEnv(gym.Env):
         wMc0, wMcd = self.wMo @ inverse_pose(ep["cMo"]), self.wMo @ inverse_pose(ep["cdMo"])
         if self._detector is not None:
             s0, vis0 = self._detect(wMc0)
-            l0 = self._detected_lines[0] if self.M else None
+            l0, lvis0 = self._detected_lines
             sd, visd = self._detect(wMcd)
-            ld = self._detected_lines[0] if self.M else None
-            if not (vis0.all() and visd.all()) or (self.M and not self._detected_lines[1].all()):
+            ld, lvisd = self._detected_lines
+            l0, ld = (l0, ld) if self.M else (None, None)
+            if not (vis0.all() and visd.all() and lvis0.all() and lvisd.all()):
                 return "a feature is not detected in the rendered initial or desired image"
         else:
             s0, _ = self._project(self._camera_points(wMc0))
@@ -516,8 +517,9 @@ class VisualServoEnv(gym.Env):
             l0 = self._line_features(wMc0) if self.M else None
             ld = self._line_features(wMcd) if self.M else None
         if noise > 0:
-            s0 = s0 + rng.normal(0.0, noise, s0.shape)
-            sd = sd + rng.normal(0.0, noise, sd.shape)
+            # Measured pixels stay in the image, as at every step.
+            s0 = np.clip(s0 + rng.normal(0.0, noise, s0.shape), self._lo, self._hi)
+            sd = np.clip(sd + rng.normal(0.0, noise, sd.shape), self._lo, self._hi)
         line_kw = {}
         if self.M:
             line_kw = {"initial_conics": l0, "desired_conics": ld} if self.is_unified else {"initial_lines": l0, "desired_lines": ld}
