@@ -17,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import vs_env
@@ -530,5 +532,25 @@ def test_arm_follows_the_plan(robot):
         # Kinematic control (Euler + one Newton step per step) leaves a second-order drift:
         # measured 5e-5 px over the 400 steps (the free camera is exact to 1e-9).
         assert worst < 1e-3
+    finally:
+        env.close()
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from(["square4", "plane8", "nonplanar9", "lines4"]),
+       st.floats(0.0, 2.0), st.floats(-3.0, 3.0))
+def test_observations_stay_in_their_space_under_random_driving(seed, target, noise, gain):
+    """Whatever the actions (clipped), every observation is finite and inside its Box."""
+    env = gym.make("vs_env/FreeCamera-v0", target=target, noise_px=noise, allow_feature_loss=True,
+                   max_episode_steps=120)
+    try:
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(120):
+            obs, r, term, trunc, info = env.step(gain * rng.normal(size=6))
+            assert env.observation_space.contains(obs)
+            assert np.isfinite(r) and np.isfinite(info["tracking_error_px"])
+            if term or trunc:
+                break
     finally:
         env.close()
