@@ -19,6 +19,7 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from benchmarks.timing import best_time
 from vs_env.cameras import UnifiedCamera
 from vs_env.planning import plan_image_path
 
@@ -34,15 +35,6 @@ def load_scenes():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-def _best(fn, repeat=5):
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def run(n_plane: int = 60, n_off: int = 40, n_conics: int = 20, n_instants: int = 1000, xi: float = 1.0, seed: int = 0) -> dict:
@@ -84,9 +76,9 @@ def run(n_plane: int = 60, n_off: int = 40, n_conics: int = 20, n_instants: int 
 
     qs = 3 * t**2 - 2 * t**3
     err = max(float(np.abs(path.points(ti) - truth(qi)[0]).max()) for ti, qi in zip(t[::50], qs[::50]))
-    plan_only = _best(plan)
-    full = _best(plan_and_evaluate)
-    base = _best(per_sample, repeat=3)
+    plan_only = best_time(plan)
+    full = best_time(plan_and_evaluate)
+    base = best_time(per_sample, repeat=3)
     return {
         "xi": xi,
         "points": n_plane + n_off,

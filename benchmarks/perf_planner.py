@@ -10,23 +10,14 @@ project the (known!) 3D points, differentiating by central differences.
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from benchmarks.scenes import random_scene
+from benchmarks.timing import best_time
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
-
-
-def _best(fn, repeat=5):
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def run(n_plane: int = 60, n_off: int = 40, n_instants: int = 1000, seed: int = 0) -> dict:
@@ -55,9 +46,9 @@ def run(n_plane: int = 60, n_off: int = 40, n_instants: int = 1000, seed: int = 
             project(q)
             (project(q + h) - project(q - h)) * (dq / (2 * h))
 
-    plan_only = _best(lambda: plan_image_path(sc.initial, sc.desired, cam, on_plane=sc.on_plane))
-    tp = _best(planner)
-    tb = _best(per_sample, repeat=3)
+    plan_only = best_time(lambda: plan_image_path(sc.initial, sc.desired, cam, on_plane=sc.on_plane))
+    tp = best_time(planner)
+    tb = best_time(per_sample, repeat=3)
     return {
         "points": n_plane + n_off,
         "instants": n_instants,

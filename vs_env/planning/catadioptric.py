@@ -262,30 +262,12 @@ class CatadioptricImagePath(ImagePath):
     """
 
     def __init__(self, camera, path: GeneralPath, timing, x_star, x0, tau, on_plane, t0=None, h_star=None):
-        self.camera = camera
+        self._init_common(camera, path, timing, x_star, x0, tau, on_plane)  # path in mirror coordinates: G(q) is H(q)
         self._cam = as_unified(camera)
         self.xi = self._cam.xi
-        self._path = path  # in mirror coordinates: path.G(q) is H(q)
-        self.motion = path.motion
-        self.timing = timing
-        self.x_star = np.asarray(x_star, float)
-        self.x0 = np.asarray(x0, float)
-        self.tau = np.asarray(tau, float)
-        self.on_plane = np.asarray(on_plane, bool)
-        self.n_star = np.asarray(path.n_star, float)
         self.t0 = np.asarray(path.t0 if t0 is None else t0, float)
         self.Xs_star = self._cam.lift(self.x_star)
-        # |X*_i| / d* = 1 / (tau_i + n*^T X*_s,i), from tau_i = (d* - n*^T X*_i)/|X*_i|
-        denom = self.tau + self.Xs_star @ self.n_star
-        # As for the pinhole path: under a poor K-hat an off-plane estimate can come out
-        # non-positive; such points fall back to their ray's intersection with the plane,
-        # 1/(n*^T X*_s), and where the ray misses the plane (behind the mirror: only the
-        # normal hint of a pure rotation, where depths are unobservable, allows it) to the
-        # distance d*. All are flagged in ``depth_fallback``: an estimate for L-hat, never a NaN.
-        self.depth_fallback = ~(denom > 1e-9)
-        denom = np.where(self.depth_fallback, self.Xs_star @ self.n_star, denom)
-        denom = np.where(denom > 1e-9, denom, 1.0)
-        self.dist_star_over_d = 1.0 / denom
+        self.dist_star_over_d = self._desired_scale(self.Xs_star)  # |X*_i| / d*
         self.h_star = None if h_star is None else np.asarray(h_star, float)
 
     # -- internals ---------------------------------------------------------------------

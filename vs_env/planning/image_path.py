@@ -73,11 +73,7 @@ class ImagePath:
     def n_points(self) -> int:
         return len(self.x_star)
 
-
-class PerspectiveImagePath(ImagePath):
-    """Image path of a pinhole camera (see the module docstring for the formulas)."""
-
-    def __init__(self, camera, path, timing, x_star, x0, tau, on_plane, lines_star=None):
+    def _init_common(self, camera, path, timing, x_star, x0, tau, on_plane) -> None:
         self.camera = camera
         self._path = path
         self.motion = path.motion
@@ -86,21 +82,32 @@ class PerspectiveImagePath(ImagePath):
         self.x0 = np.asarray(x0, float)
         self.tau = np.asarray(tau, float)
         self.on_plane = np.asarray(on_plane, bool)
-        self.e0 = np.asarray(path.e0, float)
         self.n_star = np.asarray(path.n_star, float)
-        self._hs = homogeneous(self.x_star)  # (N, 3)
-        m_star = self._hs @ camera.K_inv.T
-        # Z*_i / d* = 1 / (tau_i + n*^T m*_i), from tau_i = (d* - n*^T X*_i)/Z*_i
-        denom = self.tau + m_star @ self.n_star
-        # Under a poor K-hat the off-plane estimate can come out non-positive; such points fall
-        # back to the depth of their ray's intersection with the plane, 1/(n*^T m*), and if that
-        # is not in front either, to d-hat* itself (Z* = d*, as plain IBVS assumes). They are
-        # flagged in ``depth_fallback``: an estimate for L-hat, never a NaN.
-        plane_denom = m_star @ self.n_star
+
+    def _desired_scale(self, rays_star: np.ndarray) -> np.ndarray:
+        """``1/(tau_i + n*^T r*_i)``: Z*_i/d* (pinhole rays m*) or |X*_i|/d* (unit sphere rays).
+
+        From ``tau_i = (d* - n*^T X*_i)/Z*_i`` (or ``/|X*_i|``). Under a poor K-hat the
+        off-plane estimate can come out non-positive; such points fall back to their ray's
+        intersection with the plane, ``1/(n*^T r*)``, and where the ray misses the plane to
+        d* itself (as plain IBVS assumes). They are flagged in ``depth_fallback``: an
+        estimate for L-hat, never a NaN.
+        """
+        plane = rays_star @ self.n_star
+        denom = self.tau + plane
         self.depth_fallback = ~(denom > 1e-9)
-        denom = np.where(self.depth_fallback, plane_denom, denom)
-        denom = np.where(denom > 1e-9, denom, 1.0)
-        self.Z_star_over_d = 1.0 / denom
+        denom = np.where(self.depth_fallback, plane, denom)
+        return 1.0 / np.where(denom > 1e-9, denom, 1.0)
+
+
+class PerspectiveImagePath(ImagePath):
+    """Image path of a pinhole camera (see the module docstring for the formulas)."""
+
+    def __init__(self, camera, path, timing, x_star, x0, tau, on_plane, lines_star=None):
+        self._init_common(camera, path, timing, x_star, x0, tau, on_plane)
+        self.e0 = np.asarray(path.e0, float)
+        self._hs = homogeneous(self.x_star)  # (N, 3)
+        self.Z_star_over_d = self._desired_scale(self._hs @ camera.K_inv.T)
         self.lines_star = None if lines_star is None else np.asarray(lines_star, float)
 
     # -- internals ---------------------------------------------------------------------
