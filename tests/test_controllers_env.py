@@ -216,7 +216,7 @@ def test_planned_ibvs_converges_on_a_non_planar_target(robot):
     {"rotation_deg": 150.0, "axis": (0.3, 0.2, 1.0), "translation": 0.05},
 ])
 def test_planned_ibvs_converges_on_the_omnidirectional_camera(options):
-    env = env_for("vs_env/OmniEyeInHand-v0", success_tol_px=0.5)
+    env = env_for("vs_env/OmniEyeInHand-v0", success_tol_px=0.5, max_tries=20)  # fail fast if planning breaks
     r = run(env, make_controller("planned-ibvs"), options, seed=0)
     assert getattr(r["info"]["assumed_camera"], "xi", 0.0) > 0.0
     assert r["termination"] == "success" and r["final_error"] < 0.5
