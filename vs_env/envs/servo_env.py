@@ -90,9 +90,12 @@ class VisualServoEnv(gym.Env):
     ----------
     robot : "xarm6" (default) | "panda" | "free" (kinematic free-flying camera, the fast backend).
     camera : "pinhole" (default) | "unified" (central catadioptric, needs ``UnifiedCamera``).
-    K : (3, 3) true intrinsics; default from ``fov_deg`` and the image size (unified: focal lengths
-        times ``1 + xi``, the same central magnification).
-    fov_deg, width, height : default camera: 60° vertical field of view, 640x480.
+    K : (3, 3) true intrinsics; default from ``fov_deg`` and the image size, square pixels, principal
+        point at the image centre.
+    fov_deg : vertical field of view of the default K: 60° for the pinhole camera, 120° for the
+        unified one (a ray at ``fov/2`` from the axis reaches the image border:
+        ``f = (H/2) (cos(fov/2) + xi) / sin(fov/2)``, which is ``(H/2)/tan(fov/2)`` for xi = 0).
+    width, height : image size, default 640x480.
     xi : mirror parameter of the unified camera (default 0.8).
     target : "square4" (default) | "plane8" | "nonplanar9" | "lines4".
     features : "analytic" (projection + optional noise, default) | "rendered" (TinyRenderer + blob detection;
@@ -130,7 +133,7 @@ class VisualServoEnv(gym.Env):
         robot: str = "xarm6",
         camera: str = "pinhole",
         K=None,
-        fov_deg: float = 60.0,
+        fov_deg: float | None = None,
         width: int = 640,
         height: int = 480,
         xi: float = 0.8,
@@ -261,11 +264,14 @@ class VisualServoEnv(gym.Env):
     def _make_camera(kind, K, fov_deg, width, height, xi):
         width, height = int(width), int(height)
         if K is None:
-            K = fov_intrinsics(fov_deg, width, height)
+            fov = (60.0 if kind == "pinhole" else 120.0) if fov_deg is None else float(fov_deg)
+            K = fov_intrinsics(fov, width, height)
             if kind == "unified":
+                # The unified model images a ray at angle a from the axis at radius f sin a/(cos a + xi).
+                half = np.radians(fov) / 2.0
+                f = 0.5 * height * (np.cos(half) + xi) / np.sin(half)
                 K = K.copy()
-                K[0, 0] *= 1.0 + xi
-                K[1, 1] *= 1.0 + xi
+                K[0, 0] = K[1, 1] = f
         if kind == "pinhole":
             return PinholeCamera(K, width, height)
         try:
