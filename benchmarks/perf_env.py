@@ -130,6 +130,11 @@ def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, w
             out["rendered"][f"{env_id} {w}x{h}"] = steps_per_second(env, n_rendered)
             env.close()
     out["renderer_limit_fps"] = {"320x240": renderer_limit(320, 240), "640x480": renderer_limit(640, 480)}
+    # The rendered eye-in-hand mode as a fraction of the bare renderer on the same scene.
+    out["rendered_fraction_of_renderer_limit"] = {
+        size: out["rendered"][f"vs_env/EyeInHand-v0 {size}"]["steps_per_s"] / fps
+        for size, fps in out["renderer_limit_fps"].items()
+    }
     out["PandaReach-v3"] = panda_reach_steps_per_second(max(500, n_steps // 10))
     ref = out["PandaReach-v3"].get("steps_per_s")
     if ref:
