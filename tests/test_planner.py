@@ -181,6 +181,21 @@ def test_prop1_refuses_rotations_near_pi():
     np.testing.assert_allclose(path.points(0.5), gt_pixels(sc, 0.5, "min_acceleration")[0], atol=1e-6)
 
 
+def test_motion_model_mismatch_is_reported():
+    """Prop. 1 on images of a general motion, or Prop. 2 on a rotation, raises instead of planning garbage."""
+    sc = random_scene(np.random.default_rng(4), angle_range=(60, 90))
+    with pytest.raises(ValueError, match="not related by a pure rotation"):
+        plan(sc, motion="rotation")
+    with pytest.raises(ValueError, match="not related by a pure translation"):
+        plan(sc, motion="translation")
+    # Noisy images of a true pure rotation and translation are still accepted.
+    rng = np.random.default_rng(5)
+    rot, tr = rotation_scene(rng, 120.0), translation_scene(rng)
+    for sc, motion in ((rot, "rotation"), (tr, "translation")):
+        x0 = sc.initial + rng.normal(0, 0.5, sc.initial.shape)
+        plan_image_path(x0, sc.desired, PinholeCamera(sc.K), on_plane=sc.on_plane, motion=motion)
+
+
 def test_prop1_printed_eq14_is_wrong():
     """Printed eq. (14), phi = arccos(D^-1/3 T / 2 - 1), misplaces the parenthesis."""
     sc = rotation_scene(np.random.default_rng(2), 100.0)

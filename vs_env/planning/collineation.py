@@ -13,12 +13,15 @@ import numpy as np
 
 from vs_env.geometry.se3 import exp_so3, log_so3, project_to_so3, skew
 
-__all__ = ["RotationPath", "TranslationPath", "GeneralPath", "PROP1_MARGIN_DEG"]
+__all__ = ["RotationPath", "TranslationPath", "GeneralPath", "PROP1_MARGIN_DEG", "MOTION_MODEL_TOL"]
 
 #: Prop. 1 refuses rotations within this many degrees of 180°: there G0 does not
 #: determine the path, and near it the path is ill-conditioned like 1/(pi - phi)
 #: (MATH.md: with 0.1 px noise, 9 px error at 179.4°, 85 px at 179.94°).
 PROP1_MARGIN_DEG = 1.0
+#: A G0 whose normalised eigenvalues leave the unit circle by more than this is not a pure
+#: rotation (Prop. 1): the images then need motion="general". Noise of a few pixels stays far below.
+MOTION_MODEL_TOL = 0.05
 
 
 class _Path:
@@ -57,6 +60,13 @@ class RotationPath(_Path):
         if abs(D0) < 1e-300:
             raise ValueError("G0 is singular; a pure rotation gives an invertible collineation")
         A = G0 / np.cbrt(D0)
+        # K R K^-1 has eigenvalues 1, exp(+-i phi): all on the unit circle.
+        dev = float(np.abs(np.abs(np.linalg.eigvals(A)) - 1.0).max())
+        if dev > MOTION_MODEL_TOL:
+            raise ValueError(
+                f"the images are not related by a pure rotation (eigenvalues of G0/det^(1/3) are off the unit "
+                f"circle by {dev:.3f} > {MOTION_MODEL_TOL}); the camera translated: use motion='general'"
+            )
         M = 0.5 * (A - np.linalg.inv(A))
         sin_phi = np.sqrt(max(-0.5 * np.trace(M @ M), 0.0))
         cos_phi = 0.5 * (np.trace(A) - 1.0)
@@ -119,6 +129,9 @@ class TranslationPath(_Path):
             if np.mean(np.asarray(m_star_plane, float) @ n) < 0:
                 t0, n = -t0, -n
         self.t0, self.n_star = t0, n
+        # The path uses the rank-1 part only: exactly a translation, even from noisy images
+        # (the planner then checks that it still reproduces the initial image).
+        self.Phi = K @ np.outer(t0, n) @ Kinv
         self.e0 = K @ t0
 
     @staticmethod

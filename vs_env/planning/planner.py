@@ -28,6 +28,8 @@ __all__ = ["plan_image_path", "PlanningError", "MOTIONS"]
 
 MOTIONS = ("general", "rotation", "translation")
 
+#: Prop. 2 refuses images that its pure-translation model misses by more than this (px).
+TRANSLATION_MODEL_PX = 5.0
 #: The planned path is checked on this many instants for points crossing the camera plane.
 _CHECK_INSTANTS = 201
 
@@ -71,6 +73,12 @@ def plan_image_path(
     ransac : reject outlier plane points with OpenCV's RANSAC before the float64 fit.
     normal_hint : with plane points only, Prop. 3's two decompositions both fit
         the images; the one with n* closest to this direction (in F*) is kept.
+        Under Prop. 1 (no translation, so no plane is observable) it is also the
+        plane normal that the depth ratios assume.
+
+    Prop. 1 refuses images that are not a pure rotation (eigenvalues of
+    ``G0/det(G0)^(1/3)`` off the unit circle) and Prop. 2 images that its
+    rank-1 pure-translation model misses by more than ``TRANSLATION_MODEL_PX``.
 
     Returns
     -------
@@ -166,6 +174,16 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
         path = RotationPath(G0, K, n_star_hint=normal_hint)
     elif motion == "translation":
         path = TranslationPath(G0, K, m_star[P] if P.any() else np.array([[0.0, 0.0, 1.0]]))
+        if P.any():
+            # Prop. 2's rank-1 model must still reproduce the initial image of the plane points.
+            h = homogeneous(xs[P]) @ path.G(np.zeros(1))[0].T
+            miss = float(np.linalg.norm(h[:, :2] / h[:, 2:3] - x0[P], axis=1).max())
+            if miss > TRANSLATION_MODEL_PX:
+                raise ValueError(
+                    f"the images are not related by a pure translation: the best pure-translation collineation "
+                    f"misses the initial plane points by {miss:.1f} px (> {TRANSLATION_MODEL_PX} px); "
+                    "the camera rotated: use motion='general'"
+                )
     else:
         if P.any():
             D = declared_off
