@@ -581,6 +581,7 @@ class VisualServoEnv(gym.Env):
         self._plan_t = t
         self._build_observation_template()
         self._cdMo = _readonly(ep["cdMo"])
+        self._d_star = float(ep["d_star"])
         # Put the camera at the initial pose.
         if isinstance(self.robot, Arm):
             self.robot.set_joints(ep["q0"])
@@ -656,7 +657,7 @@ class VisualServoEnv(gym.Env):
         cMw[:3, :3] = R.T
         cMw[:3, 3] = -(wMc[:3, 3] @ R)
         gt = {"wMc": wMc.copy(), "cMo": cMw if self._wMo_is_identity else cMw @ self.wMo, "K": self.camera.K.copy(), "depths": self._P[:, 2].copy(),
-              "cdMo": self._cdMo.copy()}
+              "cdMo": self._cdMo.copy(), "d_star": self._d_star}
         if isinstance(self.robot, Arm):
             gt["q"] = self.robot.q.copy()
         return gt
@@ -672,7 +673,7 @@ class VisualServoEnv(gym.Env):
             "n_points": self.N,
             "on_plane": self.target.on_plane.copy(),
             "motion": ep["motion"],
-            "ground_truth": {**self._ground_truth(), "d_star": float(ep["d_star"])},
+            "ground_truth": self._ground_truth(),
         }
         return info
 
