@@ -419,6 +419,8 @@ def test_close_twice_and_many_cycles_do_not_leak():
     env.close()
     env.close()
     assert not pybullet.getConnectionInfo(cid)["isConnected"]
+    with pytest.raises(RuntimeError, match="closed"):
+        env.reset(seed=0)
 
     def cycles(n):
         for _ in range(n):

@@ -257,6 +257,7 @@ class VisualServoEnv(gym.Env):
         self._eye4 = np.eye(4)
         self._xi = float(getattr(self.camera, "xi", 0.0))
         self._k = None  # no episode yet
+        self._closed = False
 
     # -- construction helpers ----------------------------------------------------------
 
@@ -416,6 +417,8 @@ class VisualServoEnv(gym.Env):
     # -- Gymnasium API -----------------------------------------------------------------
 
     def reset(self, *, seed=None, options=None):
+        if self._closed:
+            raise RuntimeError("the env is closed; make a new one")
         super().reset(seed=seed)
         opts = dict(options or {})
         unknown = set(opts) - OPTION_KEYS
@@ -679,7 +682,7 @@ class VisualServoEnv(gym.Env):
 
     def step(self, action):
         if self._k is None:
-            raise RuntimeError("call reset() before step()")
+            raise RuntimeError("call reset() before step()" if not self._closed else "the env is closed")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (6,):
             raise ValueError(f"action must have shape (6,) (the normalised twist [v; w]), got {np.shape(action)}")
@@ -838,6 +841,7 @@ class VisualServoEnv(gym.Env):
             if sim is not None:
                 sim.close()
         self.sim = self.camera_sim = None
+        self._closed, self._k = True, None
 
     # -- pickling: rebuild from the constructor kwargs and replay the episode state ---------
 
