@@ -84,49 +84,37 @@ def follow_plan(env, info, n_extra=0):
             return
 
 
-@pytest.mark.parametrize("env_id", _ids())
-def test_gymnasium_check_env_without_warnings(env_id):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        env = gym.make(env_id)
-        try:
-            check_env(env.unwrapped, skip_render_check=True)
-        finally:
-            env.close()
-
-
-@pytest.mark.parametrize(
-    "env_id, kwargs",
-    [
-        ("vs_env/FreeCamera-v0", {"features": "rendered", "width": 160, "height": 120}),
-        ("vs_env/FreeCamera-v0", {"target": "lines4", "noise_px": 0.5}),
-        ("vs_env/EyeInHand-v0", {"control": "dynamic", "target": "nonplanar9"}),
-        ("vs_env/EyeInHand-v0", {"robot": "panda", "reward": "goal"}),
-        pytest.param("vs_env/OmniEyeInHand-v0", {"target": "lines4"},
-                     marks=pytest.mark.skipif(not HAVE_UNIFIED, reason="no UnifiedCamera")),
-    ],
-)
-def test_check_env_on_other_configurations(env_id, kwargs):
+def _checked(env_id, kwargs, checker):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = gym.make(env_id, **kwargs)
         try:
-            check_env(env.unwrapped, skip_render_check=True)
+            checker(env.unwrapped)
         finally:
             env.close()
+
+
+_OTHER_CONFIGURATIONS = [
+    ("vs_env/FreeCamera-v0", {"features": "rendered", "width": 160, "height": 120}),
+    ("vs_env/FreeCamera-v0", {"target": "lines4", "noise_px": 0.5}),
+    ("vs_env/EyeInHand-v0", {"control": "dynamic", "target": "nonplanar9"}),
+    ("vs_env/EyeInHand-v0", {"robot": "panda", "reward": "goal"}),
+    pytest.param("vs_env/OmniEyeInHand-v0", {"target": "lines4"},
+                 marks=pytest.mark.skipif(not HAVE_UNIFIED, reason="no UnifiedCamera")),
+]
+
+
+@pytest.mark.parametrize("env_id, kwargs", [pytest.param(p.values[0], {}, marks=p.marks) for p in _ids()]
+                         + _OTHER_CONFIGURATIONS)
+def test_gymnasium_check_env_without_warnings(env_id, kwargs):
+    _checked(env_id, kwargs, lambda env: check_env(env, skip_render_check=True))
 
 
 @pytest.mark.parametrize("env_id", _ids())
 def test_sb3_check_env_without_warnings(env_id):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        env = gym.make(env_id)
-        try:
-            sb3_check_env(env.unwrapped, warn=True)
-        finally:
-            env.close()
+    _checked(env_id, {}, lambda env: sb3_check_env(env, warn=True))
 
 
 def _rollout(env, seed, n=40):
