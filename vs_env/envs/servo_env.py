@@ -76,6 +76,8 @@ MAX_DEPTH = 10.0
 CAMERA_RADIUS = 0.015
 #: Where the target sits for the arms: on the table, in front of the base (world frame, m).
 ARM_TARGET_POSITION = (0.40, 0.0, BOARD_THICKNESS)
+#: Both ends of a sampled scenario keep every joint this far (rad) inside its URDF range.
+JOINT_MARGIN = 0.05
 #: Margin (px) that every feature keeps from the image border at both ends of a sampled scenario.
 VISIBILITY_MARGIN_PX = 20.0
 OPTION_KEYS = frozenset(
@@ -495,12 +497,12 @@ class VisualServoEnv(gym.Env):
         if not self._feasible(cMo):
             return "a feature is not visible from the initial pose"
         if isinstance(self.robot, Arm):
-            q_star = self.robot.solve_ik(self.wMo @ inverse_pose(cdMo))
+            q_star = self.robot.solve_ik(self.wMo @ inverse_pose(cdMo), limit_margin=JOINT_MARGIN)
             if q_star is None:
                 return "the desired pose is out of the arm's reach (IK within joint limits)"
             if self.robot.collides():
                 return "the arm collides at the desired pose"
-            q0 = self.robot.solve_ik(self.wMo @ inverse_pose(cMo), q_seed=q_star)
+            q0 = self.robot.solve_ik(self.wMo @ inverse_pose(cMo), q_seed=q_star, limit_margin=JOINT_MARGIN)
             if q0 is None:
                 return "the initial pose is out of the arm's reach (IK within joint limits)"
             if self.robot.collides():

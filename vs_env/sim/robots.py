@@ -268,14 +268,15 @@ class Arm(Robot):
 
     # -- inverse kinematics ------------------------------------------------------------
 
-    def solve_ik(self, wMc_target: np.ndarray, q_seed=None, max_iter: int = 200, tol: float = 1e-10):
+    def solve_ik(self, wMc_target: np.ndarray, q_seed=None, max_iter: int = 200, tol: float = 1e-10,
+                 limit_margin: float = 0.0):
         """Joint angles that put the camera at ``wMc_target``, or None.
 
         Damped Newton iterations on the pose error (position, rotation vector),
         from ``q_seed`` (default: home). The answer is accepted only when the
         forward kinematics gives the pose back (position and rotation errors
-        below 1e-9 m / rad) inside the URDF joint ranges. The arm is left at
-        the answer (or at its last iterate).
+        below 1e-9 m / rad) inside the URDF joint ranges shrunk by
+        ``limit_margin`` (rad). The arm is left at the answer (or at its last iterate).
         """
         q = np.array(self.spec.home if q_seed is None else q_seed, float)
         p_t, R_t = wMc_target[:3, 3], wMc_target[:3, :3]
@@ -294,6 +295,6 @@ class Arm(Robot):
         e = np.concatenate([p_t - self._wMc[:3, 3], rotation_error(R_t, self._wMc[:3, :3])])
         if np.linalg.norm(e[:3]) > 1e-9 or np.linalg.norm(e[3:]) > 1e-9:
             return None
-        if np.any(q < self.q_lower) or np.any(q > self.q_upper):
+        if np.any(q < self.q_lower + limit_margin) or np.any(q > self.q_upper - limit_margin):
             return None
         return q
