@@ -544,3 +544,17 @@ def test_observations_stay_in_their_space_under_random_driving(seed, target, noi
                 break
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("target", ["square4", "nonplanar9"])
+def test_compute_reward_batch_rows_equal_single_rows_bit_for_bit(target):
+    env = VisualServoEnv(robot="free", target=target)
+    rng = np.random.default_rng(0)
+    A = rng.uniform(0, 640, (64, 2 * env.N)).astype(np.float32)
+    G = rng.uniform(0, 640, (64, 2 * env.N)).astype(np.float32)
+    batch = env.compute_reward(A, G)
+    single = np.array([env.compute_reward(a, g) for a, g in zip(A, G)])
+    assert np.array_equal(batch, single)
+    d = (A.astype(float) - G.astype(float)).reshape(64, -1, 2)
+    np.testing.assert_allclose(batch, -0.01 * np.linalg.norm(d, axis=2).mean(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(env.compute_reward(A.reshape(8, 8, -1), G.reshape(8, 8, -1)), batch.reshape(8, 8))

@@ -778,10 +778,28 @@ class VisualServoEnv(gym.Env):
         ``info["termination"]`` is added. :meth:`step` computes its reward with
         this very function on the float32 observation, so the two agree exactly.
         """
-        d = np.subtract(achieved_goal, desired_goal, dtype=np.float64)
-        d = d.reshape(d.shape[:-1] + (self.N, 2))
-        d *= d
-        r = _sum(np.sqrt(_sum(d, axis=-1)), axis=-1) * (-self.reward_scale / self.N)
+        # The per-feature distances are summed in feature order, with plain floats for one row and
+        # column by column for a batch: the same IEEE operations in the same order, so a batch row
+        # equals the single-row reward bit for bit (SB3's check_env asserts it).
+        k = -self.reward_scale / self.N
+        if np.ndim(achieved_goal) == 1:
+            a, g = np.asarray(achieved_goal).tolist(), np.asarray(desired_goal).tolist()
+            if len(a) != 2 * self.N or len(g) != 2 * self.N:
+                raise ValueError(f"achieved_goal and desired_goal must hold 2N = {2 * self.N} values")
+            total = 0.0
+            for i in range(0, 2 * self.N, 2):
+                du, dv = a[i] - g[i], a[i + 1] - g[i + 1]
+                total += math.sqrt(du * du + dv * dv)
+            r = total * k
+        else:
+            d = np.subtract(achieved_goal, desired_goal, dtype=np.float64)
+            d = d.reshape(d.shape[:-1] + (self.N, 2))
+            d *= d
+            dist = np.sqrt(d[..., 0] + d[..., 1])
+            total = dist[..., 0].copy()
+            for i in range(1, self.N):
+                total += dist[..., i]
+            r = total * k
         if info is None:
             return r
         if isinstance(info, dict):
