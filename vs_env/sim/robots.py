@@ -149,6 +149,9 @@ class Arm(Robot):
         self.movable = movable  # every non-fixed joint, the columns of calculateJacobian
         self.joints = [names[n] for n in spec.arm_joints]
         self.cols = [movable.index(j) for j in self.joints]
+        # A slice when the arm's columns are contiguous (always here): fancy indexing costs 5 us a step.
+        contiguous = self.cols == list(range(self.cols[0], self.cols[0] + len(self.cols)))
+        self._col_index = slice(self.cols[0], self.cols[-1] + 1) if contiguous else self.cols
         for j in self.joints:
             info = c.getJointInfo(self.uid, j)
             lower.append(info[8]), upper.append(info[9]), effort.append(info[10]), vmax.append(info[11])
@@ -204,7 +207,7 @@ class Arm(Robot):
         for i, c in enumerate(self.cols):
             qa[c] = float(q[i])
         Jv, Jw = self._jacobian(self.uid, self.ee_index, self._local, qa, self._zeros, self._zeros)
-        return np.array((Jv, Jw)).reshape(6, -1)[:, self.cols]
+        return np.array((Jv, Jw)).reshape(6, -1)[:, self._col_index]
 
     def joint_velocities(self, twist_c):
         """DLS joint velocities for a camera twist, with the velocity limits applied.
