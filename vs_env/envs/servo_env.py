@@ -839,7 +839,7 @@ class VisualServoEnv(gym.Env):
         W, H = self.camera.width, self.camera.height
         wMc = self.robot.wMc
         if self.is_unified:
-            cam_img = np.full((H, W, 3), 60, np.uint8)  # PyBullet cannot render a catadioptric image
+            cam_img = self._sketch_unified_image(wMc)  # PyBullet cannot render a catadioptric image
         else:
             cam_img = render_camera(self.camera_sim, self.camera.K, W, H, wMc)
         traj = self._ref[:: max(1, self._n_plan // 50)]
@@ -854,6 +854,35 @@ class VisualServoEnv(gym.Env):
         ext_K = np.array([[0.9 * W, 0.0, W / 2 - 0.5], [0.0, 0.9 * W, H / 2 - 0.5], [0.0, 0.0, 1.0]])
         ext = render_camera(self.sim, ext_K, W, H, look_at(eye, centre + np.array([0.0, 0.0, 0.2])))
         return np.concatenate([img, ext], axis=1)
+
+    def _sketch_unified_image(self, wMc) -> np.ndarray:
+        """A drawn stand-in for the catadioptric image: the board's outline (sampled, projected with the
+        unified model, so straight edges bend), the bars as conic arcs and the discs in their colours."""
+        import cv2
+
+        from vs_env.sim.targets import BOARD_HALF
+
+        W, H = self.camera.width, self.camera.height
+        img = np.full((H, W, 3), 60, np.uint8)
+        s = np.linspace(-1.0, 1.0, 41) * BOARD_HALF
+        edges = [np.stack([s, np.full_like(s, y), np.zeros_like(s)], axis=1) for y in (-BOARD_HALF, BOARD_HALF)]
+        edges += [np.stack([np.full_like(s, x), s, np.zeros_like(s)], axis=1) for x in (-BOARD_HALF, BOARD_HALF)]
+        edges += [A + np.linspace(0.0, 1.0, 21)[:, None] * (B - A) for A, B in self.target.line_ends]
+        colours = [(200, 200, 200)] * 4 + [tuple(int(255 * c) for c in rgba[:3]) for rgba in self.target.rgba[self.N:]]
+        for pts, colour in zip(edges, colours):
+            uv, vis = self.camera.project_masked(self._object_to_camera(wMc, pts))
+            for a, b, ok in zip(uv[:-1], uv[1:], vis[:-1] & vis[1:]):
+                if ok:
+                    cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), colour, 2 if colour != (200, 200, 200) else 1)
+        uv, vis = self.camera.project_masked(self._object_to_camera(wMc, self.target.points))
+        for (u, v), ok, rgba in zip(uv, vis, self.target.rgba[: self.N]):
+            if ok:
+                cv2.circle(img, (int(u), int(v)), 3, tuple(int(255 * c) for c in rgba[:3]), -1)
+        return img
+
+    def _object_to_camera(self, wMc, X_o) -> np.ndarray:
+        X_w = X_o @ self.wMo[:3, :3].T + self.wMo[:3, 3]
+        return (X_w - wMc[:3, 3]) @ wMc[:3, :3]
 
     def close(self):
         """Free the PyBullet client; safe to call twice."""
