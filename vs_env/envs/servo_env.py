@@ -257,6 +257,9 @@ class VisualServoEnv(gym.Env):
         self._scale_list = self.action_scale.tolist()
         self._wMo_is_identity = bool(np.array_equal(self.wMo, np.eye(4)))
         self._eye4 = np.eye(4)
+        K = self.camera.K
+        self._intrinsics_list = [K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2], self.camera.width - 0.5, self.camera.height - 0.5]
+        self._Xw_list = self._Xw.tolist()
         self._xi = float(getattr(self.camera, "xi", 0.0))
         self._k = None  # no episode yet
         self._closed = False
@@ -552,6 +555,7 @@ class VisualServoEnv(gym.Env):
         self._noise = ep["noise_px"]
         # The fast path: inline projection (pinhole or unified), no noise, no rendering.
         self._fast = self._detector is None and self._noise == 0.0
+        self._fast_pinhole = self._fast and not self.is_unified and self.M == 0
         path, T, dt = ep["path"], self.plan_duration, self.dt
         n_plan = int(math.ceil(T / dt - 1e-9))
         t = np.minimum(np.arange(n_plan + 1) * dt / T, 1.0)
@@ -584,6 +588,8 @@ class VisualServoEnv(gym.Env):
                 self._desired_lines32 = np.clip(ep["ld"].reshape(-1), *b["desired_lines"]).astype(f32)
         self._n_plan = n_plan
         self._plan_t = t
+        self._ref_rows = ref.reshape(n_plan + 1, -1).tolist()
+        self._desired_row = ep["sd"].reshape(-1).tolist()
         self._build_observation_template()
         self._cdMo = _readonly(ep["cdMo"])
         self._d_star = float(ep["d_star"])
@@ -599,6 +605,7 @@ class VisualServoEnv(gym.Env):
         P = self._camera_points(wMc)
         _, vis = self._project(P)
         self._P = P
+        self._depths = P[:, 2]
         self._s = ep["s0"].copy()  # the initial image the plan was computed from
         self._vis = vis if self._detector is None else np.ones(self.N, bool)
         if self.M:
@@ -661,7 +668,7 @@ class VisualServoEnv(gym.Env):
         cMw = self._eye4.copy()
         cMw[:3, :3] = R.T
         cMw[:3, 3] = -(wMc[:3, 3] @ R)
-        gt = {"wMc": wMc.copy(), "cMo": cMw if self._wMo_is_identity else cMw @ self.wMo, "K": self.camera.K.copy(), "depths": self._P[:, 2].copy(),
+        gt = {"wMc": wMc.copy(), "cMo": cMw if self._wMo_is_identity else cMw @ self.wMo, "K": self.camera.K.copy(), "depths": self._depths.copy(),
               "cdMo": self._cdMo.copy(), "d_star": self._d_star}
         if isinstance(self.robot, Arm):
             gt["q"] = self.robot.q.copy()
@@ -697,9 +704,61 @@ class VisualServoEnv(gym.Env):
         reason = self.robot.apply_twist(twist, self.dt)
         self._k += 1
         wMc = self.robot.wMc
+        t = wMc[:3, 3]
+        i = self._k if self._k < self._n_plan else self._n_plan
+        fast = self._pinhole_step(wMc, i) if self._fast_pinhole else None
+        if fast is not None:
+            self._s, zmin, dd_ref, dd_des = fast
+            self._vis, all_in, lines_ok = self._all_visible, True, True
+            tracking_px, error_px = math.sqrt(dd_ref), math.sqrt(dd_des)
+        else:
+            tracking_px, error_px, zmin, all_in, lines_ok = self._general_step(wMc, i)
+        return self._finish_step(reason, t, zmin, all_in and lines_ok, tracking_px, error_px)
+
+    def _pinhole_step(self, wMc, i):
+        """The common case in plain floats: every point in front and inside the image, no noise.
+
+        For N <= 9 points, a loop over floats beats a dozen numpy calls on (N, 2) arrays. Returns
+        ``(features (N, 2), min depth, max squared distance to s*(t), to s*(1))``, or None when a
+        point is behind the camera or outside the image (the numpy path handles visibility).
+        """
+        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz), _ = wMc.tolist()
+        fx, sk, cx, fy, cy, u_hi, v_hi = self._intrinsics_list
+        ref, des = self._ref_rows[i], self._desired_row
+        uv, depths = [], []
+        zmin, dd_ref, dd_des, j = math.inf, 0.0, 0.0, 0
+        for x, y, z in self._Xw_list:
+            dx, dy, dz = x - tx, y - ty, z - tz
+            Z = r02 * dx + r12 * dy + r22 * dz
+            if Z <= 1e-9:
+                return None
+            xn, yn = (r00 * dx + r10 * dy + r20 * dz) / Z, (r01 * dx + r11 * dy + r21 * dz) / Z
+            u, v = fx * xn + sk * yn + cx, fy * yn + cy
+            if not (-0.5 <= u <= u_hi and -0.5 <= v <= v_hi):
+                return None
+            du, dv = u - ref[j], v - ref[j + 1]
+            d2 = du * du + dv * dv
+            if d2 > dd_ref:
+                dd_ref = d2
+            du, dv = u - des[j], v - des[j + 1]
+            d2 = du * du + dv * dv
+            if d2 > dd_des:
+                dd_des = d2
+            if Z < zmin:
+                zmin = Z
+            uv.append(u)
+            uv.append(v)
+            depths.append(Z)
+            j += 2
+        self._depths = np.array(depths)
+        return np.array(uv).reshape(-1, 2), zmin, dd_ref, dd_des
+
+    def _general_step(self, wMc, i):
+        """Measurement with numpy: the unified camera, noise, rendering, lines, invisible features."""
         R, t = wMc[:3, :3], wMc[:3, 3]
         P = (self._Xw - t) @ R  # X_c = wRc^T (X_w - t_wc)
         self._P = P
+        self._depths = P[:, 2]
         if self.is_unified:
             # Unified model inline: m = (X, Y) / (Z + xi |X|); too_close measures |X|.
             rho = np.sqrt(_sum(P * P, axis=1))
@@ -726,14 +785,14 @@ class VisualServoEnv(gym.Env):
             lines_ok = bool(self._lines_visible(wMc).all()) if self._detector is None else bool(self._detected_lines[1].all())
 
         # Squared feature distances to the reference s*(t) (row 0) and to the desired image (row 1).
-        i = self._k if self._k < self._n_plan else self._n_plan
         D = self._s - self._targets[i]
         D *= D
         dd_max = _max(_sum(D, axis=2), axis=1).tolist()
-        tracking_px, error_px = math.sqrt(dd_max[0]), math.sqrt(dd_max[1])
+        return math.sqrt(dd_max[0]), math.sqrt(dd_max[1]), zmin, all_in, lines_ok
 
+    def _finish_step(self, reason, t, zmin, all_visible, tracking_px, error_px):
         if reason is None:
-            reason = self._check_failure(t, zmin, all_in and lines_ok)
+            reason = self._check_failure(t, zmin, all_visible)
         if reason is None:
             if error_px <= self.success_tol_px:
                 self._settle += 1
@@ -930,6 +989,7 @@ class VisualServoEnv(gym.Env):
             self._k, self._settle, self._termination = pr["k"], pr["settle"], pr["termination"]
             self._s, self._vis = pr["s"], pr["vis"]
             self._P = self._camera_points(self.robot.wMc)
+            self._depths = self._P[:, 2]
             if self.M:
                 self._lines = self._last_lines = pr["lines"]
 
