@@ -154,3 +154,26 @@ def test_bad_inputs():
         # Plane points whose images need opposite signs: some would be behind the camera.
         normalise_collineation(np.diag([1.0, 1.0, 1.0]) + np.array([[0, 0, 0], [0, 0, 0], [0.01, 0, 0]]),
                                np.eye(3), [[0.0, 0.0], [-200.0, 0.0]], [[0.0, 0.0], [1e4, 0.0]])
+
+
+@pytest.mark.parametrize("t", [0.0, 1e-4, 1e-3])
+def test_decomposition_near_a_pure_rotation(t):
+    """OpenCV returns R = H, t = n = 0 there; the polar split keeps R orthonormal and t."""
+    from vs_env.geometry import exp_so3
+
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    R = exp_so3(np.radians(160) * np.array([0.1, 0, 1.0]) / np.linalg.norm([0.1, 0, 1.0]))
+    n = np.array([0, 0.1, 1.0]) / np.linalg.norm([0, 0.1, 1.0])
+    tv = np.array([t, 0.0, 0.0])
+    H = R + np.outer(tv, n)
+    m_star = np.c_[np.random.default_rng(0).uniform(-0.3, 0.3, (5, 2)), np.ones(5)]
+    m0 = m_star @ H.T
+    px = lambda m: (m / m[:, 2:3]) @ K.T  # noqa: E731
+    dec, cands = decompose_collineation(K @ H @ np.linalg.inv(K), K, px(m_star)[:, :2], px(m0)[:, :2])
+    np.testing.assert_allclose(dec.R @ dec.R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(dec.R + np.outer(dec.t, dec.n), H, atol=1e-12)
+    np.testing.assert_allclose(dec.R, R, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(dec.n), 1.0)
+    if t == 0.0:
+        np.testing.assert_allclose(dec.n, [0, 0, 1.0])  # unobservable: the hint
+        np.testing.assert_allclose(dec.R, R, atol=1e-12)

@@ -170,6 +170,19 @@ def test_prop1_rotation_exact_and_calibration_free(angle, timing):
     np.testing.assert_allclose(path.point_velocities(0.4), fd, rtol=1e-5, atol=1e-5 * max(np.abs(fd).max(), 1))
 
 
+@pytest.mark.parametrize("t", [0.0, 1e-3])
+def test_general_motion_plans_pure_and_nearly_pure_rolls(t):
+    """Prop. 3 on a (nearly) pure roll, where OpenCV's decomposition returns R = H, t = n = 0."""
+    rng = np.random.default_rng(2)
+    K = random_K(rng)
+    m = np.c_[rng.uniform(-0.3, 0.3, (5, 2)), np.ones(5)]  # fronto-parallel plane z* = 1
+    sc = Scene(K, m, np.ones(5, bool), random_rotation(rng, 170.0, [0, 0, 1]), np.array([t, 0.0, 0.0]), [0, 0, 1.0], 1.0)
+    path = plan(sc)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+    rho_gt = np.stack([sc.points_3d(q_of(ti, "min_acceleration"))[:, 2] for ti in T_GRID])
+    np.testing.assert_allclose(path.depth_ratios(T_GRID), rho_gt, rtol=1e-6)
+
+
 def test_prop1_refuses_rotations_near_pi():
     sc = rotation_scene(np.random.default_rng(1), 179.5)
     with pytest.raises(ValueError, match="180"):

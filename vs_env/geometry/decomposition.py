@@ -18,6 +18,7 @@ import numpy as np
 
 from vs_env.cameras import homogeneous
 from vs_env.geometry.homography import conditioning_transform
+from vs_env.geometry.se3 import project_to_so3
 
 __all__ = ["Decomposition", "decompose_collineation", "epipole_from_parallax", "parallax_coefficients"]
 
@@ -81,6 +82,36 @@ def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
     return np.where(cc > 1e-300, -np.einsum("ij,ij->i", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
 
 
+def _svd_decompositions(H):
+    """The four ``H = R + t n^T`` of a normalised H by the SVD method, or None for a rotation.
+
+    Ma, Soatto, Kosecka & Sastry, *An Invitation to 3-D Vision*, Alg. 5.2: with
+    ``H^T H = V diag(s1^2, 1, s3^2) V^T``,
+    ``u_{1,2} = (sqrt(1 - s3^2) v1 +- sqrt(s1^2 - 1) v3) / sqrt(s1^2 - s3^2)``,
+    ``R = [H v2, H u, (H v2) x (H u)] [v2, u, v2 x u]^T``, ``n = v2 x u``,
+    ``t = (H - R) n``, and the opposites (t, n) -> (-t, -n). Used where OpenCV's
+    threshold treats a small translation as none; it stays accurate there
+    because the eigenvectors of ``H^T H`` are separated by gaps of order |t|.
+    """
+    H = np.asarray(H, float)
+    w, V = np.linalg.eigh(H.T @ H)  # ascending: s3^2, 1, s1^2
+    s3, s1 = w[0], w[2]
+    if s1 - s3 < 1e-12:
+        return None
+    v1, v2, v3 = V[:, 2], V[:, 1], V[:, 0]
+    a, b = np.sqrt(max(1.0 - s3, 0.0)), np.sqrt(max(s1 - 1.0, 0.0))
+    out = []
+    for sign in (1.0, -1.0):
+        u = (a * v1 + sign * b * v3) / np.sqrt(s1 - s3)
+        U = np.column_stack([v2, u, np.cross(v2, u)])
+        Wm = np.column_stack([H @ v2, H @ u, np.cross(H @ v2, H @ u)])
+        R = Wm @ U.T
+        n = np.cross(v2, u)
+        t = (H - R) @ n
+        out += [Decomposition(R, t, n), Decomposition(R, -t, -n)]
+    return out
+
+
 def _collinearity_residual(e, G0, x_star_off, x_off) -> float:
     """Sum of |det[x_j, G0 x*_j, e]| with unit vectors: zero for the true epipole."""
     a = homogeneous(x_off)
@@ -119,8 +150,10 @@ def decompose_collineation(
     list of those the visibility filter kept. If the filter keeps none (a
     wrong K-hat can put a few plane points behind a camera for every
     solution), the solutions with the fewest violations are kept and the
-    chosen one has ``visibility_fallback = True``. A pure rotation (t = 0) yields one
-    solution with t = 0.
+    chosen one has ``visibility_fallback = True``. Near a pure rotation OpenCV returns
+    a single solution with R = H and t = n = 0; its four are then recomputed by the
+    SVD method (:func:`_svd_decompositions`), and for an exact rotation
+    ``R = polar(H)``, t = 0 and n = ``normal_hint`` (unobservable).
     """
     G0 = np.asarray(G0, float)
     K = np.asarray(K, float)
@@ -129,6 +162,16 @@ def decompose_collineation(
     sols = [Decomposition(np.asarray(R, float), np.asarray(t, float).ravel(), np.asarray(n, float).ravel()) for R, t, n in zip(Rs, ts, ns)]
     m_star = (homogeneous(np.asarray(x_star_plane, float)) @ Kinv.T)[:, :2]
     m = (homogeneous(np.asarray(x_plane, float)) @ Kinv.T)[:, :2]
+    if len(sols) == 1:
+        # OpenCV's "rotation" branch: when H is within its threshold of a rotation it returns
+        # R = H (not orthonormal), t = 0 and n = 0, dropping a small translation.
+        H = Kinv @ G0 @ K
+        sols = _svd_decompositions(H)
+        if sols is None:  # an exact rotation: n is unobservable, take the hint
+            hint = np.asarray(normal_hint, float)
+            d = Decomposition(project_to_so3(H), np.zeros(3), hint / np.linalg.norm(hint))
+            return d, [d]
+        Rs, ns = [c.R for c in sols], [c.n.reshape(3, 1) for c in sols]
     keep = cv2.filterHomographyDecompByVisibleRefpoints(
         Rs,
         ns,
