@@ -185,6 +185,11 @@ class VisualServoEnv(gym.Env):
                 raise ValueError(f"{name} must be a non-negative finite number, got {val!r}")
         if robot == "free" and control == "dynamic":
             raise ValueError("control='dynamic' needs an arm; the free-flying camera is kinematic")
+        if camera == "unified" and target == "nonplanar9":
+            raise ValueError(
+                "target='nonplanar9' plans with the 3-point virtual plane (a fundamental matrix), which the "
+                "catadioptric planner does not offer; with camera='unified' use square4, plane8 or lines4"
+            )
         if camera == "unified" and features == "rendered":
             raise ValueError("features='rendered' needs a pinhole camera: PyBullet renders perspective images only")
 
