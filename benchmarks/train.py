@@ -1,0 +1,348 @@
+"""``vs-train``: train a PPO or SAC policy (stable-baselines3) on a vs_env id.
+
+    vs-train --env vs_env/FreeCamera-v0 --algo ppo --residual --steps 300000 --n-envs 2 --seed 0 --out out/train
+
+The learner sees :class:`controllers.learned_wrappers.ServoPolicyEnv` (image-relative
+observation vector; with ``--residual`` the action is planned-ibvs plus a bounded
+residual); by default the training scenarios are drawn by
+:class:`~controllers.learned_wrappers.ScenarioRandomizer` (large rotations, rolls,
+wrong K-hat and d-hat*, noise), ``--no-randomize`` keeps the env's own sampler.
+
+Every ``--eval-every`` steps the current policy is saved under ``OUT/checkpoints/``
+and run by the benchmark runner on the ``default`` suite's episodes (free camera,
+serial backend); ``OUT/eval.csv`` gets one row per evaluation (success rate,
+final and tracking errors). At the end ``OUT/policy.zip`` (with its description
+member, see :mod:`controllers.learned`), ``OUT/train_meta.json`` (exact command,
+seed, package versions, wall time, last evaluation) and ``OUT/learning_curve.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["main", "make_env", "evaluate_policy_file", "EVAL_COLUMNS"]
+
+EVAL_COLUMNS = ("steps", "wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
+                "mean_tracking_error_px_median", "max_tracking_error_px_median")
+ALGOS = ("ppo", "sac")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="vs-train", description="Train a stable-baselines3 policy on a vs_env id.")
+    ap.add_argument("--env", default="vs_env/FreeCamera-v0", help="env id (default: vs_env/FreeCamera-v0)")
+    ap.add_argument("--algo", default="ppo", help="ppo | sac (default: ppo)")
+    ap.add_argument("--reward", default="tracking", help="tracking | goal (default: tracking)")
+    ap.add_argument("--steps", type=int, default=200_000,
+                    help="total environment steps (default: 200000); the policy decides every --decision-every of them")
+    ap.add_argument("--n-envs", type=int, default=2, help="parallel envs; > 1 uses SubprocVecEnv (default: 2)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="out/train", help="output folder (default: out/train)")
+    ap.add_argument("--residual", nargs="?", const="gain", default=None, metavar="MODE",
+                    help="learn a bounded residual on top of planned-ibvs: gain (default) | additive")
+    ap.add_argument("--residual-bound", type=float, default=None,
+                    help="gain: largest |log2| of the gain factors (default 2); additive: normalised twist (default 0.3)")
+    ap.add_argument("--decision-every", type=int, default=10,
+                    help="env steps per policy decision, the output held in between (default: 10, i.e. 10 Hz)")
+    ap.add_argument("--gamma", type=float, default=0.99, help="discount per decision (default: 0.99)")
+    ap.add_argument("--no-randomize", action="store_true", help="train on the env's own scenario sampler")
+    ap.add_argument("--max-rotation", type=float, default=180.0, help="largest training rotation, deg (default: 180)")
+    ap.add_argument("--net-arch", default="64,64", help="hidden layer sizes (default: 64,64)")
+    ap.add_argument("--lr", type=float, default=3e-4, help="learning rate (default: 3e-4)")
+    ap.add_argument("--n-steps", type=int, default=512, help="PPO rollout length per env, in decisions (default: 512)")
+    ap.add_argument("--log-std-init", type=float, default=None,
+                    help="initial log std of the Gaussian (default: -1 residual, -0.5 otherwise)")
+    ap.add_argument("--time-budget", type=float, default=None,
+                    help="stop after this many minutes of wall time (the steps reached are recorded)")
+    ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the default suite (0: only at the end)")
+    ap.add_argument("--eval-episodes", type=int, default=20, help="default-suite episodes per evaluation (default: 20)")
+    ap.add_argument("--env-kwargs", default="{}", help="JSON dict of extra env kwargs")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    return ap
+
+
+def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound: float, randomize: dict | None,
+             decision_every: int = 1):
+    """The training env: gymnasium.make(env_id) [-> ScenarioRandomizer] -> ServoPolicyEnv."""
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401  (registers the ids in a SubprocVecEnv worker)
+    from controllers.learned_wrappers import ScenarioRandomizer, ServoPolicyEnv
+
+    env = gym.make(env_id, **env_kwargs)
+    if randomize is not None:
+        env = ScenarioRandomizer(env, **randomize)
+    return ServoPolicyEnv(env, residual=residual, residual_bound=residual_bound, decision_every=decision_every)
+
+
+class _EnvFactory:
+    """Picklable env constructor for SubprocVecEnv."""
+
+    def __init__(self, *args):
+        self.args = args
+
+    def __call__(self):
+        return make_env(*self.args)
+
+
+def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy") -> dict:
+    """Run a policy file on the default suite's first ``episodes`` episodes (free camera, serial) -> summary row."""
+    from benchmarks.runner import ControllerSpec, run_benchmark
+    from benchmarks.suites import get_suite
+
+    suite = get_suite("default")
+    rows = run_benchmark(suite, [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes, seed=0,
+                         backend="serial", env_id="vs_env/FreeCamera-v0", progress=False)
+    f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
+    succ = np.array([r["success"] == "true" for r in rows])
+    return {
+        "episodes": len(rows),
+        "success_rate": float(succ.mean()),
+        "final_error_px_median": float(np.nanmedian(f("final_error_px"))),
+        "final_error_px_mean": float(np.nanmean(f("final_error_px"))),
+        "mean_tracking_error_px_median": float(np.nanmedian(f("mean_tracking_error_px"))),
+        "max_tracking_error_px_median": float(np.nanmedian(f("max_tracking_error_px"))),
+    }
+
+
+def _versions() -> dict:
+    import gymnasium
+    import pybullet  # noqa: F401
+    import stable_baselines3
+    import torch
+
+    import vs_env
+
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(pkg):
+        try:
+            return version(pkg)
+        except PackageNotFoundError:
+            return None
+
+    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
+            "pybullet": v("pybullet"), "scipy": v("scipy"), "vs_env": vs_env.__version__, "platform": platform.platform()}
+
+
+def _check(a):
+    import gymnasium as gym
+
+    import vs_env
+
+    if a.env not in gym.registry or not a.env.startswith("vs_env/"):
+        raise ValueError(f"unknown env {a.env!r}; valid choices: {', '.join(vs_env.ENV_IDS)}")
+    a.algo = a.algo.lower()
+    if a.algo not in ALGOS:
+        raise ValueError(f"unknown algo {a.algo!r}; valid choices: {', '.join(ALGOS)}")
+    if a.reward not in ("tracking", "goal"):
+        raise ValueError(f"unknown reward {a.reward!r}; valid choices: tracking, goal")
+    for name in ("steps", "n_envs", "eval_episodes", "n_steps"):
+        if getattr(a, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if a.time_budget is not None and not (math.isfinite(a.time_budget) and a.time_budget > 0):
+        raise ValueError(f"--time-budget must be a positive number of minutes, got {a.time_budget}")
+    if a.eval_every < 0:
+        raise ValueError(f"--eval-every must be >= 0, got {a.eval_every}")
+    try:
+        arch = [int(x) for x in a.net_arch.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--net-arch takes comma-separated layer sizes like 64,64, got {a.net_arch!r}") from None
+    if not arch or min(arch) < 1:
+        raise ValueError(f"--net-arch takes positive layer sizes like 64,64, got {a.net_arch!r}")
+    try:
+        kw = json.loads(a.env_kwargs)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--env-kwargs must be a JSON object: {exc}") from None
+    if not isinstance(kw, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}")
+    if not (math.isfinite(a.lr) and a.lr > 0):
+        raise ValueError(f"--lr must be a positive number, got {a.lr}")
+    from controllers.learned_wrappers import check_bound, check_decision_every, check_mode
+
+    if a.residual is not None:
+        check_mode(a.residual)
+    if a.residual_bound is None:
+        a.residual_bound = 0.3 if a.residual == "additive" else 2.0
+    check_bound(a.residual_bound)
+    check_decision_every(a.decision_every)
+    if not 0.0 < a.gamma <= 1.0:
+        raise ValueError(f"--gamma must be in (0, 1], got {a.gamma}")
+    return arch, {"reward": a.reward, **kw}
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    a = _parser().parse_args(argv)
+    try:
+        return _train(a, argv)
+    except ValueError as exc:
+        print(f"vs-train: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _train(a, argv) -> int:
+    arch, env_kwargs = _check(a)
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from tqdm import tqdm
+
+    from controllers.learned import write_policy_meta
+    from controllers.learned_wrappers import PREPROCESSING
+
+    # Two shared cores: one torch thread, the envs in their own processes.
+    torch.set_num_threads(1)
+    os.makedirs(a.out, exist_ok=True)
+    randomize = None if a.no_randomize else {"max_rotation_deg": a.max_rotation}
+    factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every)
+                 for _ in range(a.n_envs)]
+    vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
+    vec.seed(a.seed)
+    log_std = a.log_std_init if a.log_std_init is not None else (-1.0 if a.residual else -0.5)
+    if a.algo == "ppo":
+        model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=256, n_epochs=5, gamma=a.gamma,
+                    gae_lambda=0.95, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed,
+                    device="cpu", verbose=0)
+    else:
+        model = SAC("MlpPolicy", vec, learning_rate=a.lr, buffer_size=200_000, learning_starts=1000, batch_size=256,
+                    gamma=a.gamma, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed, device="cpu",
+                    verbose=0)
+    meta = {
+        "algo": a.algo.upper(), "preprocessing": PREPROCESSING, "residual": a.residual,
+        "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
+        "seed": a.seed, "net_arch": arch,
+    }
+    eval_csv = os.path.join(a.out, "eval.csv")
+    t_start = time.perf_counter()
+    eval_wall = [0.0]
+    history = []
+
+    def evaluate(steps: int):
+        t0 = time.perf_counter()
+        ck = os.path.join(a.out, "checkpoints", f"step_{steps:09d}.zip")
+        os.makedirs(os.path.dirname(ck), exist_ok=True)
+        model.save(ck)
+        write_policy_meta(ck, {**meta, "steps": steps})
+        res = evaluate_policy_file(ck, os.path.join(a.out, "eval", f"step_{steps:09d}"), a.eval_episodes)
+        row = {"steps": steps, "wall_s": round(time.perf_counter() - t_start, 2), **res}
+        history.append(row)
+        new = not os.path.exists(eval_csv)
+        with open(eval_csv, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        eval_wall[0] += time.perf_counter() - t0
+        return row
+
+    class Progress(BaseCallback):
+        """tqdm bar in env steps, evaluations every --eval-every env steps, the step and time budgets."""
+
+        def __init__(self):
+            super().__init__()
+            self.bar = None
+            self.env_steps = 0
+            self.next_eval = a.eval_every if a.eval_every else None
+
+        def _on_training_start(self):
+            self.bar = tqdm(total=a.steps, desc="vs-train", unit="step", disable=a.quiet)
+
+        def _on_step(self):
+            n = sum(int(i.get("env_steps", 1)) for i in self.locals["infos"])
+            self.env_steps += n
+            self.bar.update(n)
+            if self.next_eval is not None and self.env_steps >= self.next_eval:
+                row = evaluate(self.env_steps)
+                self.bar.set_postfix(success=f"{row['success_rate']:.2f}", err=f"{row['final_error_px_median']:.2g}")
+                while self.next_eval <= self.env_steps:
+                    self.next_eval += a.eval_every
+            if self.env_steps >= a.steps:
+                return False
+            if a.time_budget is not None and time.perf_counter() - t_start > 60.0 * a.time_budget:
+                return False  # the wall-time budget is spent: stop with the steps reached
+            return True
+
+        def _on_training_end(self):
+            self.bar.close()
+
+    if os.path.exists(eval_csv):
+        os.remove(eval_csv)
+    if a.eval_every:
+        evaluate(0)
+    progress = Progress()
+    # Decisions never outnumber env steps: the callback stops at --steps env steps.
+    model.learn(total_timesteps=a.steps, callback=progress)
+    env_steps = progress.env_steps
+    train_wall = time.perf_counter() - t_start
+    vec.close()
+    policy = os.path.join(a.out, "policy.zip")
+    model.save(policy)
+    write_policy_meta(policy, {**meta, "steps": env_steps, "decisions": int(model.num_timesteps)})
+    final = history[-1] if history and history[-1]["steps"] == env_steps else evaluate(env_steps)
+    doc = {
+        "command": "vs-train " + " ".join(shlex.quote(x) for x in argv),
+        "seed": a.seed,
+        "algo": a.algo.upper(),
+        "env_id": a.env,
+        "env_kwargs": env_kwargs,
+        "residual": a.residual,
+        "residual_bound": a.residual_bound,
+        "decision_every": a.decision_every,
+        "gamma": a.gamma,
+        "randomize": randomize,
+        "net_arch": arch,
+        "steps": env_steps,
+        "decisions": int(model.num_timesteps),
+        "n_envs": a.n_envs,
+        "wall_time_s": round(train_wall, 1),
+        "eval_wall_time_s": round(eval_wall[0], 1),
+        "cpu_count": os.cpu_count(),
+        "versions": _versions(),
+        "final_eval": final,
+        "policy": os.path.basename(policy),
+        "policy_bytes": os.path.getsize(policy),
+    }
+    with open(os.path.join(a.out, "train_meta.json"), "w") as f:
+        json.dump(doc, f, indent=2)
+    if len(history) > 1:
+        _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"])
+    print(f"policy {policy} ({doc['policy_bytes'] / 1e3:.0f} kB), {doc['steps']} steps in {train_wall:.0f} s; "
+          f"default suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
+          f"final error median {final['final_error_px_median']:.3g} px")
+    return 0
+
+
+def _plot(history, path, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["steps"] for r in history]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, [r["success_rate"] for r in history], "o-")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("success rate, default suite")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title, fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,158 @@
+"""Learned policies (stable-baselines3 PPO or SAC) as agents of the common protocol.
+
+``LearnedAgent("policy.zip")`` loads a policy written by ``vs-train`` and acts
+like any controller (``reset``/``act``/``predict``, batches), so
+``vs-bench --controllers planned-ibvs,path/to/policy.zip`` compares them on the
+same episodes. The zip carries its own description in an extra member
+``vs_env_policy.json`` (SB3 ignores it when loading):
+
+    {"algo": "PPO" | "SAC", "preprocessing": "image-relative-v1" | "none",
+     "residual": null | "gain" | "additive", "residual_bound": float, "decision_every": int,
+     "base_params": {...}, ...}
+
+* ``preprocessing = "image-relative-v1"``: the policy input is
+  :func:`controllers.learned_wrappers.policy_vector`, the very function the
+  training env :class:`~controllers.learned_wrappers.ServoPolicyEnv` uses;
+* ``"none"`` (a plain SB3 zip without the member): the raw Dict observation is
+  given to the model, whose algorithm is read from the zip's ``policy_class``;
+* ``residual``: the policy output corrects planned-ibvs, as a bounded gain
+  schedule of its feedback and feed-forward parts (``"gain"``) or a bounded
+  twist added to its action (``"additive"``); see
+  :func:`~controllers.learned_wrappers.compose_action`;
+* ``decision_every``: the policy is queried every that many steps of an
+  episode and its output held in between (the base law runs at every step),
+  as in training.
+
+Acting is deterministic (the Gaussian's mean), so a policy gives bit-identical
+episodes for a seed. :func:`shipped_policies` lists the pretrained policies in
+``controllers/policies/`` that the benchmark includes by name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+
+import numpy as np
+
+from controllers.base import Agent
+from controllers.learned_wrappers import (PREPROCESSING, PlannerParts, base_inputs, check_bound, check_decision_every,
+                                         check_mode, compose_action, policy_vector)
+
+__all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy_meta", "META_MEMBER", "POLICY_DIR"]
+
+META_MEMBER = "vs_env_policy.json"
+POLICY_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies")
+#: Benchmark name -> file in POLICY_DIR.
+SHIPPED = {"ppo": "ppo.zip", "residual-ppo": "residual_ppo.zip"}
+ALGOS = ("PPO", "SAC")
+
+
+def shipped_policies() -> dict:
+    """{benchmark name: absolute path} of the shipped pretrained policies that exist."""
+    out = {}
+    for name, fname in SHIPPED.items():
+        path = os.path.join(POLICY_DIR, fname)
+        if os.path.isfile(path):
+            out[name] = path
+    return out
+
+
+def write_policy_meta(path: str, meta: dict) -> None:
+    """Store ``meta`` as the zip member :data:`META_MEMBER` (replacing an older one)."""
+    with zipfile.ZipFile(path) as z:
+        members = {n: z.read(n) for n in z.namelist() if n != META_MEMBER}
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+        z.writestr(META_MEMBER, json.dumps(meta, indent=2, sort_keys=True))
+
+
+def read_policy_meta(path: str) -> dict:
+    """The policy's description: the member :data:`META_MEMBER`, or one inferred from a plain SB3 zip."""
+    if not os.path.isfile(path):
+        raise ValueError(f"cannot read policy file {path!r}: no such file")
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            if META_MEMBER in names:
+                meta = json.loads(z.read(META_MEMBER))
+            elif "data" in names:
+                data = json.loads(z.read("data"))
+                module = str(data.get("policy_class", {}).get("__module__", ""))
+                meta = {"algo": "SAC" if ".sac." in module else "PPO", "preprocessing": "none", "residual": None}
+            else:
+                raise ValueError(f"{path!r} is a zip but not a stable-baselines3 policy (no 'data' member)")
+    except zipfile.BadZipFile:
+        raise ValueError(f"{path!r} is not a stable-baselines3 policy zip") from None
+    algo = str(meta.get("algo", "")).upper()
+    if algo not in ALGOS:
+        raise ValueError(f"policy {path!r} has algo {meta.get('algo')!r}; supported: {', '.join(ALGOS)}")
+    prep = meta.get("preprocessing", "none")
+    if prep not in (PREPROCESSING, "none"):
+        raise ValueError(f"policy {path!r} uses preprocessing {prep!r}; this build knows {PREPROCESSING!r} and 'none'")
+    residual = meta.get("residual") or None
+    meta = {**meta, "algo": algo, "preprocessing": prep, "residual": None if residual is None else check_mode(residual)}
+    if meta["residual"]:
+        if prep == "none":
+            raise ValueError(f"policy {path!r}: a residual policy needs preprocessing {PREPROCESSING!r}")
+        meta["residual_bound"] = check_bound(meta.get("residual_bound", float("nan")))
+    meta["decision_every"] = check_decision_every(meta.get("decision_every", 1))
+    return meta
+
+
+class LearnedAgent(Agent):
+    """An SB3 policy file as an agent; residual policies add their output to planned-ibvs.
+
+    Parameters
+    ----------
+    path : str
+        The policy zip (``vs-train`` output or a shipped policy).
+    device : str, default "cpu"
+    camera, d_star_hat : optional overrides of the reset info's assumed values
+        (as for every agent; the image size of the assumed camera scales the input).
+    """
+
+    name = "learned"
+
+    def __init__(self, path, *, device: str = "cpu", camera=None, d_star_hat=None):
+        super().__init__(camera=camera, d_star_hat=d_star_hat)
+        self.path = os.path.abspath(os.fspath(path))
+        self.meta = read_policy_meta(self.path)
+        from stable_baselines3 import PPO, SAC
+
+        cls = {"PPO": PPO, "SAC": SAC}[self.meta["algo"]]
+        try:
+            self.model = cls.load(self.path, device=device)
+        except Exception as exc:  # SB3 raises assorted errors for a foreign or corrupt zip
+            raise ValueError(f"cannot load {self.meta['algo']} policy {self.path!r}: {exc}") from None
+        self.residual = self.meta["residual"]
+        self.residual_bound = self.meta.get("residual_bound", 1.0)
+        self._parts = PlannerParts(self.meta.get("base_params", {})) if self.residual else None
+
+    def _act_one(self, ctx, obs: dict) -> np.ndarray:
+        if ctx.camera is None or ctx.action_scale is None:
+            raise ValueError("the agent has no episode context: call reset(observation, info) first, "
+                             "or attach(vec_env) before predict")
+        if self.meta["preprocessing"] == "none":
+            raw = {k: np.asarray(v, np.float32) for k, v in obs.items()}
+            return np.clip(np.asarray(self.model.predict(raw, deterministic=True)[0], np.float32), -1.0, 1.0)
+        # The same base twists, input and hold as ServoPolicyEnv: PlannerParts at every step,
+        # policy_vector and the policy every decision_every steps (ctx.steps counts this episode's acts).
+        tw = self._parts.twists(ctx, obs) if self._parts is not None else (None, None)
+        if ctx.steps % self.meta["decision_every"] == 0 or "r" not in ctx.memory:
+            extra = None if self._parts is None else base_inputs(*tw, ctx.action_scale)
+            vec = policy_vector(obs, ctx.camera.width, ctx.camera.height, ctx.memory["plan_duration"], extra)
+            ctx.memory["r"] = np.asarray(self.model.predict(vec, deterministic=True)[0], np.float64).reshape(-1)
+        return compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
+
+    def _context_from_info(self, info: dict):
+        ctx = super()._context_from_info(info)
+        ctx.memory["plan_duration"] = float(info.get("plan_duration", 4.0))
+        return ctx
+
+    def _restart(self, ctx):
+        new = super()._restart(ctx)  # a fresh memory: the held output "r" is dropped
+        new.memory["plan_duration"] = ctx.memory.get("plan_duration", 4.0)
+        return new
