@@ -129,6 +129,20 @@ def test_virtual_plane_collineation_is_the_plane_homography():
     assert _same_up_to_scale(e, sc.K @ sc.b0, 1e-8)
 
 
+def test_plane_and_parallax_refinement_recovers_the_truth_from_a_perturbed_start():
+    from vs_env.geometry import refine_plane_and_parallax
+
+    sc = random_scene(np.random.default_rng(11), n_plane=3, n_off=6)
+    G_true = _true_G(sc)
+    e_true = sc.K @ sc.b0
+    rng = np.random.default_rng(0)
+    G_start = G_true * (1 + 1e-3 * rng.normal(size=(3, 3)))  # relative: G's entries span 1e-3..1e3
+    e_start = e_true * (1 + 1e-2 * rng.normal(size=3))
+    G, e = refine_plane_and_parallax(G_start, e_start, sc.desired, sc.initial, sc.on_plane)
+    assert _same_up_to_scale(G, G_true, 1e-9)
+    assert _same_up_to_scale(e, e_true, 1e-9)
+
+
 def test_twist_exp_matches_matrix_exponential():
     from scipy.linalg import expm
 

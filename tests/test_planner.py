@@ -392,6 +392,42 @@ def test_ransac_outliers_do_not_spoil_the_off_plane_points():
     assert np.all(np.linalg.norm(path.points(0.0)[[1, 4]] - x0[[1, 4]], axis=1) < 40.0)
 
 
+def _nearly_planar_scene(rng):
+    """Like the env's nonplanar9: 3 board marks (the virtual plane) and 6 on short posts."""
+    K = np.array([[415.7, 0, 319.5], [0, 415.7, 239.5], [0, 0, 1.0]])
+    xy = rng.uniform(-0.08, 0.08, (9, 2))
+    Xo = np.c_[xy, np.r_[np.zeros(3), rng.uniform(0.01, 0.06, 6)]]  # object frame, board z = 0
+    # Desired camera 0.5 m above the board, looking down (-z): X* = R_d X_o + t_d.
+    R_d = np.diag([1.0, -1.0, -1.0])
+    Xs = Xo @ R_d.T + [0, 0, 0.5]
+    R0 = random_rotation(rng, rng.uniform(40, 80))
+    b0 = -R0 @ Xs.mean(0) + Xs.mean(0) + 0.05 * rng.normal(size=3)
+    n = R_d @ [0, 0, 1.0]
+    n = -n if n @ Xs[0] < 0 else n
+    return Scene(K, Xs, np.r_[np.ones(3, bool), np.zeros(6, bool)], R0, b0, n, n @ Xs[0])
+
+
+def test_virtual_plane_planning_is_robust_to_noise():
+    """0.3 px noise on a nearly planar target: the decomposition keeps a sensible plane.
+
+    Before the ML refinement and the decisive-parallax rule, such scenes gave depth
+    errors of up to 20x (the parallax test picked the mirror solution).
+    """
+    worst = 0.0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        sc = _nearly_planar_scene(rng)
+        if min(sc.points_3d(q)[:, 2].min() for q in np.linspace(0, 1, 21)) < 0.2:
+            continue
+        x0 = sc.initial + rng.normal(0, 0.3, sc.initial.shape)
+        xs = sc.desired + rng.normal(0, 0.3, sc.desired.shape)
+        path = plan_image_path(x0, xs, PinholeCamera(sc.K), on_plane=sc.on_plane)
+        rho_gt = sc.points_3d(1.0)[:, 2] / sc.d_star
+        worst = max(worst, float(np.abs(path.depth_ratios(1.0) / rho_gt - 1).max()))
+        assert np.degrees(np.arccos(np.clip(path.n_star @ sc.n_star, -1, 1))) < 30.0
+    assert worst < 0.5
+
+
 # -- bad input -----------------------------------------------------------------------------
 
 

@@ -1,7 +1,7 @@
 """Geometry: SE(3) helpers, collineation estimation/normalisation/decomposition, epipolar tools."""
 
 from vs_env.geometry.decomposition import Decomposition, decompose_collineation, epipole_from_parallax, parallax_coefficients
-from vs_env.geometry.epipolar import epipole_current, fundamental_matrix, virtual_plane_collineation
+from vs_env.geometry.epipolar import epipole_current, fundamental_matrix, refine_plane_and_parallax, virtual_plane_collineation
 from vs_env.geometry.homography import (
     conditioning_transform,
     dlt_collineation,
@@ -19,6 +19,7 @@ __all__ = [
     "epipole_current",
     "fundamental_matrix",
     "virtual_plane_collineation",
+    "refine_plane_and_parallax",
     "conditioning_transform",
     "dlt_collineation",
     "estimate_collineation",

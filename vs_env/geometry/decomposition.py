@@ -20,6 +20,11 @@ from vs_env.cameras import homogeneous
 from vs_env.geometry.homography import conditioning_transform
 from vs_env.geometry.se3 import project_to_so3
 
+#: The parallax test decides between the two decompositions only when the loser's
+#: collinearity residual is this many times the winner's (exact data: ~1e10 times; on the
+#: nearly planar nonplanar9 with 0.1-0.5 px noise, wrong choices won by factors of 2 to 10).
+PARALLAX_DECISIVE = 20.0
+
 __all__ = ["Decomposition", "decompose_collineation", "epipole_from_parallax", "parallax_coefficients"]
 
 
@@ -141,8 +146,8 @@ def decompose_collineation(
        cameras (it always keeps the true one).
     3. With off-plane points, the parallax test: keep the solution whose
        epipole ``K t`` best makes every ``x_j(0)``, ``G0 x*_j`` and the epipole
-       collinear.
-    4. Otherwise the ambiguity is genuine; keep the solution whose normal n* is
+       collinear, if it wins by ``PARALLAX_DECISIVE``.
+    4. Otherwise (no off-plane points, or an undecided test) the ambiguity is genuine; keep the solution whose normal n* is
        closest to ``normal_hint`` (default: the optical axis of the desired
        camera, which usually faces the target).
 
@@ -194,9 +199,13 @@ def decompose_collineation(
     # With no translation the candidates differ only by the arbitrary normal.
     if max(np.linalg.norm(c.t) for c in cands) < 1e-12:
         return cands[0], cands
-    if x_star_off is not None and len(x_star_off) >= 1:
-        res = [_collinearity_residual(K @ c.t, G0, np.asarray(x_star_off, float), np.asarray(x_off, float)) for c in cands]
-        return cands[int(np.argmin(res))], cands
     hint = np.asarray(normal_hint, float)
     hint = hint / np.linalg.norm(hint)
+    if x_star_off is not None and len(x_star_off) >= 1:
+        res = np.array([_collinearity_residual(K @ c.t, G0, np.asarray(x_star_off, float), np.asarray(x_off, float)) for c in cands])
+        best = int(np.argmin(res))
+        # Noisy images of a small parallax can make the test a coin toss: trust it only when
+        # it is decisive, otherwise fall back to the normal hint.
+        if np.sort(res)[1] > PARALLAX_DECISIVE * res[best]:
+            return cands[best], cands
     return cands[int(np.argmax([c.n @ hint for c in cands]))], cands

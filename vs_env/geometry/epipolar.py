@@ -21,7 +21,7 @@ from vs_env.cameras import homogeneous
 from vs_env.geometry.homography import check_not_degenerate, conditioning_transform
 from vs_env.geometry.se3 import skew
 
-__all__ = ["fundamental_matrix", "epipole_current", "virtual_plane_collineation"]
+__all__ = ["fundamental_matrix", "epipole_current", "virtual_plane_collineation", "refine_plane_and_parallax"]
 
 
 def fundamental_matrix(x_star, x, ransac: bool = False, ransac_threshold_px: float = 1.0, seed: int | None = 0):
@@ -90,3 +90,47 @@ def virtual_plane_collineation(F, x_star3, x3):
     v = np.linalg.solve(xs, b)
     G = A - np.outer(e0, v)
     return G / np.linalg.norm(G), e0
+
+
+def refine_plane_and_parallax(G, e0, x_star, x, on_plane):
+    """Maximum-likelihood (G, e0) of the plane-plus-parallax model, from a linear start.
+
+    The model (Mezouar & Chaumette, eq. (28)): ``x_i ∝ G x*_i`` on the plane and
+    ``x_j ∝ G x*_j + tau_j e0`` off it. With only 3 plane points and a nearly
+    planar target, the linear estimate through F is poorly conditioned (0.5 px of
+    noise gave depth errors of 12% median and up to 20x). This minimises the
+    reprojection error in the current image over G (8 dof), e0 (2 dof) and every
+    tau_j, with ``scipy.optimize.least_squares`` (Levenberg-Marquardt), in
+    Hartley-conditioned coordinates. Returns ``(G, e0)`` with unit norms.
+    """
+    from scipy.optimize import least_squares
+
+    x_star = as_points(x_star, 2, "desired points")
+    x = as_points(x, 2, "current points")
+    on_plane = np.asarray(on_plane, bool)
+    off = ~on_plane
+    Ts, Tc = conditioning_transform(x_star), conditioning_transform(x)
+    hs = homogeneous(x_star) @ Ts.T
+    xc = (homogeneous(x) @ Tc.T)[:, :2]
+    Gc = Tc @ np.asarray(G, float) @ np.linalg.inv(Ts)
+    ec = Tc @ np.asarray(e0, float)
+    Gc, ec = Gc / np.linalg.norm(Gc), ec / np.linalg.norm(ec)
+    from vs_env.geometry.decomposition import parallax_coefficients
+
+    tau0 = parallax_coefficients(Gc, ec, hs[off, :2], xc[off]) if off.any() else np.zeros(0)
+
+    def residuals(p):
+        g, e, tau = p[:9].reshape(3, 3), p[9:12], p[12:]
+        h = hs @ g.T
+        h[off] += tau[:, None] * e
+        r = (h[:, :2] / h[:, 2:3] - xc).ravel()
+        return np.concatenate([r, [np.sum(g * g) - 1.0, e @ e - 1.0]])  # fix the two scales
+
+    p0 = np.concatenate([Gc.ravel(), ec, tau0])
+    if len(residuals(p0)) < len(p0):
+        return G, e0  # not enough points to refine
+    sol = least_squares(residuals, p0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200 * len(p0))
+    g, e = sol.x[:9].reshape(3, 3), sol.x[9:12]
+    G_ref = np.linalg.solve(Tc, g @ Ts)
+    e_ref = np.linalg.solve(Tc, e)
+    return G_ref / np.linalg.norm(G_ref), e_ref / np.linalg.norm(e_ref)

@@ -18,7 +18,7 @@ import numpy as np
 from vs_env._checks import as_points, check_choice
 from vs_env.cameras import Camera, homogeneous
 from vs_env.geometry.decomposition import decompose_collineation, epipole_from_parallax, parallax_coefficients
-from vs_env.geometry.epipolar import fundamental_matrix, virtual_plane_collineation
+from vs_env.geometry.epipolar import fundamental_matrix, refine_plane_and_parallax, virtual_plane_collineation
 from vs_env.geometry.homography import estimate_collineation, normalise_euclidean_homography
 from vs_env.planning.collineation import GeneralPath, RotationPath, TranslationPath
 from vs_env.planning.image_path import PerspectiveImagePath
@@ -136,6 +136,9 @@ def _plan_perspective(x0, xs, camera, on_plane, motion, timing, initial_lines, d
     if virtual:
         F, _ = fundamental_matrix(xs, x0, ransac=ransac)
         G0, e_img = virtual_plane_collineation(F, xs[on_plane], x0[on_plane])
+        # The linear estimate is fragile for nearly planar targets: refine (G0, e0) on the
+        # reprojection error of the plane-plus-parallax model.
+        G0, e_img = refine_plane_and_parallax(G0, e_img, xs, x0, on_plane)
     else:
         if n_plane + len(ls) < 4:
             raise ValueError(
