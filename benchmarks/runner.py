@@ -167,6 +167,8 @@ def _empty_metrics(termination: str) -> dict:
 
 
 def _chunks(items, n_chunks):
+    if not items:
+        return []
     n_chunks = max(1, min(n_chunks, len(items)))
     size = math.ceil(len(items) / n_chunks)
     return [items[i: i + size] for i in range(0, len(items), size)]
@@ -213,8 +215,17 @@ def run_benchmark(
     if os.path.exists(cfg_path):
         with open(cfg_path) as f:
             old = json.load(f)
-        if old != json.loads(json.dumps(config)):
-            raise ValueError(f"{out_dir} holds a different run ({old.get('suite')}, seed {old.get('seed')}); use another --out")
+        new = json.loads(json.dumps(config))
+        same = {k: v for k, v in old.items() if k != "controllers"} == {k: v for k, v in new.items() if k != "controllers"}
+        old_specs = {c["name"]: c for c in old.get("controllers", [])}
+        clash = [c["name"] for c in new["controllers"] if c["name"] in old_specs and old_specs[c["name"]] != c]
+        if not same or clash:
+            why = f"controller {clash[0]!r} with other parameters" if same else f"{old.get('suite')}, seed {old.get('seed')}"
+            raise ValueError(f"{out_dir} holds a different run ({why}); use another --out")
+        # A resumed run may add controllers; the ones already there keep their rows.
+        config["controllers"] = list(old.get("controllers", [])) + [
+            c for c in new["controllers"] if c["name"] not in old_specs
+        ]
     with open(cfg_path, "w") as f:
         json.dump(config, f, indent=2)
     done = {(r["controller"], int(r["episode"])) for r in read_rows(csv_path)}

@@ -80,6 +80,20 @@ def test_a_different_run_in_the_same_folder_is_refused(serial_run):
                       progress=False)
 
 
+def test_a_resumed_run_may_add_controllers_but_not_change_them(serial_run, tmp_path):
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(serial_run, d)
+    rows = run_benchmark(SMALL, resolve_controllers(CONTROLLERS + ["pbvs"]), str(d), episodes=4, seed=3,
+                         backend="serial", progress=False)
+    assert [r["controller"] for r in rows].count("pbvs") == 4
+    assert _rows_without_wall(d / "episodes.csv")[:9] == _rows_without_wall(serial_run / "episodes.csv")
+    with pytest.raises(ValueError, match="other parameters"):
+        run_benchmark(SMALL, resolve_controllers(["ibvs"], {"ibvs": {"gain": 3.0}}), str(d), episodes=4, seed=3,
+                      backend="serial", progress=False)
+
+
 def test_episode_seeds_are_fixed_per_suite_index_and_seed():
     a = get_suite("roll").episodes(None, 0)
     b = get_suite("roll").episodes(None, 0)
