@@ -217,7 +217,8 @@ def _train(a, argv) -> int:
     vec.seed(a.seed)
     log_std = a.log_std_init if a.log_std_init is not None else (-1.0 if a.residual else -0.5)
     if a.algo == "ppo":
-        model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=256, n_epochs=5, gamma=a.gamma,
+        model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=min(256, a.n_steps * a.n_envs),
+                    n_epochs=5, gamma=a.gamma,
                     gae_lambda=0.95, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed,
                     device="cpu", verbose=0)
     else:

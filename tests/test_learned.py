@@ -31,8 +31,9 @@ def trained(tmp_path_factory):
     from benchmarks.train import main
 
     out = tmp_path_factory.mktemp("train")
-    argv = ["--env", FREE, "--residual", "--steps", "2048", "--n-envs", "2", "--n-steps", "512", "--seed", "3",
-            "--eval-every", "1024", "--eval-episodes", "2", "--out", str(out), "--quiet"]
+    # 64 decisions per env and rollout: two PPO updates (at 1280 and 2560 env steps) within 3000 steps.
+    argv = ["--env", FREE, "--residual", "--steps", "3000", "--n-envs", "2", "--n-steps", "64", "--seed", "3",
+            "--eval-every", "1500", "--eval-episodes", "2", "--out", str(out), "--quiet"]
     assert main(argv) == 0
     return out, argv
 
@@ -41,11 +42,13 @@ def test_vs_train_writes_a_policy_that_loads_with_its_record(trained):
     out, argv = trained
     meta = json.loads((out / "train_meta.json").read_text())
     assert meta["command"] == "vs-train " + " ".join(argv)
-    assert meta["seed"] == 3 and meta["steps"] >= 2048 and meta["wall_time_s"] > 0
+    assert meta["seed"] == 3 and 3000 <= meta["steps"] < 3020 and meta["wall_time_s"] > 0
+    assert meta["decisions"] >= 256  # at least two rollouts of 2 x 64 decisions, so two PPO updates
     assert {"stable_baselines3", "torch", "gymnasium", "numpy", "pybullet"} <= set(meta["versions"])
     rows = (out / "eval.csv").read_text().splitlines()
     assert rows[0].startswith("steps,wall_s,episodes,success_rate")
-    assert [int(r.split(",")[0]) for r in rows[1:]] == [0, 1024, 2048]
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    assert steps[0] == 0 and 1500 <= steps[1] < 1520 and steps[2] == meta["steps"] and len(steps) == 3
     assert (out / "learning_curve.png").stat().st_size > 0
     agent = LearnedAgent(out / "policy.zip")
     assert agent.meta["residual"] == "gain" and agent.meta["preprocessing"] == "image-relative-v1"
