@@ -1,0 +1,79 @@
+"""The shipped pretrained policies: they load, act deterministically, reach their documented figures, transfer to the arm.
+
+The figures are the README's ("Learned policies"), measured by the benchmark's
+own runner on the ``default`` suite's first ``N_EPISODES`` episodes (free camera,
+serial backend, seed 0); the assertions keep a margin of one episode.
+"""
+
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import vs_env  # noqa: F401
+from benchmarks.runner import ControllerSpec, resolve_controllers, run_benchmark
+from benchmarks.suites import get_suite
+from controllers.learned import LearnedAgent, shipped_policies
+
+N_EPISODES = 10
+#: name -> (documented successes out of N_EPISODES, documented median final error in px).
+DOCUMENTED = {"residual-ppo": (10, 0.192), "ppo": (0, 274.0)}
+SHIPPED = shipped_policies()
+
+
+def _run(name, tmp_path, env_id="vs_env/FreeCamera-v0", episodes=N_EPISODES):
+    spec = ControllerSpec(name, "policy", {}, SHIPPED[name])
+    return run_benchmark(get_suite("default"), [spec], str(tmp_path / name), episodes, seed=0, backend="serial",
+                         env_id=env_id, progress=False)
+
+
+def test_both_policies_are_shipped_small_and_in_the_default_benchmark():
+    assert set(SHIPPED) == {"ppo", "residual-ppo"}
+    for path in SHIPPED.values():
+        assert os.path.getsize(path) < 2_000_000
+    names = [s.name for s in resolve_controllers(["all"])]
+    assert "ppo" in names and "residual-ppo" in names and "planned-ibvs" in names
+
+
+@pytest.mark.parametrize("name", sorted(DOCUMENTED))
+def test_shipped_policy_reaches_its_documented_figures(name, tmp_path):
+    rows = _run(name, tmp_path)
+    successes = sum(r["success"] == "true" for r in rows)
+    final = float(np.median([float(r["final_error_px"]) for r in rows]))
+    n_doc, err_doc = DOCUMENTED[name]
+    assert len(rows) == N_EPISODES
+    assert abs(successes - n_doc) <= 1, f"{name}: {successes}/{N_EPISODES} successes, documented {n_doc}"
+    assert final == pytest.approx(err_doc, rel=0.25), f"{name}: median final error {final:.3g} px, documented {err_doc}"
+
+
+def test_shipped_policy_acts_deterministically(tmp_path):
+    """Two agents on the same seeded episode: identical actions at every step."""
+    env_a, env_b = gym.make("vs_env/FreeCamera-v0"), gym.make("vs_env/FreeCamera-v0")
+    a, b = LearnedAgent(SHIPPED["residual-ppo"]), LearnedAgent(SHIPPED["residual-ppo"])
+    opts = {"rotation_deg": 100.0, "translation": 0.1, "calibration_error": 0.3}
+    (oa, ia), (ob, ib) = env_a.reset(seed=9, options=opts), env_b.reset(seed=9, options=opts)
+    a.reset(oa, ia)
+    b.reset(ob, ib)
+    for _ in range(200):
+        act_a, act_b = a.act(oa), b.act(ob)
+        np.testing.assert_array_equal(act_a, act_b)
+        oa, _, term, trunc, _ = env_a.step(act_a)
+        ob = env_b.step(act_b)[0]
+        if term or trunc:
+            break
+    env_a.close()
+    env_b.close()
+
+
+def test_free_camera_policy_transfers_to_the_arm(tmp_path):
+    """Same observation space on EyeInHand-v0; the residual policy servos the xArm6 on the first default episodes."""
+    free, arm = gym.make("vs_env/FreeCamera-v0"), gym.make("vs_env/EyeInHand-v0")
+    assert free.observation_space == arm.observation_space
+    free.close()
+    arm.close()
+    rows = _run("residual-ppo", tmp_path, env_id="vs_env/EyeInHand-v0", episodes=2)
+    assert [r["termination"] for r in rows] == ["success", "success"]
+    assert all(float(r["final_error_px"]) < 1.0 for r in rows)
