@@ -37,8 +37,8 @@ import zipfile
 import numpy as np
 
 from controllers.base import Agent
-from controllers.learned_wrappers import (PREPROCESSING, PlannerParts, base_inputs, check_bound, check_decision_every,
-                                         check_mode, compose_action, policy_vector)
+from controllers.learned_wrappers import (PREPROCESSING, PlannerParts, action_size, base_inputs, check_bound,
+                                         check_decision_every, check_mode, compose_action, policy_vector)
 
 __all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy_meta", "META_MEMBER", "POLICY_DIR"]
 
@@ -127,6 +127,12 @@ class LearnedAgent(Agent):
             self.model = cls.load(self.path, device=device)
         except Exception as exc:  # SB3 raises assorted errors for a foreign or corrupt zip
             raise ValueError(f"cannot load {self.meta['algo']} policy {self.path!r}: {exc}") from None
+        if self.meta["preprocessing"] != "none":
+            want = action_size(self.meta["residual"])
+            got = tuple(getattr(self.model.action_space, "shape", ()) or ())
+            if got != (want,):
+                raise ValueError(f"policy {self.path!r} outputs shape {got}, but residual mode {self.meta['residual']!r} "
+                                 f"needs ({want},): the file was written by another version of vs-train")
         self.residual = self.meta["residual"]
         self.residual_bound = self.meta.get("residual_bound", 1.0)
         self._parts = PlannerParts(self.meta.get("base_params", {})) if self.residual else None

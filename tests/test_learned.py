@@ -175,7 +175,9 @@ def test_batched_predict_with_an_attached_vec_env_matches_single_envs(trained):
 
     out, _ = trained
     agent = LearnedAgent(out / "policy.zip")
-    vec = DummyVecEnv([lambda: gym.make(FREE, max_episode_steps=60)] * 2)
+    from stable_baselines3.common.monitor import Monitor
+
+    vec = DummyVecEnv([lambda: Monitor(gym.make(FREE, max_episode_steps=60))] * 2)
     vec.seed(11)
     rewards, lengths = evaluate_policy(agent.attach(vec), vec, n_eval_episodes=2, return_episode_rewards=True)
     assert len(rewards) == 2 and all(np.isfinite(rewards)) and all(n == 60 for n in lengths)
@@ -218,6 +220,10 @@ def test_bad_policy_files_are_refused_clearly(tmp_path, trained):
         read_policy_meta(str(bad))
     write_policy_meta(bad, {"algo": "PPO", "preprocessing": "image-relative-v1", "residual": "gain", "residual_bound": -1})
     with pytest.raises(ValueError, match="residual_bound"):
+        LearnedAgent(bad)
+    # A gain-residual policy (2 outputs) described as additive (6): refused, not silently misread.
+    write_policy_meta(bad, {"algo": "PPO", "preprocessing": "image-relative-v1", "residual": "additive", "residual_bound": 0.3})
+    with pytest.raises(ValueError, match=r"needs \(6,\)"):
         LearnedAgent(bad)
     with zipfile.ZipFile(bad) as z:
         assert z.namelist().count(META_MEMBER) == 1
