@@ -262,3 +262,19 @@ def test_plain_sb3_zip_on_the_dict_observation_loads(tmp_path):
     a = agent.act(obs)
     np.testing.assert_array_equal(a, np.clip(model.predict(obs, deterministic=True)[0], -1, 1))
     env.close()
+
+
+def test_the_algorithm_of_a_plain_zip_is_detected(tmp_path):
+    """A plain SB3 SAC zip is loaded as SAC (read from its policy_class), and acts as its own predict does."""
+    from stable_baselines3 import SAC
+
+    env = gym.make(FREE, max_episode_steps=50)
+    model = SAC("MultiInputPolicy", env, buffer_size=100, policy_kwargs={"net_arch": [16]}, seed=0, device="cpu")
+    path = tmp_path / "sac.zip"
+    model.save(path)
+    agent = LearnedAgent(path)
+    assert agent.meta["algo"] == "SAC" and type(agent.model) is SAC
+    obs, info = env.reset(seed=0)
+    agent.reset(obs, info)
+    np.testing.assert_array_equal(agent.act(obs), np.clip(model.predict(obs, deterministic=True)[0], -1, 1))
+    env.close()
