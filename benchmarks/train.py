@@ -1,12 +1,16 @@
 """``vs-train``: train a PPO or SAC policy (stable-baselines3) on a vs_env id.
 
-    vs-train --env vs_env/FreeCamera-v0 --algo ppo --residual --steps 300000 --n-envs 2 --seed 0 --out out/train
+    vs-train --env vs_env/FreeCamera-v0 --algo ppo --residual gain --steps 300000 --n-envs 2 --seed 0 --out out/train
 
 The learner sees :class:`controllers.learned_wrappers.ServoPolicyEnv` (image-relative
 observation vector; with ``--residual`` the action is planned-ibvs plus a bounded
 residual); by default the training scenarios are drawn by
 :class:`~controllers.learned_wrappers.ScenarioRandomizer` (large rotations, rolls,
 wrong K-hat and d-hat*, noise), ``--no-randomize`` keeps the env's own sampler.
+
+``--steps`` counts env steps; the policy decides every ``--decision-every`` of them (default
+10, i.e. 10 Hz) and its output is held in between. ``--time-budget MIN`` stops earlier on
+wall time; the steps reached are recorded.
 
 Every ``--eval-every`` steps the current policy is saved under ``OUT/checkpoints/``
 and run by the benchmark runner on the ``default`` suite's episodes (free camera,
