@@ -77,3 +77,11 @@ def test_free_camera_policy_transfers_to_the_arm(tmp_path):
     rows = _run("residual-ppo", tmp_path, env_id="vs_env/EyeInHand-v0", episodes=2)
     assert [r["termination"] for r in rows] == ["success", "success"]
     assert all(float(r["final_error_px"]) < 1.0 for r in rows)
+
+
+def test_benchmark_rows_of_a_shipped_policy_repeat_exactly(tmp_path):
+    """The same three default episodes twice through the runner: identical rows apart from wall time."""
+    a = _run("residual-ppo", tmp_path / "a", episodes=3)
+    b = _run("residual-ppo", tmp_path / "b", episodes=3)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    assert strip(a) == strip(b)
