@@ -39,12 +39,12 @@ def main(argv=None):
         doc = write_summary(out, rows, suite.name, suite.env_id, a.seed, extra={"suite_version": suite.version})
         write_figures(out, rows, doc["controllers"])
         parts += [f"## `{name}`: {suite.description}", "",
-                  markdown_table(doc["controllers"], suite.name, suite.env_id, a.seed), "",
-                  f"({len(rows)} episodes, {time.perf_counter() - t0:.0f} s on this machine.)", ""]
+                  markdown_table(doc["controllers"], suite.name, suite.env_id, a.seed), ""]
+        print(f"{name}: {len(rows)} episodes, {time.perf_counter() - t0:.0f} s (finished episodes of an earlier run are kept)")
     os.makedirs(a.out, exist_ok=True)
     with open(os.path.join(a.out, "benchmark.md"), "w") as f:
         f.write("\n".join(parts))
-    print("\n".join(parts))
+    print(f"written {os.path.join(a.out, 'benchmark.md')}")
 
 
 if __name__ == "__main__":

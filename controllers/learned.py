@@ -150,6 +150,13 @@ class LearnedAgent(Agent):
         if ctx.steps % self.meta["decision_every"] == 0 or "r" not in ctx.memory:
             extra = None if self._parts is None else base_inputs(*tw, ctx.action_scale)
             vec = policy_vector(obs, ctx.camera.width, ctx.camera.height, ctx.memory["plan_duration"], extra)
+            want = getattr(self.model.observation_space, "shape", None)
+            if want is not None and tuple(vec.shape) != tuple(want):
+                n = len(np.asarray(obs["features"]).reshape(-1)) // 2
+                raise ValueError(
+                    f"policy {os.path.basename(self.path)!r} was trained on another observation layout "
+                    f"(input {tuple(want)}, here {tuple(vec.shape)} for {n} points): use it on a target like its training one"
+                )
             ctx.memory["r"] = np.asarray(self.model.predict(vec, deterministic=True)[0], np.float64).reshape(-1)
         return compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
 
