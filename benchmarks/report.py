@@ -170,10 +170,14 @@ def write_figures(out_dir: str, rows: list[dict], summary: dict) -> list[str]:
     # 3. Image trajectories, planned against followed (the seed's Fig. 9), first episode kept.
     i0 = eps[0]
     shown = [n for n in names if i0 in trajs.get(n, {})]
-    fig, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.2), squeeze=False)
+    ncols = min(4, len(shown))
+    nrows = -(-len(shown) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 3.2 * nrows), squeeze=False)
+    for ax in axes.ravel()[len(shown):]:
+        ax.set_visible(False)
     for j, n in enumerate(shown):
         tr = trajs[n][i0]
-        ax = axes[0, j]
+        ax = axes.ravel()[j]
         ref = tr["reference"].reshape(len(tr["reference"]), -1, 2)
         cur = tr["features"].reshape(len(tr["features"]), -1, 2)
         for p in range(ref.shape[1]):
