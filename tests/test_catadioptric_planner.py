@@ -87,16 +87,19 @@ def test_true_line_images_lie_on_the_planned_conics(seed, xi):
     C = path.conics(t)
     assert C.shape == (21, 5, 3, 3)
     s = np.linspace(-0.5, 1.5, 40)
-    worst = 0.0
+    worst, checked = 0.0, 0
     for k, qk in enumerate(q_of(t, "min_acceleration")):
         L = sc.X(qk, sc.lines.reshape(-1, 3)).reshape(-1, 2, 3)
         for j in range(len(L)):
             Q = L[j, 0] + s[:, None] * (L[j, 1] - L[j, 0])
             Q = Q[Q[:, 2] / np.linalg.norm(Q, axis=1) > -xi + 0.05]
+            if len(Q) == 0:  # this stretch of the line is outside the mirror's field of view now
+                continue
+            checked += len(Q)
             x = np.c_[project(sc.K, xi, Q), np.ones(len(Q))]
             Cx = x @ C[k, j]
             worst = max(worst, np.max(np.abs(np.einsum("ni,ni->n", x, Cx)) / (2 * np.linalg.norm(Cx[:, :2], axis=1))))
-    assert worst <= 1e-6
+    assert checked > 0 and worst <= 1e-6
     np.testing.assert_allclose(path.conics(0.3), C[6])  # scalar t: (M, 3, 3)
 
 
