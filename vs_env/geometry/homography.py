@@ -18,6 +18,7 @@ import numpy as np
 
 from vs_env._checks import as_matrix, as_points
 from vs_env.cameras import homogeneous
+from vs_env.geometry.se3 import skew
 
 __all__ = [
     "conditioning_transform",
@@ -74,19 +75,20 @@ def dlt_collineation(src=None, dst=None, src_lines=None, dst_lines=None) -> np.n
     or lines), already conditioned by the caller. Each point contributes
     ``[dst]x G src = 0`` and each line ``[l*]x G^T l = 0`` (three rows of rank 2).
     Returns G with unit Frobenius norm; raises ValueError when the
-    correspondences do not determine G (fewer than 4, or a degenerate layout).
+    correspondences do not determine G (fewer than 4, or a degenerate layout),
+    or determine a singular one (three of four points on a line).
     """
     rows = []
     if src is not None and len(src):
         src = np.asarray(src, float)
         dst = np.asarray(dst, float)
         # [dst]x (I3 kron src^T) vec(G), vec row-major
-        Sx = _cross_matrices(dst)
+        Sx = skew(dst)
         rows.append(np.einsum("nij,njk->nik", Sx, np.einsum("jl,nk->njlk", np.eye(3), src).reshape(-1, 3, 9)))
     if src_lines is not None and len(src_lines):
         ls = np.asarray(src_lines, float)
         ld = np.asarray(dst_lines, float)
-        Lx = _cross_matrices(ls)
+        Lx = skew(ls)
         # G^T l = (l^T kron I3) vec(G)
         GTl = np.einsum("ni,jk->njik", ld, np.eye(3)).reshape(-1, 3, 9)
         rows.append(np.einsum("nij,njk->nik", Lx, GTl))
@@ -106,13 +108,14 @@ def dlt_collineation(src=None, dst=None, src_lines=None, dst_lines=None) -> np.n
             "collinear points or concurrent/parallel lines); use 4 features with no 3 collinear"
         )
     G = Vt[-1].reshape(3, 3)
+    sv = np.linalg.svd(G, compute_uv=False)
+    if sv[2] < 1e-9 * sv[0]:
+        # A unique but singular fit: e.g. three of four points on one line.
+        raise ValueError(
+            "the correspondences give a singular homography (degenerate layout: three of four points "
+            "collinear?); use 4 features with no 3 collinear"
+        )
     return G / np.linalg.norm(G)
-
-
-def _cross_matrices(v: np.ndarray) -> np.ndarray:
-    from vs_env.geometry.se3 import skew
-
-    return skew(v)
 
 
 def estimate_collineation(
@@ -185,13 +188,6 @@ def estimate_collineation(
     ld = lines @ np.linalg.inv(Td)
     Gc = dlt_collineation(src, dst, ls, ld)
     G = np.linalg.solve(Td, Gc @ Ts)
-    sv = np.linalg.svd(G, compute_uv=False)
-    if sv[2] < 1e-9 * sv[0]:
-        # A unique but singular fit: e.g. three of four points on one line.
-        raise ValueError(
-            "the correspondences give a singular homography (degenerate layout: three of four points "
-            "collinear?); use 4 features with no 3 collinear"
-        )
     return G / np.linalg.norm(G), inliers
 
 

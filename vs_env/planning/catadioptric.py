@@ -102,14 +102,9 @@ def _sphere_dlt(Xs_star, Xs, h_star, h) -> np.ndarray:
         "or concurrent lines"
     )
     try:
-        H = dlt_collineation(Xs_star, Xs, h_star, h)
+        return dlt_collineation(Xs_star, Xs, h_star, h)
     except ValueError as exc:
         raise ValueError(f"{exc} ({layout})") from None
-    sv = np.linalg.svd(H, compute_uv=False)
-    if sv[2] < 1e-9 * sv[0]:
-        # A unique but singular fit, as three collinear of four points give in the pinhole case.
-        raise ValueError(f"the correspondences give a singular homography (degenerate layout {layout})")
-    return H
 
 
 def _ransac_inliers(cam, Xs_star, Xs, x, threshold_px, seed):
