@@ -50,6 +50,8 @@ class EpisodeRecorder:
         gt = info["ground_truth"]
         self.cdMo = np.array(gt["cdMo"], float)
         self.cMo0 = np.array(gt["cMo"], float)
+        # Computed once: the path-length ratio and the camera-path figure both use it.
+        self.planned_centres = planned_camera_centres(self.cMo0, self.cdMo)
         self.q_lower = getattr(getattr(u, "robot", None), "q_lower", None)
         self.q_upper = getattr(getattr(u, "robot", None), "q_upper", None)
         self.keep = keep_trajectory
@@ -101,7 +103,7 @@ class EpisodeRecorder:
             "error_px": np.array(self.err),
             "tracking_error_px": np.array(self.trk),
             "centres": np.array(self.centres),
-            "planned_centres": planned_camera_centres(self.cMo0, self.cdMo),
+            "planned_centres": self.planned_centres,
             "dt": self.dt,
         }
 
@@ -144,7 +146,7 @@ def episode_metrics(rec: EpisodeRecorder) -> dict:
         conv = math.nan
     centres = np.asarray(rec.centres)
     length = _polyline_length(centres)
-    planned = _polyline_length(planned_camera_centres(rec.cMo0, rec.cdMo))
+    planned = _polyline_length(rec.planned_centres)
     back = -centres[:, 2]  # F*'s optical axis points at the target: retreat is -z
     retreat = max(0.0, float(back.max()) - max(0.0, float(back[0])))
     return {

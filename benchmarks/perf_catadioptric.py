@@ -11,14 +11,12 @@ rebuild each line's conic, differentiating the points by central differences.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
-import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from benchmarks.scenes import load_test_module
 from benchmarks.timing import best_time
 from vs_env.cameras import UnifiedCamera
 from vs_env.planning import plan_image_path
@@ -28,13 +26,7 @@ __all__ = ["run", "load_scenes"]
 
 def load_scenes():
     """The tests' catadioptric scene generator (``tests/catadioptric_scenes.py``), the planner oracle."""
-    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests", "catadioptric_scenes.py")
-    if not os.path.exists(path):
-        raise ImportError("benchmarks.perf_catadioptric needs the repository's tests/catadioptric_scenes.py")
-    spec = importlib.util.spec_from_file_location("_vs_catadioptric_scenes", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_test_module("catadioptric_scenes.py")
 
 
 def run(n_plane: int = 60, n_off: int = 40, n_conics: int = 20, n_instants: int = 1000, xi: float = 1.0, seed: int = 0) -> dict:
