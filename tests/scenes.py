@@ -94,3 +94,21 @@ def random_scene(rng, angle_range=(60, 175), n_plane=6, n_off=4, K=None, transla
         if in_front_of_plane and all(sc.points_3d(q)[:, 2].min() > 0.15 for q in qs):
             return sc
     raise RuntimeError("no valid scene found")
+
+
+def finite_difference_interaction_matrix(cam, P, h=1e-6):
+    """(2N, 6) central differences of ``cam.project`` as the camera moves by ``exp(+-h e_k)``.
+
+    The points are fixed in the world: in the moved camera, ``X' = (c M c')^-1 X``; the
+    independent oracle of any camera's ``interaction_matrix`` (twist ``[v; w]``).
+    """
+    from vs_env.geometry import inverse_pose, transform, twist_exp
+
+    cols = []
+    for k in range(6):
+        twist = np.zeros(6)
+        twist[k] = 1.0
+        Xp = transform(inverse_pose(twist_exp(twist, h)), P)
+        Xm = transform(inverse_pose(twist_exp(twist, -h)), P)
+        cols.append((cam.project(Xp) - cam.project(Xm)).reshape(-1) / (2 * h))
+    return np.stack(cols, axis=1)

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
+from scenes import finite_difference_interaction_matrix
 from vs_env.cameras import PinholeCamera, fov_intrinsics, intrinsics
-from vs_env.geometry import inverse_pose, transform, twist_exp
 
 K = intrinsics(812.0, 744.0, 330.2, 251.7, skew=2.5)
 
@@ -43,15 +43,9 @@ def test_interaction_matrix_matches_finite_differences_of_a_moving_camera():
     P = _points(rng, 6)
     L = cam.interaction_matrix(cam.project(P), P[:, 2])
     assert L.shape == (12, 6)
-    h = 1e-6
+    fd = finite_difference_interaction_matrix(cam, P)
     for k in range(6):
-        twist = np.zeros(6)
-        twist[k] = 1.0
-        # Points fixed in the world: in the moved camera, X' = (c M c')^-1 X.
-        Xp = transform(inverse_pose(twist_exp(twist, h)), P)
-        Xm = transform(inverse_pose(twist_exp(twist, -h)), P)
-        fd = (cam.project(Xp) - cam.project(Xm)).reshape(-1) / (2 * h)
-        np.testing.assert_allclose(L[:, k], fd, rtol=1e-6, atol=1e-4)
+        np.testing.assert_allclose(L[:, k], fd[:, k], rtol=1e-6, atol=1e-4)
 
 
 def test_interaction_matrix_row_order():

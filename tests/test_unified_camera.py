@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from scenes import finite_difference_interaction_matrix
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
-from vs_env.geometry import inverse_pose, transform, twist_exp
 
 K = intrinsics(310.0, 287.0, 512.3, 384.9, skew=1.5)
 XIS = (0.4, 0.8, 1.0)
@@ -158,14 +158,9 @@ def test_interaction_matrix_matches_finite_differences_of_a_moving_camera(xi):
     L = cam.interaction_matrix(uv, P[:, 2])
     assert L.shape == (16, 6)
     np.testing.assert_allclose(cam.interaction_matrix(uv, distance=np.linalg.norm(P, axis=1)), L, rtol=1e-10, atol=1e-9)
-    h = 1e-6
+    fd = finite_difference_interaction_matrix(cam, P)
     for k in range(6):
-        twist = np.zeros(6)
-        twist[k] = 1.0
-        Xp = transform(inverse_pose(twist_exp(twist, h)), P)
-        Xm = transform(inverse_pose(twist_exp(twist, -h)), P)
-        fd = (cam.project(Xp) - cam.project(Xm)).reshape(-1) / (2 * h)
-        np.testing.assert_allclose(L[:, k], fd, rtol=1e-6, atol=1e-5 * np.abs(L).max())
+        np.testing.assert_allclose(L[:, k], fd[:, k], rtol=1e-6, atol=1e-5 * np.abs(L).max())
 
 
 def test_interaction_matrix_with_xi_zero_is_the_pinhole_one():
