@@ -136,7 +136,7 @@ def test_ibvs_desired_crashes_into_the_target(robot):
     env = env_for(ROBOTS[robot], allow_feature_loss=True)
     r = run(env, make_controller("ibvs-desired"), {"cdMo": CDMO, "cMo": roll_cMo(175.0)})
     assert r["termination"] == "too_close"
-    assert r["min_depth"] < env.unwrapped.min_depth
+    assert r["min_depth"] < env.unwrapped.config.min_depth
     # With the default env, the same run ends earlier, as features leave the image.
     r2 = run(env_for(ROBOTS[robot]), make_controller("ibvs-desired"), {"cdMo": CDMO, "cMo": roll_cMo(175.0)})
     assert r2["termination"] == "feature_lost"

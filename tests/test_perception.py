@@ -10,6 +10,7 @@ import pytest
 import vs_env  # noqa: F401
 from vs_env.cameras import intrinsics, normalise_lines
 from vs_env.perception import ColourFeatureDetector
+from vs_env.perception.sensors import AnalyticSensor
 from vs_env.sim.rendering import intrinsics_from_projection, projection_matrix
 
 
@@ -43,7 +44,8 @@ def test_rendered_lines_agree_with_analytic_lines():
     env = gym.make("vs_env/FreeCamera-v0", target="lines4", features="rendered").unwrapped
     try:
         obs, info = env.reset(seed=0)
-        analytic = env._line_features(info["ground_truth"]["wMc"])
+        # The independent oracle: the same scene through the analytic sensor (true camera, no rendering).
+        analytic = AnalyticSensor(env.camera, env.sensor.Xw, env.sensor.Lw, unified=False).lines(info["ground_truth"]["wMc"])
         measured = obs["lines"].reshape(-1, 3).astype(float)
         # Same unit normal (a, b) to 1e-2 rad, and the same offset to a pixel at the image centre.
         np.testing.assert_allclose(measured[:, :2], analytic[:, :2], atol=1e-2)

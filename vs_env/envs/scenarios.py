@@ -8,29 +8,52 @@ scenario knobs, expressed in the desired camera frame F*:
 
     c*Mc = [ R_rel   p - R_rel p + t ]      R_rel = exp(theta a)
 
-* ``rotation_deg`` (theta) about the unit ``axis`` a (random if not given;
-  ``axis=(0, 0, 1)`` is a pure roll about the optical axis);
+* ``rotation_deg`` (theta, in [0, 180]) about the unit ``axis`` a (random if not
+  given; ``axis=(0, 0, 1)`` is a pure roll about the optical axis);
 * the pivot p: the target centre for ``motion="general"`` (the camera orbits the
   target, so it stays in view), the camera centre for ``motion="rotation"``
   (a pure rotation, as Prop. 1 assumes);
-* ``translation`` t: a 3-vector in F* (m), or a magnitude with a random direction;
-  forced to 0 for ``motion="rotation"``, and the rotation to 0 for
-  ``motion="translation"``.
+* ``translation`` t: a 3-vector in F* (m), or a magnitude with a random direction,
+  at most ``MAX_TRANSLATION`` m; forced to 0 for ``motion="rotation"``, and the
+  rotation to 0 for ``motion="translation"``.
 
-Everything random comes from the env's ``np_random``; a candidate that fails a
-check (visibility at both ends, reachability, a valid plan) is replaced by the
-next draw, so the same seed always gives the same scenario.
+A candidate is kept when the TRUE geometry allows it (:meth:`ScenarioSampler.feasible`):
+every feature in front of the camera beyond 1.5 ``min_depth``, inside the image with
+``VISIBILITY_MARGIN_PX``, features at least ``MIN_FEATURE_SPACING_PX`` apart, the camera
+housing clear of the board, and, on an arm, both poses reachable by IK within the
+joint limits and free of collisions. Everything random comes from the env's
+``np_random``; a rejected candidate is replaced by the next draw, so the same seed
+always gives the same scenario.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import collections
+import math
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from vs_env._checks import as_matrix
 from vs_env.geometry.se3 import exp_so3, inverse_pose, make_pose
+from vs_env.sim.targets import camera_housing_hits_board
 
-__all__ = ["ScenarioConfig", "sample_desired", "initial_from_desired", "draw_knobs"]
+__all__ = [
+    "ScenarioConfig", "ScenarioSampler", "Draw", "Episode", "ResetRequest", "sample_desired", "initial_from_desired", "draw_knobs",
+    "MAX_TRANSLATION", "MIN_FEATURE_SPACING_PX", "VISIBILITY_MARGIN_PX", "JOINT_MARGIN", "OPTION_KEYS",
+]
+
+#: Largest initial translation a reset option may ask for (m): beyond it the target shrinks to a few pixels.
+MAX_TRANSLATION = 1.0
+#: Both ends of a scenario keep every pair of features this far apart (px), so that they stay distinct.
+MIN_FEATURE_SPACING_PX = 4.0
+#: Margin (px) that every feature keeps from the image border at both ends of a sampled scenario.
+VISIBILITY_MARGIN_PX = 20.0
+#: Both ends of a sampled scenario keep every joint this far (rad) inside its URDF range.
+JOINT_MARGIN = 0.05
+OPTION_KEYS = frozenset(
+    {"cdMo", "cMo", "rotation_deg", "axis", "translation", "calibration_error", "depth_error", "noise_px", "motion", "target"}
+)
 
 
 @dataclass
@@ -40,8 +63,8 @@ class ScenarioConfig:
     depth_range : distance of the desired camera to the target centre (m).
     tilt_deg : maximal tilt of the desired optical axis from the board normal.
     offset : maximal lateral offset (m) of the aimed point from the target centre.
-    rotation_range_deg : range of theta when ``rotation_deg`` is not given.
-    translation_range : range of |t| (m) when ``translation`` is not given.
+    rotation_range_deg : range of theta when ``rotation_deg`` is not given, within [0, 180].
+    translation_range : range of |t| (m) when ``translation`` is not given, within [0, MAX_TRANSLATION].
     """
 
     depth_range: tuple = (0.45, 0.55)
@@ -49,6 +72,34 @@ class ScenarioConfig:
     offset: float = 0.01
     rotation_range_deg: tuple = (0.0, 60.0)
     translation_range: tuple = (0.0, 0.1)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ScenarioConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown scenario fields {unknown}; valid: {sorted(names)}")
+        return cls(**d)
+
+    def __post_init__(self):
+        _check_range("depth_range", self.depth_range, 0.0, math.inf, open_low=True)
+        _check_range("rotation_range_deg", self.rotation_range_deg, 0.0, 180.0)
+        _check_range("translation_range", self.translation_range, 0.0, MAX_TRANSLATION)
+        for name, hi in (("tilt_deg", 90.0), ("offset", 1.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= hi):
+                raise ValueError(f"scenario {name} must be a number in [0, {hi:g}], got {v!r}")
+
+
+def _check_range(name, r, lo, hi, open_low=False) -> None:
+    try:
+        a = np.asarray(r, float)
+    except (TypeError, ValueError):
+        a = None
+    low_ok = a is not None and a.shape == (2,) and np.all(np.isfinite(a)) and (a[0] > lo if open_low else a[0] >= lo)
+    if not (low_ok and a[0] <= a[1] <= hi):
+        bracket = "(" if open_low else "["
+        raise ValueError(f"{name} must be a (low, high) pair with low <= high inside {bracket}{lo:g}, {hi:g}], got {r!r}")
 
 
 def _unit(rng) -> np.ndarray:
@@ -69,14 +120,38 @@ def sample_desired(rng, cfg: ScenarioConfig, centre=np.zeros(3)) -> np.ndarray:
     return inverse_pose(make_pose(oRc, o_c))
 
 
+def check_rotation_option(rotation_deg) -> np.ndarray:
+    """An angle or a (low, high) range, in degrees within [0, 180] (beyond 180 an angle aliases silently)."""
+    try:
+        r = np.asarray(rotation_deg, float)
+    except (TypeError, ValueError):
+        r = np.full(3, np.nan)
+    ok = r.shape in ((), (2,)) and np.all(np.isfinite(r)) and np.all((r >= 0.0) & (r <= 180.0))
+    if not ok or (r.shape == (2,) and r[0] > r[1]):
+        raise ValueError(f"rotation_deg must be an angle or a (low, high) range in degrees within [0, 180], got {rotation_deg!r}")
+    return r
+
+
+def check_translation_option(translation) -> np.ndarray:
+    """A magnitude (m) or a 3-vector in F*, of norm at most ``MAX_TRANSLATION``."""
+    try:
+        t = np.asarray(translation, float)
+    except (TypeError, ValueError):
+        t = np.full(4, np.nan)
+    if t.shape not in ((), (3,)) or not np.all(np.isfinite(t)):
+        raise ValueError(f"translation must be a finite magnitude (m) or a 3-vector in the desired camera frame, got {translation!r}")
+    if (t.ndim == 0 and not 0.0 <= float(t) <= MAX_TRANSLATION) or (t.ndim == 1 and np.linalg.norm(t) > MAX_TRANSLATION):
+        raise ValueError(f"translation must be at most MAX_TRANSLATION = {MAX_TRANSLATION:g} m (and a magnitude >= 0), "
+                         f"got {translation!r}: farther away the target shrinks to a few pixels")
+    return t
+
+
 def draw_knobs(rng, cfg: ScenarioConfig, motion: str, rotation_deg=None, axis=None, translation=None):
     """(theta_rad, axis (3,), t (3,)) from the options, random where not given (ValueError on bad knobs)."""
     if rotation_deg is None:
         rotation_deg = rng.uniform(*cfg.rotation_range_deg)
     else:
-        r = np.asarray(rotation_deg, float)
-        if not np.all(np.isfinite(r)) or r.shape not in ((), (2,)):
-            raise ValueError(f"rotation_deg must be a finite angle or a (low, high) range in degrees, got {rotation_deg!r}")
+        r = check_rotation_option(rotation_deg)
         rotation_deg = rng.uniform(r[0], r[1]) if r.shape == (2,) else float(r)
     if axis is None:
         a = _unit(rng)
@@ -87,9 +162,7 @@ def draw_knobs(rng, cfg: ScenarioConfig, motion: str, rotation_deg=None, axis=No
         a = a / np.linalg.norm(a)
     if translation is None:
         translation = rng.uniform(*cfg.translation_range)
-    t = np.asarray(translation, float)
-    if t.shape not in ((), (3,)) or not np.all(np.isfinite(t)):
-        raise ValueError(f"translation must be a finite magnitude (m) or a 3-vector in the desired camera frame, got {translation!r}")
+    t = check_translation_option(translation)
     if t.ndim == 0:
         t = float(t) * _unit(rng)
     theta = np.radians(float(rotation_deg))
@@ -106,3 +179,205 @@ def initial_from_desired(cdMo: np.ndarray, theta: float, axis, t, pivot_on_targe
     p = cdMo[:3, 3] if pivot_on_target else np.zeros(3)
     cdMc = make_pose(R_rel, p - R_rel @ p + np.asarray(t, float))
     return inverse_pose(cdMc) @ cdMo
+
+
+# -- the sampler ----------------------------------------------------------------------------
+
+
+@dataclass
+class ResetRequest:
+    """Reset options, validated once: what a draw may not change, and the knobs it draws from."""
+
+    motion: str
+    noise_px: float
+    calibration_error: np.ndarray  # (4,) relative errors of (fx, fy, cx, cy)
+    depth_factor: float
+    cdMo: np.ndarray | None = None
+    cMo: np.ndarray | None = None
+    rotation_deg: object = None
+    axis: object = None
+    translation: object = None
+
+    @property
+    def explicit(self) -> bool:
+        """Both poses given: one candidate, no redraw."""
+        return self.cdMo is not None and self.cMo is not None
+
+
+@dataclass
+class Episode:
+    """What a reset decided: the poses, the two measured images, the plan (None when it failed), d* and d-hat*."""
+
+    cdMo: np.ndarray
+    cMo: np.ndarray
+    robot_state: dict
+    noise_px: float
+    assumed: object  # the assumed camera (K-hat)
+    depth_factor: float
+    motion: str
+    s0: np.ndarray
+    sd: np.ndarray
+    l0: np.ndarray | None
+    ld: np.ndarray | None
+    path: object | None
+    plan_error: str | None
+    d_star: float
+    d_star_hat: float
+    feasibility: dict | None = None
+
+
+@dataclass
+class Draw:
+    """A scenario that the TRUE geometry allows; ``robot_state`` is what the robot needs to start there."""
+
+    cdMo: np.ndarray
+    cMo: np.ndarray
+    robot_state: dict
+
+
+def parse_options(opts: dict | None, *, target_name: str, motion: str, noise_px: float, calibration_error,
+                  depth_error: float, max_noise_px: float) -> ResetRequest:
+    """Validate the reset options against the env's defaults (``ValueError`` naming the bad one)."""
+    opts = dict(opts or {})
+    unknown = set(opts) - OPTION_KEYS
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {sorted(OPTION_KEYS)}")
+    if "target" in opts and opts["target"] != target_name:
+        raise ValueError(
+            f"options['target'] = {opts['target']!r} differs from the env's target {target_name!r}; "
+            "the observation space depends on the target: make another env with target=..."
+        )
+    motion = opts.get("motion", motion)
+    if motion not in ("general", "rotation", "translation"):
+        raise ValueError(f"unknown motion {motion!r}; valid choices: general, rotation, translation")
+    if motion == "rotation" and np.any(np.asarray(opts.get("translation", 0.0), float) != 0):
+        raise ValueError("motion='rotation' plans a pure rotation: the translation option must be 0 (or absent)")
+    if motion == "translation" and np.any(np.asarray(opts.get("rotation_deg", 0.0), float) != 0):
+        raise ValueError("motion='translation' plans a pure translation: rotation_deg must be 0 (or absent)")
+    noise = float(opts.get("noise_px", noise_px))
+    if not (math.isfinite(noise) and 0.0 <= noise <= max_noise_px):
+        raise ValueError(f"noise_px must be a finite number in [0, {max_noise_px:g}] px (a quarter of the image), got {noise}")
+    err = _calibration_error(opts.get("calibration_error", calibration_error))
+    depth_factor = float(opts.get("depth_error", depth_error))
+    if not (math.isfinite(depth_factor) and depth_factor > 0):
+        raise ValueError(f"depth_error is the factor d-hat*/d* and must be positive, got {depth_factor}")
+    req = ResetRequest(motion, noise, err, depth_factor)
+    for key in ("cdMo", "cMo"):
+        if key in opts:
+            setattr(req, key, rigid_pose(opts[key], f"options['{key}']"))
+    if opts.get("rotation_deg") is not None:
+        check_rotation_option(opts["rotation_deg"])
+        req.rotation_deg = opts["rotation_deg"]
+    if opts.get("translation") is not None:
+        check_translation_option(opts["translation"])
+        req.translation = opts["translation"]
+    req.axis = opts.get("axis")
+    return req
+
+
+def _calibration_error(err) -> np.ndarray:
+    e = np.asarray(err, float)
+    if e.ndim == 0:
+        e = np.full(4, float(e))
+    if e.shape != (4,) or not np.all(np.isfinite(e)):
+        raise ValueError(f"calibration_error must be a finite scalar or a 4-vector (fx, fy, cx, cy), got {err!r}")
+    if np.any(e <= -1):
+        raise ValueError(f"calibration_error must be > -1 (relative error), got {err!r}")
+    return e
+
+
+def calibrated_K(K: np.ndarray, err: np.ndarray) -> np.ndarray:
+    """K-hat: ``fx, fy, cx, cy`` of the true K scaled by ``1 + err``."""
+    K = K.copy()
+    K[0, 0] *= 1 + err[0]
+    K[1, 1] *= 1 + err[1]
+    K[0, 2] *= 1 + err[2]
+    K[1, 2] *= 1 + err[3]
+    return K
+
+
+def rigid_pose(M, name) -> np.ndarray:
+    M = as_matrix(M, (4, 4), name)
+    R = M[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0 or not np.allclose(M[3], [0, 0, 0, 1]):
+        raise ValueError(f"{name} must be a rigid transformation (rotation block orthonormal, det +1, last row [0, 0, 0, 1])")
+    return M
+
+
+class ScenarioSampler:
+    """Draws scenarios from the TRUE geometry: camera, target, robot reach; never from the agent's model.
+
+    ``sample(rng, request, realise)`` draws candidates until one passes :meth:`feasible` at both
+    ends and the robot's reach check, then hands it to ``realise`` (the env's measurement and
+    planning), which returns an episode or a reason to draw again.
+    """
+
+    def __init__(self, camera, target, wMo, robot, cfg: ScenarioConfig, min_depth: float, max_tries: int, unified: bool):
+        self.camera, self.target, self.wMo, self.robot = camera, target, wMo, robot
+        self.cfg, self.min_depth, self.max_tries = cfg, float(min_depth), int(max_tries)
+        # A unified camera sees points behind its Z = 0 plane: its depth test is on |X|.
+        self._unified = bool(unified)
+        self._ends = target.line_ends.reshape(-1, 3)
+
+    def feasible(self, cMo) -> str | None:
+        """None when every feature is in front (beyond 1.5 min_depth), inside the image with the margin,
+        distinct (``MIN_FEATURE_SPACING_PX``), and the camera housing is clear of the board; else why not."""
+        P = (cMo[:3, :3] @ self.target.points.T + cMo[:3, 3:4]).T
+        dist = np.linalg.norm(P, axis=1) if self._unified else P[:, 2]
+        if np.any(dist < 1.5 * self.min_depth):
+            return "too close to the target"
+        if len(self._ends):
+            P = np.concatenate([P, self._ends @ cMo[:3, :3].T + cMo[:3, 3]])
+        uv, vis = self.camera.project_masked(P)
+        m, W, H = VISIBILITY_MARGIN_PX, self.camera.width, self.camera.height
+        inside = (uv[:, 0] >= m) & (uv[:, 0] <= W - 1 - m) & (uv[:, 1] >= m) & (uv[:, 1] <= H - 1 - m)
+        if not bool(np.all(vis & inside)):
+            return "a feature is not visible"
+        pts = uv[: self.target.n_points]
+        gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2)[np.triu_indices(len(pts), 1)]
+        if gaps.size and float(gaps.min()) < MIN_FEATURE_SPACING_PX:
+            return f"two features are closer than {MIN_FEATURE_SPACING_PX:g} px (the target is too far away)"
+        if camera_housing_hits_board(inverse_pose(cMo)[:3, 3]):
+            return "the camera housing hits the board"
+        return None
+
+    def draw(self, rng, req: ResetRequest) -> tuple[Draw | None, str | None]:
+        """One candidate (consuming ``rng`` in a fixed order: desired pose, then knobs)."""
+        cdMo = req.cdMo if req.cdMo is not None else sample_desired(rng, self.cfg)
+        if req.cMo is not None:
+            cMo = req.cMo
+        else:
+            theta, axis, t = draw_knobs(rng, self.cfg, req.motion, req.rotation_deg, req.axis, req.translation)
+            cMo = initial_from_desired(cdMo, theta, axis, t, pivot_on_target=req.motion != "rotation")
+        why = self.feasible(cdMo)
+        if why is not None:
+            return None, f"at the desired pose: {why}"
+        why = self.feasible(cMo)
+        if why is not None:
+            return None, f"at the initial pose: {why}"
+        state, why = self.robot.reach(self.wMo @ inverse_pose(cdMo), self.wMo @ inverse_pose(cMo), JOINT_MARGIN)
+        if why is not None:
+            return None, why
+        return Draw(cdMo, cMo, state), None
+
+    def sample(self, rng, req: ResetRequest, realise):
+        """The first candidate that the geometry allows and ``realise`` accepts (it returns (episode, why))."""
+        reasons = collections.Counter()
+        for _ in range(1 if req.explicit else self.max_tries):
+            draw, why = self.draw(rng, req)
+            if draw is not None:
+                episode, why = realise(draw)
+                if episode is not None:
+                    return episode
+            reasons[why] += 1
+        if req.explicit:
+            raise ValueError(f"the given poses are not a valid scenario: {why}")
+        common, count = reasons.most_common(1)[0]
+        fixed = [k for k in ("cdMo", "cMo") if getattr(req, k) is not None]
+        if fixed:
+            hint = f"the given {' and '.join(fixed)} fail in every draw: check {'them' if len(fixed) > 1 else 'it'}"
+        elif common.startswith("no valid plan"):
+            hint = "the planner refuses these images; reduce rotation_deg/translation or the calibration error"
+        else:
+            hint = "reduce rotation_deg/translation or choose an axis closer to the optical axis"
+        raise ValueError(f"no valid scenario in {self.max_tries} draws (most common failure, {count} times: {common}); {hint}")

@@ -38,11 +38,11 @@ ROBOTS = ("xarm6", "panda", "free")
 
 
 class Robot:
-    """A camera carrier."""
+    """A camera carrier: what the env asks of it, so that the env never checks which robot it has."""
 
     name: str
-    #: True when the camera pose comes from a PyBullet body (the arm).
-    needs_sim: bool = False
+    #: Where the external view of ``render()`` looks from, relative to the target (m).
+    view_offset = (0.7, -0.7, 0.9)
 
     @property
     def wMc(self) -> np.ndarray:  # pragma: no cover - interface
@@ -53,6 +53,30 @@ class Robot:
 
     def collides(self) -> bool:
         return False
+
+    def reach(self, wMc_star: np.ndarray, wMc0: np.ndarray, margin: float) -> tuple[dict, str | None]:
+        """``(state, None)`` when both camera poses are reachable, else ``({}, why)``; ``state`` is what
+        :meth:`start` needs to put the camera at ``wMc0``."""
+        return {}, None
+
+    def start(self, state: dict, wMc0: np.ndarray) -> None:
+        """Put the camera at the episode's initial pose."""
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def snapshot(self) -> dict:
+        """The state that :meth:`restore` needs to continue an episode (pickling)."""
+        return {"wMc": self.wMc.copy()}
+
+    def restore(self, snap: dict) -> None:
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def truth(self) -> dict:
+        """Robot-specific ground truth for ``info["ground_truth"]`` (the arm's joints)."""
+        return {}
+
+    def follows(self, wMc_path) -> bool | None:
+        """Whether IK along a camera path stays within the joint limits (None: no joints to limit)."""
+        return None
 
 
 class FreeCamera(Robot):
@@ -69,6 +93,12 @@ class FreeCamera(Robot):
 
     def set_pose(self, wMc: np.ndarray) -> None:
         self._wMc = np.array(wMc, dtype=float)
+
+    def start(self, state: dict, wMc0: np.ndarray) -> None:
+        self.set_pose(wMc0)
+
+    def restore(self, snap: dict) -> None:
+        self.set_pose(snap["wMc"])
 
     def apply_twist(self, twist, dt: float):
         self._wMc = self._wMc @ twist_exp_fast(twist[:3], twist[3:], dt)
@@ -124,8 +154,6 @@ class Arm(Robot):
     singular_threshold : smallest singular value of the 6xn camera Jacobian (m or rad per rad) below which
         the arm is declared singular (default 5e-3).
     """
-
-    needs_sim = True
 
     def __init__(self, sim, name: str = "xarm6", control: str = "kinematic", wMb=None, damping: float = 1e-3,
                  singular_threshold: float = 5e-3):
@@ -183,6 +211,48 @@ class Arm(Robot):
         self._err = np.zeros(6)
         self.q = np.array(spec.home, float)
         self.set_joints(self.q)
+
+    view_offset = (0.9, -0.9, 0.8)
+
+    # -- what the env asks ---------------------------------------------------------------
+
+    def reach(self, wMc_star, wMc0, margin):
+        """IK at the desired pose, then at the initial one seeded by it, both ``margin`` inside the limits."""
+        q_star = self.solve_ik(wMc_star, limit_margin=margin)
+        if q_star is None:
+            return {}, "the desired pose is out of the arm's reach (IK within joint limits)"
+        if self.collides():
+            return {}, "the arm collides at the desired pose"
+        q0 = self.solve_ik(wMc0, q_seed=q_star, limit_margin=margin)
+        if q0 is None:
+            return {}, "the initial pose is out of the arm's reach (IK within joint limits)"
+        if self.collides():
+            return {}, "the arm collides at the initial pose"
+        return {"q0": q0, "q_star": q_star}, None
+
+    def start(self, state, wMc0):
+        self.set_joints(state["q0"])
+
+    def snapshot(self):
+        return {"wMc": self.wMc.copy(), "q": self.q.copy()}
+
+    def restore(self, snap):
+        self.set_joints(snap["q"])
+
+    def truth(self):
+        return {"q": self.q.copy()}
+
+    def follows(self, wMc_path):
+        """IK along the path, each pose seeded by the previous answer; the arm is left where it was."""
+        q_before, q = self.q.copy(), self.q.copy()
+        ok = True
+        for wMc in wMc_path:
+            q = self.solve_ik(wMc, q_seed=q)
+            if q is None:
+                ok = False
+                break
+        self.set_joints(q_before)
+        return ok
 
     # -- state -------------------------------------------------------------------------
 

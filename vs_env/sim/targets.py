@@ -32,6 +32,8 @@ BOARD_HALF = 0.11  # half side of the board (m)
 BOARD_THICKNESS = 0.005
 DISC_RADIUS = 0.008
 BAR_HALF_WIDTH = 0.004
+#: Radius of the camera housing (m), for collisions with the board.
+CAMERA_RADIUS = 0.015
 
 
 @dataclass
@@ -83,6 +85,13 @@ class Target:
         """d*: distance from the camera centre to the reference plane (camera at pose cMo)."""
         oMc_t = -cMo[:3, :3].T @ cMo[:3, 3]
         return float(abs(self.plane_normal @ (oMc_t - self.plane_point)))
+
+
+def camera_housing_hits_board(c_o, radius: float = CAMERA_RADIUS) -> bool:
+    """Whether the camera housing (a sphere of ``radius`` at ``c_o``, object frame) overlaps the board slab."""
+    x, y, z = float(c_o[0]), float(c_o[1]), float(c_o[2])
+    r = radius
+    return abs(x) < BOARD_HALF + r and abs(y) < BOARD_HALF + r and -BOARD_THICKNESS - r < z < FEATURE_HEIGHT + r
 
 
 def make_target(name: str) -> Target:

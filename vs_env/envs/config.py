@@ -1,0 +1,182 @@
+"""The env's settings: one frozen dataclass, validated once, shared by the single and the vector env.
+
+Every keyword of :class:`~vs_env.envs.servo_env.VisualServoEnv` is a field of
+:class:`EnvConfig`; the registered ids differ only in the values they pass
+(``vs_env/__init__.py``). Derived quantities (the episode length in steps, the
+settle steps, the action scale) are properties, so that a config never holds
+two values that could disagree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vs_env._checks import check_choice
+from vs_env.cameras import PinholeCamera, UnifiedCamera, fov_intrinsics
+from vs_env.envs.scenarios import ScenarioConfig
+from vs_env.planning.timing import TIMING_LAWS
+from vs_env.sim.robots import ROBOTS
+from vs_env.sim.targets import TARGETS
+
+__all__ = ["EnvConfig", "REWARDS", "PLAN_FAILURES", "make_camera"]
+
+#: Reward modes (:mod:`vs_env.envs.task`).
+REWARDS = ("tracking", "goal", "progress")
+#: What a reset does when the plan fails under the assumed camera (:mod:`vs_env.envs.scenarios`).
+PLAN_FAILURES = ("redraw", "fallback")
+#: Default vertical fields of view (deg) of the default K.
+DEFAULT_FOV_DEG = {"pinhole": 60.0, "unified": 120.0}
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings of a visual-servoing env (every field documented in ``VisualServoEnv``)."""
+
+    robot: str = "xarm6"
+    camera: str = "pinhole"
+    K: np.ndarray | None = None
+    fov_deg: float | None = None
+    width: int = 640
+    height: int = 480
+    xi: float = 0.8
+    target: str = "square4"
+    features: str = "analytic"
+    control: str = "kinematic"
+    dt: float = 0.01
+    plan_duration: float = 4.0
+    max_episode_steps: int | None = None
+    time_limit: float | None = None
+    noise_px: float = 0.0
+    reward: str = "tracking"
+    reward_scale: float = 0.01
+    success_bonus: float = 10.0
+    failure_penalty: float = 10.0
+    success_tol_px: float = 1.0
+    settle_time: float = 0.1
+    motion: str = "general"
+    timing: str = "min_acceleration"
+    v_max: float = 0.25
+    w_max: float = 1.5
+    min_depth: float = 0.1
+    calibration_error: object = 0.0
+    depth_error: float = 1.0
+    allow_feature_loss: bool = False
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    max_tries: int = 200
+    plan_failure: str = "redraw"
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> "EnvConfig":
+        """Validate keyword settings; an unknown or bad one is a ``ValueError`` naming it."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ValueError(f"unknown env kwargs {unknown}; valid: {sorted(names)}")
+        scenario = kwargs.get("scenario")
+        if not isinstance(scenario, ScenarioConfig):
+            if scenario is not None and not isinstance(scenario, dict):
+                raise ValueError(f"scenario must be a ScenarioConfig or a dict of its fields, got {scenario!r}")
+            kwargs["scenario"] = ScenarioConfig.from_dict(scenario or {})
+        cfg = cls(**kwargs)
+        cfg._validate()
+        return cfg
+
+    def _validate(self) -> None:
+        check_choice(self.robot, ROBOTS, "robot")
+        check_choice(self.camera, ("pinhole", "unified"), "camera")
+        check_choice(self.target, TARGETS, "target")
+        check_choice(self.features, ("analytic", "rendered"), "features")
+        check_choice(self.control, ("kinematic", "dynamic"), "control")
+        check_choice(self.reward, REWARDS, "reward")
+        check_choice(self.motion, ("general", "rotation", "translation"), "motion")
+        check_choice(self.timing, tuple(TIMING_LAWS), "timing")
+        check_choice(self.plan_failure, PLAN_FAILURES, "plan_failure")
+        for name in ("dt", "plan_duration", "v_max", "w_max", "min_depth", "success_tol_px"):
+            _check_number(name, getattr(self, name), positive=True)
+        for name in ("noise_px", "settle_time", "reward_scale", "success_bonus", "failure_penalty"):
+            _check_number(name, getattr(self, name), positive=False)
+        if self.time_limit is not None:
+            _check_number("time_limit", self.time_limit, positive=True, what="a positive number of seconds")
+        if self.max_episode_steps is not None and not (isinstance(self.max_episode_steps, (int, np.integer))
+                                                       and self.max_episode_steps >= 1):
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {self.max_episode_steps!r}")
+        if not (isinstance(self.max_tries, (int, np.integer)) and self.max_tries >= 1):
+            raise ValueError(f"max_tries must be an integer >= 1, got {self.max_tries!r}")
+        if self.robot == "free" and self.control == "dynamic":
+            raise ValueError("control='dynamic' needs an arm; the free-flying camera is kinematic")
+        if self.camera == "unified" and self.target == "nonplanar9":
+            raise ValueError(
+                "target='nonplanar9' plans with the 3-point virtual plane (a fundamental matrix), which the "
+                "catadioptric planner does not offer; with camera='unified' use square4, plane8 or lines4"
+            )
+        if self.camera == "unified" and self.features == "rendered":
+            raise ValueError("features='rendered' needs a pinhole camera: PyBullet renders perspective images only")
+        depth = self.depth_error
+        if not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth > 0):
+            raise ValueError(f"depth_error is the factor d-hat*/d* and must be positive, got {depth!r}")
+
+    # -- derived ---------------------------------------------------------------------------
+
+    @property
+    def episode_steps(self) -> int:
+        """The env's own time limit in steps: ``max_episode_steps``, else ``time_limit/dt``
+        (default ``1.5 plan_duration/dt``)."""
+        if self.max_episode_steps is not None:
+            return int(self.max_episode_steps)
+        seconds = 1.5 * self.plan_duration if self.time_limit is None else self.time_limit
+        steps = int(round(seconds / self.dt))
+        if steps < 1:
+            raise ValueError(f"the episode must last at least one step of dt = {self.dt} s, got {seconds} s")
+        return steps
+
+    @property
+    def settle_steps(self) -> int:
+        return max(1, int(round(self.settle_time / self.dt)))
+
+    @property
+    def plan_steps(self) -> int:
+        """Steps of the planned reference: ``ceil(T/dt)`` (the rounding guard keeps T/dt = 400 at 400)."""
+        return int(math.ceil(self.plan_duration / self.dt - 1e-9))
+
+    @property
+    def action_scale(self) -> np.ndarray:
+        return np.array([self.v_max] * 3 + [self.w_max] * 3, dtype=np.float64)
+
+    @property
+    def is_unified(self) -> bool:
+        return self.camera == "unified"
+
+
+def make_camera(cfg: EnvConfig):
+    """The TRUE camera of the env.
+
+    Default K: square pixels, principal point at the image centre, and the focal
+    length that puts a ray at ``fov/2`` from the axis on the image border:
+    ``f = (H/2)/tan(fov/2)`` for the pinhole camera and
+    ``f = (H/2)(cos(fov/2) + xi)/sin(fov/2)`` for the unified one (a ray at angle a
+    images at radius ``f sin a/(cos a + xi)``).
+    """
+    width, height = int(cfg.width), int(cfg.height)
+    K = cfg.K
+    if K is None:
+        fov = DEFAULT_FOV_DEG[cfg.camera] if cfg.fov_deg is None else float(cfg.fov_deg)
+        K = fov_intrinsics(fov, width, height)
+        if cfg.is_unified:
+            half = np.radians(fov) / 2.0
+            K = K.copy()
+            K[0, 0] = K[1, 1] = 0.5 * height * (np.cos(half) + cfg.xi) / np.sin(half)
+    if cfg.is_unified:
+        return UnifiedCamera(K, cfg.xi, width, height)
+    return PinholeCamera(K, width, height)
+
+
+def _check_number(name, value, positive: bool, what: str | None = None) -> None:
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value > 0 if positive else value >= 0)
+    if not ok:
+        what = what or ("a positive finite number" if positive else "a non-negative finite number")
+        raise ValueError(f"{name} must be {what}, got {value!r}")

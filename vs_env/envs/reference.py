@@ -1,0 +1,109 @@
+"""The planned reference of an episode: per-step tables of s*(t), ds*/dt, depths, lines or conics.
+
+The plan (an :class:`~vs_env.planning.ImagePath` over normalised time ``t/T``) is
+evaluated once per episode at every control instant ``t_k = k dt`` up to
+``T`` (``n = ceil(T/dt)`` steps), so that a step only indexes the tables:
+
+* ``points[k]`` = s*(t_k) (N, 2), px;
+* ``velocities[k]`` = ``path.point_velocities(t_k/T) / T`` in px/s, 0 from ``t_k >= T`` on
+  (the camera is asked to stop there);
+* ``depths[k]`` = ``d-hat* rho-hat_i(t_k)`` (m), the plan's depth estimates (Mezouar &
+  Chaumette Section 8.1; docs/math.md §Image trajectories of points);
+* ``distances[k]`` (unified camera) = ``d-hat* |X_i(t_k)|/d*`` (m);
+* ``lines[k]`` (pinhole, M x 3) or ``conics[k]`` (unified, M x 3 x 3).
+
+When the planner refuses the images under the assumed camera and the env's
+``plan_failure`` is ``"fallback"``, :meth:`Reference.hold` is the reference
+instead: the desired image held constant, velocity 0, every depth ``d-hat*``
+(what plain IBVS assumes), flagged ``plan_ok = False``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Reference", "plan_feasibility"]
+
+
+@dataclass
+class Reference:
+    """Per-step reference tables (float64); row k is control instant k, the last row is t >= T."""
+
+    phase: np.ndarray  # (n+1,) t_k/T clipped to 1
+    points: np.ndarray  # (n+1, N, 2)
+    velocities: np.ndarray  # (n+1, N, 2) px/s
+    depths: np.ndarray  # (n+1, N)
+    distances: np.ndarray | None  # (n+1, N), unified camera only
+    lines: np.ndarray | None  # (n+1, M, 3) pinhole lines or (n+1, M, 3, 3) conics
+    plan_ok: bool = True
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.phase) - 1
+
+    @classmethod
+    def from_path(cls, path, plan_steps: int, dt: float, plan_duration: float, d_star_hat: float,
+                  unified: bool, with_lines: bool) -> "Reference":
+        T = plan_duration
+        t = np.minimum(np.arange(plan_steps + 1) * dt / T, 1.0)
+        points = path.points(t)
+        velocities = path.point_velocities(t) / T
+        velocities[np.arange(plan_steps + 1) * dt >= T - 1e-12] = 0.0
+        depths = d_star_hat * path.depth_ratios(t)
+        distances = d_star_hat * path.distance_ratios(t) if unified else None
+        lines = (path.conics(t) if unified else path.lines(t)) if with_lines else None
+        return cls(t, points, velocities, depths, distances, lines)
+
+    @classmethod
+    def hold(cls, s_star, lines_star, plan_steps: int, dt: float, plan_duration: float, d_star_hat: float,
+             unified: bool) -> "Reference":
+        """The fallback: s*(t) = s*(1), ds*/dt = 0, depths (and distances) d-hat*."""
+        n = plan_steps + 1
+        t = np.minimum(np.arange(n) * dt / plan_duration, 1.0)
+        N = len(s_star)
+        points = np.broadcast_to(np.asarray(s_star, float), (n, N, 2)).copy()
+        depths = np.full((n, N), float(d_star_hat))
+        lines = None if lines_star is None else np.broadcast_to(lines_star, (n,) + np.shape(lines_star)).copy()
+        return cls(t, points, np.zeros((n, N, 2)), depths, depths.copy() if unified else None, lines, plan_ok=False)
+
+
+def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, plan_duration: float,
+                     d_star_hat: float, v_max: float, w_max: float, robot=None, wMc_star=None, n_ik: int = 11) -> dict:
+    """What the plan asks, at its nominal duration: data for the benchmark, never a reason to redraw.
+
+    * ``in_image``: every planned point stays inside the image with ``margin_px``;
+    * ``max_v_ratio``, ``max_w_ratio``: the largest camera speed along any axis between two
+      control instants, from the plan's estimated camera path ``(R(t), b(t)/d*)`` (X = R X* + b)
+      scaled by d-hat*, over ``v_max`` and ``w_max``;
+    * ``joints_ok``: on an arm, whether IK along ``n_ik`` poses of that path (anchored at the
+      desired pose ``wMc_star``) stays within the joint limits; None for the free camera.
+    """
+    W, H = camera.width, camera.height
+    P = ref.points
+    in_image = bool(np.all((P[..., 0] >= margin_px) & (P[..., 0] <= W - 1 - margin_px)
+                           & (P[..., 1] >= margin_px) & (P[..., 1] <= H - 1 - margin_px)))
+    out = {"in_image": in_image, "max_v_ratio": float("nan"), "max_w_ratio": float("nan"), "joints_ok": None}
+    if path is None:
+        return out
+    R, b = path.camera_path(ref.phase)
+    # c*Mc(t) = [R^T, -R^T d-hat* b/d*]: the camera in the desired frame.
+    Rt = np.swapaxes(R, 1, 2)
+    c = -np.einsum("tij,tj->ti", Rt, d_star_hat * b)
+    # Twist between consecutive instants, in the camera frame: v = R_k (c_{k+1} - c_k)/dt, w from R_k R_{k+1}^T.
+    v = np.einsum("tij,tj->ti", R[:-1], c[1:] - c[:-1]) / dt
+    from scipy.spatial.transform import Rotation
+
+    w = Rotation.from_matrix(R[:-1] @ Rt[1:]).as_rotvec() / dt
+    out["max_v_ratio"] = float(np.max(np.abs(v)) / v_max) if len(v) else 0.0
+    out["max_w_ratio"] = float(np.max(np.abs(w)) / w_max) if len(w) else 0.0
+    if robot is not None and wMc_star is not None:
+        idx = np.linspace(0, len(R) - 1, n_ik).round().astype(int)
+        poses = []
+        for k in idx:
+            cdMc = np.eye(4)
+            cdMc[:3, :3], cdMc[:3, 3] = Rt[k], c[k]
+            poses.append(wMc_star @ cdMc)
+        out["joints_ok"] = robot.follows(poses)
+    return out
