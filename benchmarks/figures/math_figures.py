@@ -297,6 +297,10 @@ def checks(sc: Scene) -> dict:
     for name, G in (("eq22_corrected", (1 - q) * Phi0 + (G0 - Phi0) @ Gamma), ("eq22_printed", (1 - q) * Phi0 + (G0 + Phi0) @ Gamma)):
         out[f"{name}_max_px"] = float(np.abs(_px(xs[P] @ G.T) - gt).max())
 
+    # The same formula fed an un-normalised G0 (twice its exact scale): G0 - Phi0 is no longer K R0 K^-1.
+    G_doubled = (1 - q) * Phi0 + (2.0 * G0 - Phi0) @ Gamma
+    out["eq22_with_doubled_G0_max_px"] = float(np.abs(_px(xs[P] @ G_doubled.T) - gt).max())
+
     # Section 8.1 derivative dG/dq against central differences of the true K H(q) K^-1.
     hq = 1e-6
     fd = (K @ (sc.H(q + hq) - sc.H(q - hq)) @ Kinv) / (2 * hq)
