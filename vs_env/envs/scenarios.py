@@ -20,7 +20,7 @@ scenario knobs, expressed in the desired camera frame F*:
 A candidate is kept when the TRUE geometry allows it (:meth:`ScenarioSampler.feasible`):
 every feature in front of the camera beyond 1.5 ``min_depth``, inside the image with
 ``VISIBILITY_MARGIN_PX``, features at least ``MIN_FEATURE_SPACING_PX`` apart, the camera
-housing clear of the board, and, on an arm, both poses reachable by IK within the
+housing clear of the board and in front of its face (``-v1``), and, on an arm, both poses reachable by IK within the
 joint limits and free of collisions. Everything random comes from the env's
 ``np_random``; a rejected candidate is replaced by the next draw, so the same seed
 always gives the same scenario.
@@ -36,7 +36,7 @@ import numpy as np
 
 from vs_env._checks import as_matrix
 from vs_env.geometry.se3 import exp_so3, inverse_pose, make_pose
-from vs_env.sim.targets import camera_housing_hits_board
+from vs_env.sim.targets import FEATURE_HEIGHT, camera_housing_hits_board
 
 __all__ = [
     "ScenarioConfig", "ScenarioSampler", "Draw", "Episode", "ResetRequest", "sample_desired", "initial_from_desired", "draw_knobs",
@@ -312,8 +312,12 @@ class ScenarioSampler:
     planning), which returns an episode or a reason to draw again.
     """
 
-    def __init__(self, camera, target, wMo, robot, cfg: ScenarioConfig, min_depth: float, max_tries: int, unified: bool):
+    def __init__(self, camera, target, wMo, robot, cfg: ScenarioConfig, min_depth: float, max_tries: int, unified: bool,
+                 board_side: bool = True):
         self.camera, self.target, self.wMo, self.robot = camera, target, wMo, robot
+        # The features are marks on the board's front face: a camera behind the board plane cannot see them.
+        # (Off for -v0, whose planner refused those draws instead, after their noise was drawn.)
+        self.board_side = bool(board_side)
         self.cfg, self.min_depth, self.max_tries = cfg, float(min_depth), int(max_tries)
         # A unified camera sees points behind its Z = 0 plane: its depth test is on |X|.
         self._unified = bool(unified)
@@ -337,7 +341,10 @@ class ScenarioSampler:
         gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2)[np.triu_indices(len(pts), 1)]
         if gaps.size and float(gaps.min()) < MIN_FEATURE_SPACING_PX:
             return f"two features are closer than {MIN_FEATURE_SPACING_PX:g} px (the target is too far away)"
-        if camera_housing_hits_board(inverse_pose(cMo)[:3, 3]):
+        c_o = inverse_pose(cMo)[:3, 3]
+        if self.board_side and c_o[2] <= FEATURE_HEIGHT:
+            return "the camera is behind the board"
+        if camera_housing_hits_board(c_o):
             return "the camera housing hits the board"
         return None
 
@@ -375,7 +382,8 @@ class ScenarioSampler:
         common, count = reasons.most_common(1)[0]
         fixed = [k for k in ("cdMo", "cMo") if getattr(req, k) is not None]
         if fixed:
-            hint = f"the given {' and '.join(fixed)} fail in every draw: check {'them' if len(fixed) > 1 else 'it'}"
+            hint = (f"the given {' and '.join(fixed)} {'fail' if len(fixed) > 1 else 'fails'} in every draw: "
+                    f"check {'them' if len(fixed) > 1 else 'it'}")
         elif common.startswith("no valid plan"):
             hint = "the planner refuses these images; reduce rotation_deg/translation or the calibration error"
         else:

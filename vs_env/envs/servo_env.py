@@ -127,7 +127,7 @@ class VisualServoEnv(gym.Env):
         self.robot = FreeCamera() if free else Arm(self.sim, cfg.robot, cfg.control)
         self.sensor = make_sensor(cfg.features, self.camera, Xw, Lw, self.is_unified, self.camera_sim, self.target)
         self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, self.robot, cfg.scenario, cfg.min_depth,
-                                       cfg.max_tries, self.is_unified)
+                                       cfg.max_tries, self.is_unified, board_side=cfg.plan_failure == "fallback")
         self._K = _readonly(self.camera.K)
         self._eye4 = np.eye(4)
         self._progress = cfg.reward == "progress"

@@ -156,7 +156,7 @@ class Task:
         if self.reward == "progress":
             if infos is None:
                 raise ValueError("reward='progress' needs info['previous_goal_error_px'] (the step's info)")
-            prev = np.array([i["previous_goal_error_px"] for i in infos], dtype=np.float64).reshape(np.shape(e))
+            prev = np.array([i["previous_goal_error_px"] for i in infos], dtype=np.float64).reshape(np.shape(total))
             r = (prev - total / self.N) * self.reward_scale
             r = float(r) if np.ndim(r) == 0 else r
         else:
