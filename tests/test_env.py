@@ -87,6 +87,8 @@ def follow_plan(env, info, n_extra=0):
 def _checked(env_id, kwargs, checker):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # Gymnasium's own notice that a -v0 id has a newer version is not a defect of the env.
+        warnings.filterwarnings("ignore", message=".*is out of date", category=DeprecationWarning)
         env = gym.make(env_id, **kwargs)
         try:
             checker(env.unwrapped)
@@ -99,6 +101,7 @@ _OTHER_CONFIGURATIONS = [
     ("vs_env/FreeCamera-v0", {"target": "lines4", "noise_px": 0.5}),
     ("vs_env/EyeInHand-v0", {"control": "dynamic", "target": "nonplanar9"}),
     ("vs_env/EyeInHand-v0", {"robot": "panda", "reward": "goal"}),
+    ("vs_env/FreeCamera-v1", {"target": "lines4", "noise_px": 0.5}),
     pytest.param("vs_env/OmniEyeInHand-v0", {"target": "lines4"},
                  marks=pytest.mark.skipif(not HAVE_UNIFIED, reason="no UnifiedCamera")),
 ]
