@@ -49,6 +49,14 @@ class ColourFeatureDetector:
         self.min_area = int(min_area)
         self.min_saturation, self.min_value = int(min_saturation), int(min_value)
 
+    def feature_pixels(self, rgb: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Pixel coordinates ``(xs, ys)`` of each feature's colour mask: the discs, then the bars.
+
+        The segmentation that :meth:`detect` uses, for detectors that fit other models to the
+        same pixels (e.g. on the unit sphere, :mod:`vs_env.perception.sphere`).
+        """
+        return list(self._masks(rgb))
+
     def _masks(self, rgb: np.ndarray):
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
