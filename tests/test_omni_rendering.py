@@ -223,6 +223,9 @@ def test_renderer_rejects_bad_input(lines4_scene):
             OmniRenderer(cam, face_px=bad)
     with pytest.raises(ValueError, match="max_angle_deg"):
         OmniRenderer(cam, max_angle_deg=0.0)
+    for bad in (0.0, -1.0, float("nan"), "2"):
+        with pytest.raises(ValueError, match="density"):
+            OmniRenderer(cam, density=bad)
     with pytest.raises(ValueError, match="near < far"):
         OmniRenderer(cam, near=1.0, far=0.5)
     # Rays at the field-of-view boundary need an unbounded face resolution: refused with the remedy.

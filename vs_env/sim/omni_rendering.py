@@ -147,6 +147,8 @@ class OmniRenderer:
     face_px : side in pixels of a full 90° cube face (focal length ``face_px / 2`` on every
         face). Default None: each face gets the smallest focal length at which it is at least
         as fine as the unified image everywhere it is read (:func:`face_sampling`).
+    density : factor on the measured focal lengths when ``face_px`` is None (default 1: the
+        requirement; below 1 the remap magnifies the faces, above 1 it decimates them).
     max_angle_deg : optional mirror rim: rays more than this from the optical axis are outside
         the field of view (black). Default None: the model's field of view ``z_s > -xi``.
     near, far : clipping distances (m) of the face renderings (default 0.01, 10).
@@ -160,7 +162,7 @@ class OmniRenderer:
     """
 
     def __init__(self, camera, face_px: int | None = None, max_angle_deg: float | None = None,
-                 near: float = 0.01, far: float = 10.0):
+                 near: float = 0.01, far: float = 10.0, density: float = 1.0):
         from vs_env.cameras import UnifiedCamera
 
         if not isinstance(camera, UnifiedCamera):
@@ -168,6 +170,8 @@ class OmniRenderer:
         if face_px is not None:
             if isinstance(face_px, bool) or not isinstance(face_px, (int, np.integer)) or face_px < 2:
                 raise ValueError(f"face_px must be an integer >= 2 (pixels of a 90° cube face) or None, got {face_px!r}")
+        if isinstance(density, bool) or not isinstance(density, (int, float)) or not (np.isfinite(density) and density > 0):
+            raise ValueError(f"density must be a positive finite factor on the measured face focal lengths, got {density!r}")
         if max_angle_deg is not None and not (np.isfinite(max_angle_deg) and 0.0 < max_angle_deg <= 180.0):
             raise ValueError(f"max_angle_deg must be in (0, 180] degrees or None, got {max_angle_deg!r}")
         if not (0.0 < near < far and np.isfinite(far)):
@@ -191,7 +195,7 @@ class OmniRenderer:
             sel = s["face"] == k
             if not sel.any():
                 continue
-            F = s["focal"][name] if face_px is None else 0.5 * float(face_px)
+            F = density * s["focal"][name] if face_px is None else 0.5 * float(face_px)
             ab = s["ab"][sel]
             lo, hi = ab.min(axis=0), ab.max(axis=0)
             # Crop: the needed (a, b) box, CROP_MARGIN px on each side; c puts a = lo[0] at u = CROP_MARGIN.
@@ -236,10 +240,16 @@ class OmniRenderer:
         ``wMc`` is the camera pose in the world (OpenCV axes: z forward, as for
         :func:`vs_env.sim.rendering.render_camera`).
         """
-        faces = self.render_faces(sim, wMc)
+        return self.resample(self.render_faces(sim, wMc))
+
+    def resample(self, faces: dict[str, np.ndarray]) -> np.ndarray:
+        """The unified image from the face crops of :meth:`render_faces` (the ``cv2.remap`` step)."""
         for name, row in zip(self.faces, self._rows):
+            w, h = self.face_size[name]
             img = faces[name]
-            self._atlas[row:row + img.shape[0], : img.shape[1]] = img
+            if img.shape != (h, w, 3):
+                raise ValueError(f"face {name} must be an ({h}, {w}, 3) image, got {np.shape(img)}")
+            self._atlas[row:row + h, :w] = img
         return cv2.remap(self._atlas, self._map_u, self._map_v, cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
 
