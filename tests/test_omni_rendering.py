@@ -52,7 +52,8 @@ def test_rendered_discs_land_where_the_model_projects_them(lines4_scene, env_ren
         pts, found, _, _ = det.detect(env_renderer.render(sim, wMc))
         assert found.all()
         errs.append(np.linalg.norm(pts - truth, axis=1))
-        faces_used |= set(np.argmax(np.abs(X), axis=1) + 3 * (np.take_along_axis(X, np.argmax(np.abs(X), axis=1)[:, None], 1)[:, 0] < 0))
+        dominant = np.argmax(np.abs(X), axis=1)  # the cube face that sees each disc centre
+        faces_used |= set(zip(dominant, np.sign(X[np.arange(len(X)), dominant])))
     errs = np.concatenate(errs)
     assert len(faces_used) >= 2, "the poses must put discs on more than one cube face"
     assert np.median(errs) <= 0.5, np.median(errs)

@@ -49,6 +49,27 @@ def pixel_solid_angles(camera) -> np.ndarray:
     return np.abs(np.einsum("ij,ij->i", camera.lift(uv), np.cross(du, dv))).reshape(H, W)
 
 
+#: Lookup tables (rays, solid angles) of the last few cameras: an env's sub-envs share one camera.
+_TABLES: dict = {}
+_TABLES_SIZE = 8
+
+
+def _pixel_tables(camera):
+    """(H, W, 3) ray of every pixel and (H, W) solid angles, computed once per camera (read-only)."""
+    key = (camera.K.tobytes(), float(camera.xi), camera.width, camera.height)
+    if key not in _TABLES:
+        W, H = camera.width, camera.height
+        u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+        Xs = camera.lift(np.stack([u.ravel(), v.ravel()], axis=1)).reshape(H, W, 3)
+        w = pixel_solid_angles(camera)
+        Xs.setflags(write=False)
+        w.setflags(write=False)
+        if len(_TABLES) >= _TABLES_SIZE:
+            _TABLES.pop(next(iter(_TABLES)))
+        _TABLES[key] = (Xs, w)
+    return _TABLES[key]
+
+
 class SphereFeatureDetector:
     """Colour-coded discs (points) and bars (lines as conics) in unified-model images.
 
@@ -72,11 +93,8 @@ class SphereFeatureDetector:
         self.camera = camera
         self.colours = ColourFeatureDetector(point_hues, line_hues, min_area, min_saturation, min_value)
         self.n_points, self.n_lines = self.colours.n_points, self.colours.n_lines
-        W, H = camera.width, camera.height
-        u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-        # Lookup tables: every pixel's ray and weight, computed once per camera.
-        self._Xs = camera.lift(np.stack([u.ravel(), v.ravel()], axis=1)).reshape(H, W, 3)
-        self._w = pixel_solid_angles(camera) if weighting == "solid_angle" else np.ones((H, W))
+        self._Xs, w = _pixel_tables(camera)
+        self._w = w if weighting == "solid_angle" else np.ones_like(w)
 
     def _pixels(self, rgb):
         rgb = np.asarray(rgb)

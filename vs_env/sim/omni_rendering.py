@@ -129,6 +129,26 @@ def face_sampling(camera, pixels: np.ndarray | None = None, max_angle_deg: float
     return {"face": face, "ab": ab, "focal": focal, "decimation": decimation, "mask": mask}
 
 
+#: face_sampling results of the last few cameras: an env's sub-envs share one camera, and the
+#: sampling (five lifts of every pixel) dominates the renderer's construction.
+_SAMPLING_CACHE: dict = {}
+_SAMPLING_CACHE_SIZE = 8
+
+
+def _cached_sampling(camera, pixels, max_angle_deg):
+    key = (camera.K.tobytes(), float(camera.xi), camera.width, camera.height, max_angle_deg)
+    s = _SAMPLING_CACHE.get(key)
+    if s is None:
+        s = face_sampling(camera, pixels, max_angle_deg)
+        for v in s.values():
+            if isinstance(v, np.ndarray):
+                v.setflags(write=False)
+        if len(_SAMPLING_CACHE) >= _SAMPLING_CACHE_SIZE:
+            _SAMPLING_CACHE.pop(next(iter(_SAMPLING_CACHE)))
+        _SAMPLING_CACHE[key] = s
+    return s
+
+
 def _singular_values_2x2(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closed-form singular values of (N, 2, 2) matrices: ``s^2 = (|J|_F^2 +- sqrt(|J|_F^4 - 4 det^2)) / 2``."""
     fro2 = np.einsum("nij,nij->n", J, J)
@@ -180,7 +200,7 @@ class OmniRenderer:
         W, H = camera.width, camera.height
         u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
         pixels = np.stack([u.ravel(), v.ravel()], axis=1)
-        s = face_sampling(camera, pixels, max_angle_deg)
+        s = _cached_sampling(camera, pixels, max_angle_deg)
         self.mask = s["mask"].reshape(H, W)
         self.required_focal = s["focal"]
         self.decimation = s["decimation"]
