@@ -222,8 +222,9 @@ def test_renderer_rejects_bad_input(lines4_scene):
     for bad in (0, 1.5, True, -3):
         with pytest.raises(ValueError, match="face_px"):
             OmniRenderer(cam, face_px=bad)
-    with pytest.raises(ValueError, match="max_angle_deg"):
-        OmniRenderer(cam, max_angle_deg=0.0)
+    for bad in (0.0, 200.0, "90", float("inf")):
+        with pytest.raises(ValueError, match="max_angle_deg"):
+            OmniRenderer(cam, max_angle_deg=bad)
     for bad in (0.0, -1.0, float("nan"), "2"):
         with pytest.raises(ValueError, match="density"):
             OmniRenderer(cam, density=bad)

@@ -190,11 +190,11 @@ class OmniRenderer:
         if face_px is not None:
             if isinstance(face_px, bool) or not isinstance(face_px, (int, np.integer)) or face_px < 2:
                 raise ValueError(f"face_px must be an integer >= 2 (pixels of a 90° cube face) or None, got {face_px!r}")
-        if isinstance(density, bool) or not isinstance(density, (int, float)) or not (np.isfinite(density) and density > 0):
+        if not (_is_real(density) and density > 0):
             raise ValueError(f"density must be a positive finite factor on the measured face focal lengths, got {density!r}")
-        if max_angle_deg is not None and not (np.isfinite(max_angle_deg) and 0.0 < max_angle_deg <= 180.0):
+        if max_angle_deg is not None and not (_is_real(max_angle_deg) and 0.0 < max_angle_deg <= 180.0):
             raise ValueError(f"max_angle_deg must be in (0, 180] degrees or None, got {max_angle_deg!r}")
-        if not (0.0 < near < far and np.isfinite(far)):
+        if not (_is_real(near) and _is_real(far) and 0.0 < near < far):
             raise ValueError(f"need 0 < near < far (finite), got near={near}, far={far}")
         self.camera = camera
         W, H = camera.width, camera.height
@@ -202,8 +202,8 @@ class OmniRenderer:
         pixels = np.stack([u.ravel(), v.ravel()], axis=1)
         s = _cached_sampling(camera, pixels, max_angle_deg)
         self.mask = s["mask"].reshape(H, W)
-        self.required_focal = s["focal"]
-        self.decimation = s["decimation"]
+        self.required_focal = dict(s["focal"])
+        self.decimation = dict(s["decimation"])
         R = face_rotations()
 
         self.faces, self.face_focal, self.face_K, self.face_size = [], {}, {}, {}
@@ -272,6 +272,11 @@ class OmniRenderer:
             self._atlas[row:row + h, :w] = img
         return cv2.remap(self._atlas, self._map_u, self._map_v, cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+
+
+def _is_real(x) -> bool:
+    """A finite real number (not a bool, a string or an array)."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and bool(np.isfinite(x))
 
 
 def _check_pose(wMc) -> np.ndarray:
