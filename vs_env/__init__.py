@@ -49,3 +49,10 @@ for _env_id, _kwargs in _ENV_CONFIGS.items():
             vector_entry_point="vs_env.envs.vector_env:VisualServoVectorEnv" if _env_id in VECTOR_ENV_IDS else None,
             kwargs=dict(_kwargs),
         )
+
+
+def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **env_kwargs):
+    """A stable-baselines3 ``VecEnv`` over the native vector env (:func:`vs_env.envs.sb3_vec_env.make_sb3_vec_env`)."""
+    from vs_env.envs.sb3_vec_env import make_sb3_vec_env as make
+
+    return make(env_id, num_envs, seed=seed, **env_kwargs)

@@ -113,34 +113,44 @@ class ObservationLayout:
         return np.clip(np.asarray(lines).reshape(-1), lo, hi)
 
     def template(self, ref, s_star, lines_star) -> np.ndarray:
-        """(n+1, size) float32: every key of every plan instant, the current-feature keys left 0."""
-        n, N = ref.n_steps + 1, self.N
+        """(n+1, size) float32: every key of every plan instant, the current-feature keys left 0.
+
+        Batched: a reference with a leading batch axis (``points`` (B, n+1, N, 2)), ``s_star``
+        (B, N, 2) and ``lines_star`` (B, M, ...) give (B, n+1, size), row for row the same values.
+        """
+        lead = ref.points.shape[:-2]  # (n+1,) or (B, n+1)
+        N = self.N
+
+        def flat(a, tail=0):
+            return np.asarray(a).reshape(np.shape(a)[: a.ndim - tail] + (-1,))
+
         rows = {
-            "reference": self._clip32("reference", ref.points.reshape(n, -1)),
-            "reference_velocity": self._clip32("reference_velocity", ref.velocities.reshape(n, -1)),
+            "reference": self._clip32("reference", flat(ref.points, 2)),
+            "reference_velocity": self._clip32("reference_velocity", flat(ref.velocities, 2)),
             "reference_depth": self._clip32("reference_depth", ref.depths),
-            "phase": ref.phase.astype(np.float32)[:, None],
+            "phase": np.broadcast_to(ref.phase.astype(np.float32)[..., None], lead + (1,)),
         }
         if self.unified:
             rows["reference_distance"] = self._clip32("reference_distance", ref.distances)
-        desired32 = self._clip32("desired", np.asarray(s_star).reshape(-1))
-        rows["desired"] = np.broadcast_to(desired32, (n, 2 * N))
-        rows["visible"] = np.ones((n, N), np.float32)
+        # The per-episode constants get a plan-instant axis to broadcast along.
+        desired32 = self._clip32("desired", flat(s_star, 2))[..., None, :]
+        rows["desired"] = np.broadcast_to(desired32, lead + (2 * N,))
+        rows["visible"] = np.ones(lead + (N,), np.float32)
         rows["desired_goal"] = rows["reference"] if self.goal == "reference" else rows["desired"]
         if self.M:
             if self.unified:
-                rows["reference_conics"] = conic_observation(ref.lines, self.W, self.H).reshape(n, -1).astype(np.float32)
-                rows["desired_conics"] = np.broadcast_to(conic_observation(lines_star, self.W, self.H).reshape(-1).astype(np.float32),
-                                                         (n, 6 * self.M))
+                rows["reference_conics"] = flat(conic_observation(ref.lines, self.W, self.H), 2).astype(np.float32)
+                star = flat(conic_observation(lines_star, self.W, self.H), 2).astype(np.float32)
+                rows["desired_conics"] = np.broadcast_to(star[..., None, :], lead + (6 * self.M,))
             else:
-                rows["reference_lines"] = self._clip32("reference_lines", ref.lines.reshape(n, -1))
-                rows["desired_lines"] = np.broadcast_to(self._clip32("desired_lines", np.asarray(lines_star).reshape(-1)),
-                                                        (n, 3 * self.M))
-        template = np.zeros((n, self.size), np.float32)
+                rows["reference_lines"] = self._clip32("reference_lines", flat(ref.lines, 2))
+                star = self._clip32("desired_lines", flat(lines_star, 2))
+                rows["desired_lines"] = np.broadcast_to(star[..., None, :], lead + (3 * self.M,))
+        template = np.zeros(lead + (self.size,), np.float32)
         for key, a, c in self.layout:
             src = rows.get(key)
             if src is not None:
-                template[:, a:c] = src
+                template[..., a:c] = src
         return template
 
     def fill(self, row: np.ndarray, s, visible, all_visible: bool, lines=None) -> dict:

@@ -369,17 +369,48 @@ class ScenarioSampler:
 
     def sample(self, rng, req: ResetRequest, realise):
         """The first candidate that the geometry allows and ``realise`` accepts (it returns (episode, why))."""
-        reasons = collections.Counter()
-        for _ in range(1 if req.explicit else self.max_tries):
-            draw, why = self.draw(rng, req)
+        tries = self.tries(rng, req)
+        for draw in tries:
+            episode, why = realise(draw)
+            if episode is not None:
+                return episode
+            tries.reject(why)
+
+    def tries(self, rng, req: ResetRequest) -> "Tries":
+        """An iterator over the feasible candidates of one reset; it raises the ``ValueError`` that names the
+        most common failure once ``max_tries`` candidates are spent (one when both poses are given)."""
+        return Tries(self, rng, req)
+
+
+class Tries:
+    """The draws of one reset: yields feasible candidates; ``reject(why)`` records a later refusal (a plan)."""
+
+    def __init__(self, sampler: ScenarioSampler, rng, req: ResetRequest):
+        self.sampler, self.rng, self.req = sampler, rng, req
+        self.budget = 1 if req.explicit else sampler.max_tries
+        self.reasons, self.last = collections.Counter(), None
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> Draw:
+        while self.budget > 0:
+            self.budget -= 1
+            draw, why = self.sampler.draw(self.rng, self.req)
             if draw is not None:
-                episode, why = realise(draw)
-                if episode is not None:
-                    return episode
-            reasons[why] += 1
+                return draw
+            self.reject(why)
+        self._give_up()
+
+    def reject(self, why: str) -> None:
+        self.reasons[why] += 1
+        self.last = why
+
+    def _give_up(self):
+        req, n = self.req, self.sampler.max_tries
         if req.explicit:
-            raise ValueError(f"the given poses are not a valid scenario: {why}")
-        common, count = reasons.most_common(1)[0]
+            raise ValueError(f"the given poses are not a valid scenario: {self.last}")
+        common, count = self.reasons.most_common(1)[0]
         fixed = [k for k in ("cdMo", "cMo") if getattr(req, k) is not None]
         if fixed:
             hint = (f"the given {' and '.join(fixed)} {'fail' if len(fixed) > 1 else 'fails'} in every draw: "
@@ -388,4 +419,4 @@ class ScenarioSampler:
             hint = "the planner refuses these images; reduce rotation_deg/translation or the calibration error"
         else:
             hint = "reduce rotation_deg/translation or choose an axis closer to the optical axis"
-        raise ValueError(f"no valid scenario in {self.max_tries} draws (most common failure, {count} times: {common}); {hint}")
+        raise ValueError(f"no valid scenario in {n} draws (most common failure, {count} times: {common}); {hint}")

@@ -1,0 +1,448 @@
+"""``VisualServoVectorEnv``: B free-flying cameras stepped as one numpy batch.
+
+The vector entry point of ``vs_env/FreeCamera-v0`` and ``-v1``::
+
+    envs = gymnasium.make_vec("vs_env/FreeCamera-v1", num_envs=1024, vectorization_mode="vector_entry_point")
+
+It is built from the single env's parts (:mod:`vs_env.envs`): the same
+:class:`~vs_env.envs.config.EnvConfig`, one :class:`~vs_env.envs.scenarios.ScenarioSampler`
+drawing each sub-env's scenarios from that sub-env's own generator, the same
+:class:`~vs_env.perception.sensors.AnalyticSensor` constants, the
+:class:`~vs_env.envs.reference.Reference` tables (with a leading batch axis), the
+:class:`~vs_env.envs.task.Task` rules and the :class:`~vs_env.envs.observation.ObservationLayout`.
+What is batched: pose integration (the closed-form SE(3) exponential of
+:func:`vs_env.sim.kinematics.twist_exp_fast`), projection and visibility, the reference
+look-up, errors, success, failures, reward and the observation rows.
+
+Equality with the single env: after ``reset(seed=s)``, sub-env i's first episode is the
+single env's ``reset(seed=s + i)`` stepped with the same actions. The scenario, both measured
+images and every noise draw are the same numbers (each sub-env consumes its own generator in
+the single env's order); the plan comes from the batched planner
+(:func:`vs_env.planning.batch.plan_image_paths_batch`, equal to ``plan_image_path`` to 1e-9 px)
+and the per-step arithmetic is numpy's batched form of the same formulas, so features,
+reference and errors agree to rounding (tested to 1e-6 px), and rewards, terminations and
+truncations are equal. Later episodes are reproducible from the seed.
+
+Autoreset (``metadata["autoreset_mode"]``, Gymnasium 1.x): ``"next_step"`` (default, as
+Gymnasium's own vector envs) resets a sub-env on the call after the one that ended it; that
+call ignores its action and returns the new episode's first observation with reward 0, and
+its ``info`` carries the reset keys (``assumed_camera``, ...) masked by ``_key`` to the
+restarted sub-envs, so an agent's ``reset(obs, info)`` restarts exactly those. ``"same_step"``
+resets within the ending call and returns ``info["final_obs"]``/``info["final_info"]``
+(masked by ``_final_obs``), the convention stable-baselines3 needs
+(:func:`vs_env.envs.sb3_vec_env.make_sb3_vec_env`).
+
+Per-sub-env reset options: ``reset(options=...)`` takes one dict for every sub-env, or
+``{"episodes": [dict, ...]}`` with one dict per sub-env, and ``"reset_mask"`` (B,) to reset
+only some sub-envs.
+
+Not batched, and refused with a clear error: arms (``robot`` must be ``"free"``), the
+unified camera, rendered features and the 3-point virtual plane (``nonplanar9``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from vs_env.envs.config import EnvConfig, make_camera
+from vs_env.envs.observation import ObservationLayout
+from vs_env.envs.reference import Reference, plan_feasibility
+from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, ScenarioSampler, calibrated_K, parse_options
+from vs_env.envs.task import Task, distance_sum
+from vs_env.geometry.se3 import inverse_pose
+from vs_env.perception.sensors import FRONT_EPS, AnalyticSensor
+from vs_env.planning import PlanningError, plan_image_path
+from vs_env.sim.robots import FreeCamera
+from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, CAMERA_RADIUS, FEATURE_HEIGHT, make_target
+
+__all__ = ["VisualServoVectorEnv", "se3_exp_batch"]
+
+AUTORESET_MODES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+#: The reset info keys (one per sub-env, masked to the sub-envs that restarted).
+RESET_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "n_points", "on_plane", "motion",
+              "plan_ok", "plan_error", "plan_feasibility")
+
+
+def se3_exp_batch(twist: np.ndarray, dt: float) -> np.ndarray:
+    """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6): :func:`~vs_env.sim.kinematics.twist_exp_fast`, stacked."""
+    v, w = twist[:, :3] * dt, twist[:, 3:] * dt
+    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+    th2 = wx * wx + wy * wy + wz * wz
+    small = th2 < 1e-16
+    th = np.sqrt(np.where(small, 1.0, th2))
+    s, c = np.sin(th), np.cos(th)
+    A = np.where(small, 1.0 - th2 / 6.0, s / th)
+    Bc = np.where(small, 0.5 - th2 / 24.0, (1.0 - c) / np.where(small, 1.0, th2))
+    C = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - s) / (np.where(small, 1.0, th2) * th))
+    xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
+    E = np.zeros((len(twist), 4, 4))
+    E[:, 0, 0], E[:, 0, 1], E[:, 0, 2] = 1.0 - Bc * (yy + zz), -A * wz + Bc * xy, A * wy + Bc * xz
+    E[:, 1, 0], E[:, 1, 1], E[:, 1, 2] = A * wz + Bc * xy, 1.0 - Bc * (xx + zz), -A * wx + Bc * yz
+    E[:, 2, 0], E[:, 2, 1], E[:, 2, 2] = -A * wy + Bc * xz, A * wx + Bc * yz, 1.0 - Bc * (xx + yy)
+    V = np.empty((len(twist), 3, 3))
+    V[:, 0, 0], V[:, 0, 1], V[:, 0, 2] = 1.0 - C * (yy + zz), -Bc * wz + C * xy, Bc * wy + C * xz
+    V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = Bc * wz + C * xy, 1.0 - C * (xx + zz), -Bc * wx + C * yz
+    V[:, 2, 0], V[:, 2, 1], V[:, 2, 2] = -Bc * wy + C * xz, Bc * wx + C * yz, 1.0 - C * (xx + yy)
+    E[:, :3, 3] = (V[:, :, 0] * v[:, 0:1] + V[:, :, 1] * v[:, 1:2]) + V[:, :, 2] * v[:, 2:3]
+    E[:, 3, 3] = 1.0
+    return E
+
+
+class VisualServoVectorEnv(VectorEnv):
+    """B free-flying-camera visual-servoing envs in one numpy batch (see the module docstring)."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int, autoreset_mode: str = "next_step", render_mode=None, **kwargs):
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if autoreset_mode not in AUTORESET_MODES:
+            raise ValueError(f"unknown autoreset_mode {autoreset_mode!r}; valid choices: {', '.join(AUTORESET_MODES)}")
+        if render_mode is not None:
+            raise ValueError("the vector env does not render; use the single env (render_mode='rgb_array') for pictures")
+        self.config = cfg = EnvConfig.from_kwargs(**kwargs)
+        refused = {"robot": (cfg.robot, "free"), "camera": (cfg.camera, "pinhole"), "features": (cfg.features, "analytic")}
+        for key, (value, only) in refused.items():
+            if value != only:
+                raise ValueError(f"the vector env batches {key}={only!r} only, got {value!r}; use the single env "
+                                 "(gymnasium.make_vec with vectorization_mode='sync' or 'async') for it")
+        if cfg.target == "nonplanar9":
+            raise ValueError("the vector env does not batch the 3-point virtual plane of target='nonplanar9'; "
+                             "use vectorization_mode='sync' or 'async'")
+        self.num_envs = B = int(num_envs)
+        self.metadata = {**type(self).metadata, "autoreset_mode": AUTORESET_MODES[autoreset_mode]}
+        self.autoreset_mode = AUTORESET_MODES[autoreset_mode]
+        self.render_mode = None
+        self.camera = make_camera(cfg)
+        self.target = make_target(cfg.target)
+        self.N, self.M = self.target.n_points, self.target.n_lines
+        self.dt, self.max_episode_steps = cfg.dt, cfg.episode_steps
+        self.action_scale = cfg.action_scale
+        self.task = Task(self.N, cfg.reward, cfg.reward_scale, cfg.success_bonus, cfg.failure_penalty, cfg.success_tol_px,
+                         cfg.settle_steps, cfg.min_depth, cfg.allow_feature_loss, np.eye(4))
+        self.layout = ObservationLayout(self.camera.width, self.camera.height, self.N, self.M, cfg.dt, False, self.task.goal_key)
+        self.single_observation_space = self.layout.space
+        self.single_action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, B)
+        self.action_space = batch_space(self.single_action_space, B)
+        self.sensor = AnalyticSensor(self.camera, self.target.points, self.target.line_ends, unified=False)
+        self.sampler = ScenarioSampler(self.camera, self.target, np.eye(4), FreeCamera(), cfg.scenario, cfg.min_depth,
+                                       cfg.max_tries, unified=False, board_side=cfg.plan_failure == "fallback")
+        K = self.camera.K
+        self._K2T, self._c = np.ascontiguousarray(K[:2, :2].T), K[:2, 2].copy()
+        self._lo, self._hi = self.sensor.lo, self.sensor.hi
+        self._rngs = [None] * B
+        n1 = cfg.plan_steps + 1
+        self._n_plan = cfg.plan_steps
+        self._template = np.zeros((B, n1, self.layout.size), np.float32)
+        self._ref = np.zeros((B, n1, self.N, 2))
+        self._sd = np.zeros((B, self.N, 2))
+        self._wMc = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
+        self._s = np.zeros((B, self.N, 2))
+        self._vis = np.ones((B, self.N), bool)
+        self._lines = np.zeros((B, self.M, 3))
+        self._k = np.zeros(B, np.int64)
+        self._settle = np.zeros(B, np.int64)
+        self._noise = np.zeros(B)
+        self._prev_goal_error = np.zeros(B)
+        self._cdMo = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
+        self._d_star = np.zeros(B)
+        self._episodes = [None] * B
+        self._autoreset = np.zeros(B, bool)
+        self._started = False
+        self._progress = cfg.reward == "progress"
+
+    # -- reset -------------------------------------------------------------------------------
+
+    def reset(self, *, seed=None, options=None):
+        B = self.num_envs
+        opts = dict(options or {})
+        mask = np.asarray(opts.pop("reset_mask", np.ones(B, bool)), bool).reshape(-1)
+        if mask.shape != (B,):
+            raise ValueError(f"options['reset_mask'] must be (num_envs,) = ({B},) booleans, got shape {mask.shape}")
+        per_env = opts.pop("episodes", None)
+        if per_env is not None:
+            if opts:
+                raise ValueError("options['episodes'] (one dict per sub-env) excludes other option keys")
+            if len(per_env) != B:
+                raise ValueError(f"options['episodes'] must hold num_envs = {B} dicts, got {len(per_env)}")
+            per_env = [dict(o or {}) for o in per_env]
+        else:
+            per_env = [opts] * B
+        if seed is not None:
+            seeds = [seed + i for i in range(B)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != B:
+                raise ValueError(f"seed must be an int or num_envs = {B} ints, got {len(seeds)}")
+            for i in np.flatnonzero(mask):
+                self._rngs[i], _ = seeding.np_random(int(seeds[i]))
+        for i in np.flatnonzero(mask):
+            if self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random()
+        if not self._started and not mask.all():
+            raise ValueError("the first reset must reset every sub-env (reset_mask all True)")
+        self._reset_rows(np.flatnonzero(mask), [per_env[i] for i in np.flatnonzero(mask)])
+        self._started = True
+        self._autoreset[mask] = False
+        return self._observe(), self._reset_infos(mask)
+
+    def _reset_rows(self, rows, options) -> None:
+        """Draw, measure and plan the episodes of ``rows`` (each from its own generator), then tabulate them."""
+        cfg = self.config
+        reqs, assumed, tries, drafts = {}, {}, {}, {}
+        pending = list(rows)
+        for i, opts in zip(rows, options):
+            reqs[i] = parse_options(opts, target_name=self.target.name, motion=cfg.motion, noise_px=cfg.noise_px,
+                                    calibration_error=cfg.calibration_error, depth_error=cfg.depth_error,
+                                    max_noise_px=0.25 * max(self.camera.width, self.camera.height))
+            assumed[i] = self.camera.with_intrinsics(calibrated_K(self.camera.K, reqs[i].calibration_error))
+            tries[i] = self.sampler.tries(self._rngs[i], reqs[i])
+        while pending:
+            for i in pending:
+                drafts[i] = self._draft(i, next(tries[i]), reqs[i])
+            planned = self._plan([drafts[i] for i in pending], [assumed[i] for i in pending])
+            again = []
+            for i, (path, error) in zip(pending, planned):
+                if path is None and cfg.plan_failure == "redraw":
+                    tries[i].reject(f"no valid plan: {error}")
+                    again.append(i)
+                else:
+                    drafts[i].update(path=path, plan_error=error, assumed=assumed[i])
+            pending = again
+        for i in rows:
+            self._start_row(i, drafts[i])
+
+    def _draft(self, i, draw, req) -> dict:
+        """The two measured images of a drawn scenario, noise from sub-env i's generator (the single env's order)."""
+        wMc0, wMcd = inverse_pose(draw.cMo), inverse_pose(draw.cdMo)
+        s0, sd, l0, ld, _ = self.sensor.end_images(wMc0, wMcd)
+        if req.noise_px > 0:
+            s0 = self.sensor.add_noise(s0, self._rngs[i], req.noise_px)
+            sd = self.sensor.add_noise(sd, self._rngs[i], req.noise_px)
+        d_star = self.target.plane_distance(draw.cdMo)
+        return {"draw": draw, "req": req, "s0": s0, "sd": sd, "l0": l0, "ld": ld, "d_star": d_star,
+                "d_star_hat": req.depth_factor * d_star}
+
+    def _plan(self, drafts, assumed) -> list:
+        """``(path, error)`` per draft: the image path, or None and the planner's refusal."""
+        out = []
+        for d, cam in zip(drafts, assumed):
+            lines = {"initial_lines": d["l0"], "desired_lines": d["ld"]} if self.M else {}
+            try:
+                out.append((plan_image_path(d["s0"], d["sd"], cam, on_plane=self.target.on_plane, motion=d["req"].motion,
+                                            timing=self.config.timing, **lines), None))
+            except (PlanningError, ValueError) as exc:
+                out.append((None, str(exc)))
+        return out
+
+    def _start_row(self, i, d) -> None:
+        cfg, path = self.config, d["path"]
+        if path is not None:
+            ref = Reference.from_path(path, cfg.plan_steps, cfg.dt, cfg.plan_duration, d["d_star_hat"], False, self.M > 0)
+        else:
+            ref = Reference.hold(d["sd"], d["ld"], cfg.plan_steps, cfg.dt, cfg.plan_duration, d["d_star_hat"], False)
+        d["feasibility"] = plan_feasibility(ref, path, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, cfg.plan_duration,
+                                            d["d_star_hat"], cfg.v_max, cfg.w_max)
+        self._template[i] = self.layout.template(ref, d["sd"], d["ld"])
+        self._ref[i] = ref.points
+        self._sd[i] = d["sd"]
+        draw = d["draw"]
+        self._wMc[i] = inverse_pose(draw.cMo)
+        self._cdMo[i] = draw.cdMo
+        self._d_star[i] = d["d_star"]
+        self._s[i] = d["s0"]
+        P = self.sensor.camera_points(self._wMc[i])
+        self._vis[i] = self.sensor.project(P)[1]
+        if self.M:
+            self._lines[i] = d["l0"]
+        self._k[i] = 0
+        self._settle[i] = 0
+        self._noise[i] = d["req"].noise_px
+        self._episodes[i] = d
+        if self._progress:
+            # The potential of the first observation, on its float32 values as the single env computes it.
+            sl = self.layout.slices
+            s32 = d["s0"].reshape(-1).astype(np.float32)
+            self._prev_goal_error[i] = self.task.goal_error({"achieved_goal": s32, "desired": self._template[i, 0, sl["desired"]]})
+
+    def _reset_infos(self, mask) -> dict:
+        """The reset keys for the sub-envs of ``mask``, as Gymnasium's dict of arrays with ``_key`` masks."""
+        B = self.num_envs
+        info = {}
+        for key in RESET_KEYS:
+            values = np.empty(B, dtype=object)
+            for i in np.flatnonzero(mask):
+                values[i] = self._reset_value(key, self._episodes[i])
+            if key in ("d_star_hat", "dt", "plan_duration"):
+                values = np.where(mask, values, 0.0).astype(np.float64)
+            elif key == "n_points":
+                values = np.where(mask, values, 0).astype(np.int64)
+            elif key == "plan_ok":
+                values = np.where(mask, values, False).astype(bool)
+            info[key] = values
+            info["_" + key] = mask.copy()
+        return info
+
+    def _reset_value(self, key, d):
+        if key == "assumed_camera":
+            return d["assumed"]
+        if key == "d_star_hat":
+            return float(d["d_star_hat"])
+        if key == "action_scale":
+            return self.action_scale.copy()
+        if key == "dt":
+            return self.dt
+        if key == "plan_duration":
+            return self.config.plan_duration
+        if key == "n_points":
+            return self.N
+        if key == "on_plane":
+            return self.target.on_plane.copy()
+        if key == "motion":
+            return d["req"].motion
+        if key == "plan_ok":
+            return d["path"] is not None
+        if key == "plan_error":
+            return d["plan_error"]
+        return dict(d["feasibility"])
+
+    # -- step --------------------------------------------------------------------------------
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions, dtype=np.float64)
+        B = self.num_envs
+        if a.shape != (B, 6):
+            raise ValueError(f"actions must have shape (num_envs, 6) = ({B}, 6), got {np.shape(actions)}")
+        if not np.all(np.isfinite(a)):
+            rows = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
+            raise ValueError(f"actions of sub-envs {rows} have NaN or inf values; they must be finite (they are clipped to [-1, 1])")
+        restart = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
+        live = ~restart
+        twist = np.clip(a, -1.0, 1.0) * self.action_scale
+        if live.all():
+            self._wMc = self._wMc @ se3_exp_batch(twist, self.dt)
+        else:
+            self._wMc[live] = self._wMc[live] @ se3_exp_batch(twist[live], self.dt)
+        self._k[live] += 1
+        reason, terminated, truncated, bonus, info = self._judge(live)
+        obs = self._observe()
+        reward = self._reward(obs, live) + bonus
+        if restart.any():
+            rows = np.flatnonzero(restart)
+            self._reset_rows(rows, [{}] * len(rows))
+            info.update(self._reset_infos(restart))
+            obs = self._observe()
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            rows = np.flatnonzero(done)
+            info["final_obs"], info["_final_obs"] = obs, done.copy()
+            info["final_info"], info["_final_info"] = {k: v for k, v in info.items()}, done.copy()
+            self._reset_rows(rows, [{}] * len(rows))
+            info.update(self._reset_infos(done))
+            obs = self._observe()
+        self._autoreset = done if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
+        return obs, reward, terminated, truncated, info
+
+    def _reward(self, obs, live) -> np.ndarray:
+        """The single env's reward on the float32 observation rows (:meth:`vs_env.envs.task.Task.compute_reward`)."""
+        total = distance_sum(obs["achieved_goal"], obs["desired_goal"], self.N)
+        if self._progress:
+            e = total / self.N
+            r = (self._prev_goal_error - e) * self.task.reward_scale
+            self._prev_goal_error = np.where(live, e, self._prev_goal_error)
+        else:
+            r = total * (-self.task.reward_scale / self.N)
+        return np.where(live, r, 0.0)
+
+    def _judge(self, live):
+        """Measure every sub-env, then the task's rules: reasons, terminated, truncated, bonus and the step info."""
+        B = self.num_envs
+        R, t = self._wMc[:, :3, :3], self._wMc[:, :3, 3]
+        # X_c = wRc^T (X_w - t_wc), for every sub-env at once.
+        P = np.matmul(self.target.points[None] - t[:, None, :], R)
+        Z = P[..., 2]
+        front = Z > FRONT_EPS
+        uv = (P[..., :2] / np.where(front, Z, FRONT_EPS)[..., None]) @ self._K2T + self._c
+        for i in np.flatnonzero(live & (self._noise > 0)):  # each sub-env's own generator, in the single env's order
+            uv[i] = self.sensor.add_noise(uv[i], self._rngs[i], self._noise[i])
+        vis = front & ((uv >= self._lo) & (uv <= self._hi)).all(axis=2)
+        all_in = vis.all(axis=1)
+        # A feature that is not visible keeps its last seen value.
+        upd = live[:, None] & vis
+        self._s = np.where(upd[..., None], uv, self._s)
+        self._vis = np.where(live[:, None], vis, self._vis)
+        lines_ok = np.ones(B, bool)
+        if self.M:
+            L = np.matmul(self.target.line_ends[None] - t[:, None, None, :], R[:, None])
+            lines = _normalise_lines(np.cross(L[:, :, 0], L[:, :, 1]) @ self.camera.K_inv)
+            self._lines = np.where(live[:, None, None], lines, self._lines)
+            E = L.reshape(B, -1, 3)
+            Ze = E[..., 2]
+            ue = (E[..., :2] / np.where(Ze > FRONT_EPS, Ze, FRONT_EPS)[..., None]) @ self._K2T + self._c
+            lines_ok = ((Ze > FRONT_EPS) & ((ue >= self._lo) & (ue <= self._hi)).all(axis=2)).all(axis=1)
+        i = np.minimum(self._k, self._n_plan)
+        D = self._s - self._ref[np.arange(B), i]
+        tracking = np.sqrt((D * D).sum(axis=2).max(axis=1))
+        D = self._s - self._sd
+        error = np.sqrt((D * D).sum(axis=2).max(axis=1))
+        cfg, r = self.config, CAMERA_RADIUS
+        # The camera housing against the board (the free camera's target frame is the world frame).
+        hits = ((np.abs(t[:, 0]) < BOARD_HALF + r) & (np.abs(t[:, 1]) < BOARD_HALF + r)
+                & (t[:, 2] > -BOARD_THICKNESS - r) & (t[:, 2] < FEATURE_HEIGHT + r)) & live
+        close = live & ~hits & (Z.min(axis=1) < cfg.min_depth)
+        lost = live & ~hits & ~close & ~(all_in & lines_ok) & (not cfg.allow_feature_loss)
+        ok = live & ~(hits | close | lost)
+        near_goal = ok & (error <= cfg.success_tol_px)
+        self._settle = np.where(near_goal, self._settle + 1, np.where(ok, 0, self._settle))
+        success = near_goal & (self._settle >= cfg.settle_steps)
+        terminated = hits | close | lost | success
+        truncated = live & ~terminated & (self._k >= self.max_episode_steps)
+        reason = np.full(B, None, dtype=object)
+        reason[hits], reason[close], reason[lost], reason[success] = "collision", "too_close", "feature_lost", "success"
+        bonus = np.where(success, self.task.success_bonus, np.where(terminated, -self.task.failure_penalty, 0.0))
+        info = {
+            "termination": reason, "_termination": live.copy(),
+            "tracking_error_px": np.where(live, tracking, 0.0), "_tracking_error_px": live.copy(),
+            "error_px": np.where(live, error, 0.0), "_error_px": live.copy(),
+            "is_success": success, "_is_success": live.copy(),
+            "ground_truth": self._ground_truth(Z), "_ground_truth": live.copy(),
+        }
+        return reason, terminated, truncated, bonus, info
+
+    def _ground_truth(self, Z) -> dict:
+        B = self.num_envs
+        cMw = np.zeros((B, 4, 4))
+        Rt = np.swapaxes(self._wMc[:, :3, :3], 1, 2)
+        cMw[:, :3, :3] = Rt
+        cMw[:, :3, 3] = -np.einsum("bij,bj->bi", Rt, self._wMc[:, :3, 3])
+        cMw[:, 3, 3] = 1.0
+        return {"wMc": self._wMc.copy(), "cMo": cMw, "K": np.broadcast_to(self.camera.K, (B, 3, 3)).copy(),
+                "depths": Z.copy(), "cdMo": self._cdMo.copy(), "d_star": self._d_star.copy()}
+
+    def _observe(self) -> dict:
+        B = self.num_envs
+        i = np.minimum(self._k, self._n_plan)
+        buf = self._template[np.arange(B), i]
+        sl = self.layout.slices
+        buf[:, sl["features"]] = self._s.reshape(B, -1)
+        buf[:, sl["achieved_goal"]] = buf[:, sl["features"]]
+        buf[:, sl["visible"]] = self._vis
+        if self.M:
+            lo, hi = self.layout.bounds["lines"]
+            buf[:, sl["lines"]] = np.clip(self._lines.reshape(B, -1), lo, hi)
+        return {key: buf[:, a:c] for key, a, c in self.layout.layout}
+
+    def close_extras(self, **kwargs):
+        self._started = False
+
+
+def _normalise_lines(l: np.ndarray) -> np.ndarray:
+    from vs_env.cameras import normalise_lines
+
+    shape = l.shape
+    return normalise_lines(l.reshape(-1, 3)).reshape(shape)
