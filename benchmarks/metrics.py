@@ -46,7 +46,7 @@ class EpisodeRecorder:
     def __init__(self, env, obs, info, keep_trajectory: bool):
         u = env.unwrapped
         self.dt = float(info["dt"])
-        self.tol = float(getattr(u, "success_tol_px", 1.0))
+        self.tol = float(u.config.success_tol_px)
         gt = info["ground_truth"]
         self.cdMo = np.array(gt["cdMo"], float)
         self.cMo0 = np.array(gt["cMo"], float)
