@@ -1,0 +1,908 @@
+"""Batched pinhole planner: B episodes planned at once, no per-episode Python loop in the hot parts.
+
+The scalar pipeline of :func:`vs_env.planning.plan_image_path` is the specification; each
+step here is its stacked form over a leading episode axis B:
+
+1. G0 from the plane points (and plane lines) by the float64 normalised DLT (Hartley &
+   Zisserman, Alg. 4.2): the same row-normalised ``[x]x G x* = 0`` system, solved by a
+   batched SVD; with exactly 4 correspondences the exact 8x8 solve of the same system.
+2. Scale and sign of G0 with K-hat: ``H0 = K^-1 G0 K / sigma_2`` and ``(H0 m*)_3 > 0``
+   (docs/math.md §Scale normalisation).
+3. The collineation path: Prop. 1 (rotation), Prop. 2 (translation) or Prop. 3 (general:
+   the four ``H0 = R + t n^T`` by the SVD method of Ma, Soatto, Kosecka & Sastry,
+   *An Invitation to 3-D Vision*, Alg. 5.2, then the visibility filter, the parallax test
+   of off-plane points and the normal hint; docs/math.md §Proposition 3).
+4. Off-plane points: the epipole from their parallax and their tau_i (Mezouar & Chaumette,
+   eq. (28); docs/math.md §Image trajectories).
+
+Every path is kept as a basis ``G(q) = sum_k f_k(q) G_k`` of four matrices per episode,
+so that the image trajectories are one stacked product per instant grid:
+
+- Prop. 3: ``G_k = K R0 [I, [r], [r]^2, R0^T t0 n*^T] K^-1`` with ``[r] = log(R0^T)``,
+  ``f = (1, sin(q th)/th, (1 - cos(q th))/th^2, 1 - q)`` (Rodrigues; th = |r|);
+- Prop. 1: ``G_k = A [I, g, g^2, g^3]``, ``f = (1, sin(q phi)/phi, (1 - cos(q phi))/phi^2, 0)``
+  and ``dG/dq = A Gamma(q) g`` exactly as the scalar path writes it;
+- Prop. 2: ``G_k = (I, Phi, 0, 0)``, ``f = (1, 1 - q, 0, 0)``.
+
+The off-plane term ``tau_i (1 - q) e0`` rides on the ``1 - q`` basis vector. Rows the
+batched arithmetic cannot settle the way the scalar planner does (an exact rotation under
+Prop. 3, a degenerate-looking DLT near its rank threshold, a parallax test at its decision
+threshold, an off-plane point without parallax) are planned by ``plan_image_path`` itself
+and then evaluated with the others: ``BatchImagePath.fallback_rows`` lists them.
+
+A row the scalar planner refuses (ValueError or PlanningError) comes out with
+``ok[b] = False`` and the refusal's message in ``reasons[b]``; its trajectories are NaN.
+The 3-point virtual plane (``nonplanar9``, Section 8.3: a fundamental matrix and a
+nonlinear refinement per episode) is not batched: it raises ValueError.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vs_env._checks import check_choice
+from vs_env.geometry.decomposition import PARALLAX_DECISIVE
+from vs_env.geometry.se3 import log_so3, skew
+from vs_env.planning.collineation import MOTION_MODEL_TOL, PROP1_MARGIN_DEG, GeneralPath, RotationPath, TranslationPath
+from vs_env.planning.timing import TIMING_LAWS, check_instants, timing_law
+
+__all__ = ["plan_image_paths_batch", "BatchImagePath", "MOTIONS"]
+
+MOTIONS = ("general", "rotation", "translation")
+
+#: Prop. 2 refuses images its pure-translation model misses by more than this (px), as the scalar planner.
+TRANSLATION_MODEL_PX = 5.0
+#: The planned path is checked on this many instants for points crossing the camera plane, as the scalar planner.
+_CHECK_INSTANTS = 201
+#: Rows whose DLT rank ratio sigma_8/sigma_1 falls below this are left to the scalar planner:
+#: its own threshold is 1e-8, and the batched estimate of the ratio is only trusted well above it.
+_DLT_RANK_GUARD = 1e-6
+#: Rows whose parallax residual ratio or normal-hint margin lie this close to the scalar
+#: planner's decision boundaries are left to it, so that rounding never flips a choice.
+_DECISION_GUARD = 1e-6
+
+
+class BatchImagePath:
+    """B planned image paths, evaluated together on one grid of instants.
+
+    Attributes
+    ----------
+    ok : (B,) bool, the rows that have a plan.
+    errors : list of B exceptions or None: the scalar planner's refusal (ValueError, or
+        PlanningError for a path behind the camera) of each row not ok; ``reasons`` their messages.
+    fallback_rows : (F,) int, the rows planned by the scalar ``plan_image_path``.
+    tau, Z_star_over_d, depth_fallback : (B, N) per-point parallax coefficient, ``Z*_i/d*``
+        and the flag of points whose ``Z*_i/d*`` fell back to the plane (as ``ImagePath``).
+    e0, n_star : (B, 3) epipole at the scale ``K t0`` and estimated plane normal in F*.
+
+    Every evaluation takes instants t of shape (T,) (shared) or (B, T), in [0, 1], and
+    returns a leading (B, T) axis; rows not ok are NaN.
+    """
+
+    def __init__(self, motion, timing, ok, errors, fallback_rows, Gk, x_star, tau, e0, n_star,
+                 Z_star_over_d, depth_fallback, angle, lines_star):
+        self.motion, self.timing = motion, timing
+        self.ok, self.errors = ok, errors
+        self.fallback_rows = fallback_rows
+        self.Gk = Gk  # (B, 4, 3, 3) basis of G(q)
+        self.x_star = x_star
+        self.tau, self.e0, self.n_star = tau, e0, n_star
+        self.Z_star_over_d, self.depth_fallback = Z_star_over_d, depth_fallback
+        self.angle = angle  # (B,) theta = |log R0^T| (Prop. 3) or phi (Prop. 1)
+        self.lines_star = lines_star
+        hs = np.concatenate([x_star, np.ones(x_star.shape[:-1] + (1,))], axis=-1)  # (B, N, 3)
+        # P[b, k, c, i] = (G_k x*_i)_c, plus tau_i e0 on the (1 - q) slot.
+        P = np.einsum("bkcj,bij->bkci", Gk, hs)
+        slot = {"general": 3, "translation": 1, "rotation": None}[motion]
+        if slot is not None:
+            P[:, slot] += e0[:, :, None] * tau[:, None, :]
+        self._P = P
+
+    @property
+    def reasons(self) -> list:
+        """The refusal message of each row not ok, None for the rows that have a plan."""
+        return [None if e is None else str(e) for e in self.errors]
+
+    def _refuse(self, rows) -> None:
+        rows = np.asarray(rows, bool)
+        self.ok = self.ok & ~rows
+        for name in ("Gk", "tau", "e0", "n_star", "Z_star_over_d", "angle", "_P"):
+            getattr(self, name)[rows] = np.nan
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.ok)
+
+    @property
+    def n_points(self) -> int:
+        return self.x_star.shape[1]
+
+    # -- coefficients f_k(q), df_k/dq ------------------------------------------------------
+
+    def _instants(self, t):
+        t = np.asarray(t, dtype=float)
+        if t.ndim == 2:
+            if t.shape[0] != self.batch_size:
+                raise ValueError(f"per-row instants must have shape (B, T) with B = {self.batch_size}, got {t.shape}")
+            flat, _ = check_instants(t.reshape(-1))
+            t = flat.reshape(t.shape)
+        else:
+            t, scalar = check_instants(t)
+            if scalar:
+                raise ValueError("t must be a 1-D array of instants (T,) or (B, T); for one instant pass [t]")
+            t = np.broadcast_to(t, (self.batch_size, len(t)))
+        q, dq = timing_law(self.timing)(t)
+        return np.asarray(q, float), np.asarray(dq, float)
+
+    def _coefficients(self, q, derivative: bool):
+        """(B, T, 4) coefficients of the basis for G(q) or dG/dq."""
+        F = np.zeros(q.shape + (4,))
+        if self.motion == "translation":
+            if derivative:
+                F[..., 1] = -1.0
+            else:
+                F[..., 0] = 1.0
+                F[..., 1] = 1.0 - q
+            return F
+        th = self.angle[:, None]
+        a = q * np.sinc(th * q / np.pi)  # sin(th q)/th
+        if not derivative:
+            F[..., 0] = 1.0
+            F[..., 1] = a
+            F[..., 2] = 0.5 * q**2 * np.sinc(th * q / (2.0 * np.pi)) ** 2  # (1 - cos(th q))/th^2
+            if self.motion == "general":
+                F[..., 3] = 1.0 - q
+        elif self.motion == "general":
+            F[..., 1] = np.cos(th * q)
+            F[..., 2] = a
+            F[..., 3] = -1.0
+        else:  # Prop. 1: dG/dq = A Gamma(q) g = A (g + c1 g^2 + c2 g^3)
+            F[..., 1] = 1.0
+            F[..., 2] = a
+            F[..., 3] = 0.5 * q**2 * np.sinc(th * q / (2.0 * np.pi)) ** 2
+        return F
+
+    def _h(self, F):
+        """(B, T, 3, N) homogeneous points alpha_i x_i from coefficients (B, T, 4)."""
+        B, T = F.shape[:2]
+        N = self.n_points
+        h = np.matmul(F, self._P.reshape(B, 4, 3 * N))
+        return h.reshape(B, T, 3, N)
+
+    # -- public ------------------------------------------------------------------------
+
+    def evaluate(self, t, velocities: bool = True, depths: bool = True):
+        """``(points, point_velocities, depth_ratios)`` on one grid: (B, T, N, 2), (B, T, N, 2), (B, T, N).
+
+        One pass for all three (they share ``h(t) = G(t) x* + tau e(t)``); a part not asked
+        for is None. Formulas as :class:`~vs_env.planning.PerspectiveImagePath`.
+        """
+        q, dq = self._instants(t)
+        h = self._h(self._coefficients(q, False))
+        inv_z = 1.0 / h[:, :, 2]
+        x = h[:, :, :2] * inv_z[:, :, None]  # (B, T, 2, N)
+        pts = x.transpose(0, 1, 3, 2)
+        vel = rho = None
+        if velocities:
+            hd = self._h(self._coefficients(q, True) * dq[..., None])
+            v = (hd[:, :, :2] - x * hd[:, :, 2:3]) * inv_z[:, :, None]
+            vel = v.transpose(0, 1, 3, 2)
+        if depths:
+            rho = h[:, :, 2] * self.Z_star_over_d[:, None, :]
+        return pts, vel, rho
+
+    def points(self, t):
+        """Planned pixels (B, T, N, 2)."""
+        return self.evaluate(t, velocities=False, depths=False)[0]
+
+    def point_velocities(self, t):
+        """d/dt of :meth:`points` per unit of normalised time (corrected eq. (31)), (B, T, N, 2)."""
+        return self.evaluate(t, depths=False)[1]
+
+    def depth_ratios(self, t):
+        """Estimated ``rho_i(t) = Z_i(t)/d*``, (B, T, N)."""
+        q, _ = self._instants(t)
+        F = self._coefficients(q, False)
+        hz = np.matmul(F, self._P[:, :, 2])  # (B, T, N)
+        return hz * self.Z_star_over_d[:, None, :]
+
+    def alphas(self, t):
+        """alpha_i(t) = Z_i(t)/Z*_i, (B, T, N)."""
+        q, _ = self._instants(t)
+        return np.matmul(self._coefficients(q, False), self._P[:, :, 2])
+
+    def collineation(self, t):
+        """G(t) at exact scale, (B, T, 3, 3)."""
+        q, _ = self._instants(t)
+        F = self._coefficients(q, False)
+        B, T = F.shape[:2]
+        return np.matmul(F, self.Gk.reshape(B, 4, 9)).reshape(B, T, 3, 3)
+
+    def lines(self, t):
+        """Planned lines ``l(t) ∝ G(t)^-T l*``: (B, T, M, 3), unit (a, b) with the sign of ``normalise_lines``."""
+        if self.lines_star is None:
+            raise ValueError("this batch was planned without lines; pass initial_lines= and desired_lines=")
+        from vs_env.cameras import normalise_lines
+
+        G = self.collineation(t)
+        # G^-T = cof(G) / det G; the cofactor columns are cross products of G's columns.
+        g1, g2, g3 = G[..., :, 0], G[..., :, 1], G[..., :, 2]
+        cof = np.stack([np.cross(g2, g3), np.cross(g3, g1), np.cross(g1, g2)], axis=-1)
+        cof *= np.sign(np.linalg.det(G))[..., None, None]
+        ls = self.lines_star  # (B, M, 3)
+        l = np.einsum("btij,bmj->btmi", cof, ls)
+        bad = ~self.ok
+        if bad.any():
+            l[bad] = 1.0  # normalised below, then set to NaN
+        out = normalise_lines(l)
+        out[bad] = np.nan
+        return out
+
+
+# ---------------------------------------------------------------------------------------
+# the planner
+# ---------------------------------------------------------------------------------------
+
+
+class _Live:
+    """The rows still being planned: their original indices and their per-row arrays."""
+
+    def __init__(self, B):
+        self.idx = np.arange(B)
+        self.errors: list = [None] * B
+        self.fallback: list = []
+        self.a: dict = {}
+
+    def __getitem__(self, k):
+        return self.a[k]
+
+    def __setitem__(self, k, v):
+        self.a[k] = v
+
+    def _remove(self, mask):
+        keep = ~mask
+        self.idx = self.idx[keep]
+        for k, v in self.a.items():
+            self.a[k] = v[keep]
+
+    def fail(self, mask, message, error=ValueError):
+        """Rows of ``mask`` are refused; ``message`` is a string or a function of the live row."""
+        mask = np.asarray(mask, bool)
+        if not mask.any():
+            return
+        for j in np.flatnonzero(mask):
+            self.errors[self.idx[j]] = error(message(j) if callable(message) else message)
+        self._remove(mask)
+
+    def defer(self, mask):
+        """Rows of ``mask`` go to the scalar planner."""
+        mask = np.asarray(mask, bool)
+        if mask.any():
+            self.fallback.extend(self.idx[mask].tolist())
+            self._remove(mask)
+
+    def __len__(self):
+        return len(self.idx)
+
+
+def _homog(x):
+    return np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
+
+
+def _nan_rows(x, name, live):
+    bad = ~np.isfinite(x).all(axis=-1)  # (L, n)
+    live.fail(bad.any(axis=1), lambda j: f"{name} has NaN or inf values (rows {np.flatnonzero(bad[j]).tolist()}); "
+                                         "every feature must be measured")
+
+
+def _degenerate(name, live, key):
+    """Batched ``check_not_degenerate``: coincident points, then all points collinear."""
+    uv = live[key]
+    n = uv.shape[1]
+    if n >= 2:
+        spread = np.ptp(uv, axis=1).max(axis=1)
+        tol = 1e-9 * np.maximum(spread, 1.0)
+        d = np.linalg.norm(uv[:, :, None, :] - uv[:, None, :, :], axis=-1)
+        d[:, np.arange(n), np.arange(n)] = np.inf
+        flat = d.reshape(len(uv), -1)
+        amin = flat.argmin(axis=1)
+        bad = flat[np.arange(len(uv)), amin] <= tol
+
+        def msg(j):
+            i, k = np.unravel_index(amin[j], (n, n))
+            return f"{name}: points {min(i, k)} and {max(i, k)} coincide; distinct points are needed"
+
+        live.fail(bad, msg)
+        uv = live[key]
+    if n >= 3:
+        centred = uv - uv.mean(axis=1, keepdims=True)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        live.fail(sv[:, -1] <= 1e-9 * np.maximum(sv[:, 0], 1e-300),
+                  f"{name}: all points are collinear; a homography needs 4 points with no 3 on a line")
+
+
+def _conditioning(uv):
+    """Batched Hartley similarity: (L, n, 2) -> (L, 3, 3)."""
+    c = uv.mean(axis=1)
+    d = np.linalg.norm(uv - c[:, None, :], axis=-1).mean(axis=1)
+    s = np.where(d > 0, np.sqrt(2.0) / np.where(d > 0, d, 1.0), 1.0)
+    T = np.zeros((len(uv), 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = s
+    T[:, 0, 2], T[:, 1, 2] = -s * c[:, 0], -s * c[:, 1]
+    T[:, 2, 2] = 1.0
+    return T
+
+
+def _triple_areas(uv):
+    """Smallest |det[p_i, p_j, p_k]| over the 4 triples of 4 conditioned points, (L,)."""
+    h = _homog(uv)
+    out = np.full(len(uv), np.inf)
+    for tri in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+        out = np.minimum(out, np.abs(np.linalg.det(h[:, tri])))
+    return out
+
+
+def _dlt(live, n_pts, n_lines):
+    """Batched ``estimate_collineation`` (no RANSAC): live['G0'], unit Frobenius norm, any sign.
+
+    The system is the scalar one: per point the three rows of ``[x]x (I3 kron x*^T)``, per
+    line those of ``[l*]x (l^T kron I3)``, each row normalised, in Hartley-conditioned
+    coordinates. Rows near the scalar planner's rank thresholds (sigma_8/sigma_1 < 1e-8, a
+    singular fit sigma_3/sigma_1 < 1e-9) are deferred to it, so it refuses them in its words.
+    """
+    xs, x0, ls, l0 = live["xs_P"], live["x0_P"], live["ls"], live["l0"]
+    if n_pts >= 2:
+        anchor_s, anchor_d = xs, x0
+    else:
+        def feet(l):
+            n2 = l[..., 0] ** 2 + l[..., 1] ** 2
+            return np.stack([-l[..., 0] * l[..., 2] / n2, -l[..., 1] * l[..., 2] / n2], axis=-1)
+
+        anchor_s, anchor_d = feet(ls), feet(l0)
+    Ts, Td = _conditioning(anchor_s), _conditioning(anchor_d)
+    L = len(live)
+    src = _homog(xs) @ Ts.transpose(0, 2, 1)
+    dst = _homog(x0) @ Td.transpose(0, 2, 1)
+    if n_pts == 4 and n_lines == 0:
+        # Exactly determined: the two independent rows of each point (the third is a
+        # combination of them) and the null vector by an 8x8 solve with G_c[2, 2] = 1. In
+        # conditioned coordinates G_c[2, 2] is the depth ratio of the centroid, far from 0 for
+        # a visible plane; the exact fit is the scalar SVD's null vector up to rounding.
+        guard = np.minimum(_triple_areas(src[..., :2]), _triple_areas(dst[..., :2]))
+        live.defer(guard < 1e-3)
+        if not len(live):
+            return
+        src, dst = src[guard >= 1e-3], dst[guard >= 1e-3]
+        Ts, Td = Ts[guard >= 1e-3], Td[guard >= 1e-3]
+        L = len(live)
+        x, y = dst[..., 0], dst[..., 1]
+        A = np.zeros((L, 4, 2, 9))
+        A[:, :, 0, 3:6] = -src  # row 0 of [x]x with w = 1: (0, -1, y)
+        A[:, :, 0, 6:9] = y[..., None] * src
+        A[:, :, 1, 0:3] = src  # row 1: (1, 0, -x)
+        A[:, :, 1, 6:9] = -x[..., None] * src
+        A = A.reshape(L, 8, 9)
+        A = A / np.linalg.norm(A, axis=2, keepdims=True)
+        Mx = A[:, :, :8]
+        cond_ok = np.abs(np.linalg.det(Mx)) > 1e-10 * np.prod(np.linalg.norm(Mx, axis=2), axis=1)
+        g = np.zeros((L, 9))
+        g[:, 8] = 1.0
+        if cond_ok.any():
+            g[cond_ok, :8] = np.linalg.solve(Mx[cond_ok], -A[cond_ok, :, 8:9])[..., 0]
+        cond_ok &= np.abs(g).max(axis=1) < 1e4
+        live["Gc"], live["Ts"], live["Td"] = g.reshape(L, 3, 3), Ts, Td
+        live.defer(~cond_ok)
+    else:
+        rows = []
+        if n_pts:
+            kron = np.einsum("jl,bnk->bnjlk", np.eye(3), src).reshape(L, n_pts, 3, 9)
+            rows.append(np.einsum("bnij,bnjk->bnik", skew(dst), kron))
+        if n_lines:
+            # Lines transform contravariantly, l' = T^-T l; each gives [l*]x G^T l = 0.
+            lsc = ls @ np.linalg.inv(Ts)
+            ldc = l0 @ np.linalg.inv(Td)
+            GTl = np.einsum("bni,jk->bnjik", ldc, np.eye(3)).reshape(L, n_lines, 3, 9)
+            rows.append(np.einsum("bnij,bnjk->bnik", skew(lsc), GTl))
+        A = np.concatenate(rows, axis=1).reshape(L, -1, 9)
+        A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+        _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+        live["Gc"], live["Ts"], live["Td"] = Vt[:, -1].reshape(L, 3, 3), Ts, Td
+        live.defer(sv[:, 7] < _DLT_RANK_GUARD * sv[:, 0])
+    if not len(live):
+        return
+    svg = np.linalg.svd(live["Gc"], compute_uv=False)
+    live.defer(svg[:, 2] < 1e-7 * svg[:, 0])
+    Gc = live["Gc"]
+    Gc = Gc / np.linalg.norm(Gc, axis=(1, 2), keepdims=True)
+    G = np.linalg.solve(live["Td"], Gc @ live["Ts"])
+    live["G0"] = G / np.linalg.norm(G, axis=(1, 2), keepdims=True)
+
+
+def _normalise_general(live, n_pts):
+    """Exact scale and sign of H0 = K^-1 G0 K (docs/math.md §Scale normalisation), det H0 > 0."""
+    K, Kinv = live["K"], live["Kinv"]
+    H = Kinv @ live["G0"] @ K
+    sv = np.linalg.svd(H, compute_uv=False)
+    if n_pts:
+        live.fail(sv[:, 1] <= 1e-12 * np.maximum(sv[:, 0], 1e-300),
+                  "the homography is rank-deficient (sigma_2 = 0); it cannot be normalised")
+        H = (Kinv @ live["G0"] @ K) / np.linalg.svd(Kinv @ live["G0"] @ K, compute_uv=False)[:, 1, None, None]
+        s = np.einsum("bij,bnj,bni->bn", H, live["ms_P"], live["m0_P"])
+        neg, pos = np.all(s < 0, axis=1), np.all(s > 0, axis=1)
+        H = np.where(neg[:, None, None], -H, H)
+        live["H0"] = H
+        live.fail(~(neg | pos), "the plane points disagree on the homography's sign: with this collineation some of them "
+                                "would lie behind the camera (wrong point correspondences or points off the plane?)")
+    else:
+        H = H / sv[:, 1, None, None]
+        live["H0"] = H * np.sign(np.linalg.det(H))[:, None, None]
+    live["G0"] = live["K"] @ live["H0"] @ live["Kinv"]
+    live.fail(np.linalg.det(live["H0"]) <= 0,
+              "the initial camera is behind the reference plane (det H0 = d/d* <= 0): the plane's "
+              "points are seen from its back side; Prop. 3 needs both cameras on the same side")
+
+
+def _decompositions(H):
+    """The four ``H = R + t n^T`` of normalised H (L, 3, 3) by the SVD method (Ma et al., Alg. 5.2).
+
+    With ``H^T H = V diag(s3^2, 1, s1^2) V^T`` (ascending),
+    ``u_{1,2} = (sqrt(1 - s3^2) v1 +- sqrt(s1^2 - 1) v3) / sqrt(s1^2 - s3^2)``,
+    ``R = [H v2, H u, H v2 x H u] [v2, u, v2 x u]^T``, ``n = v2 x u``, ``t = (H - R) n``,
+    and the opposites (t, n) -> (-t, -n). Returns R (L, 4, 3, 3), t and n (L, 4, 3), and
+    the gap ``s1^2 - s3^2`` (zero for a rotation, where n is unobservable).
+    """
+    w, V = np.linalg.eigh(np.swapaxes(H, 1, 2) @ H)
+    s3, s1 = w[:, 0], w[:, 2]
+    gap = s1 - s3
+    v1, v2, v3 = V[:, :, 2], V[:, :, 1], V[:, :, 0]
+    a = np.sqrt(np.maximum(1.0 - s3, 0.0))[:, None]
+    b = np.sqrt(np.maximum(s1 - 1.0, 0.0))[:, None]
+    root = np.sqrt(np.where(gap > 0, gap, 1.0))[:, None]
+    Rs, ts, ns = [], [], []
+    Hv2 = np.einsum("bij,bj->bi", H, v2)
+    for sign in (1.0, -1.0):
+        u = (a * v1 + sign * b * v3) / root
+        Hu = np.einsum("bij,bj->bi", H, u)
+        n = np.cross(v2, u)
+        U = np.stack([v2, u, n], axis=2)
+        Wm = np.stack([Hv2, Hu, np.cross(Hv2, Hu)], axis=2)
+        R = Wm @ np.swapaxes(U, 1, 2)
+        t = np.einsum("bij,bj->bi", H - R, n)
+        Rs += [R, R]
+        ts += [t, -t]
+        ns += [n, -n]
+    return np.stack(Rs, 1), np.stack(ts, 1), np.stack(ns, 1), gap
+
+
+def _decompose(live, hint, n_off):
+    """Batched ``decompose_collineation``: visibility filter, parallax test, normal hint."""
+    H = live["H0"]
+    R, t, n, gap = _decompositions(H)
+    live["R4"], live["t4"], live["n4"] = R, t, n
+    # An exact rotation (n unobservable) or a vanishing translation: the scalar planner's
+    # special cases pick a candidate by its order, which is OpenCV's: left to it.
+    live.defer((gap < 1e-9) | (np.linalg.norm(t, axis=2).max(axis=1) < 1e-9))
+    if not len(live):
+        return
+    R, t, n = live["R4"], live["t4"], live["n4"]
+    # cv2.filterHomographyDecompByVisibleRefpoints: n^T m* > 0 and (R n)^T m > 0 for every plane
+    # point, with the points rounded to float32 as the scalar planner hands them to OpenCV.
+    ms = live["ms_P"][..., :2].astype(np.float32).astype(float)
+    m0 = live["m0_P"][..., :2].astype(np.float32).astype(float)
+    Rn = np.einsum("bkij,bkj->bki", R, n)
+    d_prev = np.einsum("bnj,bkj->bkn", ms, n[..., :2]) + n[..., 2:3]
+    d_curr = np.einsum("bnj,bkj->bkn", m0, Rn[..., :2]) + Rn[..., 2:3]
+    near = (np.abs(d_prev) < 1e-9).any(axis=(1, 2)) | (np.abs(d_curr) < 1e-9).any(axis=(1, 2))
+    visible = (d_prev > 0).all(axis=2) & (d_curr > 0).all(axis=2)  # (L, 4)
+    # None visible (a wrong K-hat): the solutions with the fewest violations, as the scalar planner.
+    mhs, mh0 = live["ms_P"], live["m0_P"]
+    bad = (np.einsum("bnj,bkj->bkn", mhs, n) <= 0).sum(axis=2) + (np.einsum("bnj,bkj->bkn", mh0, Rn) <= 0).sum(axis=2)
+    fewest = bad == bad.min(axis=1, keepdims=True)
+    none = ~visible.any(axis=1)
+    cand = np.where(none[:, None], fewest, visible)
+    live["visibility_fallback"] = none
+    hint_dot = np.where(cand, n @ hint, -np.inf)
+    by_hint = hint_dot.argmax(axis=1)
+    srt = np.sort(hint_dot, axis=1)
+    tie = (cand.sum(axis=1) > 1) & (np.abs(srt[:, -1] - srt[:, -2]) < _DECISION_GUARD)
+    choice = by_hint
+    undecided = np.zeros(len(live), bool)
+    if n_off:
+        # The parallax test: the epipole K t that makes x_j(0), G0 x*_j and itself collinear.
+        e = np.einsum("bij,bkj->bki", live["K"], t)
+        e = e / np.linalg.norm(e, axis=2, keepdims=True)
+        a = _homog(live["x0_O"])
+        bb = _homog(live["xs_O"]) @ np.swapaxes(live["G0"], 1, 2)
+        a = a / np.linalg.norm(a, axis=2, keepdims=True)
+        bb = bb / np.linalg.norm(bb, axis=2, keepdims=True)
+        res = np.abs(np.einsum("bnj,bkj->bkn", np.cross(a, bb), e)).sum(axis=2)
+        res = np.where(cand, res, np.inf)
+        best = res.argmin(axis=1)
+        rs = np.sort(res, axis=1)
+        multi = cand.sum(axis=1) > 1
+        decisive = multi & (rs[:, 1] > PARALLAX_DECISIVE * rs[:, 0])
+        # Within rounding of the decision threshold the scalar planner decides.
+        undecided = multi & (np.abs(rs[:, 1] - PARALLAX_DECISIVE * rs[:, 0]) <= _DECISION_GUARD * rs[:, 1])
+        choice = np.where(decisive, best, by_hint)
+        tie &= ~decisive
+    live["choice"] = choice
+    live.defer(near | tie | undecided)
+    k = live["choice"]
+    rows = np.arange(len(live))
+    live["R0"], live["t0"], live["n_star"] = live["R4"][rows, k], live["t4"][rows, k], live["n4"][rows, k]
+
+
+def _general_basis(R0, t0, n_star, K, Kinv):
+    """Prop. 3 basis ``K R0 [I, [r], [r]^2] K^-1`` and ``K t0 n*^T K^-1``, and th = |r|, r = log(R0^T)."""
+    r = log_so3(np.swapaxes(R0, 1, 2))
+    W = skew(r)
+    KR = K @ R0
+    Gk = np.stack([KR @ Kinv, KR @ W @ Kinv, KR @ W @ W @ Kinv,
+                   K @ (t0[:, :, None] * n_star[:, None, :]) @ Kinv], axis=1)
+    return Gk, np.linalg.norm(r, axis=1)
+
+
+def _rotation_basis(live, hint):
+    """Prop. 1 from G0 (any scale and sign), as ``RotationPath``; refusals in its words."""
+    G0 = live["G0"]
+    D0 = np.linalg.det(G0)
+    live.fail(np.abs(D0) < 1e-300, "G0 is singular; a pure rotation gives an invertible collineation")
+    G0 = live["G0"]
+    A = G0 / np.cbrt(np.linalg.det(G0))[:, None, None]
+    dev = np.abs(np.abs(np.linalg.eigvals(A)) - 1.0).max(axis=1)
+    live["A"] = A
+    live.fail(dev > MOTION_MODEL_TOL, lambda j: (
+        f"the images are not related by a pure rotation (eigenvalues of G0/det^(1/3) are off the unit "
+        f"circle by {dev[j]:.3f} > {MOTION_MODEL_TOL}); the camera translated: use motion='general'"))
+    A = live["A"]
+    M = 0.5 * (A - np.linalg.inv(A))
+    sin_phi = np.sqrt(np.maximum(-0.5 * np.trace(M @ M, axis1=1, axis2=2), 0.0))
+    cos_phi = 0.5 * (np.trace(A, axis1=1, axis2=2) - 1.0)
+    phi = np.arctan2(sin_phi, cos_phi)
+    live["phi"], live["M"] = phi, M
+    deg = np.degrees(phi)
+    live.fail(deg > 180.0 - PROP1_MARGIN_DEG, lambda j: (
+        f"the rotation is {deg[j]:.2f}°, within {PROP1_MARGIN_DEG}° of 180°: there G0 does not "
+        "determine the rotation path (Prop. 1 is ill-conditioned like 1/(pi - phi)); "
+        "use motion='general', which decomposes G0 with K-hat"))
+    A, phi = live["A"], live["phi"]
+    g = -live["M"] / np.sinc(phi / np.pi)[:, None, None]
+    Ag = A @ g
+    Ag2 = Ag @ g
+    live["Gk"] = np.stack([A, Ag, Ag2, Ag2 @ g], axis=1)
+    live["angle"] = phi
+    L = len(live)
+    live["e0"] = np.zeros((L, 3))
+    live["n_star"] = np.broadcast_to(hint, (L, 3)).copy()
+
+
+def _translation_basis(live, n_pts):
+    """Prop. 2 from G0 (any scale and sign), as ``TranslationPath``; refusals in its words."""
+    G0 = live["G0"]
+    L = len(live)
+    T0, D0 = np.trace(G0, axis1=1, axis2=2), np.linalg.det(G0)
+    # np.roots of 2 a^3 - T0 a^2 + D0: the eigenvalues of its companion matrix.
+    C = np.zeros((L, 3, 3))
+    C[:, 0, 0], C[:, 0, 2] = T0 / 2.0, -D0 / 2.0
+    C[:, 1, 0] = C[:, 2, 1] = 1.0
+    roots = np.real(np.linalg.eigvals(C))  # (L, 3)
+    nG = np.linalg.norm(G0, axis=(1, 2))
+    shifted = G0[:, None] - roots[:, :, None, None] * np.eye(3)
+    score = np.linalg.svd(shifted, compute_uv=False)[..., 1] / nG[:, None]
+    best = roots[np.arange(L), score.argmin(axis=1)]
+    close = np.abs(roots - best[:, None]) <= 1e-4 * np.abs(best)[:, None]
+    alpha0 = (roots * close).sum(axis=1) / close.sum(axis=1)
+    K, Kinv = live["K"], live["Kinv"]
+    Phi = G0 / alpha0[:, None, None] - np.eye(3)
+    U, s, Vt = np.linalg.svd(Kinv @ Phi @ K)
+    t0 = U[:, :, 0] * s[:, :1]
+    n = Vt[:, 0]
+    m_plane = live["ms_P"] if n_pts else np.broadcast_to([0.0, 0.0, 1.0], (L, 1, 3))
+    flip = np.einsum("bnj,bj->bn", m_plane, n).mean(axis=1) < 0
+    t0 = np.where(flip[:, None], -t0, t0)
+    n = np.where(flip[:, None], -n, n)
+    still = s[:, 0] < 1e-12
+    t0 = np.where(still[:, None], 0.0, t0)
+    n = np.where(still[:, None], [0.0, 0.0, 1.0], n)
+    Phi = K @ (t0[:, :, None] * n[:, None, :]) @ Kinv
+    Gk = np.zeros((L, 4, 3, 3))
+    Gk[:, 0] = np.eye(3)
+    Gk[:, 1] = Phi
+    live["Gk"], live["angle"] = Gk, np.zeros(L)
+    live["e0"] = np.einsum("bij,bj->bi", K, t0)
+    live["n_star"] = n
+    if n_pts:
+        h = _homog(live["xs_P"]) @ np.swapaxes(np.eye(3) + Phi, 1, 2)
+        miss = np.linalg.norm(h[..., :2] / h[..., 2:3] - live["x0_P"], axis=2).max(axis=1)
+        live.fail(miss > TRANSLATION_MODEL_PX, lambda j: (
+            f"the images are not related by a pure translation: the best pure-translation collineation "
+            f"misses the initial plane points by {miss[j]:.1f} px (> {TRANSLATION_MODEL_PX} px); "
+            "the camera rotated: use motion='general'"))
+
+
+def _off_plane(live, n_off):
+    """Epipole from the parallax (``epipole_from_parallax``) and tau_i (``parallax_coefficients``).
+
+    The epipole's direction comes from the images and its length and sign from K-hat t0, so
+    that tau keeps its meaning ``(d* - n*^T X*)/Z*`` (docs/math.md §Image trajectories).
+    """
+    Gk = live["Gk"]
+    live["G0p"] = Gk[:, 0] + Gk[:, 3] if live.motion == "general" else Gk[:, 0] + Gk[:, 1]  # G(0)
+    live["has_e"] = np.zeros(len(live), bool)
+    live["e_img"] = np.zeros((len(live), 3))
+    if n_off >= 2:
+        h = _homog(live["xs_O"]) @ np.swapaxes(live["G0p"], 1, 2)
+        parallax = np.linalg.norm(h[..., :2] / h[..., 2:3] - live["x0_O"], axis=2)
+        # A point without parallax is dropped by the scalar planner (a row-dependent count): left to it.
+        live.defer((parallax <= 1e-4).any(axis=1))
+        if not len(live):
+            return
+        h = _homog(live["xs_O"]) @ np.swapaxes(live["G0p"], 1, 2)
+        x0 = live["x0_O"]
+        T = _conditioning(np.concatenate([x0, h[..., :2] / h[..., 2:3]], axis=1))
+        a = _homog(x0) @ np.swapaxes(T, 1, 2)
+        b = h @ np.swapaxes(T, 1, 2)
+        lines = np.cross(a, b)
+        lines /= np.linalg.norm(lines, axis=2, keepdims=True)
+        _, sv, Vt = np.linalg.svd(lines)
+        ratio = sv[:, 1] / sv[:, 0] if n_off >= 3 else np.ones(len(live))
+        e = np.linalg.solve(T, Vt[:, -1][..., None])[..., 0]
+        live["e_img"] = e / np.linalg.norm(e, axis=1, keepdims=True)
+        live["has_e"] = ratio >= 1e-10  # all parallax lines coincide: the epipole is undetermined
+        ns = np.linalg.norm(live["e0"], axis=1)
+        live.defer(((ratio >= 1e-12) & (ratio < 1e-8)) | (np.abs(ns - 1e-12) < 1e-13))
+        if not len(live):
+            return
+    e_scale, e_img = live["e0"], live["e_img"]
+    ns = np.linalg.norm(e_scale, axis=1)
+    use = live["has_e"] & (ns > 1e-12)
+    sign = np.where(np.einsum("bi,bi->b", e_img, e_scale) >= 0, 1.0, -1.0)
+    scaled = sign[:, None] * e_img * (ns / np.where(use, np.linalg.norm(e_img, axis=1), 1.0))[:, None]
+    e0 = np.where(use[:, None], scaled, e_scale)
+    live["e0"] = e0
+    # tau = -(a . c)/(c . c), a = G0 x* x x, c = e0 x x: the least-squares a + tau c = 0.
+    xc = _homog(live["x0_O"])
+    av = np.cross(_homog(live["xs_O"]) @ np.swapaxes(live["G0p"], 1, 2), xc)
+    cv = np.cross(e0[:, None, :], xc)
+    cc = np.einsum("bij,bij->bi", cv, cv)
+    tau = np.where(cc > 1e-300, -np.einsum("bij,bij->bi", av, cv) / np.where(cc > 1e-300, cc, 1.0), 0.0)
+    live["tau_O"] = np.where((np.linalg.norm(e0, axis=1) > 0)[:, None], tau, 0.0)
+
+
+def _desired_scale(rays, tau, n_star):
+    """``Z*_i/d* = 1/(tau_i + n*^T m*_i)`` with the plane fallback of ``ImagePath._desired_scale``."""
+    plane = np.einsum("bnj,bj->bn", rays, n_star)
+    denom = tau + plane
+    fallback = ~(denom > 1e-9)
+    denom = np.where(fallback, plane, denom)
+    return 1.0 / np.where(denom > 1e-9, denom, 1.0), fallback
+
+
+def _as_batch(a, dim, name):
+    try:
+        arr = np.array(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric (B, N, {dim}) array: {exc}") from None
+    if arr.ndim != 3 or arr.shape[2] != dim:
+        raise ValueError(f"{name} must have shape (B, N, {dim}), got {arr.shape}")
+    return arr
+
+
+def _as_K(K_hat, B):
+    try:
+        K = np.array(K_hat, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"K_hat must be a numeric (3, 3) or (B, 3, 3) array: {exc}") from None
+    if K.shape == (3, 3):
+        K = np.broadcast_to(K, (B, 3, 3))
+    if K.shape != (B, 3, 3):
+        raise ValueError(f"K_hat must have shape (3, 3) or (B, 3, 3) with B = {B}, got {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise ValueError("K_hat must be finite (no NaN or inf)")
+    if not np.allclose(K[:, 2], [0.0, 0.0, 1.0], atol=1e-12):
+        bad = np.flatnonzero(~np.isclose(K[:, 2], [0.0, 0.0, 1.0], atol=1e-12).all(axis=1)).tolist()
+        raise ValueError(f"K_hat's last row must be [0, 0, 1] (rows {bad[:10]})")
+    singular = (np.abs(np.linalg.det(K)) < 1e-12) | (np.linalg.cond(K) > 1e12)
+    if singular.any():
+        raise ValueError(f"K_hat is singular (rows {np.flatnonzero(singular)[:10].tolist()}): fx and fy must be non-zero")
+    return np.ascontiguousarray(K)
+
+
+def plan_image_paths_batch(
+    initial,
+    desired,
+    K_hat,
+    on_plane=None,
+    motion: str = "general",
+    timing: str = "min_acceleration",
+    *,
+    initial_lines=None,
+    desired_lines=None,
+    normal_hint=(0.0, 0.0, 1.0),
+) -> BatchImagePath:
+    """Plan B pinhole episodes at once; row b equals ``plan_image_path`` on episode b.
+
+    Parameters
+    ----------
+    initial, desired : (B, N, 2) pixels at t = 0 and t = 1.
+    K_hat : (3, 3) or (B, 3, 3), the ASSUMED intrinsics.
+    on_plane : (N,) bool shared by the batch, None = every point on the reference plane.
+        At least 4 plane features (points, or points and lines) are needed.
+    motion : "general" (Prop. 3) | "rotation" (Prop. 1) | "translation" (Prop. 2).
+    timing : "min_acceleration" | "min_energy".
+    initial_lines, desired_lines : (B, M, 3) homogeneous image lines of the plane (both or neither).
+    normal_hint : (3,), as in ``plan_image_path``.
+
+    Returns
+    -------
+    BatchImagePath, with ``ok`` (B,), ``errors``/``reasons`` (the scalar planner's refusal of
+    each row not ok: ValueError, or PlanningError for a path behind the camera) and
+    ``fallback_rows``. Raises ValueError for input that is wrong for the whole batch (shapes,
+    K-hat, choices, too few plane features, the 3-point virtual plane).
+    """
+    from vs_env.cameras import PinholeCamera
+    from vs_env.planning import PlanningError, plan_image_path
+
+    check_choice(motion, MOTIONS, "motion")
+    check_choice(timing, tuple(TIMING_LAWS), "timing law")
+    x0 = _as_batch(initial, 2, "initial points")
+    xs = _as_batch(desired, 2, "desired points")
+    if x0.shape != xs.shape:
+        raise ValueError(f"initial and desired points differ in shape: {x0.shape} vs {xs.shape}")
+    B, N = x0.shape[:2]
+    if B < 1:
+        raise ValueError("the batch is empty: at least one episode (B >= 1) is needed")
+    K = _as_K(K_hat, B)
+    if on_plane is None:
+        on_plane = np.ones(N, dtype=bool)
+    on_plane = np.asarray(on_plane)
+    if on_plane.shape != (N,):
+        raise ValueError(f"on_plane must be a (N,) bool mask with N = {N} points, got shape {on_plane.shape}")
+    on_plane = on_plane.astype(bool)
+    have_lines = initial_lines is not None or desired_lines is not None
+    if have_lines and (initial_lines is None or desired_lines is None):
+        raise ValueError("lines need both initial_lines and desired_lines")
+    l0 = _as_batch(initial_lines, 3, "initial lines") if have_lines else np.zeros((B, 0, 3))
+    ls = _as_batch(desired_lines, 3, "desired lines") if have_lines else np.zeros((B, 0, 3))
+    if l0.shape != ls.shape or l0.shape[0] != B:
+        raise ValueError(f"initial and desired lines must both have shape (B, M, 3) with B = {B}: {l0.shape} vs {ls.shape}")
+    hint = np.array(normal_hint, dtype=float)
+    if hint.shape != (3,) or not np.all(np.isfinite(hint)) or np.linalg.norm(hint) == 0:
+        raise ValueError(f"normal_hint must be a finite non-zero 3-vector, got {normal_hint!r}")
+    hint = hint / np.linalg.norm(hint)
+    M_lines = l0.shape[1]
+
+    scalar_on_plane = on_plane
+    if motion == "rotation":
+        on_plane = np.ones(N, dtype=bool)  # a rotation moves every point by the infinite homography
+    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
+    if n_pts == 3 and M_lines == 0 and N >= 8 and motion != "rotation":
+        raise ValueError(
+            "the 3-point virtual plane (3 plane points, >= 8 points: Section 8.3, e.g. the nonplanar9 target) "
+            "is not batched: it needs a fundamental matrix and a nonlinear refinement per episode; "
+            "plan those episodes with plan_image_path"
+        )
+    if n_pts + M_lines < 4:
+        raise ValueError(
+            f"at least 4 reference-plane features are needed (points with on_plane=True, or lines), got {n_pts + M_lines}; "
+            "with exactly 3 plane points and >= 8 points in all, the 3 define a virtual plane"
+        )
+
+    live = _Live(B)
+    live.motion = motion
+    P, O = on_plane, ~on_plane
+    live["x0"], live["xs"], live["K"], live["l0"], live["ls"] = x0, xs, K, l0, ls
+    _nan_rows(live["x0"], "initial points", live)
+    _nan_rows(live["xs"], "desired points", live)
+    if M_lines:
+        _nan_rows(live["l0"], "initial lines", live)
+        _nan_rows(live["ls"], "desired lines", live)
+        at_inf = (np.linalg.norm(live["ls"][..., :2], axis=2) < 1e-12).any(axis=1) | (
+            np.linalg.norm(live["l0"][..., :2], axis=2) < 1e-12).any(axis=1)
+        live.fail(at_inf, "a line with a = b = 0 (the line at infinity) cannot be used")
+    live["xs_P"], live["x0_P"] = live["xs"][:, P], live["x0"][:, P]
+    if n_pts >= 2:
+        _degenerate("desired points", live, "xs_P")
+        _degenerate("current points", live, "x0_P")
+    if len(live):
+        _dlt(live, n_pts, M_lines)
+    if len(live):
+        live["Kinv"] = np.linalg.inv(live["K"])
+        KinvT = np.swapaxes(live["Kinv"], 1, 2)
+        live["ms"] = _homog(live["xs"]) @ KinvT
+        live["m0"] = _homog(live["x0"]) @ KinvT
+        live["ms_P"], live["m0_P"] = live["ms"][:, P], live["m0"][:, P]
+        live["xs_O"], live["x0_O"] = live["xs"][:, O], live["x0"][:, O]
+    if len(live) and motion == "general":
+        _normalise_general(live, n_pts)
+        if len(live):
+            if n_pts:
+                _decompose(live, hint, n_off)
+            else:
+                _lines_only_decompose(live, hint)
+        if len(live):
+            live["Gk"], live["angle"] = _general_basis(live["R0"], live["t0"], live["n_star"], live["K"], live["Kinv"])
+            live["e0"] = np.einsum("bij,bj->bi", live["K"], live["t0"])
+    elif len(live) and motion == "rotation":
+        _rotation_basis(live, hint)
+    elif len(live):
+        _translation_basis(live, n_pts)
+    if len(live):
+        live["tau_O"] = np.zeros((len(live), n_off))
+        if n_off:
+            _off_plane(live, n_off)
+    if len(live):
+        tau = np.zeros((len(live), N))
+        tau[:, O] = live["tau_O"]
+        live["tau"] = tau
+        live["Zs"], live["depth_fallback"] = _desired_scale(live["ms"], tau, live["n_star"])
+
+    # Assemble the rows planned here, then plan the deferred rows with the scalar planner.
+    Gk = np.full((B, 4, 3, 3), np.nan)
+    e0 = np.full((B, 3), np.nan)
+    n_star = np.full((B, 3), np.nan)
+    tau = np.full((B, N), np.nan)
+    Zs = np.full((B, N), np.nan)
+    depth_fallback = np.zeros((B, N), bool)
+    angle = np.full(B, np.nan)
+    rows = live.idx
+    if len(rows):
+        Gk[rows], e0[rows], n_star[rows] = live["Gk"], live["e0"], live["n_star"]
+        tau[rows], Zs[rows], depth_fallback[rows], angle[rows] = live["tau"], live["Zs"], live["depth_fallback"], live["angle"]
+    errors = list(live.errors)
+    fallback = np.array(sorted(live.fallback), dtype=int)
+    for b in fallback:
+        kw = {"initial_lines": l0[b], "desired_lines": ls[b]} if M_lines else {}
+        try:
+            p = plan_image_path(x0[b], xs[b], PinholeCamera(K[b]), on_plane=scalar_on_plane, motion=motion,
+                                timing=timing, normal_hint=normal_hint, **kw)
+        except (PlanningError, ValueError) as exc:
+            errors[b] = exc
+            continue
+        Kb, Kib = K[b][None], np.linalg.inv(K[b])[None]
+        if motion == "general":
+            R0, b0 = p.camera_path(np.zeros(1))
+            Gk[b], angle[b] = (a[0] for a in _general_basis(R0, b0, p.n_star[None], Kb, Kib))
+        else:
+            sub = _Live(1)
+            sub["G0"], sub["K"], sub["Kinv"] = p.collineation(0.0)[None], Kb, Kib
+            if motion == "rotation":
+                _rotation_basis(sub, hint)
+            else:
+                sub["Gk"] = np.zeros((1, 4, 3, 3))
+                sub["Gk"][0, 0], sub["Gk"][0, 1] = np.eye(3), p.collineation(0.0) - np.eye(3)
+                sub["angle"] = np.zeros(1)
+            Gk[b], angle[b] = sub["Gk"][0], sub["angle"][0]
+        e0[b], n_star[b], tau[b] = p.e0, p.n_star, p.tau
+        Zs[b], depth_fallback[b] = p.Z_star_over_d, p.depth_fallback
+
+    ok = np.array([e is None for e in errors])
+    path = BatchImagePath(motion, timing, ok, errors, fallback, Gk, xs, tau, e0, n_star, Zs, depth_fallback, angle,
+                          ls if M_lines else None)
+    # As the scalar planner: no planned point may cross the camera plane (checked on 201 instants).
+    t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
+    planned_here = np.zeros(B, bool)
+    planned_here[rows] = True
+    if planned_here.any():
+        alpha = path.alphas(t_check)
+        behind = planned_here & ~(alpha > 0).all(axis=(1, 2))
+        for b in np.flatnonzero(behind):
+            ti, pi = np.argwhere(~(alpha[b] > 0))[0]
+            errors[b] = PlanningError(
+                f"the planned path takes point {pi} behind the camera (Z <= 0) at t = {t_check[ti]:.3f}; "
+                "the decomposition or K-hat is inconsistent with the images")
+        path._refuse(behind)
+    return path
+
+
+def _lines_only_decompose(live, hint):
+    """Lines only (no plane point to test visibility): the solution with n* closest to the hint."""
+    R, t, n, gap = _decompositions(live["H0"])
+    live["R4"], live["t4"], live["n4"] = R, t, n
+    dots = n @ hint
+    srt = np.sort(dots, axis=1)
+    live.defer((gap < 1e-9) | (np.abs(srt[:, -1] - srt[:, -2]) < _DECISION_GUARD))
+    k = live["n4"] @ hint
+    k = k.argmax(axis=1)
+    rows = np.arange(len(live))
+    live["R0"], live["t0"], live["n_star"] = live["R4"][rows, k], live["t4"][rows, k], live["n4"][rows, k]
