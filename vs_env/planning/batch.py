@@ -54,6 +54,15 @@ MOTIONS = ("general", "rotation", "translation")
 TRANSLATION_MODEL_PX = 5.0
 #: The planned path is checked on this many instants for points crossing the camera plane, as the scalar planner.
 _CHECK_INSTANTS = 201
+#: Rows x instants x points per evaluation chunk: the chunk's temporaries stay in the cache.
+_CHUNK = 16384
+#: The probe's relative step on the inputs, the relative rounding it stands for, and the
+#: largest rounding effect tolerated on the batched rows (px; relative for depth ratios):
+#: a row that would move more is planned by the scalar planner.
+_PROBE_STEP = 1e-10
+_ROUNDING = 1e-15
+_ROUNDING_PX_GUARD = 1e-10
+_ROUNDING_REL_GUARD = 1e-10
 #: Rows whose DLT rank ratio sigma_8/sigma_1 falls below this are left to the scalar planner:
 #: its own threshold is 1e-8, and the batched estimate of the ratio is only trusted well above it.
 _DLT_RANK_GUARD = 1e-6
@@ -90,13 +99,7 @@ class BatchImagePath:
         self.Z_star_over_d, self.depth_fallback = Z_star_over_d, depth_fallback
         self.angle = angle  # (B,) theta = |log R0^T| (Prop. 3) or phi (Prop. 1)
         self.lines_star = lines_star
-        hs = np.concatenate([x_star, np.ones(x_star.shape[:-1] + (1,))], axis=-1)  # (B, N, 3)
-        # P[b, k, c, i] = (G_k x*_i)_c, plus tau_i e0 on the (1 - q) slot.
-        P = np.einsum("bkcj,bij->bkci", Gk, hs)
-        slot = {"general": 3, "translation": 1, "rotation": None}[motion]
-        if slot is not None:
-            P[:, slot] += e0[:, :, None] * tau[:, None, :]
-        self._P = P
+        self._P = self._points_basis(Gk, x_star, e0, tau)
 
     @property
     def reasons(self) -> list:
@@ -108,6 +111,21 @@ class BatchImagePath:
         self.ok = self.ok & ~rows
         for name in ("Gk", "tau", "e0", "n_star", "Z_star_over_d", "angle", "_P"):
             getattr(self, name)[rows] = np.nan
+
+    def _set_row(self, b, Gk, angle, e0, n_star, tau, Z_star_over_d, depth_fallback) -> None:
+        self.Gk[b], self.angle[b], self.e0[b], self.n_star[b] = Gk, angle, e0, n_star
+        self.tau[b], self.Z_star_over_d[b], self.depth_fallback[b] = tau, Z_star_over_d, depth_fallback
+        self._P[b] = self._points_basis(Gk[None], self.x_star[b:b + 1], e0[None], tau[None])[0]
+        self.ok[b] = True
+
+    def _points_basis(self, Gk, x_star, e0, tau):
+        """P[b, k, c, i] = (G_k x*_i)_c, plus tau_i e0 on the (1 - q) slot."""
+        hs = np.concatenate([x_star, np.ones(x_star.shape[:-1] + (1,))], axis=-1)
+        P = np.einsum("bkcj,bij->bkci", Gk, hs)
+        slot = {"general": 3, "translation": 1, "rotation": None}[self.motion]
+        if slot is not None:
+            P[:, slot] += e0[:, :, None] * tau[:, None, :]
+        return P
 
     @property
     def batch_size(self) -> int:
@@ -134,61 +152,77 @@ class BatchImagePath:
         q, dq = timing_law(self.timing)(t)
         return np.asarray(q, float), np.asarray(dq, float)
 
-    def _coefficients(self, q, derivative: bool):
-        """(B, T, 4) coefficients of the basis for G(q) or dG/dq."""
+    def _coefficients(self, q, derivative: bool, rows=slice(None), dq=None):
+        """(b, T, 4) coefficients of the basis for G(q), or for dG/dt = dq dG/dq (given dq).
+
+        ``sin(q th)/th`` and ``(1 - cos(q th))/th^2 = 2 (sin(q th/2)/th)^2`` are formed from the
+        half angle, which stays accurate as th -> 0 (the scalar paths use np.sinc there).
+        """
         F = np.zeros(q.shape + (4,))
         if self.motion == "translation":
             if derivative:
-                F[..., 1] = -1.0
+                F[..., 1] = -dq
             else:
                 F[..., 0] = 1.0
                 F[..., 1] = 1.0 - q
             return F
-        th = self.angle[:, None]
-        a = q * np.sinc(th * q / np.pi)  # sin(th q)/th
+        th = self.angle[rows, None]
+        small = th < 1e-6
+        ths = np.where(small, 1.0, th)
+        sh, ch = np.sin(0.5 * q * th), np.cos(0.5 * q * th)
+        a = np.where(small, q, 2.0 * sh * ch / ths)  # sin(q th)/th
+        b = np.where(small, 0.5 * q * q, 2.0 * (sh / ths) ** 2)  # (1 - cos(q th))/th^2
         if not derivative:
             F[..., 0] = 1.0
             F[..., 1] = a
-            F[..., 2] = 0.5 * q**2 * np.sinc(th * q / (2.0 * np.pi)) ** 2  # (1 - cos(th q))/th^2
+            F[..., 2] = b
             if self.motion == "general":
                 F[..., 3] = 1.0 - q
         elif self.motion == "general":
-            F[..., 1] = np.cos(th * q)
-            F[..., 2] = a
-            F[..., 3] = -1.0
+            F[..., 1] = (1.0 - 2.0 * sh * sh) * dq  # cos(q th)
+            F[..., 2] = a * dq
+            F[..., 3] = -dq
         else:  # Prop. 1: dG/dq = A Gamma(q) g = A (g + c1 g^2 + c2 g^3)
-            F[..., 1] = 1.0
-            F[..., 2] = a
-            F[..., 3] = 0.5 * q**2 * np.sinc(th * q / (2.0 * np.pi)) ** 2
+            F[..., 1] = dq
+            F[..., 2] = a * dq
+            F[..., 3] = b * dq
         return F
-
-    def _h(self, F):
-        """(B, T, 3, N) homogeneous points alpha_i x_i from coefficients (B, T, 4)."""
-        B, T = F.shape[:2]
-        N = self.n_points
-        h = np.matmul(F, self._P.reshape(B, 4, 3 * N))
-        return h.reshape(B, T, 3, N)
 
     # -- public ------------------------------------------------------------------------
 
     def evaluate(self, t, velocities: bool = True, depths: bool = True):
         """``(points, point_velocities, depth_ratios)`` on one grid: (B, T, N, 2), (B, T, N, 2), (B, T, N).
 
-        One pass for all three (they share ``h(t) = G(t) x* + tau e(t)``); a part not asked
-        for is None. Formulas as :class:`~vs_env.planning.PerspectiveImagePath`.
+        One pass for all three, which share ``h(t) = G(t) x* + tau e(t)``; a part not asked
+        for is None. Formulas of :class:`~vs_env.planning.PerspectiveImagePath`:
+        ``x = h_xy/h_z``, ``x' = (h'_xy - x h'_z)/h_z``, ``rho = h_z Z*/d*``. The rows are
+        processed in chunks small enough for the cache (a loop over chunks, not episodes).
+        For a vector env stepping every episode at its own instant, pass t of shape (B, 1).
         """
         q, dq = self._instants(t)
-        h = self._h(self._coefficients(q, False))
-        inv_z = 1.0 / h[:, :, 2]
-        x = h[:, :, :2] * inv_z[:, :, None]  # (B, T, 2, N)
-        pts = x.transpose(0, 1, 3, 2)
-        vel = rho = None
-        if velocities:
-            hd = self._h(self._coefficients(q, True) * dq[..., None])
-            v = (hd[:, :, :2] - x * hd[:, :, 2:3]) * inv_z[:, :, None]
-            vel = v.transpose(0, 1, 3, 2)
-        if depths:
-            rho = h[:, :, 2] * self.Z_star_over_d[:, None, :]
+        B, T = q.shape
+        N = self.n_points
+        pts = np.empty((B, T, N, 2))
+        vel = np.empty((B, T, N, 2)) if velocities else None
+        rho = np.empty((B, T, N)) if depths else None
+        step = max(1, _CHUNK // (T * N))
+        for s in range(0, B, step):
+            sl = slice(s, min(s + step, B))
+            P = self._P[sl].reshape(-1, 4, 3 * N)
+            h = np.matmul(self._coefficients(q[sl], False, sl), P).reshape(-1, T, 3, N)
+            iz = 1.0 / h[:, :, 2]
+            x = pts[sl]
+            np.multiply(h[:, :, 0], iz, out=x[..., 0])
+            np.multiply(h[:, :, 1], iz, out=x[..., 1])
+            if velocities:
+                hd = np.matmul(self._coefficients(q[sl], True, sl, dq[sl]), P).reshape(-1, T, 3, N)
+                v = vel[sl]
+                for c in (0, 1):
+                    np.multiply(x[..., c], hd[:, :, 2], out=v[..., c])
+                    np.subtract(hd[:, :, c], v[..., c], out=v[..., c])
+                    v[..., c] *= iz
+            if depths:
+                np.multiply(h[:, :, 2], self.Z_star_over_d[sl, None, :], out=rho[sl])
         return pts, vel, rho
 
     def points(self, t):
@@ -201,10 +235,7 @@ class BatchImagePath:
 
     def depth_ratios(self, t):
         """Estimated ``rho_i(t) = Z_i(t)/d*``, (B, T, N)."""
-        q, _ = self._instants(t)
-        F = self._coefficients(q, False)
-        hz = np.matmul(F, self._P[:, :, 2])  # (B, T, N)
-        return hz * self.Z_star_over_d[:, None, :]
+        return self.alphas(t) * self.Z_star_over_d[:, None, :]
 
     def alphas(self, t):
         """alpha_i(t) = Z_i(t)/Z*_i, (B, T, N)."""
@@ -333,15 +364,6 @@ def _conditioning(uv):
     return T
 
 
-def _triple_areas(uv):
-    """Smallest |det[p_i, p_j, p_k]| over the 4 triples of 4 conditioned points, (L,)."""
-    h = _homog(uv)
-    out = np.full(len(uv), np.inf)
-    for tri in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
-        out = np.minimum(out, np.abs(np.linalg.det(h[:, tri])))
-    return out
-
-
 def _dlt(live, n_pts, n_lines):
     """Batched ``estimate_collineation`` (no RANSAC): live['G0'], unit Frobenius norm, any sign.
 
@@ -363,51 +385,21 @@ def _dlt(live, n_pts, n_lines):
     L = len(live)
     src = _homog(xs) @ Ts.transpose(0, 2, 1)
     dst = _homog(x0) @ Td.transpose(0, 2, 1)
-    if n_pts == 4 and n_lines == 0:
-        # Exactly determined: the two independent rows of each point (the third is a
-        # combination of them) and the null vector by an 8x8 solve with G_c[2, 2] = 1. In
-        # conditioned coordinates G_c[2, 2] is the depth ratio of the centroid, far from 0 for
-        # a visible plane; the exact fit is the scalar SVD's null vector up to rounding.
-        guard = np.minimum(_triple_areas(src[..., :2]), _triple_areas(dst[..., :2]))
-        live.defer(guard < 1e-3)
-        if not len(live):
-            return
-        src, dst = src[guard >= 1e-3], dst[guard >= 1e-3]
-        Ts, Td = Ts[guard >= 1e-3], Td[guard >= 1e-3]
-        L = len(live)
-        x, y = dst[..., 0], dst[..., 1]
-        A = np.zeros((L, 4, 2, 9))
-        A[:, :, 0, 3:6] = -src  # row 0 of [x]x with w = 1: (0, -1, y)
-        A[:, :, 0, 6:9] = y[..., None] * src
-        A[:, :, 1, 0:3] = src  # row 1: (1, 0, -x)
-        A[:, :, 1, 6:9] = -x[..., None] * src
-        A = A.reshape(L, 8, 9)
-        A = A / np.linalg.norm(A, axis=2, keepdims=True)
-        Mx = A[:, :, :8]
-        cond_ok = np.abs(np.linalg.det(Mx)) > 1e-10 * np.prod(np.linalg.norm(Mx, axis=2), axis=1)
-        g = np.zeros((L, 9))
-        g[:, 8] = 1.0
-        if cond_ok.any():
-            g[cond_ok, :8] = np.linalg.solve(Mx[cond_ok], -A[cond_ok, :, 8:9])[..., 0]
-        cond_ok &= np.abs(g).max(axis=1) < 1e4
-        live["Gc"], live["Ts"], live["Td"] = g.reshape(L, 3, 3), Ts, Td
-        live.defer(~cond_ok)
-    else:
-        rows = []
-        if n_pts:
-            kron = np.einsum("jl,bnk->bnjlk", np.eye(3), src).reshape(L, n_pts, 3, 9)
-            rows.append(np.einsum("bnij,bnjk->bnik", skew(dst), kron))
-        if n_lines:
-            # Lines transform contravariantly, l' = T^-T l; each gives [l*]x G^T l = 0.
-            lsc = ls @ np.linalg.inv(Ts)
-            ldc = l0 @ np.linalg.inv(Td)
-            GTl = np.einsum("bni,jk->bnjik", ldc, np.eye(3)).reshape(L, n_lines, 3, 9)
-            rows.append(np.einsum("bnij,bnjk->bnik", skew(lsc), GTl))
-        A = np.concatenate(rows, axis=1).reshape(L, -1, 9)
-        A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
-        _, sv, Vt = np.linalg.svd(A, full_matrices=False)
-        live["Gc"], live["Ts"], live["Td"] = Vt[:, -1].reshape(L, 3, 3), Ts, Td
-        live.defer(sv[:, 7] < _DLT_RANK_GUARD * sv[:, 0])
+    rows = []
+    if n_pts:
+        kron = np.einsum("jl,bnk->bnjlk", np.eye(3), src).reshape(L, n_pts, 3, 9)
+        rows.append(np.einsum("bnij,bnjk->bnik", skew(dst), kron))
+    if n_lines:
+        # Lines transform contravariantly, l' = T^-T l; each gives [l*]x G^T l = 0.
+        lsc = ls @ np.linalg.inv(Ts)
+        ldc = l0 @ np.linalg.inv(Td)
+        GTl = np.einsum("bni,jk->bnjik", ldc, np.eye(3)).reshape(L, n_lines, 3, 9)
+        rows.append(np.einsum("bnij,bnjk->bnik", skew(lsc), GTl))
+    A = np.concatenate(rows, axis=1).reshape(L, -1, 9)
+    A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    _, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    live["Gc"], live["Ts"], live["Td"] = Vt[:, -1].reshape(L, 3, 3), Ts, Td
+    live.defer(sv[:, 7] < _DLT_RANK_GUARD * sv[:, 0])
     if not len(live):
         return
     svg = np.linalg.svd(live["Gc"], compute_uv=False)
@@ -708,6 +700,63 @@ def _as_K(K_hat, B):
     return np.ascontiguousarray(K)
 
 
+def _plan_core(x0, xs, K, l0, ls, on_plane, motion, hint):
+    """The batched pipeline on B rows; returns the _Live of the rows it planned."""
+    B, N = x0.shape[:2]
+    M_lines = l0.shape[1]
+    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
+    live = _Live(B)
+    live.motion = motion
+    P, O = on_plane, ~on_plane
+    live["x0"], live["xs"], live["K"], live["l0"], live["ls"] = x0, xs, K, l0, ls
+    _nan_rows(live["x0"], "initial points", live)
+    _nan_rows(live["xs"], "desired points", live)
+    if M_lines:
+        _nan_rows(live["l0"], "initial lines", live)
+        _nan_rows(live["ls"], "desired lines", live)
+        at_inf = (np.linalg.norm(live["ls"][..., :2], axis=2) < 1e-12).any(axis=1) | (
+            np.linalg.norm(live["l0"][..., :2], axis=2) < 1e-12).any(axis=1)
+        live.fail(at_inf, "a line with a = b = 0 (the line at infinity) cannot be used")
+    live["xs_P"], live["x0_P"] = live["xs"][:, P], live["x0"][:, P]
+    if n_pts >= 2:
+        _degenerate("desired points", live, "xs_P")
+        _degenerate("current points", live, "x0_P")
+    if len(live):
+        _dlt(live, n_pts, M_lines)
+    if len(live):
+        live["Kinv"] = np.linalg.inv(live["K"])
+        KinvT = np.swapaxes(live["Kinv"], 1, 2)
+        live["ms"] = _homog(live["xs"]) @ KinvT
+        live["m0"] = _homog(live["x0"]) @ KinvT
+        live["ms_P"], live["m0_P"] = live["ms"][:, P], live["m0"][:, P]
+        live["xs_O"], live["x0_O"] = live["xs"][:, O], live["x0"][:, O]
+    if len(live) and motion == "general":
+        _normalise_general(live, n_pts)
+        if len(live):
+            if n_pts:
+                _decompose(live, hint, n_off)
+            else:
+                _lines_only_decompose(live, hint)
+        if len(live):
+            live["Gk"], live["angle"] = _general_basis(live["R0"], live["t0"], live["n_star"], live["K"], live["Kinv"])
+            live["e0"] = np.einsum("bij,bj->bi", live["K"], live["t0"])
+    elif len(live) and motion == "rotation":
+        _rotation_basis(live, hint)
+    elif len(live):
+        _translation_basis(live, n_pts)
+    if len(live):
+        live["tau_O"] = np.zeros((len(live), n_off))
+        if n_off:
+            _off_plane(live, n_off)
+    if len(live):
+        tau = np.zeros((len(live), N))
+        tau[:, O] = live["tau_O"]
+        live["tau"] = tau
+        live["Zs"], live["depth_fallback"] = _desired_scale(live["ms"], tau, live["n_star"])
+
+    return live
+
+
 def plan_image_paths_batch(
     initial,
     desired,
@@ -788,111 +837,115 @@ def plan_image_paths_batch(
             "with exactly 3 plane points and >= 8 points in all, the 3 define a virtual plane"
         )
 
-    live = _Live(B)
-    live.motion = motion
-    P, O = on_plane, ~on_plane
-    live["x0"], live["xs"], live["K"], live["l0"], live["ls"] = x0, xs, K, l0, ls
-    _nan_rows(live["x0"], "initial points", live)
-    _nan_rows(live["xs"], "desired points", live)
-    if M_lines:
-        _nan_rows(live["l0"], "initial lines", live)
-        _nan_rows(live["ls"], "desired lines", live)
-        at_inf = (np.linalg.norm(live["ls"][..., :2], axis=2) < 1e-12).any(axis=1) | (
-            np.linalg.norm(live["l0"][..., :2], axis=2) < 1e-12).any(axis=1)
-        live.fail(at_inf, "a line with a = b = 0 (the line at infinity) cannot be used")
-    live["xs_P"], live["x0_P"] = live["xs"][:, P], live["x0"][:, P]
-    if n_pts >= 2:
-        _degenerate("desired points", live, "xs_P")
-        _degenerate("current points", live, "x0_P")
-    if len(live):
-        _dlt(live, n_pts, M_lines)
-    if len(live):
-        live["Kinv"] = np.linalg.inv(live["K"])
-        KinvT = np.swapaxes(live["Kinv"], 1, 2)
-        live["ms"] = _homog(live["xs"]) @ KinvT
-        live["m0"] = _homog(live["x0"]) @ KinvT
-        live["ms_P"], live["m0_P"] = live["ms"][:, P], live["m0"][:, P]
-        live["xs_O"], live["x0_O"] = live["xs"][:, O], live["x0"][:, O]
-    if len(live) and motion == "general":
-        _normalise_general(live, n_pts)
-        if len(live):
-            if n_pts:
-                _decompose(live, hint, n_off)
-            else:
-                _lines_only_decompose(live, hint)
-        if len(live):
-            live["Gk"], live["angle"] = _general_basis(live["R0"], live["t0"], live["n_star"], live["K"], live["Kinv"])
-            live["e0"] = np.einsum("bij,bj->bi", live["K"], live["t0"])
-    elif len(live) and motion == "rotation":
-        _rotation_basis(live, hint)
-    elif len(live):
-        _translation_basis(live, n_pts)
-    if len(live):
-        live["tau_O"] = np.zeros((len(live), n_off))
-        if n_off:
-            _off_plane(live, n_off)
-    if len(live):
-        tau = np.zeros((len(live), N))
-        tau[:, O] = live["tau_O"]
-        live["tau"] = tau
-        live["Zs"], live["depth_fallback"] = _desired_scale(live["ms"], tau, live["n_star"])
+    main = _plan_core(x0, xs, K, l0, ls, on_plane, motion, hint)
+    # A probe: the same plan from inputs moved by a relative _PROBE_STEP. A row whose plan moves
+    # by more than _PROBE_STEP/_ROUNDING * _ROUNDING_PX_GUARD px is so ill-conditioned that
+    # rounding alone (which differs between the batched and the scalar arithmetic) could move
+    # it by more than the planners' agreement: such rows, and rows whose decisions the probe
+    # flips (a refusal, a choice of decomposition), are left to the scalar planner.
+    rng = np.random.default_rng(0)  # fixed: the same inputs give the same plan, bit for bit
 
-    # Assemble the rows planned here, then plan the deferred rows with the scalar planner.
-    Gk = np.full((B, 4, 3, 3), np.nan)
-    e0 = np.full((B, 3), np.nan)
-    n_star = np.full((B, 3), np.nan)
-    tau = np.full((B, N), np.nan)
-    Zs = np.full((B, N), np.nan)
-    depth_fallback = np.zeros((B, N), bool)
-    angle = np.full(B, np.nan)
-    rows = live.idx
-    if len(rows):
-        Gk[rows], e0[rows], n_star[rows] = live["Gk"], live["e0"], live["n_star"]
-        tau[rows], Zs[rows], depth_fallback[rows], angle[rows] = live["tau"], live["Zs"], live["depth_fallback"], live["angle"]
-    errors = list(live.errors)
-    fallback = np.array(sorted(live.fallback), dtype=int)
-    for b in fallback:
-        kw = {"initial_lines": l0[b], "desired_lines": ls[b]} if M_lines else {}
-        try:
-            p = plan_image_path(x0[b], xs[b], PinholeCamera(K[b]), on_plane=scalar_on_plane, motion=motion,
-                                timing=timing, normal_hint=normal_hint, **kw)
-        except (PlanningError, ValueError) as exc:
-            errors[b] = exc
-            continue
-        Kb, Kib = K[b][None], np.linalg.inv(K[b])[None]
-        if motion == "general":
-            R0, b0 = p.camera_path(np.zeros(1))
-            Gk[b], angle[b] = (a[0] for a in _general_basis(R0, b0, p.n_star[None], Kb, Kib))
-        else:
-            sub = _Live(1)
-            sub["G0"], sub["K"], sub["Kinv"] = p.collineation(0.0)[None], Kb, Kib
-            if motion == "rotation":
-                _rotation_basis(sub, hint)
-            else:
-                sub["Gk"] = np.zeros((1, 4, 3, 3))
-                sub["Gk"][0, 0], sub["Gk"][0, 1] = np.eye(3), p.collineation(0.0) - np.eye(3)
-                sub["angle"] = np.zeros(1)
-            Gk[b], angle[b] = sub["Gk"][0], sub["angle"][0]
-        e0[b], n_star[b], tau[b] = p.e0, p.n_star, p.tau
-        Zs[b], depth_fallback[b] = p.Z_star_over_d, p.depth_fallback
+    def moved(a):
+        return a * (1.0 + _PROBE_STEP * rng.choice([-1.0, 1.0], size=a.shape))
 
-    ok = np.array([e is None for e in errors])
-    path = BatchImagePath(motion, timing, ok, errors, fallback, Gk, xs, tau, e0, n_star, Zs, depth_fallback, angle,
-                          ls if M_lines else None)
-    # As the scalar planner: no planned point may cross the camera plane (checked on 201 instants).
-    t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
-    planned_here = np.zeros(B, bool)
-    planned_here[rows] = True
-    if planned_here.any():
+    Kp = K.copy()
+    Kp[:, :2] = moved(K[:, :2])
+    moved_xs = moved(xs)
+    probe = _plan_core(moved(x0), moved_xs, Kp, moved(l0), moved(ls), on_plane, motion, hint)
+    status_main, status_probe = _status(main, B), _status(probe, B)
+    errors = [main.errors[b] if status_main[b] == _FAIL and status_probe[b] == _FAIL else None for b in range(B)]
+    both = (status_main == _OK) & (status_probe == _OK)
+    defer = ~both & ~((status_main == _FAIL) & (status_probe == _FAIL))
+    lines_star = ls if M_lines else None
+    path = _assemble(main, motion, timing, B, xs, lines_star, errors)
+    if both.any():
+        t = np.linspace(0.0, 1.0, 11)
+        a = path.evaluate(t)
+        b = _assemble(probe, motion, timing, B, moved_xs, lines_star, errors).evaluate(t)
+        with np.errstate(invalid="ignore"):
+            d_px = np.abs(a[0] - b[0]).max(axis=(1, 2, 3))
+            v_scale = np.maximum(np.abs(a[1]).max(axis=(1, 2, 3)) / 1e3, 1.0)
+            d_v = np.abs(a[1] - b[1]).max(axis=(1, 2, 3)) / v_scale
+            d_rho = (np.abs(a[2] - b[2]) / np.abs(a[2])).max(axis=(1, 2))
+        amplified = _PROBE_STEP / _ROUNDING
+        agree = (d_px <= _ROUNDING_PX_GUARD * amplified) & (d_v <= _ROUNDING_PX_GUARD * amplified) & (
+            d_rho <= _ROUNDING_REL_GUARD * amplified)
+        defer |= both & ~agree
+        # As the scalar planner: no planned point may cross the camera plane (201 instants);
+        # a point within rounding of the camera plane is left to the scalar planner.
+        t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
         alpha = path.alphas(t_check)
-        behind = planned_here & ~(alpha > 0).all(axis=(1, 2))
-        for b in np.flatnonzero(behind):
-            ti, pi = np.argwhere(~(alpha[b] > 0))[0]
-            errors[b] = PlanningError(
+        with np.errstate(invalid="ignore"):
+            low = alpha.min(axis=(1, 2))
+        checked = both & ~defer
+        defer |= checked & (np.abs(low) <= 1e-9)
+        behind = checked & ~(np.abs(low) <= 1e-9) & ~(alpha > 0).all(axis=(1, 2))
+        for r in np.flatnonzero(behind):
+            ti, pi = np.argwhere(~(alpha[r] > 0))[0]
+            errors[r] = PlanningError(
                 f"the planned path takes point {pi} behind the camera (Z <= 0) at t = {t_check[ti]:.3f}; "
                 "the decomposition or K-hat is inconsistent with the images")
-        path._refuse(behind)
+    fallback = np.flatnonzero(defer)
+    path.fallback_rows = fallback
+    for r in fallback:
+        kw = {"initial_lines": l0[r], "desired_lines": ls[r]} if M_lines else {}
+        try:
+            p = plan_image_path(x0[r], xs[r], PinholeCamera(K[r]), on_plane=scalar_on_plane, motion=motion,
+                                timing=timing, normal_hint=normal_hint, **kw)
+        except (PlanningError, ValueError) as exc:
+            errors[r] = exc
+            continue
+        path._set_row(r, *_basis_of_scalar(p, motion, K[r], hint))
+    path.errors = errors
+    path._refuse(np.array([e is not None for e in errors]))
     return path
+
+
+_OK, _FAIL, _DEFER = 0, 1, 2
+
+
+def _status(live, B):
+    s = np.full(B, _FAIL)
+    s[live.idx] = _OK
+    s[np.asarray(live.fallback, dtype=int)] = _DEFER
+    return s
+
+
+def _assemble(live, motion, timing, B, xs, lines_star, errors):
+    """A BatchImagePath with the rows of ``live``; the others NaN until set or refused."""
+    N = xs.shape[1]
+    Gk = np.full((B, 4, 3, 3), np.nan)
+    e0, n_star = np.full((B, 3), np.nan), np.full((B, 3), np.nan)
+    tau, Zs = np.full((B, N), np.nan), np.full((B, N), np.nan)
+    depth_fallback = np.zeros((B, N), bool)
+    angle = np.full(B, np.nan)
+    r = live.idx
+    if len(r):
+        Gk[r], e0[r], n_star[r], angle[r] = live["Gk"], live["e0"], live["n_star"], live["angle"]
+        tau[r], Zs[r], depth_fallback[r] = live["tau"], live["Zs"], live["depth_fallback"]
+    ok = np.zeros(B, bool)
+    ok[r] = True
+    return BatchImagePath(motion, timing, ok, list(errors), np.zeros(0, int), Gk, xs, tau, e0, n_star, Zs,
+                          depth_fallback, angle, lines_star)
+
+
+def _basis_of_scalar(p, motion, K, hint):
+    """The basis of a scalar plan, from its public attributes: (Gk, angle, e0, n*, tau, Z*/d*, fallback)."""
+    Kb, Kib = K[None], np.linalg.inv(K)[None]
+    if motion == "general":
+        R0, b0 = p.camera_path(np.zeros(1))
+        Gk, angle = _general_basis(R0, b0, p.n_star[None], Kb, Kib)
+        Gk, angle = Gk[0], angle[0]
+    elif motion == "rotation":
+        sub = _Live(1)
+        sub["G0"], sub["K"], sub["Kinv"] = p.collineation(0.0)[None], Kb, Kib
+        _rotation_basis(sub, hint)  # A = G(0) exactly: the same A, g0 and phi as the scalar path
+        Gk, angle = sub["Gk"][0], sub["angle"][0]
+    else:
+        Gk = np.zeros((4, 3, 3))
+        Gk[0], Gk[1] = np.eye(3), p.collineation(0.0) - np.eye(3)
+        angle = 0.0
+    return Gk, angle, p.e0, p.n_star, p.tau, p.Z_star_over_d, p.depth_fallback
 
 
 def _lines_only_decompose(live, hint):
