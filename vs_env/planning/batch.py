@@ -59,10 +59,14 @@ _CHUNK = 16384
 #: The probe's relative step on the inputs, the relative rounding it stands for, and the
 #: largest rounding effect tolerated on the batched rows (px; relative for depth ratios):
 #: a row that would move more is planned by the scalar planner.
-_PROBE_STEP = 1e-10
+_PROBE_STEP = 1e-12
 _ROUNDING = 1e-15
-_ROUNDING_PX_GUARD = 1e-10
-_ROUNDING_REL_GUARD = 1e-10
+#: The estimate of the disagreement misses by up to ~10x on random scenes (measured): a row is
+#: kept in the batch when the estimate is below agreement_px / _SAFETY.
+_SAFETY = 3.0
+#: Rows whose OpenCV decomposition (in the scalar planner) would be orthonormal to less than
+#: this are left to the scalar planner (see _opencv_orthogonality_error).
+_OPENCV_ERROR_GUARD = 1e-11
 #: Rows whose DLT rank ratio sigma_8/sigma_1 falls below this are left to the scalar planner:
 #: its own threshold is 1e-8, and the batched estimate of the ratio is only trusted well above it.
 _DLT_RANK_GUARD = 1e-6
@@ -315,6 +319,12 @@ class _Live:
     def __len__(self):
         return len(self.idx)
 
+    def copy(self):
+        other = _Live(0)
+        other.idx, other.errors, other.fallback = self.idx.copy(), list(self.errors), list(self.fallback)
+        other.a, other.motion = dict(self.a), self.motion
+        return other
+
 
 def _homog(x):
     return np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
@@ -466,6 +476,63 @@ def _decompositions(H):
     return np.stack(Rs, 1), np.stack(ts, 1), np.stack(ns, 1), gap
 
 
+def _opencv_decomposition_error(H, R4, t4, n4):
+    """``max |R^T R - I|`` of the rotations that the scalar planner's OpenCV call would return.
+
+    The scalar planner decomposes with ``cv2.decomposeHomographyMat``: the analytic method of
+    Malis & Vargas (INRIA RR-6303, 2007), which builds n* from the minors of
+    ``S = H^T H - I`` (on the row or column of the largest |S_ii|) and
+    ``R = H (I - (2/v) t_e n^T)``. In some configurations it loses several digits (its R
+    is then orthonormal to 1e-12 only, and the scalar plan carries that error along its
+    path, up to a few 1e-9 px). Recomputing those formulas here measures the loss: the
+    rows where it is large are planned by the scalar planner itself, whose result the
+    batch cannot reproduce to rounding there. H (L, 3, 3) normalised; returns (L,).
+    """
+    S = np.swapaxes(H, 1, 2) @ H - np.eye(3)
+    others = ((1, 2), (0, 2), (0, 1))
+
+    def neg_minor(i, j):
+        (r1, r2), (c1, c2) = others[i], others[j]
+        return S[:, r1, c2] * S[:, r2, c1] - S[:, r1, c1] * S[:, r2, c2]
+
+    with np.errstate(invalid="ignore"):
+        M00, M11, M22 = neg_minor(0, 0), neg_minor(1, 1), neg_minor(2, 2)
+        r00, r11, r22 = np.sqrt(M00), np.sqrt(M11), np.sqrt(M22)
+        e12 = np.where(neg_minor(1, 2) >= 0, 1.0, -1.0)
+        e02 = np.where(neg_minor(0, 2) >= 0, 1.0, -1.0)
+        e01 = np.where(neg_minor(0, 1) >= 0, 1.0, -1.0)
+        k = np.argmax(np.abs(np.diagonal(S, axis1=1, axis2=2)), axis=1)
+        S01, S02, S12 = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+        # The two normals before normalisation, on the largest diagonal entry (one column per case).
+        na_cases = np.stack([
+            np.stack([S[:, 0, 0], S01 + r22, S02 + e12 * r11], 1),
+            np.stack([S01 + r22, S[:, 1, 1], S12 - e02 * r00], 1),
+            np.stack([S02 + e01 * r11, S12 + r00, S[:, 2, 2]], 1)], 1)
+        nb_cases = np.stack([
+            np.stack([S[:, 0, 0], S01 - r22, S02 - e12 * r11], 1),
+            np.stack([S01 - r22, S[:, 1, 1], S12 + e02 * r00], 1),
+            np.stack([S02 - e01 * r11, S12 - r00, S[:, 2, 2]], 1)], 1)
+        rows = np.arange(len(H))
+        na, nb = na_cases[rows, k], nb_cases[rows, k]
+        na = na / np.linalg.norm(na, axis=1, keepdims=True)
+        nb = nb / np.linalg.norm(nb, axis=1, keepdims=True)
+        trS = np.trace(S, axis1=1, axis2=2)
+        v = 2.0 * np.sqrt(1.0 + trS - M00 - M11 - M22)
+        eps = np.where(S[rows, k, k] >= 0, 1.0, -1.0)[:, None]
+        r = np.sqrt(2.0 + trS + v)[:, None]
+        n_t = np.sqrt(2.0 + trS - v)[:, None]
+        worst = np.zeros(len(H))
+        for te, n in ((0.5 * n_t * (eps * r * nb - n_t * na), na), (0.5 * n_t * (eps * r * na - n_t * nb), nb)):
+            R = H @ (np.eye(3) - (2.0 / v)[:, None, None] * te[:, :, None] * n[:, None, :])
+            R = R * np.sign(np.linalg.det(R))[:, None, None]
+            t = np.einsum("bij,bj->bi", R, te)
+            # Its loss: orthogonality of R, and the distance to the nearest accurate solution.
+            dist = np.abs(R[:, None] - R4).max(axis=(2, 3)) + np.abs(t[:, None] - t4).max(axis=2) + np.abs(n[:, None] - n4).max(axis=2)
+            worst = np.maximum(worst, np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2)))
+            worst = np.maximum(worst, dist.min(axis=1))
+    return np.where(np.isfinite(worst), worst, np.inf)
+
+
 def _decompose(live, hint, n_off):
     """Batched ``decompose_collineation``: visibility filter, parallax test, normal hint."""
     H = live["H0"]
@@ -518,7 +585,11 @@ def _decompose(live, hint, n_off):
         choice = np.where(decisive, best, by_hint)
         tie &= ~decisive
     live["choice"] = choice
-    live.defer(near | tie | undecided)
+    # OpenCV's rotation branch (max |S| < 0.001) hands the scalar planner the SVD method used here.
+    H = live["H0"]
+    S = np.abs(np.swapaxes(H, 1, 2) @ H - np.eye(3)).max(axis=(1, 2))
+    live["cv_err"] = np.where(S >= 1e-3, _opencv_decomposition_error(H, live["R4"], live["t4"], live["n4"]), 0.0)
+    live.defer(near | tie | undecided | (live["cv_err"] > _OPENCV_ERROR_GUARD))
     k = live["choice"]
     rows = np.arange(len(live))
     live["R0"], live["t0"], live["n_star"] = live["R4"][rows, k], live["t4"][rows, k], live["n4"][rows, k]
@@ -700,8 +771,8 @@ def _as_K(K_hat, B):
     return np.ascontiguousarray(K)
 
 
-def _plan_core(x0, xs, K, l0, ls, on_plane, motion, hint):
-    """The batched pipeline on B rows; returns the _Live of the rows it planned."""
+def _plan_front(x0, xs, K, l0, ls, on_plane, motion):
+    """Checks of the data and the DLT on B rows; returns the _Live of the rows still planned."""
     B, N = x0.shape[:2]
     M_lines = l0.shape[1]
     n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
@@ -723,6 +794,13 @@ def _plan_core(x0, xs, K, l0, ls, on_plane, motion, hint):
         _degenerate("current points", live, "x0_P")
     if len(live):
         _dlt(live, n_pts, M_lines)
+    return live
+
+
+def _plan_back(live, on_plane, motion, hint, N, M_lines):
+    """From G0 to the path basis: normalisation, decomposition or Props 1/2, off-plane points."""
+    P, O = on_plane, ~on_plane
+    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
     if len(live):
         live["Kinv"] = np.linalg.inv(live["K"])
         KinvT = np.swapaxes(live["Kinv"], 1, 2)
@@ -768,6 +846,7 @@ def plan_image_paths_batch(
     initial_lines=None,
     desired_lines=None,
     normal_hint=(0.0, 0.0, 1.0),
+    agreement_px: float = 1e-9,
 ) -> BatchImagePath:
     """Plan B pinhole episodes at once; row b equals ``plan_image_path`` on episode b.
 
@@ -781,6 +860,11 @@ def plan_image_paths_batch(
     timing : "min_acceleration" | "min_energy".
     initial_lines, desired_lines : (B, M, 3) homogeneous image lines of the plane (both or neither).
     normal_hint : (3,), as in ``plan_image_path``.
+    agreement_px : the agreement with ``plan_image_path`` to keep a row in the batch (px for
+        points and velocities per 1000 px/unit time, relative for depth ratios). Rows whose
+        estimated disagreement is larger (ill-conditioned plans, where the two planners'
+        roundings, chiefly OpenCV's decomposition in the scalar one, part by more) are planned
+        by the scalar planner. ``float("inf")`` keeps every row the batch can decide.
 
     Returns
     -------
@@ -820,6 +904,9 @@ def plan_image_paths_batch(
         raise ValueError(f"normal_hint must be a finite non-zero 3-vector, got {normal_hint!r}")
     hint = hint / np.linalg.norm(hint)
     M_lines = l0.shape[1]
+    agreement_px = float(agreement_px)
+    if not agreement_px > 0:
+        raise ValueError(f"agreement_px must be positive (px), got {agreement_px}")
 
     scalar_on_plane = on_plane
     if motion == "rotation":
@@ -837,21 +924,20 @@ def plan_image_paths_batch(
             "with exactly 3 plane points and >= 8 points in all, the 3 define a virtual plane"
         )
 
-    main = _plan_core(x0, xs, K, l0, ls, on_plane, motion, hint)
-    # A probe: the same plan from inputs moved by a relative _PROBE_STEP. A row whose plan moves
-    # by more than _PROBE_STEP/_ROUNDING * _ROUNDING_PX_GUARD px is so ill-conditioned that
-    # rounding alone (which differs between the batched and the scalar arithmetic) could move
-    # it by more than the planners' agreement: such rows, and rows whose decisions the probe
-    # flips (a refusal, a choice of decomposition), are left to the scalar planner.
-    rng = np.random.default_rng(0)  # fixed: the same inputs give the same plan, bit for bit
+    front = _plan_front(x0, xs, K, l0, ls, on_plane, motion)
+    # A probe: the same plan from a G0 moved by a relative _PROBE_STEP measures how much each
+    # row's plan amplifies the rounding of G0 (which differs between the batched and the scalar
+    # arithmetic). Rows whose estimated disagreement with the scalar planner exceeds
+    # agreement_px, and rows whose decisions the probe flips (a refusal, a choice of
+    # decomposition), are left to the scalar planner.
+    probe = front.copy()
+    if len(probe):
+        rng = np.random.default_rng(0)  # fixed: the same inputs give the same plan, bit for bit
+        probe["G0"] = probe["G0"] * (1.0 + _PROBE_STEP * rng.choice([-1.0, 1.0], size=probe["G0"].shape))
+    main = _plan_back(front, on_plane, motion, hint, N, M_lines)
+    probe = _plan_back(probe, on_plane, motion, hint, N, M_lines)
+    moved_xs = xs
 
-    def moved(a):
-        return a * (1.0 + _PROBE_STEP * rng.choice([-1.0, 1.0], size=a.shape))
-
-    Kp = K.copy()
-    Kp[:, :2] = moved(K[:, :2])
-    moved_xs = moved(xs)
-    probe = _plan_core(moved(x0), moved_xs, Kp, moved(l0), moved(ls), on_plane, motion, hint)
     status_main, status_probe = _status(main, B), _status(probe, B)
     errors = [main.errors[b] if status_main[b] == _FAIL and status_probe[b] == _FAIL else None for b in range(B)]
     both = (status_main == _OK) & (status_probe == _OK)
@@ -862,15 +948,23 @@ def plan_image_paths_batch(
         t = np.linspace(0.0, 1.0, 11)
         a = path.evaluate(t)
         b = _assemble(probe, motion, timing, B, moved_xs, lines_star, errors).evaluate(t)
+        cv_err = np.zeros(B)
+        if "cv_err" in main.a:
+            cv_err[main.idx] = main["cv_err"]
         with np.errstate(invalid="ignore"):
-            d_px = np.abs(a[0] - b[0]).max(axis=(1, 2, 3))
             v_scale = np.maximum(np.abs(a[1]).max(axis=(1, 2, 3)) / 1e3, 1.0)
-            d_v = np.abs(a[1] - b[1]).max(axis=(1, 2, 3)) / v_scale
-            d_rho = (np.abs(a[2] - b[2]) / np.abs(a[2])).max(axis=(1, 2))
-        amplified = _PROBE_STEP / _ROUNDING
-        agree = (d_px <= _ROUNDING_PX_GUARD * amplified) & (d_v <= _ROUNDING_PX_GUARD * amplified) & (
-            d_rho <= _ROUNDING_REL_GUARD * amplified)
+            sens_px = np.maximum(np.abs(a[0] - b[0]).max(axis=(1, 2, 3)),
+                                 np.abs(a[1] - b[1]).max(axis=(1, 2, 3)) / v_scale) / _PROBE_STEP
+            sens_rho = (np.abs(a[2] - b[2]) / np.abs(a[2])).max(axis=(1, 2)) / _PROBE_STEP
+            px_scale = np.abs(a[0]).max(axis=(1, 2, 3))
+            rounding = np.maximum(cv_err, _ROUNDING)
+            # Estimated disagreement: the rounding of G0 through the plan's sensitivity, and the
+            # scalar planner's own decomposition error along its path.
+            est_px = np.maximum(sens_px * rounding, cv_err * px_scale)
+            est_rho = np.maximum(sens_rho * rounding, cv_err)
+        agree = (est_px <= agreement_px / _SAFETY) & (est_rho <= agreement_px / _SAFETY)
         defer |= both & ~agree
+        path.estimated_disagreement = np.where(both & agree, np.maximum(est_px, est_rho), np.nan)
         # As the scalar planner: no planned point may cross the camera plane (201 instants);
         # a point within rounding of the camera plane is left to the scalar planner.
         t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
