@@ -148,13 +148,14 @@ class BatchImagePath:
                 raise ValueError(f"per-row instants must have shape (B, T) with B = {self.batch_size}, got {t.shape}")
             flat, _ = check_instants(t.reshape(-1))
             t = flat.reshape(t.shape)
-        else:
-            t, scalar = check_instants(t)
-            if scalar:
-                raise ValueError("t must be a 1-D array of instants (T,) or (B, T); for one instant pass [t]")
-            t = np.broadcast_to(t, (self.batch_size, len(t)))
-        q, dq = timing_law(self.timing)(t)
-        return np.asarray(q, float), np.asarray(dq, float)
+            q, dq = timing_law(self.timing)(t)
+            return np.asarray(q, float), np.asarray(dq, float)
+        t, scalar = check_instants(t)
+        if scalar:
+            raise ValueError("t must be a 1-D array of instants (T,) or (B, T); for one instant pass [t]")
+        q, dq = timing_law(self.timing)(t)  # once for the shared grid
+        shape = (self.batch_size, len(t))
+        return np.broadcast_to(np.asarray(q, float), shape), np.broadcast_to(np.asarray(dq, float), shape)
 
     def _coefficients(self, q, derivative: bool, rows=slice(None), dq=None):
         """(b, T, 4) coefficients of the basis for G(q), or for dG/dt = dq dG/dq (given dq).
@@ -170,12 +171,19 @@ class BatchImagePath:
                 F[..., 0] = 1.0
                 F[..., 1] = 1.0 - q
             return F
-        th = self.angle[rows, None]
+        th = self.angle[rows]
         small = th < 1e-6
-        ths = np.where(small, 1.0, th)
-        sh, ch = np.sin(0.5 * q * th), np.cos(0.5 * q * th)
-        a = np.where(small, q, 2.0 * sh * ch / ths)  # sin(q th)/th
-        b = np.where(small, 0.5 * q * q, 2.0 * (sh / ths) ** 2)  # (1 - cos(q th))/th^2
+        inv = 1.0 / np.where(small, 1.0, th)
+        x = q * (0.5 * th)[:, None]
+        sh, ch = np.sin(x), np.cos(x)
+        a = sh * ch
+        a *= (2.0 * inv)[:, None]  # sin(q th)/th
+        b = sh * inv[:, None]
+        b *= b
+        b *= 2.0  # (1 - cos(q th))/th^2
+        if small.any():  # th -> 0: the limits q and q^2/2
+            a[small] = np.broadcast_to(q, a.shape)[small]
+            b[small] = 0.5 * np.broadcast_to(q, b.shape)[small] ** 2
         if not derivative:
             F[..., 0] = 1.0
             F[..., 1] = a
@@ -426,9 +434,11 @@ def _normalise_general(live, n_pts):
     H = Kinv @ live["G0"] @ K
     sv = np.linalg.svd(H, compute_uv=False)
     if n_pts:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            live["H0"] = H / sv[:, 1, None, None]
         live.fail(sv[:, 1] <= 1e-12 * np.maximum(sv[:, 0], 1e-300),
                   "the homography is rank-deficient (sigma_2 = 0); it cannot be normalised")
-        H = (Kinv @ live["G0"] @ K) / np.linalg.svd(Kinv @ live["G0"] @ K, compute_uv=False)[:, 1, None, None]
+        H = live["H0"]
         s = np.einsum("bij,bnj,bni->bn", H, live["ms_P"], live["m0_P"])
         neg, pos = np.all(s < 0, axis=1), np.all(s > 0, axis=1)
         H = np.where(neg[:, None, None], -H, H)
@@ -533,7 +543,7 @@ def _opencv_decomposition_error(H, R4, t4, n4):
     return np.where(np.isfinite(worst), worst, np.inf)
 
 
-def _decompose(live, hint, n_off):
+def _decompose(live, hint, n_off, measure_opencv=True):
     """Batched ``decompose_collineation``: visibility filter, parallax test, normal hint."""
     H = live["H0"]
     R, t, n, gap = _decompositions(H)
@@ -588,7 +598,9 @@ def _decompose(live, hint, n_off):
     # OpenCV's rotation branch (max |S| < 0.001) hands the scalar planner the SVD method used here.
     H = live["H0"]
     S = np.abs(np.swapaxes(H, 1, 2) @ H - np.eye(3)).max(axis=(1, 2))
-    live["cv_err"] = np.where(S >= 1e-3, _opencv_decomposition_error(H, live["R4"], live["t4"], live["n4"]), 0.0)
+    live["cv_err"] = np.zeros(len(live))
+    if measure_opencv:
+        live["cv_err"] = np.where(S >= 1e-3, _opencv_decomposition_error(H, live["R4"], live["t4"], live["n4"]), 0.0)
     live.defer(near | tie | undecided | (live["cv_err"] > _OPENCV_ERROR_GUARD))
     k = live["choice"]
     rows = np.arange(len(live))
@@ -797,7 +809,7 @@ def _plan_front(x0, xs, K, l0, ls, on_plane, motion):
     return live
 
 
-def _plan_back(live, on_plane, motion, hint, N, M_lines):
+def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
     """From G0 to the path basis: normalisation, decomposition or Props 1/2, off-plane points."""
     P, O = on_plane, ~on_plane
     n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
@@ -812,7 +824,7 @@ def _plan_back(live, on_plane, motion, hint, N, M_lines):
         _normalise_general(live, n_pts)
         if len(live):
             if n_pts:
-                _decompose(live, hint, n_off)
+                _decompose(live, hint, n_off, measure_opencv=not probe)
             else:
                 _lines_only_decompose(live, hint)
         if len(live):
@@ -935,7 +947,7 @@ def plan_image_paths_batch(
         rng = np.random.default_rng(0)  # fixed: the same inputs give the same plan, bit for bit
         probe["G0"] = probe["G0"] * (1.0 + _PROBE_STEP * rng.choice([-1.0, 1.0], size=probe["G0"].shape))
     main = _plan_back(front, on_plane, motion, hint, N, M_lines)
-    probe = _plan_back(probe, on_plane, motion, hint, N, M_lines)
+    probe = _plan_back(probe, on_plane, motion, hint, N, M_lines, probe=True)
     moved_xs = xs
 
     status_main, status_probe = _status(main, B), _status(probe, B)

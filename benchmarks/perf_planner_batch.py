@@ -1,0 +1,134 @@
+"""Batched planner speed: B episodes planned and evaluated at once, against ``plan_image_path`` per episode.
+
+A vector env resets many episodes at once; the question is whether a reset costs less
+than an env step. Both planners run in the same process on the same random scenes
+(FreeCamera-like: one K, plane points seen from random poses), each episode evaluated
+over the plan's instants (points, velocities, depth ratios). Also reported: the share of
+rows the batched planner hands to the scalar one (see ``vs_env.planning.batch``), on these
+scenes and on harder ones (off-plane points, 0.5 px noise, 30% wrong K-hat).
+
+    python -m benchmarks.perf_planner_batch [--batch 1024] [--points 4] [--instants 401]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from benchmarks.timing import best_time
+from vs_env.cameras import PinholeCamera
+from vs_env.planning import PlanningError, plan_image_path
+from vs_env.planning.batch import plan_image_paths_batch
+
+try:  # the scene generators are moving into the package
+    from vs_env.planning.scenes import random_K, random_scene
+except ImportError:
+    from benchmarks.scenes import random_K, random_scene
+
+
+def _scenes(rng, batch, n_plane, n_off, K=None):
+    return [random_scene(rng, n_plane=n_plane, n_off=n_off, K=random_K(rng) if K is None else K) for _ in range(batch)]
+
+
+def _images(scenes, rng=None, noise_px=0.0):
+    x0 = np.stack([s.initial for s in scenes])
+    xs = np.stack([s.desired for s in scenes])
+    if noise_px:
+        x0 = x0 + rng.normal(0.0, noise_px, x0.shape)
+        xs = xs + rng.normal(0.0, noise_px, xs.shape)
+    return x0, xs
+
+
+def fallback_share(batch: int = 512, seed: int = 1) -> dict:
+    """Rows planned by the scalar planner, per scene family (agreement 1e-9 px and unbounded)."""
+    out = {}
+    families = {
+        "plane4_exact": dict(n_plane=4, n_off=0, noise=0.0, wrong_K=0.0),
+        "plane4_noise0.5px": dict(n_plane=4, n_off=0, noise=0.5, wrong_K=0.0),
+        "plane6_off4_noise0.5px_wrongK30%": dict(n_plane=6, n_off=4, noise=0.5, wrong_K=0.3),
+    }
+    for name, f in families.items():
+        rng = np.random.default_rng(seed)
+        K = random_K(rng)
+        scenes = _scenes(rng, batch, f["n_plane"], f["n_off"], K)
+        x0, xs = _images(scenes, rng, f["noise"])
+        K_hat = np.broadcast_to(K, (batch, 3, 3)).copy()
+        if f["wrong_K"]:
+            K_hat[:, [0, 1, 0, 1], [0, 1, 2, 2]] *= 1.0 + f["wrong_K"] * rng.uniform(-1, 1, (batch, 4))
+        row = {}
+        for label, agreement in (("agreement_1e-9px", 1e-9), ("agreement_inf", float("inf"))):
+            bp = plan_image_paths_batch(x0, xs, K_hat, scenes[0].on_plane, agreement_px=agreement)
+            row[label] = {"fallback_rows": int(len(bp.fallback_rows)), "fallback_share": len(bp.fallback_rows) / batch,
+                          "refused_rows": int((~bp.ok).sum())}
+        out[name] = row
+    return out
+
+
+def run(batch: int = 1024, n_points: int = 4, n_instants: int = 401, n_scalar: int = 64, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    K = random_K(rng, skew=False)
+    scenes = _scenes(rng, batch, n_points, 0, K)
+    x0, xs = _images(scenes)
+    on = scenes[0].on_plane
+    t = np.linspace(0.0, 1.0, n_instants)
+    cam = PinholeCamera(K)
+
+    def scalar():
+        for b in range(n_scalar):
+            try:
+                p = plan_image_path(x0[b], xs[b], cam, on_plane=on)
+            except (PlanningError, ValueError):
+                continue
+            p.points(t)
+            p.point_velocities(t)
+            p.depth_ratios(t)
+
+    def scalar_plan():
+        for b in range(n_scalar):
+            try:
+                plan_image_path(x0[b], xs[b], cam, on_plane=on)
+            except (PlanningError, ValueError):
+                continue
+
+    def batched():
+        plan_image_paths_batch(x0, xs, K, on).evaluate(t)
+
+    bp = plan_image_paths_batch(x0, xs, K, on)
+    t_step = np.full((batch, 1), 0.37)
+    us = 1e6
+    res = {
+        "batch": batch,
+        "points": n_points,
+        "instants": n_instants,
+        "scalar_plan_and_evaluate_us_per_env": best_time(scalar, repeat=3) * us / n_scalar,
+        "scalar_plan_us_per_env": best_time(scalar_plan, repeat=3) * us / n_scalar,
+        "batched_plan_and_evaluate_us_per_env": best_time(batched, repeat=3) * us / batch,
+        "batched_plan_us_per_env": best_time(lambda: plan_image_paths_batch(x0, xs, K, on), repeat=3) * us / batch,
+        "batched_evaluate_us_per_env": best_time(lambda: bp.evaluate(t), repeat=3) * us / batch,
+        "batched_evaluate_one_instant_us_per_env": best_time(lambda: bp.evaluate(t_step), repeat=5) * us / batch,
+        "fallback_rows": int(len(bp.fallback_rows)),
+        "refused_rows": int((~bp.ok).sum()),
+    }
+    res["speedup_plan_and_evaluate"] = res["scalar_plan_and_evaluate_us_per_env"] / res["batched_plan_and_evaluate_us_per_env"]
+    res["speedup_plan"] = res["scalar_plan_us_per_env"] / res["batched_plan_us_per_env"]
+    return res
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--points", type=int, default=4)
+    ap.add_argument("--instants", type=int, default=401)
+    ap.add_argument("--scalar-episodes", type=int, default=64)
+    ap.add_argument("--no-fallback-share", action="store_true", help="skip the fallback-share families")
+    a = ap.parse_args(argv)
+    out = {"speed": run(a.batch, a.points, a.instants, a.scalar_episodes)}
+    if not a.no_fallback_share:
+        out["fallback"] = fallback_share()
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
