@@ -281,3 +281,49 @@ def test_deterministic():
     b = plan_image_paths_batch(x0, xs, K, scenes[0].on_plane).evaluate(T_GRID)
     for u, v in zip(a, b):
         np.testing.assert_array_equal(u, v)
+
+
+def test_unbounded_agreement_keeps_the_rows_in_the_batch():
+    """agreement_px=inf: no probe, the scalar planner only where the batch cannot decide.
+
+    Its contract is the scalar planner's own accuracy against ground truth (1e-6 px,
+    tests/test_planner.py): the rows the default defers are ill-conditioned ones, where the two
+    planners' roundings part by more than 1e-9 px, not by more than that.
+    """
+    rng = np.random.default_rng(101)
+    scenes = [random_scene(rng, K=random_K(rng)) for _ in range(40)]
+    x0, xs = images(scenes, 0.5, rng)
+    K_hat = np.stack([miscalibrated(s.K, rng, 0.3) for s in scenes])
+    strict = plan_image_paths_batch(x0, xs, K_hat, scenes[0].on_plane)
+    loose = plan_image_paths_batch(x0, xs, K_hat, scenes[0].on_plane, agreement_px=np.inf)
+    assert set(loose.fallback_rows) <= set(strict.fallback_rows)
+    np.testing.assert_array_equal(loose.ok, strict.ok)
+    # The rows both planners kept in the batch are the same arithmetic: bit-identical.
+    kept = np.setdiff1d(np.flatnonzero(strict.ok), strict.fallback_rows)
+    np.testing.assert_array_equal(loose.points(T_GRID)[kept], strict.points(T_GRID)[kept])
+    assert np.all(np.isfinite(strict.estimated_disagreement[kept]))
+    assert np.all(strict.estimated_disagreement[kept] <= 1e-9)
+    pts = loose.points(T_GRID)
+    for b in np.flatnonzero(loose.ok):
+        p = plan_image_path(x0[b], xs[b], PinholeCamera(K_hat[b]), on_plane=scenes[0].on_plane)
+        np.testing.assert_allclose(pts[b], p.points(T_GRID), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="agreement_px"):
+        plan_image_paths_batch(x0, xs, K_hat, scenes[0].on_plane, agreement_px=0.0)
+
+
+def test_a_row_does_not_depend_on_its_batch():
+    """Row b planned among others, alone, or after a refused row: bit-identical."""
+    rng = np.random.default_rng(111)
+    scenes = [random_scene(rng, K=random_K(rng)) for _ in range(6)]
+    x0, xs = images(scenes, 0.3, rng)
+    K = np.stack([s.K for s in scenes])
+    on = scenes[0].on_plane
+    full = plan_image_paths_batch(x0, xs, K, on).evaluate(T_GRID)
+    x0_bad = x0.copy()
+    x0_bad[0, 0, 0] = np.nan
+    shifted = plan_image_paths_batch(x0_bad, xs, K, on).evaluate(T_GRID)
+    for b in range(1, 6):
+        alone = plan_image_paths_batch(x0[b:b + 1], xs[b:b + 1], K[b:b + 1], on).evaluate(T_GRID)
+        for u, v, w in zip(full, alone, shifted):
+            np.testing.assert_array_equal(u[b], v[0])
+            np.testing.assert_array_equal(u[b], w[b])

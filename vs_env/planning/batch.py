@@ -60,6 +60,7 @@ _CHUNK = 16384
 #: largest rounding effect tolerated on the batched rows (px; relative for depth ratios):
 #: a row that would move more is planned by the scalar planner.
 _PROBE_STEP = 1e-12
+_PROBE_SIGNS = np.array([[1.0, -1.0, 1.0], [-1.0, -1.0, 1.0], [1.0, 1.0, -1.0]])
 _ROUNDING = 1e-15
 #: The estimate of the disagreement misses by up to ~10x on random scenes (measured): a row is
 #: kept in the batch when the estimate is below agreement_px / _SAFETY.
@@ -943,11 +944,13 @@ def plan_image_paths_batch(
     # agreement_px, and rows whose decisions the probe flips (a refusal, a choice of
     # decomposition), are left to the scalar planner.
     probe = front.copy()
-    if len(probe):
-        rng = np.random.default_rng(0)  # fixed: the same inputs give the same plan, bit for bit
-        probe["G0"] = probe["G0"] * (1.0 + _PROBE_STEP * rng.choice([-1.0, 1.0], size=probe["G0"].shape))
+    measure = np.isfinite(agreement_px)  # an unbounded agreement needs no probe
+    if measure and len(probe):
+        # One fixed direction for every row: a row's plan depends on its own data only, not on
+        # its place in the batch.
+        probe["G0"] = probe["G0"] * (1.0 + _PROBE_STEP * _PROBE_SIGNS)
     main = _plan_back(front, on_plane, motion, hint, N, M_lines)
-    probe = _plan_back(probe, on_plane, motion, hint, N, M_lines, probe=True)
+    probe = _plan_back(probe, on_plane, motion, hint, N, M_lines, probe=True) if measure else main
     moved_xs = xs
 
     status_main, status_probe = _status(main, B), _status(probe, B)
@@ -956,7 +959,8 @@ def plan_image_paths_batch(
     defer = ~both & ~((status_main == _FAIL) & (status_probe == _FAIL))
     lines_star = ls if M_lines else None
     path = _assemble(main, motion, timing, B, xs, lines_star, errors)
-    if both.any():
+    path.estimated_disagreement = np.full(B, np.nan)
+    if measure and both.any():
         t = np.linspace(0.0, 1.0, 11)
         a = path.evaluate(t)
         b = _assemble(probe, motion, timing, B, moved_xs, lines_star, errors).evaluate(t)
@@ -977,6 +981,7 @@ def plan_image_paths_batch(
         agree = (est_px <= agreement_px / _SAFETY) & (est_rho <= agreement_px / _SAFETY)
         defer |= both & ~agree
         path.estimated_disagreement = np.where(both & agree, np.maximum(est_px, est_rho), np.nan)
+    if both.any():
         # As the scalar planner: no planned point may cross the camera plane (201 instants);
         # a point within rounding of the camera plane is left to the scalar planner.
         t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
