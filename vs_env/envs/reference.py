@@ -24,7 +24,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Reference", "plan_feasibility"]
+__all__ = ["Reference", "plan_feasibility", "batch_feasibility", "rotation_vectors"]
+
+
+def rotation_vectors(R: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors of rotations (..., 3, 3) by less than pi: ``theta u`` with
+    ``sin(theta) u = vee(R - R^T)/2`` and ``cos(theta) = (tr R - 1)/2``; stable for the small
+    rotations between two control instants, where scipy's general conversion costs 20x more."""
+    s = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    sin = np.linalg.norm(s, axis=-1)
+    cos = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    theta = np.arctan2(sin, cos)
+    # theta/sin(theta) -> 1 as theta -> 0.
+    scale = np.where(sin > 1e-12, theta / np.where(sin > 1e-12, sin, 1.0), 1.0)
+    return s * scale[..., None]
 
 
 @dataclass
@@ -93,9 +106,7 @@ def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, 
     c = -np.einsum("tij,tj->ti", Rt, d_star_hat * b)
     # Twist between consecutive instants, in the camera frame: v = R_k (c_{k+1} - c_k)/dt, w from R_k R_{k+1}^T.
     v = np.einsum("tij,tj->ti", R[:-1], c[1:] - c[:-1]) / dt
-    from scipy.spatial.transform import Rotation
-
-    w = Rotation.from_matrix(R[:-1] @ Rt[1:]).as_rotvec() / dt
+    w = rotation_vectors(R[:-1] @ Rt[1:]) / dt
     out["max_v_ratio"] = float(np.max(np.abs(v)) / v_max) if len(v) else 0.0
     out["max_w_ratio"] = float(np.max(np.abs(w)) / w_max) if len(w) else 0.0
     if robot is not None and wMc_star is not None:
@@ -107,3 +118,30 @@ def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, 
             poses.append(wMc_star @ cdMc)
         out["joints_ok"] = robot.follows(poses)
     return out
+
+
+def batch_feasibility(ref: Reference, bp, K_hat, camera, margin_px: float, dt: float, d_star_hat, v_max: float,
+                      w_max: float) -> list[dict]:
+    """:func:`plan_feasibility` of a batch of plans (free camera: ``joints_ok`` None), from the batch's
+    collineation: ``H(t) = K^-1 G(t) K = R(t) + (1 - q) t0 n*^T`` with ``t0 = K^-1 e0``, so the camera
+    path is ``R = H - (1 - q) t0 n*^T`` and ``b/d* = (1 - q) t0`` (docs/math.md §Conventions).
+    The same quantities as the scalar path's ``camera_path``, to rounding."""
+    from vs_env.planning.timing import timing_law
+
+    W, H = camera.width, camera.height
+    P = ref.points
+    in_image = np.all((P[..., 0] >= margin_px) & (P[..., 0] <= W - 1 - margin_px)
+                      & (P[..., 1] >= margin_px) & (P[..., 1] <= H - 1 - margin_px), axis=(1, 2))
+    q, _ = timing_law(bp.timing)(ref.phase)
+    Kinv = np.linalg.inv(K_hat)
+    Hq = Kinv[:, None] @ bp.collineation(ref.phase) @ K_hat[:, None]
+    t0 = np.einsum("bij,bj->bi", Kinv, np.nan_to_num(bp.e0)) if bp.motion != "rotation" else np.zeros((len(P), 3))
+    b = (1.0 - q)[None, :, None] * t0[:, None, :]
+    R = Hq - b[..., :, None] * bp.n_star[:, None, None, :]
+    Rt = np.swapaxes(R, -1, -2)
+    c = -np.einsum("btij,btj->bti", Rt, np.asarray(d_star_hat, float)[:, None, None] * b)
+    v = np.einsum("btij,btj->bti", R[:, :-1], c[:, 1:] - c[:, :-1]) / dt
+    w = rotation_vectors(R[:, :-1] @ Rt[:, 1:]) / dt
+    vmax, wmax = np.abs(v).max(axis=(1, 2)) / v_max, np.abs(w).max(axis=(1, 2)) / w_max
+    return [{"in_image": bool(in_image[j]), "max_v_ratio": float(vmax[j]), "max_w_ratio": float(wmax[j]), "joints_ok": None}
+            for j in range(len(P))]

@@ -322,6 +322,7 @@ class ScenarioSampler:
         # A unified camera sees points behind its Z = 0 plane: its depth test is on |X|.
         self._unified = bool(unified)
         self._ends = target.line_ends.reshape(-1, 3)
+        self._pairs = np.triu_indices(target.n_points, 1)
 
     def feasible(self, cMo) -> str | None:
         """None when every feature is in front (beyond 1.5 min_depth), inside the image with the margin,
@@ -338,7 +339,7 @@ class ScenarioSampler:
         if not bool(np.all(vis & inside)):
             return "a feature is not visible"
         pts = uv[: self.target.n_points]
-        gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2)[np.triu_indices(len(pts), 1)]
+        gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2)[self._pairs]
         if gaps.size and float(gaps.min()) < MIN_FEATURE_SPACING_PX:
             return f"two features are closer than {MIN_FEATURE_SPACING_PX:g} px (the target is too far away)"
         c_o = inverse_pose(cMo)[:3, 3]

@@ -50,12 +50,12 @@ from gymnasium.vector.utils import batch_space
 
 from vs_env.envs.config import EnvConfig, make_camera
 from vs_env.envs.observation import ObservationLayout
-from vs_env.envs.reference import Reference, plan_feasibility
+from vs_env.envs.reference import Reference, batch_feasibility, plan_feasibility
 from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, ScenarioSampler, calibrated_K, parse_options
 from vs_env.envs.task import Task, distance_sum
 from vs_env.geometry.se3 import inverse_pose
 from vs_env.perception.sensors import FRONT_EPS, AnalyticSensor
-from vs_env.planning import PlanningError, plan_image_path
+from vs_env.planning.batch import plan_image_paths_batch
 from vs_env.sim.robots import FreeCamera
 from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, CAMERA_RADIUS, FEATURE_HEIGHT, make_target
 
@@ -155,6 +155,7 @@ class VisualServoVectorEnv(VectorEnv):
         self._autoreset = np.zeros(B, bool)
         self._started = False
         self._progress = cfg.reward == "progress"
+        self._assumed_cache = {}
 
     # -- reset -------------------------------------------------------------------------------
 
@@ -190,27 +191,29 @@ class VisualServoVectorEnv(VectorEnv):
         return self._observe(), self._reset_infos(mask)
 
     def _reset_rows(self, rows, options) -> None:
-        """Draw, measure and plan the episodes of ``rows`` (each from its own generator), then tabulate them."""
+        """Draw, measure and plan the episodes of ``rows`` (each from its own generator), then tabulate them.
+
+        Drawing and measuring run per sub-env (each consumes its own generator in the single env's
+        order); the planning and the tables run once for all rows of the same motion.
+        """
         cfg = self.config
-        reqs, assumed, tries, drafts = {}, {}, {}, {}
-        pending = list(rows)
+        reqs, tries, drafts = {}, {}, {}
         for i, opts in zip(rows, options):
             reqs[i] = parse_options(opts, target_name=self.target.name, motion=cfg.motion, noise_px=cfg.noise_px,
                                     calibration_error=cfg.calibration_error, depth_error=cfg.depth_error,
                                     max_noise_px=0.25 * max(self.camera.width, self.camera.height))
-            assumed[i] = self.camera.with_intrinsics(calibrated_K(self.camera.K, reqs[i].calibration_error))
             tries[i] = self.sampler.tries(self._rngs[i], reqs[i])
+        pending = list(rows)
         while pending:
             for i in pending:
                 drafts[i] = self._draft(i, next(tries[i]), reqs[i])
-            planned = self._plan([drafts[i] for i in pending], [assumed[i] for i in pending])
             again = []
-            for i, (path, error) in zip(pending, planned):
-                if path is None and cfg.plan_failure == "redraw":
-                    tries[i].reject(f"no valid plan: {error}")
-                    again.append(i)
-                else:
-                    drafts[i].update(path=path, plan_error=error, assumed=assumed[i])
+            for motion in sorted({drafts[i]["req"].motion for i in pending}):
+                group = [i for i in pending if drafts[i]["req"].motion == motion]
+                for i, error in zip(group, self._plan_group([drafts[i] for i in group], motion)):
+                    if error is not None and cfg.plan_failure == "redraw":
+                        tries[i].reject(f"no valid plan: {error}")
+                        again.append(i)
             pending = again
         for i in rows:
             self._start_row(i, drafts[i])
@@ -224,38 +227,62 @@ class VisualServoVectorEnv(VectorEnv):
             sd = self.sensor.add_noise(sd, self._rngs[i], req.noise_px)
         d_star = self.target.plane_distance(draw.cdMo)
         return {"draw": draw, "req": req, "s0": s0, "sd": sd, "l0": l0, "ld": ld, "d_star": d_star,
-                "d_star_hat": req.depth_factor * d_star}
+                "d_star_hat": req.depth_factor * d_star,
+                "assumed": self._assumed_camera(req.calibration_error)}
 
-    def _plan(self, drafts, assumed) -> list:
-        """``(path, error)`` per draft: the image path, or None and the planner's refusal."""
-        out = []
-        for d, cam in zip(drafts, assumed):
-            lines = {"initial_lines": d["l0"], "desired_lines": d["ld"]} if self.M else {}
-            try:
-                out.append((plan_image_path(d["s0"], d["sd"], cam, on_plane=self.target.on_plane, motion=d["req"].motion,
-                                            timing=self.config.timing, **lines), None))
-            except (PlanningError, ValueError) as exc:
-                out.append((None, str(exc)))
-        return out
+    def _assumed_camera(self, err):
+        """The assumed camera of a calibration error, built once per distinct error (cameras are immutable)."""
+        key = tuple(np.asarray(err, float).tolist())
+        cam = self._assumed_cache.get(key)
+        if cam is None:
+            cam = self._assumed_cache[key] = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
+        return cam
+
+    def _plan_group(self, drafts, motion) -> list:
+        """Plan the drafts of one motion in one batched call and tabulate the planned ones.
+
+        Returns each draft's refusal (None when planned). The tables are those of
+        :meth:`Reference.from_path`, computed for the whole group at once.
+        """
+        cfg = self.config
+        S0 = np.stack([d["s0"] for d in drafts])
+        SD = np.stack([d["sd"] for d in drafts])
+        K_hat = np.stack([d["assumed"].K for d in drafts])
+        lines = {}
+        if self.M:
+            lines = {"initial_lines": np.stack([d["l0"] for d in drafts]), "desired_lines": np.stack([d["ld"] for d in drafts])}
+        bp = plan_image_paths_batch(S0, SD, K_hat, on_plane=self.target.on_plane, motion=motion, timing=cfg.timing, **lines)
+        T = cfg.plan_duration
+        t = np.minimum(np.arange(cfg.plan_steps + 1) * cfg.dt / T, 1.0)
+        pts, vel, rho = bp.evaluate(t)
+        vel /= T
+        vel[:, np.arange(cfg.plan_steps + 1) * cfg.dt >= T - 1e-12] = 0.0
+        d_hat = np.array([d["d_star_hat"] for d in drafts])
+        ref = Reference(t, pts, vel, d_hat[:, None, None] * rho, None, bp.lines(t) if self.M else None)
+        feas = batch_feasibility(ref, bp, K_hat, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, d_hat, cfg.v_max, cfg.w_max)
+        template = self.layout.template(ref, SD, lines.get("desired_lines"))
+        errors = bp.reasons
+        for j, d in enumerate(drafts):
+            d["plan_error"], d["path"] = errors[j], (None if errors[j] is not None else (bp, j))
+            if errors[j] is None:
+                d["tables"], d["feasibility"] = (template[j], pts[j]), feas[j]
+        return errors
 
     def _start_row(self, i, d) -> None:
-        cfg, path = self.config, d["path"]
-        if path is not None:
-            ref = Reference.from_path(path, cfg.plan_steps, cfg.dt, cfg.plan_duration, d["d_star_hat"], False, self.M > 0)
-        else:
+        cfg = self.config
+        if d["path"] is None:
             ref = Reference.hold(d["sd"], d["ld"], cfg.plan_steps, cfg.dt, cfg.plan_duration, d["d_star_hat"], False)
-        d["feasibility"] = plan_feasibility(ref, path, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, cfg.plan_duration,
-                                            d["d_star_hat"], cfg.v_max, cfg.w_max)
-        self._template[i] = self.layout.template(ref, d["sd"], d["ld"])
-        self._ref[i] = ref.points
+            d["feasibility"] = plan_feasibility(ref, None, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, cfg.plan_duration,
+                                                d["d_star_hat"], cfg.v_max, cfg.w_max)
+            d["tables"] = (self.layout.template(ref, d["sd"], d["ld"]), ref.points)
+        self._template[i], self._ref[i] = d.pop("tables")  # the rows hold them now
         self._sd[i] = d["sd"]
         draw = d["draw"]
         self._wMc[i] = inverse_pose(draw.cMo)
         self._cdMo[i] = draw.cdMo
         self._d_star[i] = d["d_star"]
         self._s[i] = d["s0"]
-        P = self.sensor.camera_points(self._wMc[i])
-        self._vis[i] = self.sensor.project(P)[1]
+        self._vis[i] = self.sensor.project(self.sensor.camera_points(self._wMc[i]))[1]
         if self.M:
             self._lines[i] = d["l0"]
         self._k[i] = 0
@@ -264,9 +291,9 @@ class VisualServoVectorEnv(VectorEnv):
         self._episodes[i] = d
         if self._progress:
             # The potential of the first observation, on its float32 values as the single env computes it.
-            sl = self.layout.slices
             s32 = d["s0"].reshape(-1).astype(np.float32)
-            self._prev_goal_error[i] = self.task.goal_error({"achieved_goal": s32, "desired": self._template[i, 0, sl["desired"]]})
+            self._prev_goal_error[i] = self.task.goal_error(
+                {"achieved_goal": s32, "desired": self._template[i, 0, self.layout.slices["desired"]]})
 
     def _reset_infos(self, mask) -> dict:
         """The reset keys for the sub-envs of ``mask``, as Gymnasium's dict of arrays with ``_key`` masks."""
