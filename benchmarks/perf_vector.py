@@ -1,0 +1,177 @@
+"""Speed of the native vector env, beside the single env in the same run.
+
+``python -m benchmarks.perf_vector [--quick]`` prints (and ``perf_vector()`` returns):
+
+* ``single_env``: ``FreeCamera-v1`` through ``gymnasium.make``, zero actions, resets included;
+  and the same loop with ``planned-ibvs`` acting;
+* ``vector_env``: ``make_vec(..., vectorization_mode="vector_entry_point")`` at B = 1,024, zero
+  actions for more than one episode length, so that every sub-env auto-resets at least once
+  (resets included); and the same with ``planned-ibvs`` acting on the whole batch;
+* ``reset_ms_per_env``: a batched reset of B sub-envs over B, against one single-env reset;
+* ``sb3_ppo``: PPO ``MultiInputPolicy`` env steps per second (collection and updates) on
+  ``make_sb3_vec_env`` with 64 and 256 sub-envs, against SB3's ``SubprocVecEnv`` of 8 single envs;
+* ``memory_mb_B4096``: peak RSS of a process that builds B = 4,096 sub-envs and steps them.
+
+Speed is reported, never asserted: these machines are shared, so quote the ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["perf_vector"]
+
+ENV_ID = "vs_env/FreeCamera-v1"
+
+
+def _single(agent_name: str | None, n_steps: int) -> float:
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401
+    from controllers import make_controller
+
+    env = gym.make(ENV_ID)
+    obs, info = env.reset(seed=0)
+    agent = make_controller(agent_name) if agent_name else None
+    if agent:
+        agent.reset(obs, info)
+    zero = np.zeros(6, np.float32)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        obs, _, te, tr, info = env.step(agent.act(obs) if agent else zero)
+        if te or tr:
+            obs, info = env.reset()
+            if agent:
+                agent.reset(obs, info)
+    return n_steps / (time.perf_counter() - t0)
+
+
+def _vector(B: int, agent_name: str | None, n_steps: int) -> dict:
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401
+    from controllers import make_controller
+
+    venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point")
+    t0 = time.perf_counter()
+    obs, info = venv.reset(seed=0)
+    reset_s = time.perf_counter() - t0
+    agent = make_controller(agent_name) if agent_name else None
+    if agent:
+        agent.reset(obs, info)
+    zero = np.zeros((B, 6), np.float32)
+    ends = 0
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        obs, _, te, tr, info = venv.step(agent.act(obs) if agent else zero)
+        ends += int((te | tr).sum())
+        if agent and "assumed_camera" in info:
+            agent.reset(obs, info)
+    dt = time.perf_counter() - t0
+    return {"steps_per_s": B * n_steps / dt, "episode_ends": ends, "reset_ms_per_env": 1e3 * reset_s / B, "B": B,
+            "steps": n_steps}
+
+
+def _ppo(make_venv, total: int) -> float:
+    import torch
+    from stable_baselines3 import PPO
+
+    # One thread: a 64-unit MLP gains nothing from more, and on 2 shared cores torch's thread pool
+    # made each small forward pass 20x slower (measured: 661 against 11,500 steps/s at 64 sub-envs).
+    torch.set_num_threads(1)
+    venv = make_venv()
+    model = PPO("MultiInputPolicy", venv, n_steps=max(8, 2048 // venv.num_envs), batch_size=1024, n_epochs=2, seed=0,
+                device="cpu", verbose=0)
+    model.learn(min(total, 2048))  # warm-up: the first rollout builds the buffers
+    t0 = time.perf_counter()
+    model.learn(total, reset_num_timesteps=False)
+    rate = total / (time.perf_counter() - t0)
+    venv.close()
+    return rate
+
+
+def _subproc(n: int):
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    def make(i):
+        def thunk():
+            import vs_env  # noqa: F401
+
+            return gym.make(ENV_ID)
+        return thunk
+
+    return SubprocVecEnv([make(i) for i in range(n)], start_method="spawn")
+
+
+_MEMORY_SNIPPET = r"""
+import resource, numpy as np, gymnasium as gym, vs_env
+venv = gym.make_vec("vs_env/FreeCamera-v1", num_envs=4096, vectorization_mode="vector_entry_point")
+venv.reset(seed=0)
+for _ in range(20):
+    venv.step(np.zeros((4096, 6), np.float32))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
+
+
+def perf_vector(quick: bool = False) -> dict:
+    import vs_env
+
+    n_single = 3000 if quick else 20000
+    n_vec = 650  # longer than one episode (600 steps): every sub-env resets once
+    B = 256 if quick else 1024
+    out = {"single_env": {"zero_actions_steps_per_s": _single(None, n_single),
+                          "planned_ibvs_steps_per_s": _single("planned-ibvs", n_single // 4)}}
+    out["vector_env"] = {"zero_actions": _vector(B, None, n_vec), "planned_ibvs": _vector(B, "planned-ibvs", n_vec)}
+    import gymnasium as gym
+
+    env = gym.make(ENV_ID)
+    t0 = time.perf_counter()
+    for s in range(20):
+        env.reset(seed=s)
+    single_reset = 1e3 * (time.perf_counter() - t0) / 20
+    out["reset_ms_per_env"] = {"batched": out["vector_env"]["zero_actions"]["reset_ms_per_env"], "single": single_reset}
+    z, p = out["vector_env"]["zero_actions"]["steps_per_s"], out["vector_env"]["planned_ibvs"]["steps_per_s"]
+    out["ratios"] = {"vector_over_single": z / out["single_env"]["zero_actions_steps_per_s"],
+                     "planned_ibvs_vector_over_single": p / out["single_env"]["planned_ibvs_steps_per_s"]}
+    total = 8192 if quick else 65536
+    out["sb3_ppo_steps_per_s"] = {
+        f"make_sb3_vec_env({n})": _ppo(lambda n=n: vs_env.make_sb3_vec_env(ENV_ID, n, seed=0), total) for n in (64, 256)
+    }
+    out["sb3_ppo_steps_per_s"]["SubprocVecEnv(8)"] = _ppo(lambda: _subproc(8), total // 4)
+    if not quick:
+        res = subprocess.run([sys.executable, "-c", _MEMORY_SNIPPET], capture_output=True, text=True, timeout=600)
+        out["memory_mb_B4096"] = float(res.stdout.strip().splitlines()[-1]) if res.returncode == 0 else res.stderr[-300:]
+    out["peak_rss_mb_this_process"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return out
+
+
+def table(res: dict) -> str:
+    """A readable summary of :func:`perf_vector`'s figures."""
+    v, s = res["vector_env"], res["single_env"]
+    rows = [
+        ("single env, zero actions", f"{s['zero_actions_steps_per_s']:,.0f} steps/s"),
+        ("single env, planned-ibvs", f"{s['planned_ibvs_steps_per_s']:,.0f} steps/s"),
+        (f"vector env B={v['zero_actions']['B']}, zero actions, resets included",
+         f"{v['zero_actions']['steps_per_s']:,.0f} steps/s ({res['ratios']['vector_over_single']:.1f}x)"),
+        (f"vector env B={v['planned_ibvs']['B']}, planned-ibvs on the batch",
+         f"{v['planned_ibvs']['steps_per_s']:,.0f} steps/s ({res['ratios']['planned_ibvs_vector_over_single']:.1f}x)"),
+        ("reset per env, batched / single", f"{res['reset_ms_per_env']['batched']:.3f} / {res['reset_ms_per_env']['single']:.3f} ms"),
+    ]
+    rows += [(f"SB3 PPO on {k}", f"{x:,.0f} steps/s") for k, x in res["sb3_ppo_steps_per_s"].items()]
+    if "memory_mb_B4096" in res:
+        rows.append(("peak RSS at B=4096", f"{res['memory_mb_B4096']} MB"))
+    w = max(len(a) for a, _ in rows)
+    return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)
+
+
+if __name__ == "__main__":
+    res = perf_vector(quick="--quick" in sys.argv)
+    print(json.dumps(res, indent=2))
+    print(table(res))
