@@ -30,7 +30,9 @@ its ``info`` carries the reset keys (``assumed_camera``, ...) masked by ``_key``
 restarted sub-envs, so an agent's ``reset(obs, info)`` restarts exactly those. ``"same_step"``
 resets within the ending call and returns ``info["final_obs"]``/``info["final_info"]``
 (masked by ``_final_obs``), the convention stable-baselines3 needs
-(:func:`vs_env.envs.sb3_vec_env.make_sb3_vec_env`).
+(:func:`vs_env.envs.sb3_vec_env.make_sb3_vec_env`). ``"disabled"`` leaves an ended sub-env where it
+ended (not stepped, reward 0, not done again) until ``reset(options={"reset_mask": ...})``: the
+benchmark's vector backend runs one episode per sub-env that way.
 
 Per-sub-env reset options: ``reset(options=...)`` takes one dict for every sub-env, or
 ``{"episodes": [dict, ...]}`` with one dict per sub-env, and ``"reset_mask"`` (B,) to reset
@@ -61,7 +63,8 @@ from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, CAMERA_RADIUS, FEATU
 
 __all__ = ["VisualServoVectorEnv", "se3_exp_batch"]
 
-AUTORESET_MODES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+AUTORESET_MODES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
+                   "disabled": AutoresetMode.DISABLED}
 #: The reset info keys (one per sub-env, masked to the sub-envs that restarted).
 RESET_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "n_points", "on_plane", "motion",
               "plan_ok", "plan_error", "plan_feasibility")
@@ -311,6 +314,8 @@ class VisualServoVectorEnv(VectorEnv):
                 values = np.where(mask, values, False).astype(bool)
             info[key] = values
             info["_" + key] = mask.copy()
+        info["ground_truth"] = self._ground_truth(np.matmul(self.target.points[None] - self._wMc[:, None, :3, 3], self._wMc[:, :3, :3])[..., 2])
+        info["_ground_truth"] = mask.copy()
         return info
 
     def _reset_value(self, key, d):
@@ -349,7 +354,8 @@ class VisualServoVectorEnv(VectorEnv):
             rows = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
             raise ValueError(f"actions of sub-envs {rows} have NaN or inf values; they must be finite (they are clipped to [-1, 1])")
         restart = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
-        live = ~restart
+        # With autoreset disabled, an ended sub-env stays where it ended until reset (options["reset_mask"]).
+        live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)
         twist = np.clip(a, -1.0, 1.0) * self.action_scale
         if live.all():
             self._wMc = self._wMc @ se3_exp_batch(twist, self.dt)
@@ -372,7 +378,10 @@ class VisualServoVectorEnv(VectorEnv):
             self._reset_rows(rows, [{}] * len(rows))
             info.update(self._reset_infos(done))
             obs = self._observe()
-        self._autoreset = done if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._autoreset = done
+        elif self.autoreset_mode == AutoresetMode.DISABLED:
+            self._autoreset = self._autoreset | done
         return obs, reward, terminated, truncated, info
 
     def _reward(self, obs, live) -> np.ndarray:

@@ -1,0 +1,89 @@
+"""The ``vector`` backend of the runner: a controller's episodes as sub-envs of one native vector env.
+
+Episode j of a chunk is sub-env j, reset with the episode's own seed and options (so it is the
+episode the serial backend runs), stepped with the agent's batched ``act`` until every sub-env has
+ended (``autoreset_mode="disabled"``: an ended sub-env waits). The metrics come from the same
+:class:`~benchmarks.metrics.EpisodeRecorder` as the serial backend, fed each sub-env's row of the
+observations and infos, so ``episodes.csv`` has the same successes, terminations and step counts,
+and float metrics equal to rounding (tested to 1e-6 relative).
+
+A controller that raises ``ValueError`` inside a batch (PBVS on a degenerate image, say) cannot
+say which sub-env it failed on without ending the batch: that chunk is then run by the serial
+backend, whose rows are the reference anyway. Only ids with a native vector env are accepted.
+"""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from benchmarks.metrics import EpisodeRecorder, episode_metrics
+
+__all__ = ["run_task_vector", "CHUNK"]
+
+#: Sub-envs per vector env: the batch the agent acts on.
+CHUNK = 256
+
+
+def _row(tree, i):
+    """Sub-env i's entry of a Gymnasium vector info (nested dicts of arrays)."""
+    return {k: (_row(v, i) if isinstance(v, dict) else v[i]) for k, v in tree.items() if not k.startswith("_")}
+
+
+def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict) -> list:
+    """Like :func:`benchmarks.runner.run_task`, on the native vector env (``(row, trajectory)`` per episode)."""
+    import vs_env
+
+    if env_id not in vs_env.VECTOR_ENV_IDS:
+        raise ValueError(f"--backend vector needs an id with a native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)}), "
+                         f"got {env_id!r}; use --backend process")
+    out = []
+    for start in range(0, len(episodes), CHUNK):
+        chunk = episodes[start: start + CHUNK]
+        try:
+            out.extend(_run_chunk(spec, chunk, env_id, env_kwargs))
+        except _BatchControllerError:
+            from benchmarks.runner import run_task
+
+            out.extend(run_task(spec, chunk, env_id, env_kwargs))
+    return out
+
+
+class _BatchControllerError(Exception):
+    pass
+
+
+def _run_chunk(spec, chunk, env_id, env_kwargs) -> list:
+    import gymnasium as gym
+
+    from benchmarks.runner import TRAJECTORY_EPISODES
+
+    t0 = time.perf_counter()
+    n = len(chunk)
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled", **env_kwargs)
+    obs, info = venv.reset(seed=[ep.seed for ep in chunk], options={"episodes": [dict(ep.options) for ep in chunk]})
+    view = SimpleNamespace(unwrapped=SimpleNamespace(config=venv.config, robot=None))
+    recs = [EpisodeRecorder(view, _row(obs, j), _row(info, j), ep.index < TRAJECTORY_EPISODES) for j, ep in enumerate(chunk)]
+    agent = spec.make()
+    agent.reset(obs, info)
+    ended = np.zeros(n, bool)
+    while not ended.all():
+        try:
+            actions = agent.act(obs)
+        except ValueError as exc:
+            raise _BatchControllerError(str(exc)) from None
+        obs, _, terminated, truncated, info = venv.step(actions)
+        for j in np.flatnonzero(~ended):
+            recs[j].step(actions[j], _row(obs, j), _row(info, j))
+        ended |= terminated | truncated
+    wall = (time.perf_counter() - t0) / n
+    rows = []
+    for ep, rec in zip(chunk, recs):
+        row = {"controller": spec.name, "episode": ep.index, "label": ep.label, "seed": ep.seed}
+        row.update(episode_metrics(rec))
+        row["wall_s"] = wall
+        rows.append((row, rec.trajectory()))
+    venv.close()
+    return rows
