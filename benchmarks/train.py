@@ -2,10 +2,10 @@
 
     vs-train --env vs_env/FreeCamera-v0 --algo ppo --residual gain --steps 300000 --n-envs 2 --seed 0 --out out/train
 
-The learner sees :class:`controllers.learned_wrappers.ServoPolicyEnv` (image-relative
+The learner sees :class:`controllers.training_env.ServoPolicyEnv` (image-relative
 observation vector; with ``--residual`` the action is planned-ibvs plus a bounded
 residual); by default the training scenarios are drawn by
-:class:`~controllers.learned_wrappers.ScenarioRandomizer` (large rotations, rolls,
+:class:`~vs_env.envs.randomizer.ScenarioRandomizer` (large rotations, rolls,
 wrong K-hat and d-hat*, noise), ``--no-randomize`` keeps the env's own sampler.
 
 ``--steps`` counts env steps; the policy decides every ``--decision-every`` of them (default
@@ -85,7 +85,8 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
     import gymnasium as gym
 
     import vs_env  # noqa: F401  (registers the ids in a SubprocVecEnv worker)
-    from controllers.learned_wrappers import ScenarioRandomizer, ServoPolicyEnv
+    from controllers.training_env import ServoPolicyEnv
+    from vs_env.envs.randomizer import ScenarioRandomizer
 
     env = gym.make(env_id, **env_kwargs)
     if randomize is not None:
@@ -177,7 +178,8 @@ def _check(a):
         raise ValueError(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}")
     if not (math.isfinite(a.lr) and a.lr > 0):
         raise ValueError(f"--lr must be a positive number, got {a.lr}")
-    from controllers.learned_wrappers import check_bound, check_decision_every, check_mode
+    from controllers.residual import check_bound, check_mode
+    from controllers.training_env import check_decision_every
 
     if a.residual is not None:
         check_mode(a.residual)
@@ -209,7 +211,7 @@ def _train(a, argv) -> int:
     from tqdm import tqdm
 
     from controllers.learned import write_policy_meta
-    from controllers.learned_wrappers import PREPROCESSING
+    from controllers.policy_input import PREPROCESSING
 
     # Two shared cores: one torch thread, the envs in their own processes.
     torch.set_num_threads(1)

@@ -29,81 +29,43 @@ in :meth:`Agent.predict`. Without ``attach`` (or an explicit ``camera=`` and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from vs_env.cameras import Camera
 
-__all__ = ["Agent", "ServoAgent", "EpisodeContext", "adaptive_gain", "split_infos"]
+from controllers.contexts import ContextStack, EpisodeContext, split_infos
 
-#: Keys of the reset info an agent may read. ``ground_truth`` is deliberately absent.
-ASSUMED_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "on_plane")
-
-
-@dataclass
-class EpisodeContext:
-    """What one sub-env's agent knows for the current episode (assumed values only)."""
-
-    camera: Camera | None = None
-    d_star_hat: float | None = None
-    action_scale: np.ndarray | None = None
-    dt: float = 0.01
-    on_plane: np.ndarray | None = None
-    steps: int = 0
-    #: Twist of the first step, for the smooth start (ViSP's ``e(0)`` term).
-    first_twist: np.ndarray | None = None
-    #: Controller-specific memory (e.g. PBVS's previous plane normal).
-    memory: dict = field(default_factory=dict)
+__all__ = ["Agent", "ServoAgent", "EpisodeContext", "ContextStack", "adaptive_gain", "saturate", "split_infos"]
 
 
-def split_infos(info, n: int) -> list[dict | None]:
-    """Per-sub-env reset infos from any of the three forms (see the module docstring).
-
-    Entry i is None when sub-env i does not start a new episode.
-    """
-    if isinstance(info, (list, tuple)):
-        if len(info) != n:
-            raise ValueError(f"got {len(info)} infos for a batch of {n} observations")
-        return [dict(i) if i is not None else None for i in info]
-    if not isinstance(info, dict):
-        raise ValueError(f"info must be a dict or a list of dicts, got {type(info).__name__}")
-    if n == 0:
-        return []
-    batched = n > 1 or _looks_batched(info)
-    if not batched:
-        return [info]
-    if "assumed_camera" in info and not _looks_batched(info):
-        raise ValueError(
-            f"a batch of {n} observations needs one reset info per sub-env: a vector env's dict of arrays "
-            "or a list of dicts, not a single env's info"
-        )
-    out: list[dict | None] = []
-    started = np.asarray(info.get("_assumed_camera", np.ones(n, bool)), bool).reshape(-1)
-    for i in range(n):
-        if not started[i]:
-            out.append(None)
-            continue
-        out.append({k: info[k][i] for k in ASSUMED_KEYS if k in info})
-    return out
-
-
-def _looks_batched(info: dict) -> bool:
-    cam = info.get("assumed_camera")
-    return isinstance(cam, np.ndarray) and cam.dtype == object
-
-
-def adaptive_gain(err_inf: float, gain_zero: float, gain_inf: float, slope_zero: float) -> float:
+def adaptive_gain(err_inf, gain_zero: float, gain_inf: float, slope_zero: float):
     """ViSP's adaptive gain ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf``.
 
-    ``x`` is the infinity norm of the task error; ``l0 = lambda(0)``,
-    ``linf = lambda(inf)`` and ``l0' = -lambda'(0)`` (ViSP, ``vpAdaptiveGain``).
-    A large gain near convergence removes the slow exponential tail without
-    producing huge velocities when the error is large.
+    ``x`` is the infinity norm of the task error (a float, or an array of
+    them, one per sub-env); ``l0 = lambda(0)``, ``linf = lambda(inf)`` and
+    ``l0' = -lambda'(0)`` (ViSP, ``vpAdaptiveGain``). A large gain near
+    convergence removes the slow exponential tail without producing huge
+    velocities when the error is large.
     """
+    if np.ndim(err_inf):
+        if gain_zero == gain_inf:
+            return np.full(np.shape(err_inf), float(gain_inf))
+        return (gain_zero - gain_inf) * np.exp(-slope_zero * np.asarray(err_inf) / (gain_zero - gain_inf)) + gain_inf
     if gain_zero == gain_inf:
         return float(gain_inf)
     return float((gain_zero - gain_inf) * np.exp(-slope_zero * err_inf / (gain_zero - gain_inf)) + gain_inf)
+
+
+def saturate(a: np.ndarray) -> np.ndarray:
+    """Normalised twists (..., 6) scaled into the action box ``[-1, 1]^6``, each keeping its direction.
+
+    A twist whose largest component ``p = max_k |a_k|`` exceeds 1 becomes
+    ``a / p`` (the env would otherwise clip each component, turning the
+    direction); the final clip only removes rounding. The one saturation of
+    the analytic laws and of the residual composition.
+    """
+    peak = np.max(np.abs(a), axis=-1, keepdims=True)
+    return np.clip(np.divide(a, peak, out=np.array(a, dtype=float), where=peak > 1.0), -1.0, 1.0)
 
 
 def _check_positive(name: str, value, allow_zero: bool = False):
@@ -121,7 +83,8 @@ class Agent:
     """Base of every agent: batching, episode contexts, SB3's ``predict``.
 
     Subclasses implement :meth:`_act_one` (one sub-env, float64 observation
-    dict without batch axis -> normalised (6,) action).
+    dict without batch axis -> normalised (6,) action), or override
+    :meth:`_act_batch` to act on the whole batch at once as the servo laws do.
     """
 
     #: Registry name (set by each controller class).
@@ -133,6 +96,7 @@ class Agent:
         self._override_camera = camera
         self._override_d_star = None if d_star_hat is None else _check_positive("d_star_hat", d_star_hat)
         self._contexts: list[EpisodeContext] = []
+        self._stack: ContextStack | None = None
         self._vec_env = None
 
     # -- protocol ------------------------------------------------------------------
@@ -145,7 +109,7 @@ class Agent:
         self._ensure_contexts(n)
         for i, inf in enumerate(infos):
             if inf is not None:
-                self._contexts[i] = self._context_from_info(inf)
+                self._set_context(i, self.context_from_info(inf))
 
     def act(self, observation) -> np.ndarray:
         """Normalised action(s): (6,) for one observation, (B, 6) for a batch, float32."""
@@ -156,10 +120,7 @@ class Agent:
                 f"the agent holds {len(self._contexts)} episode contexts but got a batch of {n} observations; "
                 "call reset(observation, info) (or attach(vec_env) and use predict) first"
             )
-        actions = np.empty((n, 6), dtype=np.float32)
-        for i in range(n):
-            one = {k: v[i] for k, v in obs.items()}
-            actions[i] = self._step_context(self._contexts[i], one)
+        actions = self._act_batch(obs).astype(np.float32)
         return actions if batched else actions[0]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -185,9 +146,9 @@ class Agent:
         infos = getattr(self._vec_env, "reset_infos", None)
         for i in np.flatnonzero(starts):
             if infos is not None and i < len(infos) and infos[i]:
-                self._contexts[i] = self._context_from_info(infos[i])
+                self._set_context(i, self.context_from_info(infos[i]))
             elif self._contexts[i].camera is not None:
-                self._contexts[i] = self._restart(self._contexts[i])
+                self._set_context(i, self._restart(self._contexts[i]))
         return self.act(observation), state
 
     def attach(self, vec_env):
@@ -197,31 +158,12 @@ class Agent:
         self._vec_env = vec_env
         return self
 
-    # -- subclass hooks --------------------------------------------------------------
+    def context_from_info(self, info: dict) -> EpisodeContext:
+        """One sub-env's episode context from its reset info: the assumed values only, validated.
 
-    def _act_one(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        raise NotImplementedError
-
-    # -- internals -------------------------------------------------------------------
-
-    def _step_context(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        a = self._act_one(ctx, obs)
-        ctx.steps += 1
-        return a
-
-    def _ensure_contexts(self, n: int) -> None:
-        if len(self._contexts) != n:
-            self._contexts = [self._default_context() for _ in range(n)]
-
-    def _default_context(self) -> EpisodeContext:
-        return EpisodeContext(camera=self._override_camera, d_star_hat=self._override_d_star)
-
-    def _restart(self, ctx: EpisodeContext) -> EpisodeContext:
-        return EpisodeContext(
-            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane
-        )
-
-    def _context_from_info(self, info: dict) -> EpisodeContext:
+        The constructor's ``camera=`` and ``d_star_hat=`` take precedence over
+        the info's ``assumed_camera`` and ``d_star_hat``.
+        """
         camera = self._override_camera if self._override_camera is not None else info.get("assumed_camera")
         if camera is None:
             raise ValueError("the reset info has no 'assumed_camera' and the agent was built without camera=")
@@ -244,6 +186,47 @@ class Agent:
             on_plane=None if on_plane is None else np.asarray(on_plane, bool).reshape(-1),
         )
 
+    # -- subclass hooks --------------------------------------------------------------
+
+    def _act_one(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def _act_batch(self, obs: dict) -> np.ndarray:
+        """(B, 6) actions of a batch; by default one :meth:`_act_one` per sub-env."""
+        n = len(obs["features"])
+        actions = np.empty((n, 6))
+        for i in range(n):
+            ctx = self._contexts[i]
+            actions[i] = self._act_one(ctx, {k: v[i] for k, v in obs.items()})
+            ctx.steps += 1
+        return actions
+
+    # -- internals -------------------------------------------------------------------
+
+    def _set_context(self, i: int, ctx: EpisodeContext) -> None:
+        if self._stack is not None:
+            self._stack.set(i, ctx)  # also stores ctx in self._contexts, the stack's own list
+        else:
+            self._contexts[i] = ctx
+
+    def _context_stack(self) -> ContextStack:
+        if self._stack is None:
+            self._stack = ContextStack(self._contexts)
+        return self._stack
+
+    def _ensure_contexts(self, n: int) -> None:
+        if len(self._contexts) != n:
+            self._contexts = [self._default_context() for _ in range(n)]
+            self._stack = None
+
+    def _default_context(self) -> EpisodeContext:
+        return EpisodeContext(camera=self._override_camera, d_star_hat=self._override_d_star)
+
+    def _restart(self, ctx: EpisodeContext) -> EpisodeContext:
+        return EpisodeContext(
+            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane
+        )
+
     @staticmethod
     def _as_batch(observation) -> tuple[dict, bool]:
         if not isinstance(observation, dict) or "features" not in observation:
@@ -260,7 +243,7 @@ class Agent:
 
 
 class ServoAgent(Agent):
-    """Shared gain, saturation and smooth start of the analytic servo laws.
+    """Shared gain, saturation and smooth start of the analytic servo laws, over the whole batch at once.
 
     Parameters
     ----------
@@ -274,11 +257,15 @@ class ServoAgent(Agent):
         ``-lambda'(0)`` of the adaptive gain, per unit of error (px for IBVS).
     saturate : bool, default True
         Scale the whole twist down so that no normalised component exceeds 1
-        (keeps its direction; the env would otherwise clip each component).
+        (keeps its direction; the env would otherwise clip each component):
+        :func:`saturate`.
     smooth_start : float, default 0.0
         mu (1/s) of ViSP's smooth start ``T(t) = T_raw(t) - exp(-mu t) T_raw(0)``,
         which starts the motion from zero velocity; 0 switches it off.
     camera, d_star_hat : optional overrides of the reset info's assumed values.
+
+    A law implements :meth:`twists`: the (B, 6) twists of a batch from the
+    stacked contexts, with no loop over the sub-envs where the math allows.
     """
 
     def __init__(
@@ -299,29 +286,37 @@ class ServoAgent(Agent):
         self.saturate = bool(saturate)
         self.smooth_start = _check_positive("smooth_start", smooth_start, allow_zero=True)
 
-    def lam(self, err_inf: float) -> float:
-        """The gain for a task error of infinity norm ``err_inf``."""
+    def lam(self, err_inf):
+        """The gain for a task error of infinity norm ``err_inf`` (a float, or (B,) of them)."""
         if self.gain_zero is None:
-            return self.gain
+            return np.full(np.shape(err_inf), self.gain) if np.ndim(err_inf) else self.gain
         return adaptive_gain(err_inf, self.gain_zero, self.gain, self.gain_slope)
 
-    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        """The camera twist ``[v; w]`` (m/s, rad/s, camera frame) before normalisation."""
+    def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
+        """The camera twists ``[v; w]`` (B, 6) (m/s, rad/s, camera frame) before normalisation.
+
+        ``obs`` holds float64 arrays with a leading batch axis (B, ...).
+        """
         raise NotImplementedError
 
-    def _act_one(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        if ctx.camera is None or ctx.d_star_hat is None or ctx.action_scale is None:
+    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        """One sub-env's twist (6,) from its context and unbatched observation (the law on a batch of one)."""
+        one = {k: np.asarray(v, dtype=float)[None] for k, v in obs.items()}
+        return self.twists(ContextStack([ctx]), one)[0]
+
+    def _act_batch(self, obs: dict) -> np.ndarray:
+        stack = self._context_stack()
+        if not stack.ready.all():
             raise ValueError(
                 "the agent has no episode context (assumed camera, d_star_hat, action_scale): "
                 "call reset(observation, info) first, or attach(vec_env) before predict"
             )
-        T = self.twist(ctx, obs)
+        T = self.twists(stack, obs)
         if self.smooth_start > 0.0:
-            if ctx.first_twist is None:
-                ctx.first_twist = T.copy()
-            T = T - np.exp(-self.smooth_start * ctx.steps * ctx.dt) * ctx.first_twist
-        a = T / ctx.action_scale
-        peak = np.max(np.abs(a))
-        if self.saturate and peak > 1.0:
-            a = a / peak
-        return np.clip(a, -1.0, 1.0)
+            new = ~stack.has_first
+            stack.first_twist[new] = T[new]
+            stack.has_first[new] = True
+            T = T - np.exp(-self.smooth_start * stack.steps * stack.dt)[:, None] * stack.first_twist
+        stack.steps += 1
+        a = T / stack.action_scale
+        return saturate(a) if self.saturate else np.clip(a, -1.0, 1.0)

@@ -11,14 +11,14 @@ same episodes. The zip carries its own description in an extra member
      "base_params": {...}, ...}
 
 * ``preprocessing = "image-relative-v1"``: the policy input is
-  :func:`controllers.learned_wrappers.policy_vector`, the very function the
-  training env :class:`~controllers.learned_wrappers.ServoPolicyEnv` uses;
+  :func:`controllers.policy_input.policy_vector`, the very function the
+  training env :class:`~controllers.training_env.ServoPolicyEnv` uses;
 * ``"none"`` (a plain SB3 zip without the member): the raw Dict observation is
   given to the model, whose algorithm is read from the zip's ``policy_class``;
 * ``residual``: the policy output corrects planned-ibvs, as a bounded gain
   schedule of its feedback and feed-forward parts (``"gain"``) or a bounded
   twist added to its action (``"additive"``); see
-  :func:`~controllers.learned_wrappers.compose_action`;
+  :func:`~controllers.residual.compose_action`;
 * ``decision_every``: the policy is queried every that many steps of an
   episode and its output held in between (the base law runs at every step),
   as in training.
@@ -37,8 +37,9 @@ import zipfile
 import numpy as np
 
 from controllers.base import Agent
-from controllers.learned_wrappers import (PREPROCESSING, PlannerParts, action_size, base_inputs, check_bound,
-                                         check_decision_every, check_mode, compose_action, policy_vector)
+from controllers.policy_input import PREPROCESSING, policy_vector
+from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
+from controllers.training_env import check_decision_every
 
 __all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy_meta", "META_MEMBER", "POLICY_DIR"]
 
@@ -160,8 +161,8 @@ class LearnedAgent(Agent):
             ctx.memory["r"] = np.asarray(self.model.predict(vec, deterministic=True)[0], np.float64).reshape(-1)
         return compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
 
-    def _context_from_info(self, info: dict):
-        ctx = super()._context_from_info(info)
+    def context_from_info(self, info: dict):
+        ctx = super().context_from_info(info)
         ctx.memory["plan_duration"] = float(info.get("plan_duration", 4.0))
         return ctx
 

@@ -2,9 +2,9 @@
 
 At every step the collineation ``x ∝ G x*`` of the reference-plane points is
 estimated from the current and desired pixels (``cv2.findHomography``), normalised with
-K-hat (MATH.md, "Scale normalisation": ``H = K^-1 G K / sigma_2``, sign from
-``(H m*)_3 > 0``) and decomposed, ``H = R + (b/d*) n*^T`` (MATH.md,
-"Proposition 3"; OpenCV's convention). ``(R, b)`` is the pose of the desired
+K-hat (docs/math.md §Scale normalisation: ``H = K^-1 G K / sigma_2``, sign
+from ``(H m*)_3 > 0``) and decomposed, ``H = R + (b/d*) n*^T`` (docs/math.md
+§Proposition 3; OpenCV's convention). ``(R, b)`` is the pose of the desired
 frame F* in the current frame F (``X = R X* + b``), with ``b = d-hat* t``.
 
 The control law regulates ``s = (c*t_c, theta u)``, the current camera pose in
@@ -28,6 +28,10 @@ which its own visibility filter rejects, so :func:`decompose_with_normal`
 takes over with the previous normal. A target with only 3 reference-plane
 points and at least 8 points in all (``nonplanar9``) uses the virtual plane
 through the 3 (seed, Section 8.3), from a fundamental matrix.
+
+On a batch, the homography fit and its decomposition run sub-env by sub-env
+(each is an OpenCV call on that sub-env's points, with its own previous
+normal); the gain, smooth start and saturation are stacked.
 """
 
 from __future__ import annotations
@@ -44,8 +48,9 @@ from vs_env.geometry import (
     virtual_plane_collineation,
 )
 
-from controllers.base import EpisodeContext, ServoAgent
-from controllers.ibvs import point_features, visible_mask
+from controllers.base import ServoAgent
+from controllers.contexts import ContextStack
+from controllers.features import points, visible
 
 __all__ = ["PBVS", "homography_pose", "decompose_with_normal"]
 
@@ -131,20 +136,22 @@ class PBVS(ServoAgent):
 
     name = "pbvs"
 
-    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        if getattr(ctx.camera, "xi", 0.0) != 0.0:
+    def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
+        if not stack.pinhole.all():
             raise ValueError("PBVS decomposes a pixel homography: it needs a pinhole assumed camera (xi = 0)")
-        s = point_features(obs, "features")
-        n = len(s)
-        s_star = point_features(obs, "desired", n)
-        vis = visible_mask(obs, n)
-        plane = np.ones(n, bool) if ctx.on_plane is None else ctx.on_plane
-        if plane.shape != (n,):
-            raise ValueError(f"info['on_plane'] must hold one flag per point ({n}), got shape {plane.shape}")
-        hint = ctx.memory.get("normal", (0.0, 0.0, 1.0))
-        R, t, nrm = homography_pose(ctx.camera, s_star[vis], s[vis], plane[vis], hint)
-        ctx.memory["normal"] = nrm
-        b = ctx.d_star_hat * t
-        theta_u = log_so3(R)  # = -log(c*R_c): the rotation that brings F onto F*
-        lam = self.lam(float(max(np.max(np.abs(b)), np.max(np.abs(theta_u)))))
-        return lam * np.concatenate([b, theta_u])
+        s = points(obs, "features")
+        B, n = s.shape[:2]
+        s_star = points(obs, "desired", n)
+        vis = visible(obs, n)
+        pose_error = np.empty((B, 6))
+        for i, ctx in enumerate(stack.contexts):  # one homography per sub-env (OpenCV)
+            plane = np.ones(n, bool) if ctx.on_plane is None else ctx.on_plane
+            if plane.shape != (n,):
+                raise ValueError(f"info['on_plane'] must hold one flag per point ({n}), got shape {plane.shape}")
+            hint = ctx.memory.get("normal", (0.0, 0.0, 1.0))
+            R, t, nrm = homography_pose(ctx.camera, s_star[i][vis[i]], s[i][vis[i]], plane[vis[i]], hint)
+            ctx.memory["normal"] = nrm
+            pose_error[i, :3] = ctx.d_star_hat * t  # b
+            pose_error[i, 3:] = log_so3(R)  # theta u = -log(c*R_c): the rotation that brings F onto F*
+        lam = self.lam(np.maximum(np.max(np.abs(pose_error[:, :3]), axis=1), np.max(np.abs(pose_error[:, 3:]), axis=1)))
+        return lam[:, None] * pose_error

@@ -6,10 +6,11 @@ The task ``e = L-hat^+ (s(t) - s*(t))`` (eq. 28) decays exponentially,
     T_c = -lambda L-hat^+ (s - s*(t)) + L-hat^+ ds*/dt,
 
 with ``L-hat = L(s*(t), Z-hat*(t))`` and ``Z-hat*(t) = d-hat* rho-hat*(t)``
-(Section 8.1, with MATH.md's corrected depth ratios). The env's observation
-carries everything: ``reference`` is s*(t), ``reference_velocity`` is ds*/dt in
-pixels per second (the plan's ``(1/T) ds*/d(t/T)``, MATH.md), and
-``reference_depth`` is ``d-hat* rho-hat_i(t)``. The feed-forward term moves the
+(Section 8.1, with the corrected depth ratios of docs/math.md §Image
+trajectories of points). The env's observation carries everything:
+``reference`` is s*(t), ``reference_velocity`` is ds*/dt in pixels per second
+(the plan's ``(1/T) ds*/d(t/T)``, docs/math.md §Interaction matrix and
+control), and ``reference_depth`` is ``d-hat* rho-hat_i(t)``. The feed-forward term moves the
 camera along the plan; the feedback term corrects the drift caused by a wrong
 K-hat or d-hat*.
 
@@ -19,14 +20,19 @@ unified (catadioptric) camera. For the latter the planned points may pass
 behind the camera plane (Z <= 0), where a depth does not fix the point; the
 env's ``reference_distance`` (``d-hat* |X_i(t)|/d*``) does, and is used when
 present.
+
+A batch of sub-envs is one stacked L-hat and one stacked pseudo-inverse per
+visibility pattern (one when every point is seen), with no loop over the
+sub-envs for pinhole assumed cameras.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import EpisodeContext, ServoAgent
-from controllers.ibvs import interaction_matrix, is_central_catadioptric, pinv, point_features, reference_depths, visible_mask
+from controllers.base import ServoAgent
+from controllers.contexts import ContextStack
+from controllers.features import depths, interaction_matrices, pinv, points, visibility_groups, visible
 
 __all__ = ["PlannedIBVS"]
 
@@ -55,23 +61,27 @@ class PlannedIBVS(ServoAgent):
         super().__init__(**kwargs)
         self.feedforward = bool(feedforward)
 
-    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        s = point_features(obs, "features")
-        n = len(s)
-        s_ref = point_features(obs, "reference", n)
-        ds_ref = point_features(obs, "reference_velocity", n)
-        Z_ref = reference_depths(obs, n)
-        vis = visible_mask(obs, n)
-        if not vis.any():
-            return np.zeros(6)
-        if is_central_catadioptric(ctx.camera) and "reference_distance" in obs:
-            dist = reference_depths(obs, n, "reference_distance")
-            L = interaction_matrix(ctx.camera, s_ref[vis], distance=dist[vis])
-        else:
-            L = interaction_matrix(ctx.camera, s_ref[vis], Z_ref[vis])
-        L_pinv = pinv(L)
-        e = (s[vis] - s_ref[vis]).reshape(-1)
-        T = -self.lam(float(np.max(np.abs(e)))) * (L_pinv @ e)
-        if self.feedforward:
-            T = T + L_pinv @ ds_ref[vis].reshape(-1)
+    def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
+        s = points(obs, "features")
+        B, n = s.shape[:2]
+        s_ref = points(obs, "reference", n)
+        ds_ref = points(obs, "reference_velocity", n)
+        Z_ref = depths(obs, n)
+        vis = visible(obs, n)
+        dist = None
+        if not stack.pinhole.all() and "reference_distance" in obs:
+            dist = depths(obs, n, "reference_distance")
+        T = np.zeros((B, 6))
+        for rows, cols in visibility_groups(vis):
+            sg, sg_ref = s[rows][:, cols], s_ref[rows][:, cols]
+            b, m = sg.shape[:2]
+            if m == 0:
+                continue  # nothing visible: zero twist
+            L = interaction_matrices(stack, rows, sg_ref, Z_ref[rows][:, cols], None if dist is None else dist[rows][:, cols])
+            L_pinv = pinv(L)
+            e = (sg - sg_ref).reshape(b, 2 * m)
+            Tg = -self.lam(np.max(np.abs(e), axis=1))[:, None] * np.matmul(L_pinv, e[..., None])[..., 0]
+            if self.feedforward:
+                Tg = Tg + np.matmul(L_pinv, ds_ref[rows][:, cols].reshape(b, 2 * m, 1))[..., 0]
+            T[rows] = Tg
         return T

@@ -21,11 +21,12 @@ class TrueDepthIBVS(IBVS):
     """IBVS with L at the current features and the TRUE current depths (test oracle only)."""
 
     def __init__(self, harness, **kw):
-        super().__init__(**kw)
+        super().__init__(depth="reference", **kw)
         self.harness = harness
 
-    def _L(self, ctx, obs, uv, vis):
-        return ctx.camera.interaction_matrix(uv, self.harness.depths()[vis])
+    def act(self, observation):
+        # L at the current features with the depths read from the observation: give it the true ones.
+        return super().act(dict(observation, reference_depth=self.harness.depths()))
 
 
 def _retreat(agent_factory, angle, steps=150):

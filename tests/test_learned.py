@@ -19,8 +19,10 @@ import pytest
 import vs_env  # noqa: F401
 from controllers import make_controller
 from controllers.learned import META_MEMBER, LearnedAgent, read_policy_meta, write_policy_meta
-from controllers.learned_wrappers import (PlannerParts, ScenarioRandomizer, ServoPolicyEnv, compose_action, policy_size,
-                                         policy_vector)
+from controllers.policy_input import policy_size, policy_vector
+from controllers.residual import PlannerParts, compose_action
+from controllers.training_env import ServoPolicyEnv
+from vs_env.envs.randomizer import ScenarioRandomizer
 
 FREE = "vs_env/FreeCamera-v0"
 

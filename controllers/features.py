@@ -1,0 +1,127 @@
+"""The servo laws' inputs over a batch: observation entries as arrays, stacked interaction matrices, L-hat^+.
+
+Everything here takes a leading batch axis B (one row per sub-env; a single
+env is B = 1), so a law runs as a few stacked numpy calls whatever B is.
+
+* :func:`points`, :func:`visible`, :func:`depths`: observation entries
+  ``(B, 2N)`` / ``(B, N)`` read as float64 ``(B, N, 2)`` / ``(B, N)``, validated;
+* :func:`visibility_groups`: the sub-envs grouped by which points they see, so
+  a group's matrices all have the same shape and are solved as one stack (one
+  group when every point is visible, the usual case);
+* :func:`interaction_matrices`: the assumed cameras' pixel interaction
+  matrices ``L_px = K_2x2 L(K^-1 x, Z)`` (docs/math.md §Interaction matrix and
+  control), stacked over the pinhole sub-envs; a unified (catadioptric)
+  assumed camera is asked sub-env by sub-env, its own ``interaction_matrix``;
+* :func:`pinv`: ``np.linalg.pinv`` over the stack, small singular values dropped.
+
+Row by row the results are bit-identical to the camera's own
+``interaction_matrix`` and ``np.linalg.pinv`` on one sub-env (test).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vs_env.cameras import normalised_point_jacobian
+
+from controllers.contexts import ContextStack
+
+__all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "interaction_matrices"]
+
+#: Singular values below this fraction of the largest are dropped by :func:`pinv`:
+#: a degenerate L-hat (e.g. the mean matrix at a 180° roll, which has a zero
+#: column) must not turn noise into an unbounded twist.
+PINV_RTOL = 1e-6
+
+
+def pinv(L: np.ndarray) -> np.ndarray:
+    """Moore-Penrose pseudo-inverse of (..., 2N, 6) matrices, singular values below ``PINV_RTOL s_max`` dropped."""
+    return np.linalg.pinv(L, rtol=PINV_RTOL)
+
+
+def points(obs: dict, key: str, n: int | None = None) -> np.ndarray:
+    """A batched observation entry ``[u0, v0, u1, v1, ...]`` (B, 2N) as (B, N, 2) float64 pixels, validated."""
+    if key not in obs:
+        raise ValueError(f"the observation has no {key!r} entry; the controller needs it")
+    a = obs[key]
+    m = a.shape[-1]
+    if m % 2 or (n is not None and m != 2 * n):
+        want = "an even length" if n is None else f"length {2 * n}"
+        raise ValueError(f"observation[{key!r}] must be (2N,) pixels with {want}, got length {m}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"observation[{key!r}] has NaN or inf values; every feature must be measured")
+    return a.reshape(len(a), -1, 2)
+
+
+def visible(obs: dict, n: int) -> np.ndarray:
+    """(B, N) bool from the observation's ``visible`` entry (all visible when absent)."""
+    if "visible" not in obs:
+        return np.ones((len(obs["features"]), n), bool)
+    vis = obs["visible"]
+    if vis.shape[1:] != (n,):
+        raise ValueError(f"observation['visible'] must hold one flag per point ({n}), got shape {vis.shape[1:]}")
+    return vis > 0.5
+
+
+def depths(obs: dict, n: int, key: str = "reference_depth") -> np.ndarray:
+    """(B, N) planned depths ``d-hat* rho-hat_i(t)`` (or distances) from the observation, validated."""
+    if key not in obs:
+        raise ValueError(f"the observation has no {key!r} entry; the controller needs it")
+    Z = obs[key]
+    if Z.shape[1:] != (n,) or not np.isfinite(Z).all():
+        raise ValueError(f"observation[{key!r}] must be {n} finite values, got {Z}")
+    return Z
+
+
+def visibility_groups(vis: np.ndarray):
+    """Yield ``(rows, cols)``: sub-envs ``rows`` (index array or slice) all see exactly the points ``cols``.
+
+    One group (every row, every point) when all points are visible, so the
+    usual step costs no grouping; otherwise one group per distinct pattern.
+    """
+    if vis.all():
+        yield slice(None), slice(None)
+        return
+    patterns, inverse = np.unique(vis, axis=0, return_inverse=True)
+    for k, pattern in enumerate(patterns):
+        yield np.flatnonzero(inverse.reshape(-1) == k), pattern
+
+
+def interaction_matrices(stack: ContextStack, rows, uv: np.ndarray, Z=None, distance=None) -> np.ndarray:
+    """(b, 2n, 6) pixel interaction matrices of sub-envs ``rows`` at pixels uv (b, n, 2).
+
+    ``Z`` (b, n) are depths; ``distance`` (b, n) the distances ``|X|``, which
+    a unified assumed camera prefers (a depth does not fix a point at
+    ``Z <= 0``); the pinhole rows take Z. Rows ``2i``, ``2i+1`` belong to
+    point i, the twist is ``[v; w]`` in the camera frame.
+    """
+    K, K_inv, pinhole = stack.K[rows], stack.K_inv[rows], stack.pinhole[rows]
+    b, n = uv.shape[:2]
+    if n == 0:
+        return np.zeros((b, 0, 6))
+    if pinhole.all():
+        return _pinhole(K, K_inv, uv, Z)
+    L = np.empty((b, 2 * n, 6))
+    at = np.flatnonzero(pinhole)
+    if len(at):
+        L[at] = _pinhole(K[at], K_inv[at], uv[at], Z[at])
+    contexts = stack.contexts
+    idx = np.arange(len(contexts))[rows]
+    for j in np.flatnonzero(~pinhole):  # unified cameras: their own model, one sub-env at a time
+        cam = contexts[idx[j]].camera
+        if distance is not None:
+            L[j] = cam.interaction_matrix(uv[j], distance=distance[j])
+        else:
+            L[j] = cam.interaction_matrix(uv[j], Z[j])
+    return L
+
+
+def _pinhole(K, K_inv, uv, Z):
+    if Z is None:
+        raise ValueError("a pinhole interaction matrix needs the points' depths Z")
+    if not np.all(np.abs(Z) >= 1e-12):
+        raise ValueError("a depth Z is zero: the interaction matrix is undefined there")
+    # m = K^-1 [u, v, 1], written as PinholeCamera.lift does, over the stack.
+    m = np.matmul(np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1), K_inv.transpose(0, 2, 1))
+    J = normalised_point_jacobian(m[..., 0], m[..., 1], Z)  # (b, n, 2, 6)
+    return np.einsum("bij,bnjk->bnik", K[:, :2, :2], J).reshape(len(uv), -1, 6)
