@@ -61,11 +61,16 @@ def saturate(a: np.ndarray) -> np.ndarray:
 
     A twist whose largest component ``p = max_k |a_k|`` exceeds 1 becomes
     ``a / p`` (the env would otherwise clip each component, turning the
-    direction); the final clip only removes rounding. The one saturation of
-    the analytic laws and of the residual composition.
+    direction); the others are divided by 1, exactly themselves. No clip is
+    needed after: ``|a_j| <= p`` gives ``|a_j| / p <= 1`` in floating point
+    too. The one saturation of the analytic laws and of the residual composition.
     """
-    peak = np.max(np.abs(a), axis=-1, keepdims=True)
-    return np.clip(np.divide(a, peak, out=np.array(a, dtype=float), where=peak > 1.0), -1.0, 1.0)
+    return a / np.fmax(np.abs(a).max(axis=-1, keepdims=True), 1.0)
+
+
+def _clip_unit(a: np.ndarray) -> np.ndarray:
+    # np.clip(a, -1, 1) without its argument handling (several times the cost of the arithmetic for 6 numbers).
+    return np.minimum(np.maximum(a, -1.0), 1.0)
 
 
 def _check_positive(name: str, value, allow_zero: bool = False):
@@ -292,6 +297,12 @@ class ServoAgent(Agent):
             return np.full(np.shape(err_inf), self.gain) if np.ndim(err_inf) else self.gain
         return adaptive_gain(err_inf, self.gain_zero, self.gain, self.gain_slope)
 
+    def _gains(self, e: np.ndarray):
+        """lambda per sub-env as a (B, 1) column for the (B, 2N) task errors e (the fixed gain: a float)."""
+        if self.gain_zero is None:
+            return self.gain
+        return adaptive_gain(np.abs(e).max(axis=1), self.gain_zero, self.gain, self.gain_slope)[:, None]
+
     def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
         """The camera twists ``[v; w]`` (B, 6) (m/s, rad/s, camera frame) before normalisation.
 
@@ -319,4 +330,4 @@ class ServoAgent(Agent):
             T = T - np.exp(-self.smooth_start * stack.steps * stack.dt)[:, None] * stack.first_twist
         stack.steps += 1
         a = T / stack.action_scale
-        return saturate(a) if self.saturate else np.clip(a, -1.0, 1.0)
+        return saturate(a) if self.saturate else _clip_unit(a)

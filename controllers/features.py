@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_env.cameras import normalised_point_jacobian
-
 from controllers.contexts import ContextStack
 
 __all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "interaction_matrices"]
@@ -35,8 +33,16 @@ PINV_RTOL = 1e-6
 
 
 def pinv(L: np.ndarray) -> np.ndarray:
-    """Moore-Penrose pseudo-inverse of (..., 2N, 6) matrices, singular values below ``PINV_RTOL s_max`` dropped."""
-    return np.linalg.pinv(L, rtol=PINV_RTOL)
+    """Moore-Penrose pseudo-inverse of (..., 2N, 6) matrices, singular values ``<= PINV_RTOL s_max`` dropped.
+
+    ``V diag(1/s) U^T`` from the thin SVD: ``np.linalg.pinv(L, rtol=PINV_RTOL)``'s
+    own operations, in its order (so the same bits, test), without its generic
+    argument handling, which costs as much as the SVD of a (16, 6) matrix.
+    """
+    u, s, vt = np.linalg.svd(L, full_matrices=False)
+    large = s > PINV_RTOL * s.max(axis=-1, keepdims=True)
+    s_inv = np.divide(1.0, s, where=large, out=np.zeros_like(s))
+    return np.matmul(vt.swapaxes(-1, -2), s_inv[..., None] * u.swapaxes(-1, -2))
 
 
 def points(obs: dict, key: str, n: int | None = None) -> np.ndarray:
@@ -116,12 +122,31 @@ def interaction_matrices(stack: ContextStack, rows, uv: np.ndarray, Z=None, dist
     return L
 
 
+#: (y, x) * _SWAP_SIGN = (y, -x), the last column of the point Jacobian.
+_SWAP_SIGN = np.array([1.0, -1.0])
+
+
 def _pinhole(K, K_inv, uv, Z):
     if Z is None:
         raise ValueError("a pinhole interaction matrix needs the points' depths Z")
-    if not np.all(np.abs(Z) >= 1e-12):
+    if not (np.abs(Z) >= 1e-12).all():
         raise ValueError("a depth Z is zero: the interaction matrix is undefined there")
-    # m = K^-1 [u, v, 1], written as PinholeCamera.lift does, over the stack.
-    m = np.matmul(np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1), K_inv.transpose(0, 2, 1))
-    J = normalised_point_jacobian(m[..., 0], m[..., 1], Z)  # (b, n, 2, 6)
-    return np.einsum("bij,bnjk->bnik", K[:, :2, :2], J).reshape(len(uv), -1, 6)
+    b, n = uv.shape[:2]
+    # m = K^-1 [u, v, 1], as PinholeCamera.lift computes it, over the stack.
+    m = np.matmul(np.concatenate([uv, np.ones((b, n, 1))], axis=-1), K_inv.transpose(0, 2, 1))
+    xy, iZ = m[..., :2], 1.0 / Z
+    # The entries of vs_env.cameras.normalised_point_jacobian,
+    #     [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
+    #     [   0   -1/Z   y/Z  1 + y^2     -x y      -x ],
+    # written into one array, two at a time where a column allows (its np.stack copies cost three
+    # times the arithmetic at N = 8); then K_2x2 as PinholeCamera applies it: the same bits (test).
+    J = np.zeros((b, n, 2, 6))
+    J[..., 0, 0] = J[..., 1, 1] = -iZ
+    J[..., 2] = xy * iZ[..., None]
+    J[..., 0, 3] = x_y = xy[..., 0] * xy[..., 1]
+    J[..., 1, 4] = -x_y
+    sq = 1.0 + xy * xy
+    J[..., 0, 4] = -sq[..., 0]
+    J[..., 1, 3] = sq[..., 1]
+    J[..., 5] = xy[..., ::-1] * _SWAP_SIGN
+    return np.einsum("bij,bnjk->bnik", K[:, :2, :2], J).reshape(b, 2 * n, 6)

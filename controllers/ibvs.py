@@ -79,7 +79,7 @@ class IBVS(ServoAgent):
         else:  # d-hat* for every point, as a depth or as a distance
             Z = np.broadcast_to(stack.d_star_hat[:, None], (B, n))
             dist = None if all_pinhole else Z
-        T = np.zeros((B, 6))
+        T = np.zeros((B, 6))  # stays zero where no point is visible
         for rows, cols in visibility_groups(vis):
             sg, sg_star = s[rows][:, cols], s_star[rows][:, cols]
             if sg.shape[1] == 0:
@@ -93,8 +93,7 @@ class IBVS(ServoAgent):
             else:
                 L = 0.5 * (interaction_matrices(stack, rows, sg, Zg, dg) + interaction_matrices(stack, rows, sg_star, Zg, dg))
             e = (sg - sg_star).reshape(len(sg), -1)
-            lam = self.lam(np.max(np.abs(e), axis=1))
-            T[rows] = -lam[:, None] * np.matmul(pinv(L), e[..., None])[..., 0]
+            T[rows] = -self._gains(e) * np.matmul(pinv(L), e[..., None])[..., 0]
         return T
 
 

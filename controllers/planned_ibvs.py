@@ -71,7 +71,7 @@ class PlannedIBVS(ServoAgent):
         dist = None
         if not stack.pinhole.all() and "reference_distance" in obs:
             dist = depths(obs, n, "reference_distance")
-        T = np.zeros((B, 6))
+        T = np.zeros((B, 6))  # stays zero where no point is visible
         for rows, cols in visibility_groups(vis):
             sg, sg_ref = s[rows][:, cols], s_ref[rows][:, cols]
             b, m = sg.shape[:2]
@@ -80,7 +80,7 @@ class PlannedIBVS(ServoAgent):
             L = interaction_matrices(stack, rows, sg_ref, Z_ref[rows][:, cols], None if dist is None else dist[rows][:, cols])
             L_pinv = pinv(L)
             e = (sg - sg_ref).reshape(b, 2 * m)
-            Tg = -self.lam(np.max(np.abs(e), axis=1))[:, None] * np.matmul(L_pinv, e[..., None])[..., 0]
+            Tg = -self._gains(e) * np.matmul(L_pinv, e[..., None])[..., 0]
             if self.feedforward:
                 Tg = Tg + np.matmul(L_pinv, ds_ref[rows][:, cols].reshape(b, 2 * m, 1))[..., 0]
             T[rows] = Tg

@@ -168,6 +168,135 @@ def test_batched_observations_give_the_single_env_actions_bit_for_bit(name):
         assert np.all(np.abs(actions) <= 1.0)
 
 
+def _env_batch(n_envs, target="plane8", env_id="vs_env/FreeCamera-v0", hide=0, seed=0):
+    """``n_envs`` observations from distinct seeded episodes of the env (each with its own K-hat and
+    d-hat*, a few random steps in), with up to ``hide`` points of each marked invisible at random."""
+    import gymnasium
+
+    import vs_env  # noqa: F401
+
+    env = gymnasium.make(env_id, target=target)
+    rng = np.random.default_rng(seed)
+    obs_list, infos = [], []
+    for k in range(n_envs):
+        opts = {"rotation_deg": float(rng.uniform(10.0, 120.0)), "translation": float(rng.uniform(0.0, 0.08)),
+                "calibration_error": float(rng.uniform(0.0, 0.3)), "depth_error": float(rng.uniform(0.7, 1.4))}
+        obs, info = env.reset(seed=seed + k, options=opts)
+        for _ in range(int(rng.integers(0, 4))):
+            obs = env.step(rng.uniform(-0.3, 0.3, 6).astype(np.float32))[0]
+        obs = {key: np.array(v) for key, v in obs.items()}
+        if hide:
+            obs["visible"][rng.choice(len(obs["visible"]), int(rng.integers(0, hide + 1)), replace=False)] = 0.0
+        obs_list.append(obs)
+        infos.append(info)
+    env.close()
+    return obs_list, infos
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_large_batch_acts_as_each_sub_env_alone_bit_for_bit(name):
+    """64 sub-envs, each with its own K-hat, d-hat* and visible points, acted on at once.
+
+    The batched law is stacked (no loop over sub-envs; PBVS's homographies
+    excepted), so this also checks that stacking changes no bit: row i of the
+    batch equals the agent acting on sub-env i alone, over three consecutive
+    acts (the smooth start and the adaptive gain hold per-sub-env state).
+    """
+    obs_list, infos = _env_batch(64, hide=3)
+    batch = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+    assert len({tuple(o["visible"]) for o in obs_list}) > 3  # several visibility patterns
+    params = dict(smooth_start=4.0, gain_zero=3.0)
+    agent = make_controller(name, **params)
+    agent.reset(batch, infos)
+    acts = np.stack([agent.act(batch) for _ in range(3)], axis=1)
+    for i, (o, info) in enumerate(zip(obs_list, infos)):
+        one = make_controller(name, **params)
+        one.reset(o, info)
+        np.testing.assert_array_equal(acts[i], np.stack([one.act(o) for _ in range(3)]), err_msg=f"sub-env {i}")
+
+
+@pytest.mark.parametrize("name", ["ibvs", "ibvs-mean", "planned-ibvs"])
+def test_a_batch_of_unified_cameras_acts_as_each_sub_env_alone(name):
+    """The catadioptric assumed camera builds its L sub-env by sub-env; the rest is stacked, bit for bit."""
+    obs_list, infos = _env_batch(6, target="square4", env_id="vs_env/OmniEyeInHand-v0", hide=1, seed=11)
+    assert all(info["assumed_camera"].xi > 0 for info in infos)
+    batch = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+    agent = make_controller(name, depth="reference") if name != "planned-ibvs" else make_controller(name)
+    agent.reset(batch, infos)
+    acts = agent.act(batch)
+    for i, (o, info) in enumerate(zip(obs_list, infos)):
+        one = make_controller(name, depth="reference") if name != "planned-ibvs" else make_controller(name)
+        one.reset(o, info)
+        np.testing.assert_array_equal(acts[i], one.act(o), err_msg=f"sub-env {i}")
+
+
+def test_batched_planned_ibvs_equals_the_law_written_per_sub_env_with_the_camera_model():
+    """Oracle: each row from the assumed camera's own interaction_matrix and np.linalg.pinv, one sub-env at a time."""
+    obs_list, infos = _env_batch(32, hide=3, seed=7)
+    batch = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+    agent = make_controller("planned-ibvs", gain=2.0, saturate=False)
+    agent.reset(batch, infos)
+    T = agent.twists(agent._context_stack(), {k: v.astype(float) for k, v in batch.items()})
+    for i, (o, info) in enumerate(zip(obs_list, infos)):
+        vis = o["visible"] > 0.5
+        s, s_ref = o["features"].reshape(-1, 2)[vis].astype(float), o["reference"].reshape(-1, 2)[vis].astype(float)
+        ds = o["reference_velocity"].reshape(-1, 2)[vis].astype(float)
+        L = info["assumed_camera"].interaction_matrix(s_ref, o["reference_depth"][vis].astype(float))
+        Lp = np.linalg.pinv(L, rtol=1e-6)
+        expected = -2.0 * Lp @ (s - s_ref).reshape(-1) + Lp @ ds.reshape(-1)
+        scale = np.abs(expected).max()
+        np.testing.assert_allclose(T[i], expected, rtol=0, atol=1e-12 * scale, err_msg=f"sub-env {i}")
+
+
+def test_stacked_interaction_matrices_and_pinv_equal_the_camera_and_numpy_bit_for_bit():
+    """The stacked pixel L (skewed, distinct K per row) and pseudo-inverse, row by row, against the
+    camera's interaction_matrix and np.linalg.pinv; a rank-deficient L (the mean matrix at a 180° roll
+    of a centred square has zero v_z and roll columns) has its null singular values dropped the same way."""
+    from controllers.contexts import ContextStack, EpisodeContext
+    from controllers.features import interaction_matrices, pinv
+    from vs_env.cameras import intrinsics
+
+    rng = np.random.default_rng(3)
+    cams = [PinholeCamera(intrinsics(*rng.uniform(300, 900, 2), *rng.uniform(200, 400, 2), skew=rng.uniform(-2, 2)), 640, 480)
+            for _ in range(40)]
+    stack = ContextStack([EpisodeContext(camera=c, d_star_hat=0.5, action_scale=np.ones(6)) for c in cams])
+    uv, Z = rng.uniform(0, 640, (40, 6, 2)), rng.uniform(0.2, 3.0, (40, 6))
+    L = interaction_matrices(stack, slice(None), uv, Z)
+    for i, c in enumerate(cams):
+        ref = c.interaction_matrix(uv[i], Z[i])
+        assert np.array_equal(L[i], ref) and np.array_equal(np.signbit(L[i]), np.signbit(ref))
+    P = pinv(L)
+    for i in range(len(cams)):
+        assert np.array_equal(P[i], np.linalg.pinv(L[i], rtol=1e-6))
+    # Rank 4: at a 180° roll of a centred square, x -> -x cancels the v_z and w_z columns of the mean.
+    cam = PinholeCamera(K_TRUE, 640, 480)
+    sq = cam.project(SQUARE4 + [0.0, 0.0, 1.0])
+    rolled = 2.0 * cam.principal_point - sq
+    L_mean = 0.5 * (cam.interaction_matrix(sq, 1.0) + cam.interaction_matrix(rolled, 1.0))
+    assert np.linalg.matrix_rank(L_mean) == 4
+    stacked = pinv(np.stack([L_mean, L[0][:8]]))
+    assert np.array_equal(stacked[0], np.linalg.pinv(L_mean, rtol=1e-6))
+    assert np.abs(stacked[0][[2, 5]]).max() < 1e-9 * np.abs(stacked[0]).max()  # nothing through the lost columns
+
+
+def test_saturation_is_one_function_for_the_laws_and_the_residual():
+    """saturate(a): a / max(1, |a|_inf), row by row; the residual composition's "gain" mode with k = 1 uses it."""
+    from controllers.base import saturate
+    from controllers.residual import compose_action
+
+    rng = np.random.default_rng(5)
+    a = rng.normal(scale=2.0, size=(200, 6))
+    out = saturate(a)
+    peak = np.abs(a).max(axis=1)
+    big = peak > 1.0
+    assert np.allclose(out[big], a[big] / peak[big, None], rtol=1e-15, atol=0)
+    assert np.array_equal(out[~big], a[~big])
+    assert np.all(np.abs(out) <= 1.0) and np.all(np.abs(out[big]).max(axis=1) == 1.0)
+    T_ff, T_fb, scale = rng.normal(size=6), rng.normal(size=6), np.full(6, 0.1)
+    np.testing.assert_array_equal(compose_action(np.zeros(2), 2.0, "gain", T_ff, T_fb, scale),
+                                  saturate((T_ff + T_fb) / scale).astype(np.float32))
+
+
 def test_vector_reset_mask_restarts_only_the_flagged_sub_envs():
     scenes = [_scene(90.0), _scene(30.0, translation=(0.0, 0.0, 0.05))]
     batch_obs = {k: np.stack([s[1][k] for s in scenes]) for k in scenes[0][1]}
@@ -338,7 +467,7 @@ def test_homography_pose_recovers_the_true_pose(angle, axis, translation):
     assert np.allclose(Rh, R, atol=1e-6)
     assert np.allclose(th * d_star, b, atol=1e-6)
     # n* is the least-determined part of the decomposition; cv2.findHomography's float32 internals
-    # (MATH.md: ~1e-8 relative on G) leave ~1e-5 on it, on R and b far less.
+    # (docs/math.md §Proposition 3: ~1e-8 relative on G) leave ~1e-5 on it, on R and b far less.
     assert np.allclose(nh, cdMo[:3, 2] * np.sign(cdMo[:3, 2] @ cdMo[:3, 3]), atol=5e-5)
 
 
