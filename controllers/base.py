@@ -317,7 +317,7 @@ class ServoAgent(Agent):
 
     def _act_batch(self, obs: dict) -> np.ndarray:
         stack = self._context_stack()
-        if not stack.ready.all():
+        if not stack.all_ready:
             raise ValueError(
                 "the agent has no episode context (assumed camera, d_star_hat, action_scale): "
                 "call reset(observation, info) first, or attach(vec_env) before predict"

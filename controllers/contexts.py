@@ -68,15 +68,30 @@ class ContextStack:
         self.steps = np.zeros(n, np.int64)
         self.first_twist = np.zeros((n, 6))
         self.has_first = np.zeros(n, bool)
+        self._all = None
         for i, ctx in enumerate(contexts):
             self.set(i, ctx)
 
     def __len__(self) -> int:
         return len(self.contexts)
 
+    @property
+    def all_ready(self) -> bool:
+        """Every sub-env has the assumed values a servo law needs (cached until a row changes)."""
+        if self._all is None:
+            self._all = (bool(self.ready.all()), bool(self.pinhole.all()))
+        return self._all[0]
+
+    @property
+    def all_pinhole(self) -> bool:
+        """Every sub-env's assumed camera is a pinhole one (cached until a row changes)."""
+        self.all_ready  # noqa: B018  (fills the cache)
+        return self._all[1]
+
     def set(self, i: int, ctx: EpisodeContext) -> None:
         """Sub-env i starts an episode with context ``ctx``: its row is rewritten and its counters restart."""
         self.contexts[i] = ctx
+        self._all = None
         self.ready[i] = ctx.ready
         if ctx.camera is not None:
             self.K[i], self.K_inv[i] = ctx.camera.K, ctx.camera.K_inv

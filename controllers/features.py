@@ -24,7 +24,7 @@ import numpy as np
 
 from controllers.contexts import ContextStack
 
-__all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "interaction_matrices"]
+__all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "take", "interaction_matrices"]
 
 #: Singular values below this fraction of the largest are dropped by :func:`pinv`:
 #: a degenerate L-hat (e.g. the mean matrix at a 180° roll, which has a zero
@@ -50,13 +50,22 @@ def points(obs: dict, key: str, n: int | None = None) -> np.ndarray:
     if key not in obs:
         raise ValueError(f"the observation has no {key!r} entry; the controller needs it")
     a = obs[key]
-    m = a.shape[-1]
+    a = a.reshape(len(a), -1)
+    m = a.shape[1]
     if m % 2 or (n is not None and m != 2 * n):
         want = "an even length" if n is None else f"length {2 * n}"
         raise ValueError(f"observation[{key!r}] must be (2N,) pixels with {want}, got length {m}")
     if not np.isfinite(a).all():
-        raise ValueError(f"observation[{key!r}] has NaN or inf values; every feature must be measured")
+        raise ValueError(f"observation[{key!r}] has NaN or inf values{_where(a)}; every feature must be measured")
     return a.reshape(len(a), -1, 2)
+
+
+def _where(a: np.ndarray) -> str:
+    # Name the sub-envs at fault when there is a batch of them.
+    if len(a) == 1:
+        return ""
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+    return f" in sub-envs {bad[:10].tolist()}{' ...' if len(bad) > 10 else ''}"
 
 
 def visible(obs: dict, n: int) -> np.ndarray:
@@ -64,8 +73,9 @@ def visible(obs: dict, n: int) -> np.ndarray:
     if "visible" not in obs:
         return np.ones((len(obs["features"]), n), bool)
     vis = obs["visible"]
-    if vis.shape[1:] != (n,):
-        raise ValueError(f"observation['visible'] must hold one flag per point ({n}), got shape {vis.shape[1:]}")
+    vis = vis.reshape(len(vis), -1)
+    if vis.shape[1] != n:
+        raise ValueError(f"observation['visible'] must hold one flag per point ({n}), got {vis.shape[1]}")
     return vis > 0.5
 
 
@@ -74,33 +84,48 @@ def depths(obs: dict, n: int, key: str = "reference_depth") -> np.ndarray:
     if key not in obs:
         raise ValueError(f"the observation has no {key!r} entry; the controller needs it")
     Z = obs[key]
-    if Z.shape[1:] != (n,) or not np.isfinite(Z).all():
-        raise ValueError(f"observation[{key!r}] must be {n} finite values, got {Z}")
+    Z = Z.reshape(len(Z), -1)
+    if Z.shape[1] != n:
+        raise ValueError(f"observation[{key!r}] must hold one value per point ({n}), got {Z.shape[1]}")
+    if not np.isfinite(Z).all():
+        raise ValueError(f"observation[{key!r}] has NaN or inf values{_where(Z)}; it must be {n} finite values")
     return Z
 
 
 def visibility_groups(vis: np.ndarray):
-    """Yield ``(rows, cols)``: sub-envs ``rows`` (index array or slice) all see exactly the points ``cols``.
+    """Yield ``(rows, cols)``: sub-envs ``rows`` all see exactly the points ``cols`` (see :func:`take`).
 
-    One group (every row, every point) when all points are visible, so the
-    usual step costs no grouping; otherwise one group per distinct pattern.
+    One group, ``(None, None)`` for every sub-env and every point, when all
+    points are visible, so the usual step costs no grouping; otherwise one
+    group per distinct pattern, ``rows`` an index array and ``cols`` a mask.
     """
     if vis.all():
-        yield slice(None), slice(None)
+        yield None, None
         return
     patterns, inverse = np.unique(vis, axis=0, return_inverse=True)
     for k, pattern in enumerate(patterns):
         yield np.flatnonzero(inverse.reshape(-1) == k), pattern
 
 
+def take(a: np.ndarray | None, rows, cols) -> np.ndarray | None:
+    """The rows and point columns of a (B, N, ...) array that a visibility group selects."""
+    if a is None or rows is None:
+        return a
+    return a[rows][:, cols]
+
+
 def interaction_matrices(stack: ContextStack, rows, uv: np.ndarray, Z=None, distance=None) -> np.ndarray:
-    """(b, 2n, 6) pixel interaction matrices of sub-envs ``rows`` at pixels uv (b, n, 2).
+    """(b, 2n, 6) pixel interaction matrices of sub-envs ``rows`` (None: all) at pixels uv (b, n, 2).
 
     ``Z`` (b, n) are depths; ``distance`` (b, n) the distances ``|X|``, which
     a unified assumed camera prefers (a depth does not fix a point at
     ``Z <= 0``); the pinhole rows take Z. Rows ``2i``, ``2i+1`` belong to
     point i, the twist is ``[v; w]`` in the camera frame.
     """
+    if rows is None:
+        rows = slice(None)
+        if stack.all_pinhole:
+            return _pinhole(stack.K, stack.K_inv, uv, Z)
     K, K_inv, pinhole = stack.K[rows], stack.K_inv[rows], stack.pinhole[rows]
     b, n = uv.shape[:2]
     if n == 0:

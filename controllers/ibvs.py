@@ -28,7 +28,7 @@ from vs_env._checks import check_choice
 
 from controllers.base import ServoAgent
 from controllers.contexts import ContextStack
-from controllers.features import depths, interaction_matrices, pinv, points, visibility_groups, visible
+from controllers.features import depths, interaction_matrices, pinv, points, take, visibility_groups, visible
 
 __all__ = ["IBVS", "IBVSDesired", "IBVSMean"]
 
@@ -72,20 +72,19 @@ class IBVS(ServoAgent):
         s_star = points(obs, "desired", n)
         vis = visible(obs, n)
         # A pinhole assumed camera takes depths Z; a unified one distances |X| (its points may have Z <= 0).
-        all_pinhole = stack.pinhole.all()
+        all_pinhole = stack.all_pinhole
         if self.depth == "reference":
-            Z = depths(obs, n) if stack.pinhole.any() else None
+            Z = depths(obs, n) if all_pinhole or stack.pinhole.any() else None
             dist = None if all_pinhole else depths(obs, n, "reference_distance")
         else:  # d-hat* for every point, as a depth or as a distance
             Z = np.broadcast_to(stack.d_star_hat[:, None], (B, n))
             dist = None if all_pinhole else Z
         T = np.zeros((B, 6))  # stays zero where no point is visible
         for rows, cols in visibility_groups(vis):
-            sg, sg_star = s[rows][:, cols], s_star[rows][:, cols]
+            sg, sg_star = take(s, rows, cols), take(s_star, rows, cols)
             if sg.shape[1] == 0:
                 continue  # nothing visible: zero twist
-            Zg = None if Z is None else Z[rows][:, cols]
-            dg = None if dist is None else dist[rows][:, cols]
+            Zg, dg = take(Z, rows, cols), take(dist, rows, cols)
             if self.evaluation == "current":
                 L = interaction_matrices(stack, rows, sg, Zg, dg)
             elif self.evaluation == "desired":
@@ -93,7 +92,10 @@ class IBVS(ServoAgent):
             else:
                 L = 0.5 * (interaction_matrices(stack, rows, sg, Zg, dg) + interaction_matrices(stack, rows, sg_star, Zg, dg))
             e = (sg - sg_star).reshape(len(sg), -1)
-            T[rows] = -self._gains(e) * np.matmul(pinv(L), e[..., None])[..., 0]
+            Tg = -self._gains(e) * np.matmul(pinv(L), e[..., None])[..., 0]
+            if rows is None:
+                return Tg
+            T[rows] = Tg
         return T
 
 

@@ -137,7 +137,7 @@ class PBVS(ServoAgent):
     name = "pbvs"
 
     def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
-        if not stack.pinhole.all():
+        if not stack.all_pinhole:
             raise ValueError("PBVS decomposes a pixel homography: it needs a pinhole assumed camera (xi = 0)")
         s = points(obs, "features")
         B, n = s.shape[:2]

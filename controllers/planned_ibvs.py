@@ -32,7 +32,7 @@ import numpy as np
 
 from controllers.base import ServoAgent
 from controllers.contexts import ContextStack
-from controllers.features import depths, interaction_matrices, pinv, points, visibility_groups, visible
+from controllers.features import depths, interaction_matrices, pinv, points, take, visibility_groups, visible
 
 __all__ = ["PlannedIBVS"]
 
@@ -69,19 +69,20 @@ class PlannedIBVS(ServoAgent):
         Z_ref = depths(obs, n)
         vis = visible(obs, n)
         dist = None
-        if not stack.pinhole.all() and "reference_distance" in obs:
+        if not stack.all_pinhole and "reference_distance" in obs:
             dist = depths(obs, n, "reference_distance")
         T = np.zeros((B, 6))  # stays zero where no point is visible
         for rows, cols in visibility_groups(vis):
-            sg, sg_ref = s[rows][:, cols], s_ref[rows][:, cols]
+            sg, sg_ref = take(s, rows, cols), take(s_ref, rows, cols)
             b, m = sg.shape[:2]
             if m == 0:
                 continue  # nothing visible: zero twist
-            L = interaction_matrices(stack, rows, sg_ref, Z_ref[rows][:, cols], None if dist is None else dist[rows][:, cols])
-            L_pinv = pinv(L)
+            L_pinv = pinv(interaction_matrices(stack, rows, sg_ref, take(Z_ref, rows, cols), take(dist, rows, cols)))
             e = (sg - sg_ref).reshape(b, 2 * m)
             Tg = -self._gains(e) * np.matmul(L_pinv, e[..., None])[..., 0]
             if self.feedforward:
-                Tg = Tg + np.matmul(L_pinv, ds_ref[rows][:, cols].reshape(b, 2 * m, 1))[..., 0]
+                Tg = Tg + np.matmul(L_pinv, take(ds_ref, rows, cols).reshape(b, 2 * m, 1))[..., 0]
+            if rows is None:
+                return Tg
             T[rows] = Tg
         return T

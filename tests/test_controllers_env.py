@@ -6,7 +6,7 @@ tests only), the independent free-camera harness of test_controllers_harness
 stable-baselines3's ``evaluate_policy`` for the agent protocol.
 
 Rolls are exact pure rotations about the optical axis of a fronto-parallel,
-centred desired camera, as in MATH.md's roll table.
+centred desired camera, as in the roll table of docs/math.md §Interaction matrix and control.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import vs_env  # noqa: F401  (registers the ids)
 from controllers import make_controller
 from vs_env.geometry import exp_so3, inverse_pose, make_pose
 
-#: Distance of the desired camera to the board (m), fronto-parallel and centred as in MATH.md's roll table.
+#: Distance of the desired camera to the board (m), fronto-parallel and centred as in the roll table of docs/math.md §Interaction matrix and control.
 D = 0.5
 CDMO = inverse_pose(make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, D]))
 ROBOTS = {"free": "vs_env/FreeCamera-v0", "arm": "vs_env/EyeInHand-v0"}
@@ -93,7 +93,7 @@ def test_ibvs_retreats_then_converges_on_the_free_camera(angle, retreat_m):
     Unsaturated actions (v_max = 5 m/s) so the law itself shows. The size,
     about 2 d* at 160°, 2.9 d* at 170° and 3.7 d* at 175°, matches the harness
     to 1%. (With the true current depths in L instead of d-hat*, the harness
-    reproduces MATH.md's 4.9 / 11 / 24 m at 1 m: test_controllers_laws.)
+    reproduces docs/math.md's (§Interaction matrix and control) 4.9 / 11 / 24 m at 1 m: test_controllers_laws.)
     """
     env = env_for(ROBOTS["free"], v_max=5.0, w_max=10.0, plan_duration=10.0)
     r = run(env, make_controller("ibvs"), {"cdMo": CDMO, "cMo": roll_cMo(angle)})
@@ -104,7 +104,7 @@ def test_ibvs_retreats_then_converges_on_the_free_camera(angle, retreat_m):
 
 @pytest.mark.parametrize("name", ["ibvs", "ibvs-mean"])
 def test_ibvs_and_mean_ibvs_never_converge_at_180_on_the_free_camera(name):
-    """MATH.md: at exactly 180° neither L at the current features nor the mean matrix converges.
+    """docs/math.md §Interaction matrix and control: at exactly 180° neither L at the current features nor the mean matrix converges.
 
     ``ibvs`` commands a pure retreat along the optical axis (the image only
     shrinks: measured 71 m in the 15 s episode); the mean matrix has a zero
@@ -132,7 +132,7 @@ def test_ibvs_retreat_drives_the_arm_to_its_reach_limit(angle):
 
 @pytest.mark.parametrize("robot", ["free", "arm"])
 def test_ibvs_desired_crashes_into_the_target(robot):
-    """MATH.md: with L at the desired features the camera moves toward the target until Z -> 0."""
+    """docs/math.md §Interaction matrix and control: with L at the desired features the camera moves toward the target until Z -> 0."""
     env = env_for(ROBOTS[robot], allow_feature_loss=True)
     r = run(env, make_controller("ibvs-desired"), {"cdMo": CDMO, "cMo": roll_cMo(175.0)})
     assert r["termination"] == "too_close"
@@ -184,8 +184,8 @@ def test_planned_ibvs_converges_on_large_general_motions():
 def test_planned_ibvs_converges_with_bad_calibration(robot, gain, plan_s):
     """K-hat 30% off (fx, fy, cx, cy) and d-hat* = 2 d*, on a 170° roll.
 
-    The plan computed with K-hat is not the image of any rigid motion (MATH.md,
-    Prop. 3: the paper's calibration independence is false), so the tracking
+    The plan computed with K-hat is not the image of any rigid motion (docs/math.md §Proposition 3,
+    the paper's calibration independence is false), so the tracking
     error is large; it scales like 1/(lambda T): measured 36 px on both robots
     for lambda T = 16 s (and 18 px for lambda = 4, T = 8 s). The goal image is
     still reached, because the plan's end points are exact. With lambda = 1
@@ -308,8 +308,9 @@ def test_latency_benchmark_reports_every_controller():
     """benchmarks/perf_controllers.run (used by vs-perf): one entry per controller, 8 points; speed is not asserted."""
     from benchmarks.perf_controllers import run as perf
 
-    res = perf(n_calls=20, batch=2)
-    assert res["points"] == 8
+    res = perf(n_calls=20, batch=3, batch_calls=2)
+    assert res["points"] == 8 and res["batch"] == 3 and res["numpy_pinv_us"] > 0.0
     assert sorted(res["controllers"]) == sorted(["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "pbvs"])
     for r in res["controllers"].values():
         assert 0.0 < r["act_best_us"] <= r["act_median_us"] <= r["act_p99_us"]
+        assert 0.0 < r["batch_act_best_us_per_env"] <= r["batch_act_median_us_per_env"]

@@ -1,6 +1,6 @@
-"""Closed-loop behaviour of the laws on the independent free-camera harness, against MATH.md's measurements.
+"""Closed-loop behaviour of the laws on the independent free-camera harness, against the measurements of docs/math.md §Interaction matrix and control.
 
-MATH.md's roll table (4-point square at 1 m, lambda = 1, dt = 10 ms, exact
+The roll table there (4-point square at 1 m, lambda = 1, dt = 10 ms, exact
 SE(3) integration) was measured with the *true* current depths in L; the
 agents only know d-hat*, so the test gives the law the true depths through a
 test-only subclass (the oracle), which shows the implementation of the law and
@@ -37,7 +37,7 @@ def _retreat(agent_factory, angle, steps=150):
 
 @pytest.mark.parametrize("angle, recorded_m, digits", [(160.0, 4.9, 0.05), (170.0, 11.0, 0.5), (175.0, 24.0, 0.5)])
 def test_true_depth_ibvs_reproduces_the_recorded_retreats(angle, recorded_m, digits):
-    # The peak comes after ~70 steps; 150 steps cover it. 'digits' is MATH.md's rounding.
+    # The peak comes after ~70 steps; 150 steps cover it. 'digits' is the table's rounding.
     assert _retreat(lambda h: TrueDepthIBVS(h, saturate=False), angle) == pytest.approx(recorded_m, abs=digits)
 
 
