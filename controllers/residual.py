@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from controllers.base import saturate
-from controllers.contexts import EpisodeContext
+from controllers.contexts import ContextStack, EpisodeContext
 from controllers.policy_input import CLIP
 
 __all__ = ["MODES", "PlannerParts", "compose_action", "base_inputs", "action_size", "check_bound", "check_mode"]
@@ -68,14 +68,19 @@ class PlannerParts:
             raise ValueError("the residual base does not support smooth_start")
         self.full = make_controller("planned-ibvs", **params)
         self.feedback = make_controller("planned-ibvs", **{**params, "feedforward": False})
+        self._stack = None  # the one-row ContextStack of the last context seen
 
     def context(self, info: dict) -> EpisodeContext:
         """The episode context (assumed K-hat, d-hat*, action_scale) from a reset info."""
         return self.full.context_from_info(info)
 
     def twists(self, ctx: EpisodeContext, obs: dict) -> tuple[np.ndarray, np.ndarray]:
-        T_fb = self.feedback.twist(ctx, obs)
-        return self.full.twist(ctx, obs) - T_fb, T_fb
+        """``(T_ff, T_fb)`` of one sub-env from its context and unbatched observation."""
+        if self._stack is None or self._stack.contexts[0] is not ctx:
+            self._stack = ContextStack([ctx])  # the laws read a context as a stack (of one, here)
+        one = {k: np.asarray(v, dtype=float)[None] for k, v in obs.items()}
+        T_fb = self.feedback.twists(self._stack, one)[0]
+        return self.full.twists(self._stack, one)[0] - T_fb, T_fb
 
 
 def compose_action(residual, bound: float, mode: str | None = None, T_ff=None, T_fb=None, action_scale=None) -> np.ndarray:
