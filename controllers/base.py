@@ -167,8 +167,14 @@ class Agent:
         """One sub-env's episode context from its reset info: the assumed values only, validated.
 
         The constructor's ``camera=`` and ``d_star_hat=`` take precedence over
-        the info's ``assumed_camera`` and ``d_star_hat``.
+        the info's ``assumed_camera`` and ``d_star_hat``. Agents that keep more
+        of the info (e.g. the plan duration) extend :meth:`_context_from_info`.
         """
+        return self._context_from_info(info)
+
+    # -- subclass hooks --------------------------------------------------------------
+
+    def _context_from_info(self, info: dict) -> EpisodeContext:
         camera = self._override_camera if self._override_camera is not None else info.get("assumed_camera")
         if camera is None:
             raise ValueError("the reset info has no 'assumed_camera' and the agent was built without camera=")
@@ -190,8 +196,6 @@ class Agent:
             dt=_check_positive("dt", info.get("dt", 0.01)),
             on_plane=None if on_plane is None else np.asarray(on_plane, bool).reshape(-1),
         )
-
-    # -- subclass hooks --------------------------------------------------------------
 
     def _act_one(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
         raise NotImplementedError
@@ -303,17 +307,37 @@ class ServoAgent(Agent):
             return self.gain
         return adaptive_gain(np.abs(e).max(axis=1), self.gain_zero, self.gain, self.gain_slope)[:, None]
 
+    #: Run the law sub-env by sub-env (set for each subclass below).
+    _per_sub_env = False
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # A law written per sub-env (its most derived definition is twist, not twists) is run
+        # sub-env by sub-env, even when it inherits a stacked twists from its base law.
+        cls._per_sub_env = next(name == "twist" for k in cls.__mro__ for name in ("twists", "twist") if name in vars(k))
+
     def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
         """The camera twists ``[v; w]`` (B, 6) (m/s, rad/s, camera frame) before normalisation.
 
-        ``obs`` holds float64 arrays with a leading batch axis (B, ...).
+        ``obs`` holds float64 arrays with a leading batch axis (B, ...). A law
+        implements this stacked form, or :meth:`twist` for one sub-env, which
+        this default then calls sub-env by sub-env.
         """
-        raise NotImplementedError
+        if type(self).twist is ServoAgent.twist:
+            raise NotImplementedError(f"{type(self).__name__} implements neither twists nor twist")
+        return self._twists_one_by_one(stack, obs)
 
     def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
         """One sub-env's twist (6,) from its context and unbatched observation (the law on a batch of one)."""
         one = {k: np.asarray(v, dtype=float)[None] for k, v in obs.items()}
         return self.twists(ContextStack([ctx]), one)[0]
+
+    def _twists_one_by_one(self, stack: ContextStack, obs: dict) -> np.ndarray:
+        T = np.empty((len(stack), 6))
+        for i, ctx in enumerate(stack.contexts):
+            ctx.steps = int(stack.steps[i])  # what a per-sub-env law reads as this episode's acts so far
+            T[i] = self.twist(ctx, {k: v[i] for k, v in obs.items()})
+        return T
 
     def _act_batch(self, obs: dict) -> np.ndarray:
         stack = self._context_stack()
@@ -322,7 +346,7 @@ class ServoAgent(Agent):
                 "the agent has no episode context (assumed camera, d_star_hat, action_scale): "
                 "call reset(observation, info) first, or attach(vec_env) before predict"
             )
-        T = self.twists(stack, obs)
+        T = self._twists_one_by_one(stack, obs) if self._per_sub_env else self.twists(stack, obs)
         if self.smooth_start > 0.0:
             new = ~stack.has_first
             stack.first_twist[new] = T[new]

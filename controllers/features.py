@@ -24,7 +24,8 @@ import numpy as np
 
 from controllers.contexts import ContextStack
 
-__all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "take", "interaction_matrices"]
+__all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "take", "interaction_matrices",
+           "point_features", "visible_mask"]
 
 #: Singular values below this fraction of the largest are dropped by :func:`pinv`:
 #: a degenerate L-hat (e.g. the mean matrix at a 180° roll, which has a zero
@@ -66,6 +67,20 @@ def _where(a: np.ndarray) -> str:
         return ""
     bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
     return f" in sub-envs {bad[:10].tolist()}{' ...' if len(bad) > 10 else ''}"
+
+
+def point_features(obs: dict, key: str, n: int | None = None) -> np.ndarray:
+    """One sub-env's entry (2N,) as (N, 2) float64 pixels, validated: :func:`points` for laws written per sub-env."""
+    if key not in obs:
+        raise ValueError(f"the observation has no {key!r} entry; the controller needs it")
+    return points({key: np.asarray(obs[key], dtype=float).reshape(1, -1)}, key, n)[0]
+
+
+def visible_mask(obs: dict, n: int) -> np.ndarray:
+    """One sub-env's (N,) visibility flags: :func:`visible` for laws written per sub-env."""
+    if "visible" not in obs:
+        return np.ones(n, bool)
+    return visible({"visible": np.asarray(obs["visible"], dtype=float).reshape(1, -1)}, n)[0]
 
 
 def visible(obs: dict, n: int) -> np.ndarray:

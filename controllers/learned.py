@@ -161,8 +161,8 @@ class LearnedAgent(Agent):
             ctx.memory["r"] = np.asarray(self.model.predict(vec, deterministic=True)[0], np.float64).reshape(-1)
         return compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
 
-    def context_from_info(self, info: dict):
-        ctx = super().context_from_info(info)
+    def _context_from_info(self, info: dict):
+        ctx = super()._context_from_info(info)
         ctx.memory["plan_duration"] = float(info.get("plan_duration", 4.0))
         return ctx
 

@@ -29,9 +29,9 @@ takes over with the previous normal. A target with only 3 reference-plane
 points and at least 8 points in all (``nonplanar9``) uses the virtual plane
 through the 3 (seed, Section 8.3), from a fundamental matrix.
 
-On a batch, the homography fit and its decomposition run sub-env by sub-env
-(each is an OpenCV call on that sub-env's points, with its own previous
-normal); the gain, smooth start and saturation are stacked.
+On a batch, the law runs sub-env by sub-env (:meth:`twist`: the homography
+fit and its decomposition are OpenCV calls on one sub-env's points, with its
+own previous normal); the smooth start and saturation are stacked.
 """
 
 from __future__ import annotations
@@ -49,8 +49,8 @@ from vs_env.geometry import (
 )
 
 from controllers.base import ServoAgent
-from controllers.contexts import ContextStack
-from controllers.features import points, visible
+from controllers.contexts import EpisodeContext
+from controllers.features import point_features, visible_mask
 
 __all__ = ["PBVS", "homography_pose", "decompose_with_normal"]
 
@@ -136,22 +136,20 @@ class PBVS(ServoAgent):
 
     name = "pbvs"
 
-    def twists(self, stack: ContextStack, obs: dict) -> np.ndarray:
-        if not stack.all_pinhole:
+    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        if getattr(ctx.camera, "xi", 0.0) != 0.0:
             raise ValueError("PBVS decomposes a pixel homography: it needs a pinhole assumed camera (xi = 0)")
-        s = points(obs, "features")
-        B, n = s.shape[:2]
-        s_star = points(obs, "desired", n)
-        vis = visible(obs, n)
-        pose_error = np.empty((B, 6))
-        for i, ctx in enumerate(stack.contexts):  # one homography per sub-env (OpenCV)
-            plane = np.ones(n, bool) if ctx.on_plane is None else ctx.on_plane
-            if plane.shape != (n,):
-                raise ValueError(f"info['on_plane'] must hold one flag per point ({n}), got shape {plane.shape}")
-            hint = ctx.memory.get("normal", (0.0, 0.0, 1.0))
-            R, t, nrm = homography_pose(ctx.camera, s_star[i][vis[i]], s[i][vis[i]], plane[vis[i]], hint)
-            ctx.memory["normal"] = nrm
-            pose_error[i, :3] = ctx.d_star_hat * t  # b
-            pose_error[i, 3:] = log_so3(R)  # theta u = -log(c*R_c): the rotation that brings F onto F*
-        lam = self.lam(np.maximum(np.max(np.abs(pose_error[:, :3]), axis=1), np.max(np.abs(pose_error[:, 3:]), axis=1)))
-        return lam[:, None] * pose_error
+        s = point_features(obs, "features")
+        n = len(s)
+        s_star = point_features(obs, "desired", n)
+        vis = visible_mask(obs, n)
+        plane = np.ones(n, bool) if ctx.on_plane is None else ctx.on_plane
+        if plane.shape != (n,):
+            raise ValueError(f"info['on_plane'] must hold one flag per point ({n}), got shape {plane.shape}")
+        hint = ctx.memory.get("normal", (0.0, 0.0, 1.0))
+        R, t, nrm = homography_pose(ctx.camera, s_star[vis], s[vis], plane[vis], hint)
+        ctx.memory["normal"] = nrm
+        b = ctx.d_star_hat * t
+        theta_u = log_so3(R)  # = -log(c*R_c): the rotation that brings F onto F*
+        lam = self.lam(float(max(np.max(np.abs(b)), np.max(np.abs(theta_u)))))
+        return lam * np.concatenate([b, theta_u])

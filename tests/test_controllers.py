@@ -230,6 +230,33 @@ def test_a_batch_of_unified_cameras_acts_as_each_sub_env_alone(name):
         np.testing.assert_array_equal(acts[i], one.act(o), err_msg=f"sub-env {i}")
 
 
+def test_a_law_written_per_sub_env_runs_one_by_one_and_sees_its_step_count():
+    """A subclass that overrides twist(ctx, obs) (not the stacked twists) is called per sub-env, with
+    ctx.steps = the acts of that sub-env's episode so far; delegating to the stacked base gives its bits."""
+    from controllers import PlannedIBVS
+
+    class Recorder(PlannedIBVS):
+        def twist(self, ctx, obs):
+            assert obs["features"].ndim == 1  # one sub-env, no batch axis
+            self.seen.append(ctx.steps)
+            return super().twist(ctx, obs)
+
+    obs_list, infos = _env_batch(3, seed=2)
+    batch = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
+    rec, ref = Recorder(), make_controller("planned-ibvs")
+    rec.seen = []
+    for agent in (rec, ref):
+        agent.reset(batch, infos)
+    for _ in range(2):
+        np.testing.assert_array_equal(rec.act(batch), ref.act(batch))
+    assert rec.seen == [0, 0, 0, 1, 1, 1]
+    rec.reset(batch, {"assumed_camera": np.array([infos[0]["assumed_camera"], None, None], dtype=object),
+                      "_assumed_camera": np.array([True, False, False]), "d_star_hat": np.array([infos[0]["d_star_hat"], 0, 0]),
+                      "action_scale": np.stack([infos[0]["action_scale"]] * 3), "dt": np.full(3, 0.01)})
+    rec.act(batch)
+    assert rec.seen[-3:] == [0, 2, 2]  # sub-env 0 restarted its episode
+
+
 def test_batched_planned_ibvs_equals_the_law_written_per_sub_env_with_the_camera_model():
     """Oracle: each row from the assumed camera's own interaction_matrix and np.linalg.pinv, one sub-env at a time."""
     obs_list, infos = _env_batch(32, hide=3, seed=7)
