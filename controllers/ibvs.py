@@ -13,8 +13,8 @@ variant (Chaumette & Hutchinson, "Visual servo control I", 2006, Section IV):
 ``ibvs-mean``      ``(L(s, Z-hat) + L(s*, Z-hat)) / 2`` (Malis's mean)
 =================  ====================================================
 
-docs/math.md §Interaction matrix and control records what they do on pure rolls about the optical axis (square
-target at 1 m, lambda = 1): at the current features the camera retreats
+The same section records what they do on pure rolls about the optical axis
+(square target at 1 m, lambda = 1): at the current features the camera retreats
 4.9 / 11 / 24 m at 160 / 170 / 175° and never converges at 180°; at the
 desired features it crashes into the target; the mean converges up to 175°
 and stalls at 180°, where the mean matrix loses its roll column.
