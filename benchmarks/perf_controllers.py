@@ -10,7 +10,9 @@ For every registered controller:
   own assumed camera and d-hat*), divided by ``batch``: the cost of the agent
   inside a vector env's step;
 * ``numpy_pinv_us``: ``np.linalg.pinv`` of one (16, 6) matrix on this machine,
-  the floor of a law that pseudo-inverts L-hat once per act.
+  the floor of a law that pseudo-inverts L-hat once per act; and
+  ``numpy_pinv_stack_us_per_env``: ``np.linalg.pinv`` of a (batch, 16, 6)
+  stack, per matrix, the floor of the batched act.
 
     python -m benchmarks.perf_controllers
 """
@@ -57,8 +59,10 @@ def run(n_calls: int = 2000, batch: int = 1024, batch_calls: int = 20, seed: int
     batch_obs, batch_infos = _batch(env, batch, seed)
     L = np.random.default_rng(seed).normal(size=(2 * n_points, 6))
     tp = _times(lambda: np.linalg.pinv(L, rtol=1e-6), n_calls) * 1e6
+    L_stack = np.random.default_rng(seed).normal(size=(batch, 2 * n_points, 6))
+    tps = _times(lambda: np.linalg.pinv(L_stack, rtol=1e-6), batch_calls) * 1e6 / batch
     result = {"points": n_points, "calls": n_calls, "batch": batch, "numpy_pinv_us": float(np.median(tp)),
-              "controllers": {}}
+              "numpy_pinv_stack_us_per_env": float(np.median(tps)), "controllers": {}}
     for name in CONTROLLERS:
         agent = make_controller(name)
         agent.reset(obs, info)
