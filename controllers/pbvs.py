@@ -2,9 +2,9 @@
 
 At every step the collineation ``x ∝ G x*`` of the reference-plane points is
 estimated from the current and desired pixels (``cv2.findHomography``), normalised with
-K-hat (MATH.md, "Scale normalisation": ``H = K^-1 G K / sigma_2``, sign from
-``(H m*)_3 > 0``) and decomposed, ``H = R + (b/d*) n*^T`` (MATH.md,
-"Proposition 3"; OpenCV's convention). ``(R, b)`` is the pose of the desired
+K-hat (docs/math.md §Scale normalisation: ``H = K^-1 G K / sigma_2``, sign
+from ``(H m*)_3 > 0``) and decomposed, ``H = R + (b/d*) n*^T`` (docs/math.md
+§Proposition 3; OpenCV's convention). ``(R, b)`` is the pose of the desired
 frame F* in the current frame F (``X = R X* + b``), with ``b = d-hat* t``.
 
 The control law regulates ``s = (c*t_c, theta u)``, the current camera pose in
@@ -28,6 +28,10 @@ which its own visibility filter rejects, so :func:`decompose_with_normal`
 takes over with the previous normal. A target with only 3 reference-plane
 points and at least 8 points in all (``nonplanar9``) uses the virtual plane
 through the 3 (seed, Section 8.3), from a fundamental matrix.
+
+On a batch, the law runs sub-env by sub-env (:meth:`twist`: the homography
+fit and its decomposition are OpenCV calls on one sub-env's points, with its
+own previous normal); the smooth start and saturation are stacked.
 """
 
 from __future__ import annotations
@@ -44,8 +48,9 @@ from vs_env.geometry import (
     virtual_plane_collineation,
 )
 
-from controllers.base import EpisodeContext, ServoAgent
-from controllers.ibvs import point_features, visible_mask
+from controllers.base import ServoAgent
+from controllers.contexts import EpisodeContext
+from controllers.features import point_features, visible_mask
 
 __all__ = ["PBVS", "homography_pose", "decompose_with_normal"]
 
