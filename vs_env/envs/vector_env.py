@@ -100,7 +100,8 @@ class VisualServoVectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int, autoreset_mode: str = "next_step", render_mode=None, **kwargs):
+    def __init__(self, num_envs: int, autoreset_mode: str = "next_step", render_mode=None, ground_truth: bool = True,
+                 **kwargs):
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if autoreset_mode not in AUTORESET_MODES:
@@ -117,6 +118,8 @@ class VisualServoVectorEnv(VectorEnv):
             raise ValueError("the vector env does not batch the 3-point virtual plane of target='nonplanar9'; "
                              "use vectorization_mode='sync' or 'async'")
         self.num_envs = B = int(num_envs)
+        #: Whether step infos carry ``ground_truth`` (metrics need it; training does not, and it costs a fifth of a step).
+        self.with_ground_truth = bool(ground_truth)
         self.metadata = {**type(self).metadata, "autoreset_mode": AUTORESET_MODES[autoreset_mode]}
         self.autoreset_mode = AUTORESET_MODES[autoreset_mode]
         self.render_mode = None
@@ -141,6 +144,7 @@ class VisualServoVectorEnv(VectorEnv):
         self._rngs = [None] * B
         n1 = cfg.plan_steps + 1
         self._n_plan = cfg.plan_steps
+        self._row0 = np.arange(B) * n1  # row of sub-env b's first plan instant in the flattened tables
         self._template = np.zeros((B, n1, self.layout.size), np.float32)
         self._ref = np.zeros((B, n1, self.N, 2))
         self._sd = np.zeros((B, self.N, 2))
@@ -357,10 +361,9 @@ class VisualServoVectorEnv(VectorEnv):
         # With autoreset disabled, an ended sub-env stays where it ended until reset (options["reset_mask"]).
         live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)
         twist = np.clip(a, -1.0, 1.0) * self.action_scale
-        if live.all():
-            self._wMc = self._wMc @ se3_exp_batch(twist, self.dt)
-        else:
-            self._wMc[live] = self._wMc[live] @ se3_exp_batch(twist[live], self.dt)
+        E = se3_exp_batch(twist, self.dt)
+        wMc = _compose(self._wMc, E)
+        self._wMc = wMc if live.all() else np.where(live[:, None, None], wMc, self._wMc)
         self._k[live] += 1
         reason, terminated, truncated, bonus, info = self._judge(live)
         obs = self._observe()
@@ -400,13 +403,14 @@ class VisualServoVectorEnv(VectorEnv):
         B = self.num_envs
         R, t = self._wMc[:, :3, :3], self._wMc[:, :3, 3]
         # X_c = wRc^T (X_w - t_wc), for every sub-env at once.
-        P = np.matmul(self.target.points[None] - t[:, None, :], R)
+        P = _rotate_rows(self.target.points[None] - t[:, None, :], R)
         Z = P[..., 2]
         front = Z > FRONT_EPS
-        uv = (P[..., :2] / np.where(front, Z, FRONT_EPS)[..., None]) @ self._K2T + self._c
+        uv = self._pixels(P, front)
         for i in np.flatnonzero(live & (self._noise > 0)):  # each sub-env's own generator, in the single env's order
             uv[i] = self.sensor.add_noise(uv[i], self._rngs[i], self._noise[i])
-        vis = front & ((uv >= self._lo) & (uv <= self._hi)).all(axis=2)
+        u, v = uv[..., 0], uv[..., 1]
+        vis = front & (u >= self._lo[0]) & (u <= self._hi[0]) & (v >= self._lo[1]) & (v <= self._hi[1])
         all_in = vis.all(axis=1)
         # A feature that is not visible keeps its last seen value.
         upd = live[:, None] & vis
@@ -414,18 +418,17 @@ class VisualServoVectorEnv(VectorEnv):
         self._vis = np.where(live[:, None], vis, self._vis)
         lines_ok = np.ones(B, bool)
         if self.M:
-            L = np.matmul(self.target.line_ends[None] - t[:, None, None, :], R[:, None])
+            L = _rotate_rows((self.target.line_ends[None] - t[:, None, None, :]).reshape(B, -1, 3), R).reshape(B, self.M, 2, 3)
             lines = _normalise_lines(np.cross(L[:, :, 0], L[:, :, 1]) @ self.camera.K_inv)
             self._lines = np.where(live[:, None, None], lines, self._lines)
             E = L.reshape(B, -1, 3)
             Ze = E[..., 2]
-            ue = (E[..., :2] / np.where(Ze > FRONT_EPS, Ze, FRONT_EPS)[..., None]) @ self._K2T + self._c
+            ue = self._pixels(E, Ze > FRONT_EPS)
             lines_ok = ((Ze > FRONT_EPS) & ((ue >= self._lo) & (ue <= self._hi)).all(axis=2)).all(axis=1)
         i = np.minimum(self._k, self._n_plan)
-        D = self._s - self._ref[np.arange(B), i]
-        tracking = np.sqrt((D * D).sum(axis=2).max(axis=1))
-        D = self._s - self._sd
-        error = np.sqrt((D * D).sum(axis=2).max(axis=1))
+        ref = np.take(self._ref.reshape(-1, self.N, 2), self._row0 + i, axis=0)
+        tracking = np.sqrt(_max_sq_distance(self._s, ref))
+        error = np.sqrt(_max_sq_distance(self._s, self._sd))
         cfg, r = self.config, CAMERA_RADIUS
         # The camera housing against the board (the free camera's target frame is the world frame).
         hits = ((np.abs(t[:, 0]) < BOARD_HALF + r) & (np.abs(t[:, 1]) < BOARD_HALF + r)
@@ -446,9 +449,20 @@ class VisualServoVectorEnv(VectorEnv):
             "tracking_error_px": np.where(live, tracking, 0.0), "_tracking_error_px": live.copy(),
             "error_px": np.where(live, error, 0.0), "_error_px": live.copy(),
             "is_success": success, "_is_success": live.copy(),
-            "ground_truth": self._ground_truth(Z), "_ground_truth": live.copy(),
         }
+        if self.with_ground_truth:
+            info["ground_truth"], info["_ground_truth"] = self._ground_truth(Z), live.copy()
         return reason, terminated, truncated, bonus, info
+
+    def _pixels(self, P, front):
+        """``u = fx x + s y + cx``, ``v = fy y + cy`` of camera-frame points (..., 3), x = X/Z (FRONT_EPS where behind)."""
+        Z = np.where(front, P[..., 2], FRONT_EPS)
+        x, y = P[..., 0] / Z, P[..., 1] / Z
+        (fx, sk), (_, fy) = self._K2T.T
+        uv = np.empty(P.shape[:-1] + (2,))
+        uv[..., 0] = x * fx + y * sk + self._c[0]
+        uv[..., 1] = x * 0.0 + y * fy + self._c[1]
+        return uv
 
     def _ground_truth(self, Z) -> dict:
         B = self.num_envs
@@ -463,7 +477,7 @@ class VisualServoVectorEnv(VectorEnv):
     def _observe(self) -> dict:
         B = self.num_envs
         i = np.minimum(self._k, self._n_plan)
-        buf = self._template[np.arange(B), i]
+        buf = np.take(self._template.reshape(-1, self.layout.size), self._row0 + i, axis=0)
         sl = self.layout.slices
         buf[:, sl["features"]] = self._s.reshape(B, -1)
         buf[:, sl["achieved_goal"]] = buf[:, sl["features"]]
@@ -475,6 +489,25 @@ class VisualServoVectorEnv(VectorEnv):
 
     def close_extras(self, **kwargs):
         self._started = False
+
+
+def _rotate_rows(d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``d[b, n] @ R[b]`` for (B, N, 3) rows and (B, 3, 3) rotations, as sums of products (numpy's stacked
+    matmul of 3x3 blocks costs a BLAS call per block)."""
+    return d[..., 0:1] * R[:, None, 0] + d[..., 1:2] * R[:, None, 1] + d[..., 2:3] * R[:, None, 2]
+
+
+def _compose(A: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """``A[b] @ E[b]`` for stacks of (4, 4) poses."""
+    out = A[:, :, 0:1] * E[:, None, 0] + A[:, :, 1:2] * E[:, None, 1] + A[:, :, 2:3] * E[:, None, 2]
+    out += A[:, :, 3:4] * E[:, None, 3]
+    return out
+
+
+def _max_sq_distance(s: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``max_i |s_i - g_i|^2`` over the points of (B, N, 2) arrays."""
+    du, dv = s[..., 0] - g[..., 0], s[..., 1] - g[..., 1]
+    return np.maximum.reduce(du * du + dv * dv, axis=1)
 
 
 def _normalise_lines(l: np.ndarray) -> np.ndarray:
