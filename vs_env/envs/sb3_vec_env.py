@@ -106,7 +106,7 @@ def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **env_
     if env_id not in vs_env.VECTOR_ENV_IDS:
         raise ValueError(f"{env_id!r} has no native vector env; valid: {', '.join(vs_env.VECTOR_ENV_IDS)}")
     venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step",
-                        **env_kwargs)
+                        ground_truth=False, **env_kwargs)
     out = SB3VectorEnv(venv)
     if seed is not None:
         out.seed(seed)
