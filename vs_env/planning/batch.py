@@ -61,7 +61,7 @@ _CHUNK = 16384
 #: a row that would move more is planned by the scalar planner.
 _PROBE_STEP = 1e-12
 _PROBE_SIGNS = np.array([[1.0, -1.0, 1.0], [-1.0, -1.0, 1.0], [1.0, 1.0, -1.0]])
-_ROUNDING = 1e-15
+_ROUNDING = {"general": 1e-15, "rotation": 1e-15, "translation": 3e-14}  # Prop. 2 adds a cubic's root (measured)
 #: The estimate of the disagreement misses by up to ~10x on random scenes (measured): a row is
 #: kept in the batch when the estimate is below agreement_px / _SAFETY.
 _SAFETY = 3.0
@@ -973,7 +973,7 @@ def plan_image_paths_batch(
                                  np.abs(a[1] - b[1]).max(axis=(1, 2, 3)) / v_scale) / _PROBE_STEP
             sens_rho = (np.abs(a[2] - b[2]) / np.abs(a[2])).max(axis=(1, 2)) / _PROBE_STEP
             px_scale = np.abs(a[0]).max(axis=(1, 2, 3))
-            rounding = np.maximum(cv_err, _ROUNDING)
+            rounding = np.maximum(cv_err, _ROUNDING[motion])
             # Estimated disagreement: the rounding of G0 through the plan's sensitivity, and the
             # scalar planner's own decomposition error along its path.
             est_px = np.maximum(sens_px * rounding, cv_err * px_scale)
