@@ -827,7 +827,7 @@ def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
             if n_pts:
                 _decompose(live, hint, n_off, measure_opencv=not probe)
             else:
-                _lines_only_decompose(live, hint)
+                _lines_only_decompose(live, hint, measure_opencv=not probe)
         if len(live):
             live["Gk"], live["angle"] = _general_basis(live["R0"], live["t0"], live["n_star"], live["K"], live["Kinv"])
             live["e0"] = np.einsum("bij,bj->bi", live["K"], live["t0"])
@@ -1059,13 +1059,18 @@ def _basis_of_scalar(p, motion, K, hint):
     return Gk, angle, p.e0, p.n_star, p.tau, p.Z_star_over_d, p.depth_fallback
 
 
-def _lines_only_decompose(live, hint):
+def _lines_only_decompose(live, hint, measure_opencv=True):
     """Lines only (no plane point to test visibility): the solution with n* closest to the hint."""
     R, t, n, gap = _decompositions(live["H0"])
     live["R4"], live["t4"], live["n4"] = R, t, n
     dots = n @ hint
     srt = np.sort(dots, axis=1)
-    live.defer((gap < 1e-9) | (np.abs(srt[:, -1] - srt[:, -2]) < _DECISION_GUARD))
+    H = live["H0"]
+    # OpenCV's rotation branch (max |S| < 0.001) gives the scalar planner R = H, t = n = 0 here.
+    S = np.abs(np.swapaxes(H, 1, 2) @ H - np.eye(3)).max(axis=(1, 2))
+    live["cv_err"] = np.where(S >= 1e-3, _opencv_decomposition_error(H, R, t, n), 0.0) if measure_opencv else np.zeros(len(live))
+    live.defer((gap < 1e-9) | (S < 2e-3) | (np.abs(srt[:, -1] - srt[:, -2]) < _DECISION_GUARD)
+               | (live["cv_err"] > _OPENCV_ERROR_GUARD))
     k = live["n4"] @ hint
     k = k.argmax(axis=1)
     rows = np.arange(len(live))
