@@ -4,8 +4,8 @@ The scalar pipeline of :func:`vs_env.planning.plan_image_path` is the specificat
 step here is its stacked form over a leading episode axis B:
 
 1. G0 from the plane points (and plane lines) by the float64 normalised DLT (Hartley &
-   Zisserman, Alg. 4.2): the same row-normalised ``[x]x G x* = 0`` system, solved by a
-   batched SVD; with exactly 4 correspondences the exact 8x8 solve of the same system.
+   Zisserman, Alg. 4.2): the same row-normalised ``[x]x G x* = 0`` system as the scalar
+   planner, solved by a batched SVD.
 2. Scale and sign of G0 with K-hat: ``H0 = K^-1 G0 K / sigma_2`` and ``(H0 m*)_3 > 0``
    (docs/math.md §Scale normalisation).
 3. The collineation path: Prop. 1 (rotation), Prop. 2 (translation) or Prop. 3 (general:
@@ -24,11 +24,20 @@ so that the image trajectories are one stacked product per instant grid:
   and ``dG/dq = A Gamma(q) g`` exactly as the scalar path writes it;
 - Prop. 2: ``G_k = (I, Phi, 0, 0)``, ``f = (1, 1 - q, 0, 0)``.
 
-The off-plane term ``tau_i (1 - q) e0`` rides on the ``1 - q`` basis vector. Rows the
-batched arithmetic cannot settle the way the scalar planner does (an exact rotation under
-Prop. 3, a degenerate-looking DLT near its rank threshold, a parallax test at its decision
-threshold, an off-plane point without parallax) are planned by ``plan_image_path`` itself
-and then evaluated with the others: ``BatchImagePath.fallback_rows`` lists them.
+The off-plane term ``tau_i (1 - q) e0`` rides on the ``1 - q`` basis vector.
+
+Rows the batch hands to ``plan_image_path`` itself (``BatchImagePath.fallback_rows``; they
+are then evaluated with the others):
+
+- rows the batched arithmetic cannot decide as the scalar planner does: near its DLT rank
+  thresholds, an exact rotation under Prop. 3, a parallax test or normal hint at its
+  decision boundary, an off-plane point without parallax, a point within rounding of the
+  camera plane;
+- rows where the two planners' roundings would part by more than ``agreement_px``. Two
+  things decide it: a probe (the same plan from G0 moved by a relative 1e-12 gives the
+  plan's amplification of G0's rounding) and the accuracy of the OpenCV decomposition the
+  scalar planner uses (Malis & Vargas' analytic formulas, recomputed here, lose up to
+  four digits in some configurations, where the batch's SVD method does not).
 
 A row the scalar planner refuses (ValueError or PlanningError) comes out with
 ``ok[b] = False`` and the refusal's message in ``reasons[b]``; its trajectories are NaN.
@@ -43,7 +52,7 @@ import numpy as np
 from vs_env._checks import check_choice
 from vs_env.geometry.decomposition import PARALLAX_DECISIVE
 from vs_env.geometry.se3 import log_so3, skew
-from vs_env.planning.collineation import MOTION_MODEL_TOL, PROP1_MARGIN_DEG, GeneralPath, RotationPath, TranslationPath
+from vs_env.planning.collineation import MOTION_MODEL_TOL, PROP1_MARGIN_DEG
 from vs_env.planning.timing import TIMING_LAWS, check_instants, timing_law
 
 __all__ = ["plan_image_paths_batch", "BatchImagePath", "MOTIONS"]
@@ -56,17 +65,17 @@ TRANSLATION_MODEL_PX = 5.0
 _CHECK_INSTANTS = 201
 #: Rows x instants x points per evaluation chunk: the chunk's temporaries stay in the cache.
 _CHUNK = 16384
-#: The probe's relative step on the inputs, the relative rounding it stands for, and the
-#: largest rounding effect tolerated on the batched rows (px; relative for depth ratios):
-#: a row that would move more is planned by the scalar planner.
+#: The probe's relative step on G0 (one fixed sign pattern), and the relative rounding of G0
+#: that it stands for, per proposition: the estimated disagreement of a row is its probe
+#: response scaled by rounding / step.
 _PROBE_STEP = 1e-12
 _PROBE_SIGNS = np.array([[1.0, -1.0, 1.0], [-1.0, -1.0, 1.0], [1.0, 1.0, -1.0]])
 _ROUNDING = {"general": 1e-15, "rotation": 1e-15, "translation": 3e-14}  # Prop. 2 adds a cubic's root (measured)
 #: The estimate of the disagreement misses by up to ~10x on random scenes (measured): a row is
 #: kept in the batch when the estimate is below agreement_px / _SAFETY.
 _SAFETY = 3.0
-#: Rows whose OpenCV decomposition (in the scalar planner) would be orthonormal to less than
-#: this are left to the scalar planner (see _opencv_orthogonality_error).
+#: Rows whose OpenCV decomposition (in the scalar planner) would be accurate to less than
+#: this are left to the scalar planner, whatever agreement_px (see _opencv_decomposition_error).
 _OPENCV_ERROR_GUARD = 1e-11
 #: Rows whose DLT rank ratio sigma_8/sigma_1 falls below this are left to the scalar planner:
 #: its own threshold is 1e-8, and the batched estimate of the ratio is only trusted well above it.
@@ -951,7 +960,6 @@ def plan_image_paths_batch(
         probe["G0"] = probe["G0"] * (1.0 + _PROBE_STEP * _PROBE_SIGNS)
     main = _plan_back(front, on_plane, motion, hint, N, M_lines)
     probe = _plan_back(probe, on_plane, motion, hint, N, M_lines, probe=True) if measure else main
-    moved_xs = xs
 
     status_main, status_probe = _status(main, B), _status(probe, B)
     errors = [main.errors[b] if status_main[b] == _FAIL and status_probe[b] == _FAIL else None for b in range(B)]
@@ -963,7 +971,7 @@ def plan_image_paths_batch(
     if measure and both.any():
         t = np.linspace(0.0, 1.0, 11)
         a = path.evaluate(t)
-        b = _assemble(probe, motion, timing, B, moved_xs, lines_star, errors).evaluate(t)
+        b = _assemble(probe, motion, timing, B, xs, lines_star, errors).evaluate(t)
         cv_err = np.zeros(B)
         if "cv_err" in main.a:
             cv_err[main.idx] = main["cv_err"]
