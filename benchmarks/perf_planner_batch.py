@@ -106,6 +106,8 @@ def run(batch: int = 1024, n_points: int = 4, n_instants: int = 401, n_scalar: i
         "scalar_plan_us_per_env": best_time(scalar_plan, repeat=3) * us / n_scalar,
         "batched_plan_and_evaluate_us_per_env": best_time(batched, repeat=3) * us / batch,
         "batched_plan_us_per_env": best_time(lambda: plan_image_paths_batch(x0, xs, K, on), repeat=3) * us / batch,
+        "batched_plan_unbounded_agreement_us_per_env": best_time(
+            lambda: plan_image_paths_batch(x0, xs, K, on, agreement_px=float("inf")), repeat=3) * us / batch,
         "batched_evaluate_us_per_env": best_time(lambda: bp.evaluate(t), repeat=3) * us / batch,
         "batched_evaluate_one_instant_us_per_env": best_time(lambda: bp.evaluate(t_step), repeat=5) * us / batch,
         "fallback_rows": int(len(bp.fallback_rows)),

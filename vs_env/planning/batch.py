@@ -816,13 +816,6 @@ def _plan_front(x0, xs, K, l0, ls, on_plane, motion):
         _degenerate("current points", live, "x0_P")
     if len(live):
         _dlt(live, n_pts, M_lines)
-    return live
-
-
-def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
-    """From G0 to the path basis: normalisation, decomposition or Props 1/2, off-plane points."""
-    P, O = on_plane, ~on_plane
-    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
     if len(live):
         live["Kinv"] = np.linalg.inv(live["K"])
         KinvT = np.swapaxes(live["Kinv"], 1, 2)
@@ -830,6 +823,13 @@ def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
         live["m0"] = _homog(live["x0"]) @ KinvT
         live["ms_P"], live["m0_P"] = live["ms"][:, P], live["m0"][:, P]
         live["xs_O"], live["x0_O"] = live["xs"][:, O], live["x0"][:, O]
+    return live
+
+
+def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
+    """From G0 to the path basis: normalisation, decomposition or Props 1/2, off-plane points."""
+    P, O = on_plane, ~on_plane
+    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
     if len(live) and motion == "general":
         _normalise_general(live, n_pts)
         if len(live):
