@@ -208,6 +208,7 @@ def test_refused_rows_match_the_scalar_refusals():
     xs[2, 4] = xs[2, 0]  # two plane points coincide
     x0[3, :6] = np.c_[np.linspace(100, 500, 6), np.linspace(100, 300, 6)]  # collinear plane points
     x0[4, [6, 7]] = x0[4, [7, 6]]  # swapped off-plane correspondences: a point behind the camera
+    x0[7] *= 1e300  # absurd pixels: whatever the scalar planner makes of them, row 7 only
     # A see-through board seen from behind its plane (det H0 <= 0).
     Kb = random_K(rng)
     m = np.c_[rng.uniform(-0.3, 0.3, (9, 2)), np.ones(9)]
@@ -217,7 +218,7 @@ def test_refused_rows_match_the_scalar_refusals():
     K = np.stack([s.K for s in scenes])
     K[5] = Kb
     bp, n_refused = assert_rows_equal_scalar(x0, xs, K, scenes[0].on_plane, "general", "min_acceleration")
-    assert n_refused >= 5 and bp.ok[[0, 6, 7, 8, 9]].all()
+    assert n_refused >= 6 and bp.ok[[0, 6, 8, 9]].all() and not bp.ok[7]
     assert isinstance(bp.errors[4], PlanningError) and "behind the camera" in bp.reasons[4]
     assert "NaN" in bp.reasons[1] and "coincide" in bp.reasons[2] and "collinear" in bp.reasons[3]
 

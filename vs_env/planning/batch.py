@@ -424,7 +424,15 @@ def _dlt(live, n_pts, n_lines):
         GTl = np.einsum("bni,jk->bnjik", ldc, np.eye(3)).reshape(L, n_lines, 3, 9)
         rows.append(np.einsum("bnij,bnjk->bnik", skew(lsc), GTl))
     A = np.concatenate(rows, axis=1).reshape(L, -1, 9)
-    A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    with np.errstate(over="ignore", invalid="ignore"):
+        A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    # Absurd pixel values overflow the conditioned system: the scalar planner says what it makes of them.
+    finite = np.isfinite(A).all(axis=(1, 2))
+    if not finite.all():
+        live.defer(~finite)
+        A, Ts, Td, L = A[finite], Ts[finite], Td[finite], len(live)
+        if not L:
+            return
     _, sv, Vt = np.linalg.svd(A, full_matrices=False)
     live["Gc"], live["Ts"], live["Td"] = Vt[:, -1].reshape(L, 3, 3), Ts, Td
     live.defer(sv[:, 7] < _DLT_RANK_GUARD * sv[:, 0])
@@ -675,10 +683,19 @@ def _translation_basis(live, n_pts):
     shifted = G0[:, None] - roots[:, :, None, None] * np.eye(3)
     score = np.linalg.svd(shifted, compute_uv=False)[..., 1] / nG[:, None]
     best = roots[np.arange(L), score.argmin(axis=1)]
-    close = np.abs(roots - best[:, None]) <= 1e-4 * np.abs(best)[:, None]
+    gap = np.abs(roots - best[:, None])
+    close = gap <= 1e-4 * np.abs(best)[:, None]
+    # A root at the edge of the scalar planner's merge threshold: let it decide.
+    edge = (np.abs(gap - 1e-4 * np.abs(best)[:, None]) <= 1e-9 * np.abs(best)[:, None]).any(axis=1)
     alpha0 = (roots * close).sum(axis=1) / close.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Phi = G0 / alpha0[:, None, None] - np.eye(3)
+    live["Phi"] = Phi
+    live.defer(edge | ~np.isfinite(Phi).all(axis=(1, 2)))  # or a vanishing root
+    if not len(live):
+        return
+    G0, Phi, L = live["G0"], live["Phi"], len(live)
     K, Kinv = live["K"], live["Kinv"]
-    Phi = G0 / alpha0[:, None, None] - np.eye(3)
     U, s, Vt = np.linalg.svd(Kinv @ Phi @ K)
     t0 = U[:, :, 0] * s[:, :1]
     n = Vt[:, 0]
@@ -810,6 +827,9 @@ def _plan_front(x0, xs, K, l0, ls, on_plane, motion):
         at_inf = (np.linalg.norm(live["ls"][..., :2], axis=2) < 1e-12).any(axis=1) | (
             np.linalg.norm(live["l0"][..., :2], axis=2) < 1e-12).any(axis=1)
         live.fail(at_inf, "a line with a = b = 0 (the line at infinity) cannot be used")
+    # Absurd magnitudes would overflow the batched arithmetic: the scalar planner says what it makes of them.
+    huge = lambda k: (np.abs(live[k]) > 1e100).any(axis=(1, 2))  # noqa: E731
+    live.defer(huge("x0") | huge("xs") | huge("l0") | huge("ls"))
     live["xs_P"], live["x0_P"] = live["xs"][:, P], live["x0"][:, P]
     if n_pts >= 2:
         _degenerate("desired points", live, "xs_P")
