@@ -39,6 +39,12 @@ are then evaluated with the others):
   scalar planner uses (Malis & Vargas' analytic formulas, recomputed here, lose up to
   four digits in some configurations, where the batch's SVD method does not).
 
+In a vector env, ``agreement_px=float("inf")`` skips the probe and keeps nearly every row in
+the batch (measured: within 2e-9 px of the scalar planner on random scenes with noise and a
+wrong K-hat); the default 1e-9 px is the contract the oracle test holds the batch to. The
+reference can be evaluated once per reset on the whole grid, or per step at each episode's
+own instant with ``evaluate(t[:, None])``.
+
 A row the scalar planner refuses (ValueError or PlanningError) comes out with
 ``ok[b] = False`` and the refusal's message in ``reasons[b]``; its trajectories are NaN.
 The 3-point virtual plane (``nonplanar9``, Section 8.3: a fundamental matrix and a
