@@ -147,6 +147,33 @@ class BatchImagePath:
             P[:, slot] += e0[:, :, None] * tau[:, None, :]
         return P
 
+    def _subset(self, rows):
+        """The same paths, rows ``rows`` only (for checks on part of the batch)."""
+        sub = object.__new__(BatchImagePath)
+        sub.__dict__.update(self.__dict__)
+        for name in ("ok", "Gk", "x_star", "tau", "e0", "n_star", "Z_star_over_d", "depth_fallback", "angle", "_P"):
+            setattr(sub, name, getattr(self, name)[rows])
+        return sub
+
+    def _alpha_lower_bound(self):
+        """(B,) a lower bound of every alpha_i(q), q in [0, 1], from the bounds of the coefficients.
+
+        ``alpha = sum_k f_k(q) P_k,z`` with ``f = (1, a, b, 1 - q)``: ``a = sin(q th)/th`` lies in
+        ``[0, a_max]`` and ``b = (1 - cos(q th))/th^2`` in ``[0, b_max]`` for th <= pi (Prop. 1
+        has no ``1 - q`` term; Prop. 2's alpha is linear in q: its bound is exact).
+        """
+        Pz = self._P[:, :, 2]  # (B, 4, N)
+        if self.motion == "translation":
+            return np.minimum(Pz[:, 0], Pz[:, 0] + Pz[:, 1]).min(axis=1)
+        th = self.angle
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a_max = np.where(th > np.pi / 2, 1.0 / th, np.where(th > 1e-12, np.sin(th) / np.where(th > 0, th, 1.0), 1.0))
+            b_max = np.where(th > 1e-12, 2.0 * (np.sin(0.5 * th) / np.where(th > 0, th, 1.0)) ** 2, 0.5)
+        low = Pz[:, 0] + np.minimum(Pz[:, 1], 0.0) * a_max[:, None] + np.minimum(Pz[:, 2], 0.0) * b_max[:, None]
+        if self.motion == "general":
+            low = low + np.minimum(Pz[:, 3], 0.0)
+        return np.where(np.isfinite(low), low, -np.inf).min(axis=1)
+
     @property
     def batch_size(self) -> int:
         return len(self.ok)
@@ -1019,14 +1046,19 @@ def plan_image_paths_batch(
         # As the scalar planner: no planned point may cross the camera plane (201 instants);
         # a point within rounding of the camera plane is left to the scalar planner.
         t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
-        alpha = path.alphas(t_check)
-        with np.errstate(invalid="ignore"):
-            low = alpha.min(axis=(1, 2))
         checked = both & ~defer
-        defer |= checked & (np.abs(low) <= 1e-9)
-        behind = checked & ~(np.abs(low) <= 1e-9) & ~(alpha > 0).all(axis=(1, 2))
-        for r in np.flatnonzero(behind):
-            ti, pi = np.argwhere(~(alpha[r] > 0))[0]
+        # Rows whose alpha_i(q) is certainly positive on [0, 1] need no sampling.
+        checked &= ~(path._alpha_lower_bound() > 1e-6)
+        rows_c = np.flatnonzero(checked)
+        alpha = path._subset(rows_c).alphas(t_check) if len(rows_c) else np.zeros((0, _CHECK_INSTANTS, N))
+        with np.errstate(invalid="ignore"):
+            low = alpha.min(axis=(1, 2)) if len(rows_c) else np.zeros(0)
+        near = np.abs(low) <= 1e-9
+        defer[rows_c[near]] = True
+        bad = ~near & ~(alpha > 0).all(axis=(1, 2))
+        for k in np.flatnonzero(bad):
+            r = rows_c[k]
+            ti, pi = np.argwhere(~(alpha[k] > 0))[0]
             errors[r] = PlanningError(
                 f"the planned path takes point {pi} behind the camera (Z <= 0) at t = {t_check[ti]:.3f}; "
                 "the decomposition or K-hat is inconsistent with the images")
