@@ -4,8 +4,8 @@ The scalar pipeline of :func:`vs_env.planning.plan_image_path` is the specificat
 step here is its stacked form over a leading episode axis B:
 
 1. G0 from the plane points (and plane lines) by the float64 normalised DLT (Hartley &
-   Zisserman, Alg. 4.2): the same row-normalised ``[x]x G x* = 0`` system, solved by a
-   batched SVD; with exactly 4 correspondences the exact 8x8 solve of the same system.
+   Zisserman, Alg. 4.2): the same row-normalised ``[x]x G x* = 0`` system as the scalar
+   planner, solved by a batched SVD.
 2. Scale and sign of G0 with K-hat: ``H0 = K^-1 G0 K / sigma_2`` and ``(H0 m*)_3 > 0``
    (docs/math.md §Scale normalisation).
 3. The collineation path: Prop. 1 (rotation), Prop. 2 (translation) or Prop. 3 (general:
@@ -24,11 +24,26 @@ so that the image trajectories are one stacked product per instant grid:
   and ``dG/dq = A Gamma(q) g`` exactly as the scalar path writes it;
 - Prop. 2: ``G_k = (I, Phi, 0, 0)``, ``f = (1, 1 - q, 0, 0)``.
 
-The off-plane term ``tau_i (1 - q) e0`` rides on the ``1 - q`` basis vector. Rows the
-batched arithmetic cannot settle the way the scalar planner does (an exact rotation under
-Prop. 3, a degenerate-looking DLT near its rank threshold, a parallax test at its decision
-threshold, an off-plane point without parallax) are planned by ``plan_image_path`` itself
-and then evaluated with the others: ``BatchImagePath.fallback_rows`` lists them.
+The off-plane term ``tau_i (1 - q) e0`` rides on the ``1 - q`` basis vector.
+
+Rows the batch hands to ``plan_image_path`` itself (``BatchImagePath.fallback_rows``; they
+are then evaluated with the others):
+
+- rows the batched arithmetic cannot decide as the scalar planner does: near its DLT rank
+  thresholds, an exact rotation under Prop. 3, a parallax test or normal hint at its
+  decision boundary, an off-plane point without parallax, a point within rounding of the
+  camera plane;
+- rows where the two planners' roundings would part by more than ``agreement_px``. Two
+  things decide it: a probe (the same plan from G0 moved by a relative 1e-12 gives the
+  plan's amplification of G0's rounding) and the accuracy of the OpenCV decomposition the
+  scalar planner uses (Malis & Vargas' analytic formulas, recomputed here, lose up to
+  four digits in some configurations, where the batch's SVD method does not).
+
+In a vector env, ``agreement_px=float("inf")`` skips the probe and keeps nearly every row in
+the batch (measured: within 2e-9 px of the scalar planner on random scenes with noise and a
+wrong K-hat); the default 1e-9 px is the contract the oracle test holds the batch to. The
+reference can be evaluated once per reset on the whole grid, or per step at each episode's
+own instant with ``evaluate(t[:, None])``.
 
 A row the scalar planner refuses (ValueError or PlanningError) comes out with
 ``ok[b] = False`` and the refusal's message in ``reasons[b]``; its trajectories are NaN.
@@ -43,7 +58,7 @@ import numpy as np
 from vs_env._checks import check_choice
 from vs_env.geometry.decomposition import PARALLAX_DECISIVE
 from vs_env.geometry.se3 import log_so3, skew
-from vs_env.planning.collineation import MOTION_MODEL_TOL, PROP1_MARGIN_DEG, GeneralPath, RotationPath, TranslationPath
+from vs_env.planning.collineation import MOTION_MODEL_TOL, PROP1_MARGIN_DEG
 from vs_env.planning.timing import TIMING_LAWS, check_instants, timing_law
 
 __all__ = ["plan_image_paths_batch", "BatchImagePath", "MOTIONS"]
@@ -56,17 +71,17 @@ TRANSLATION_MODEL_PX = 5.0
 _CHECK_INSTANTS = 201
 #: Rows x instants x points per evaluation chunk: the chunk's temporaries stay in the cache.
 _CHUNK = 16384
-#: The probe's relative step on the inputs, the relative rounding it stands for, and the
-#: largest rounding effect tolerated on the batched rows (px; relative for depth ratios):
-#: a row that would move more is planned by the scalar planner.
+#: The probe's relative step on G0 (one fixed sign pattern), and the relative rounding of G0
+#: that it stands for, per proposition: the estimated disagreement of a row is its probe
+#: response scaled by rounding / step.
 _PROBE_STEP = 1e-12
 _PROBE_SIGNS = np.array([[1.0, -1.0, 1.0], [-1.0, -1.0, 1.0], [1.0, 1.0, -1.0]])
-_ROUNDING = 1e-15
+_ROUNDING = {"general": 1e-15, "rotation": 1e-15, "translation": 3e-14}  # Prop. 2 adds a cubic's root (measured)
 #: The estimate of the disagreement misses by up to ~10x on random scenes (measured): a row is
 #: kept in the batch when the estimate is below agreement_px / _SAFETY.
 _SAFETY = 3.0
-#: Rows whose OpenCV decomposition (in the scalar planner) would be orthonormal to less than
-#: this are left to the scalar planner (see _opencv_orthogonality_error).
+#: Rows whose OpenCV decomposition (in the scalar planner) would be accurate to less than
+#: this are left to the scalar planner, whatever agreement_px (see _opencv_decomposition_error).
 _OPENCV_ERROR_GUARD = 1e-11
 #: Rows whose DLT rank ratio sigma_8/sigma_1 falls below this are left to the scalar planner:
 #: its own threshold is 1e-8, and the batched estimate of the ratio is only trusted well above it.
@@ -131,6 +146,33 @@ class BatchImagePath:
         if slot is not None:
             P[:, slot] += e0[:, :, None] * tau[:, None, :]
         return P
+
+    def _subset(self, rows):
+        """The same paths, rows ``rows`` only (for checks on part of the batch)."""
+        sub = object.__new__(BatchImagePath)
+        sub.__dict__.update(self.__dict__)
+        for name in ("ok", "Gk", "x_star", "tau", "e0", "n_star", "Z_star_over_d", "depth_fallback", "angle", "_P"):
+            setattr(sub, name, getattr(self, name)[rows])
+        return sub
+
+    def _alpha_lower_bound(self):
+        """(B,) a lower bound of every alpha_i(q), q in [0, 1], from the bounds of the coefficients.
+
+        ``alpha = sum_k f_k(q) P_k,z`` with ``f = (1, a, b, 1 - q)``: ``a = sin(q th)/th`` lies in
+        ``[0, a_max]`` and ``b = (1 - cos(q th))/th^2`` in ``[0, b_max]`` for th <= pi (Prop. 1
+        has no ``1 - q`` term; Prop. 2's alpha is linear in q: its bound is exact).
+        """
+        Pz = self._P[:, :, 2]  # (B, 4, N)
+        if self.motion == "translation":
+            return np.minimum(Pz[:, 0], Pz[:, 0] + Pz[:, 1]).min(axis=1)
+        th = self.angle
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a_max = np.where(th > np.pi / 2, 1.0 / th, np.where(th > 1e-12, np.sin(th) / np.where(th > 0, th, 1.0), 1.0))
+            b_max = np.where(th > 1e-12, 2.0 * (np.sin(0.5 * th) / np.where(th > 0, th, 1.0)) ** 2, 0.5)
+        low = Pz[:, 0] + np.minimum(Pz[:, 1], 0.0) * a_max[:, None] + np.minimum(Pz[:, 2], 0.0) * b_max[:, None]
+        if self.motion == "general":
+            low = low + np.minimum(Pz[:, 3], 0.0)
+        return np.where(np.isfinite(low), low, -np.inf).min(axis=1)
 
     @property
     def batch_size(self) -> int:
@@ -415,7 +457,15 @@ def _dlt(live, n_pts, n_lines):
         GTl = np.einsum("bni,jk->bnjik", ldc, np.eye(3)).reshape(L, n_lines, 3, 9)
         rows.append(np.einsum("bnij,bnjk->bnik", skew(lsc), GTl))
     A = np.concatenate(rows, axis=1).reshape(L, -1, 9)
-    A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    with np.errstate(over="ignore", invalid="ignore"):
+        A = A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    # Absurd pixel values overflow the conditioned system: the scalar planner says what it makes of them.
+    finite = np.isfinite(A).all(axis=(1, 2))
+    if not finite.all():
+        live.defer(~finite)
+        A, Ts, Td, L = A[finite], Ts[finite], Td[finite], len(live)
+        if not L:
+            return
     _, sv, Vt = np.linalg.svd(A, full_matrices=False)
     live["Gc"], live["Ts"], live["Td"] = Vt[:, -1].reshape(L, 3, 3), Ts, Td
     live.defer(sv[:, 7] < _DLT_RANK_GUARD * sv[:, 0])
@@ -666,10 +716,19 @@ def _translation_basis(live, n_pts):
     shifted = G0[:, None] - roots[:, :, None, None] * np.eye(3)
     score = np.linalg.svd(shifted, compute_uv=False)[..., 1] / nG[:, None]
     best = roots[np.arange(L), score.argmin(axis=1)]
-    close = np.abs(roots - best[:, None]) <= 1e-4 * np.abs(best)[:, None]
+    gap = np.abs(roots - best[:, None])
+    close = gap <= 1e-4 * np.abs(best)[:, None]
+    # A root at the edge of the scalar planner's merge threshold: let it decide.
+    edge = (np.abs(gap - 1e-4 * np.abs(best)[:, None]) <= 1e-9 * np.abs(best)[:, None]).any(axis=1)
     alpha0 = (roots * close).sum(axis=1) / close.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Phi = G0 / alpha0[:, None, None] - np.eye(3)
+    live["Phi"] = Phi
+    live.defer(edge | ~np.isfinite(Phi).all(axis=(1, 2)))  # or a vanishing root
+    if not len(live):
+        return
+    G0, Phi, L = live["G0"], live["Phi"], len(live)
     K, Kinv = live["K"], live["Kinv"]
-    Phi = G0 / alpha0[:, None, None] - np.eye(3)
     U, s, Vt = np.linalg.svd(Kinv @ Phi @ K)
     t0 = U[:, :, 0] * s[:, :1]
     n = Vt[:, 0]
@@ -801,19 +860,15 @@ def _plan_front(x0, xs, K, l0, ls, on_plane, motion):
         at_inf = (np.linalg.norm(live["ls"][..., :2], axis=2) < 1e-12).any(axis=1) | (
             np.linalg.norm(live["l0"][..., :2], axis=2) < 1e-12).any(axis=1)
         live.fail(at_inf, "a line with a = b = 0 (the line at infinity) cannot be used")
+    # Absurd magnitudes would overflow the batched arithmetic: the scalar planner says what it makes of them.
+    huge = lambda k: (np.abs(live[k]) > 1e100).any(axis=(1, 2))  # noqa: E731
+    live.defer(huge("x0") | huge("xs") | huge("l0") | huge("ls"))
     live["xs_P"], live["x0_P"] = live["xs"][:, P], live["x0"][:, P]
     if n_pts >= 2:
         _degenerate("desired points", live, "xs_P")
         _degenerate("current points", live, "x0_P")
     if len(live):
         _dlt(live, n_pts, M_lines)
-    return live
-
-
-def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
-    """From G0 to the path basis: normalisation, decomposition or Props 1/2, off-plane points."""
-    P, O = on_plane, ~on_plane
-    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
     if len(live):
         live["Kinv"] = np.linalg.inv(live["K"])
         KinvT = np.swapaxes(live["Kinv"], 1, 2)
@@ -821,13 +876,20 @@ def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
         live["m0"] = _homog(live["x0"]) @ KinvT
         live["ms_P"], live["m0_P"] = live["ms"][:, P], live["m0"][:, P]
         live["xs_O"], live["x0_O"] = live["xs"][:, O], live["x0"][:, O]
+    return live
+
+
+def _plan_back(live, on_plane, motion, hint, N, M_lines, probe=False):
+    """From G0 to the path basis: normalisation, decomposition or Props 1/2, off-plane points."""
+    P, O = on_plane, ~on_plane
+    n_pts, n_off = int(on_plane.sum()), int((~on_plane).sum())
     if len(live) and motion == "general":
         _normalise_general(live, n_pts)
         if len(live):
             if n_pts:
                 _decompose(live, hint, n_off, measure_opencv=not probe)
             else:
-                _lines_only_decompose(live, hint)
+                _lines_only_decompose(live, hint, measure_opencv=not probe)
         if len(live):
             live["Gk"], live["angle"] = _general_basis(live["R0"], live["t0"], live["n_star"], live["K"], live["Kinv"])
             live["e0"] = np.einsum("bij,bj->bi", live["K"], live["t0"])
@@ -951,7 +1013,6 @@ def plan_image_paths_batch(
         probe["G0"] = probe["G0"] * (1.0 + _PROBE_STEP * _PROBE_SIGNS)
     main = _plan_back(front, on_plane, motion, hint, N, M_lines)
     probe = _plan_back(probe, on_plane, motion, hint, N, M_lines, probe=True) if measure else main
-    moved_xs = xs
 
     status_main, status_probe = _status(main, B), _status(probe, B)
     errors = [main.errors[b] if status_main[b] == _FAIL and status_probe[b] == _FAIL else None for b in range(B)]
@@ -963,7 +1024,7 @@ def plan_image_paths_batch(
     if measure and both.any():
         t = np.linspace(0.0, 1.0, 11)
         a = path.evaluate(t)
-        b = _assemble(probe, motion, timing, B, moved_xs, lines_star, errors).evaluate(t)
+        b = _assemble(probe, motion, timing, B, xs, lines_star, errors).evaluate(t)
         cv_err = np.zeros(B)
         if "cv_err" in main.a:
             cv_err[main.idx] = main["cv_err"]
@@ -973,7 +1034,7 @@ def plan_image_paths_batch(
                                  np.abs(a[1] - b[1]).max(axis=(1, 2, 3)) / v_scale) / _PROBE_STEP
             sens_rho = (np.abs(a[2] - b[2]) / np.abs(a[2])).max(axis=(1, 2)) / _PROBE_STEP
             px_scale = np.abs(a[0]).max(axis=(1, 2, 3))
-            rounding = np.maximum(cv_err, _ROUNDING)
+            rounding = np.maximum(cv_err, _ROUNDING[motion])
             # Estimated disagreement: the rounding of G0 through the plan's sensitivity, and the
             # scalar planner's own decomposition error along its path.
             est_px = np.maximum(sens_px * rounding, cv_err * px_scale)
@@ -985,14 +1046,19 @@ def plan_image_paths_batch(
         # As the scalar planner: no planned point may cross the camera plane (201 instants);
         # a point within rounding of the camera plane is left to the scalar planner.
         t_check = np.linspace(0.0, 1.0, _CHECK_INSTANTS)
-        alpha = path.alphas(t_check)
-        with np.errstate(invalid="ignore"):
-            low = alpha.min(axis=(1, 2))
         checked = both & ~defer
-        defer |= checked & (np.abs(low) <= 1e-9)
-        behind = checked & ~(np.abs(low) <= 1e-9) & ~(alpha > 0).all(axis=(1, 2))
-        for r in np.flatnonzero(behind):
-            ti, pi = np.argwhere(~(alpha[r] > 0))[0]
+        # Rows whose alpha_i(q) is certainly positive on [0, 1] need no sampling.
+        checked &= ~(path._alpha_lower_bound() > 1e-6)
+        rows_c = np.flatnonzero(checked)
+        alpha = path._subset(rows_c).alphas(t_check) if len(rows_c) else np.zeros((0, _CHECK_INSTANTS, N))
+        with np.errstate(invalid="ignore"):
+            low = alpha.min(axis=(1, 2)) if len(rows_c) else np.zeros(0)
+        near = np.abs(low) <= 1e-9
+        defer[rows_c[near]] = True
+        bad = ~near & ~(alpha > 0).all(axis=(1, 2))
+        for k in np.flatnonzero(bad):
+            r = rows_c[k]
+            ti, pi = np.argwhere(~(alpha[k] > 0))[0]
             errors[r] = PlanningError(
                 f"the planned path takes point {pi} behind the camera (Z <= 0) at t = {t_check[ti]:.3f}; "
                 "the decomposition or K-hat is inconsistent with the images")
@@ -1059,13 +1125,18 @@ def _basis_of_scalar(p, motion, K, hint):
     return Gk, angle, p.e0, p.n_star, p.tau, p.Z_star_over_d, p.depth_fallback
 
 
-def _lines_only_decompose(live, hint):
+def _lines_only_decompose(live, hint, measure_opencv=True):
     """Lines only (no plane point to test visibility): the solution with n* closest to the hint."""
     R, t, n, gap = _decompositions(live["H0"])
     live["R4"], live["t4"], live["n4"] = R, t, n
     dots = n @ hint
     srt = np.sort(dots, axis=1)
-    live.defer((gap < 1e-9) | (np.abs(srt[:, -1] - srt[:, -2]) < _DECISION_GUARD))
+    H = live["H0"]
+    # OpenCV's rotation branch (max |S| < 0.001) gives the scalar planner R = H, t = n = 0 here.
+    S = np.abs(np.swapaxes(H, 1, 2) @ H - np.eye(3)).max(axis=(1, 2))
+    live["cv_err"] = np.where(S >= 1e-3, _opencv_decomposition_error(H, R, t, n), 0.0) if measure_opencv else np.zeros(len(live))
+    live.defer((gap < 1e-9) | (S < 2e-3) | (np.abs(srt[:, -1] - srt[:, -2]) < _DECISION_GUARD)
+               | (live["cv_err"] > _OPENCV_ERROR_GUARD))
     k = live["n4"] @ hint
     k = k.argmax(axis=1)
     rows = np.arange(len(live))
