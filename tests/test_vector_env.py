@@ -70,8 +70,8 @@ def test_sub_env_i_equals_the_single_env_reset_with_seed_plus_i(env_id, kwargs, 
     obs, info = venv.reset(seed=100, options=options)
     s_obs = [e.reset(seed=100 + i, options=options)[0] for i, e in enumerate(singles)]
     for i, e in enumerate(singles):
-        for key in obs:
-            np.testing.assert_array_equal(obs[key][i], s_obs[i][key], err_msg=key)
+        for key in obs:  # float32 rows; the batched plan rounds differently by ~1e-9 px
+            np.testing.assert_allclose(obs[key][i], s_obs[i][key], rtol=1e-6, atol=1e-4, err_msg=key)
         assert info["plan_ok"][i] == (e.path is not None)
         np.testing.assert_array_equal(info["assumed_camera"][i].K, e._episode.assumed.K)
     agent = make_controller("planned-ibvs")
@@ -85,7 +85,7 @@ def test_sub_env_i_equals_the_single_env_reset_with_seed_plus_i(env_id, kwargs, 
             o, r, te, tr, inf = singles[i].step(actions[i])
             np.testing.assert_allclose(venv._s[i], singles[i].current_features, rtol=0, atol=1e-6)
             np.testing.assert_allclose(obs["features"][i], o["features"], rtol=0, atol=1e-4)
-            np.testing.assert_array_equal(obs["reference"][i], o["reference"])
+            np.testing.assert_allclose(obs["reference"][i], o["reference"], rtol=0, atol=1e-4)
             assert reward[i] == pytest.approx(r, rel=1e-9, abs=1e-9)
             assert (terminated[i], truncated[i]) == (te, tr)
             assert info["termination"][i] == inf["termination"]

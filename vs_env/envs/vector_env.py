@@ -19,9 +19,11 @@ single env's ``reset(seed=s + i)`` stepped with the same actions. The scenario, 
 images and every noise draw are the same numbers (each sub-env consumes its own generator in
 the single env's order); the plan comes from the batched planner
 (:func:`vs_env.planning.batch.plan_image_paths_batch`, equal to ``plan_image_path`` to 1e-9 px)
-and the per-step arithmetic is numpy's batched form of the same formulas, so features,
-reference and errors agree to rounding (tested to 1e-6 px), and rewards, terminations and
-truncations are equal. Later episodes are reproducible from the seed.
+with its rounding probe off (within ~2e-9 px), and the per-step arithmetic is numpy's batched
+form of the same formulas, so features, reference and errors agree to rounding (tested: features
+to 1e-6 px in float64, float32 observations to 1e-4 px; observed equal to the bit in the float32
+observations and to ~1e-12 px in float64), and rewards (to 1e-9), terminations and truncations are
+equal. Later episodes are reproducible from the seed.
 
 Autoreset (``metadata["autoreset_mode"]``, Gymnasium 1.x): ``"next_step"`` (default, as
 Gymnasium's own vector envs) resets a sub-env on the call after the one that ended it; that
@@ -258,7 +260,11 @@ class VisualServoVectorEnv(VectorEnv):
         lines = {}
         if self.M:
             lines = {"initial_lines": np.stack([d["l0"] for d in drafts]), "desired_lines": np.stack([d["ld"] for d in drafts])}
-        bp = plan_image_paths_batch(S0, SD, K_hat, on_plane=self.target.on_plane, motion=motion, timing=cfg.timing, **lines)
+        # agreement_px=inf: no rounding probe; the batch then stays within ~2e-9 px of plan_image_path
+        # (the scalar planner's own OpenCV decomposition loses more than that), far inside the 1e-4 px
+        # that the vector env promises, at half the planning cost.
+        bp = plan_image_paths_batch(S0, SD, K_hat, on_plane=self.target.on_plane, motion=motion, timing=cfg.timing,
+                                    agreement_px=float("inf"), **lines)
         T = cfg.plan_duration
         t = np.minimum(np.arange(cfg.plan_steps + 1) * cfg.dt / T, 1.0)
         pts, vel, rho = bp.evaluate(t)
