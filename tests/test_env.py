@@ -292,8 +292,6 @@ def test_bad_kwargs_and_options_raise_value_error():
         gym.make("vs_env/FreeCamera-v0", dt=float("nan"))
     with pytest.raises(ValueError, match="virtual plane"):
         gym.make("vs_env/FreeCamera-v0", camera="unified", target="nonplanar9")
-    with pytest.raises(ValueError, match="pinhole"):
-        gym.make("vs_env/FreeCamera-v0", camera="unified", features="rendered")
     env = gym.make("vs_env/FreeCamera-v0")
     with pytest.raises(ValueError, match="unknown reset options"):
         env.reset(seed=0, options={"rotation": 3})

@@ -240,3 +240,68 @@ def test_renderer_rejects_bad_input(lines4_scene):
     with pytest.raises(ValueError, match="rotation"):
         renderer.render(sim, np.diag([1.0, 1.0, -1.0, 1.0]))
     assert set(FACES) >= set(renderer.faces)
+
+
+# -- the env with rendered omnidirectional features ---------------------------------------------
+
+
+def _omni_env(**kw):
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401
+
+    return gym.make("vs_env/OmniEyeInHand-v1", features="rendered", target="lines4", width=320, height=240, **kw)
+
+
+def test_env_with_rendered_omni_features_passes_check_env():
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = _omni_env()
+        try:
+            check_env(env.unwrapped, skip_render_check=True)
+        finally:
+            env.close()
+
+
+def test_env_rendered_omni_points_and_conics_follow_the_unified_model():
+    """Detected discs against UnifiedCamera.project of the true points, detected conics against the true lines'."""
+    from controllers import make_controller
+    from vs_env.perception.sensors import AnalyticSensor
+
+    env = _omni_env()
+    u = env.unwrapped
+    oracle = AnalyticSensor(u.camera, u.sensor.Xw, u.sensor.Lw, unified=True)
+    obs, info = env.reset(seed=1)
+    agent = make_controller("planned-ibvs")
+    agent.reset(obs, info)
+    errs, conic_cos = [], []
+    for _ in range(30):
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        gt = info["ground_truth"]
+        X = u.target.points @ gt["cMo"][:3, :3].T + gt["cMo"][:3, 3]
+        errs.append(np.linalg.norm(u.current_features - u.camera.project(X), axis=1))
+        true_conics = oracle.lines(gt["wMc"])
+        # Unit-Frobenius conics of the same line: |<C_detected, C_true>| = 1 up to the fit's error.
+        conic_cos.append(np.abs(np.einsum("mij,mij->m", u._lines, true_conics)))
+        if terminated or truncated:
+            break
+    errs = np.concatenate(errs)
+    assert np.median(errs) <= 0.5 and errs.max() < 1.5, (np.median(errs), errs.max())
+    assert np.min(conic_cos) > 0.999, np.min(conic_cos)
+    env.close()
+
+
+def test_rgb_array_of_the_unified_camera_is_the_rendered_image():
+    env = _omni_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    u = env.unwrapped
+    assert img.shape == (240, 640, 3) and img.dtype == np.uint8
+    raw = u.sensor.image(u.robot.wMc)
+    # The left half is the remapped cube map (annotations drawn over it), not a sketch: most pixels agree.
+    assert np.mean(np.all(img[:, :320] == raw, axis=2)) > 0.8
+    env.close()

@@ -113,8 +113,6 @@ class EnvConfig:
                 "target='nonplanar9' plans with the 3-point virtual plane (a fundamental matrix), which the "
                 "catadioptric planner does not offer; with camera='unified' use square4, plane8 or lines4"
             )
-        if self.camera == "unified" and self.features == "rendered":
-            raise ValueError("features='rendered' needs a pinhole camera: PyBullet renders perspective images only")
         depth = self.depth_error
         if not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth > 0):
             raise ValueError(f"depth_error is the factor d-hat*/d* and must be positive, got {depth!r}")

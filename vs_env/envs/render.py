@@ -1,9 +1,8 @@
 """``render()`` of the env: the camera's image with the features and the plan drawn on it, beside an external view.
 
-The camera image is TinyRenderer's for a pinhole camera. PyBullet renders
-perspective images only, so a unified camera's half is a drawn sketch: the
-board's outline sampled and projected with the unified model (straight edges
-bend), the bars as conic arcs and the discs in their colours.
+The camera image is TinyRenderer's for a pinhole camera, and for a unified camera the
+cube map remapped through the unified model (:class:`~vs_env.sim.omni_rendering.OmniRenderer`),
+with the planned conics of the current step drawn where ``x^T C x`` changes sign.
 """
 
 from __future__ import annotations
@@ -11,20 +10,26 @@ from __future__ import annotations
 import numpy as np
 
 from vs_env.sim.rendering import annotate, look_at, render_camera
-from vs_env.sim.targets import BOARD_HALF
 
-__all__ = ["render_rgb", "sketch_unified_image"]
+__all__ = ["render_rgb", "draw_conics"]
 
 
-def render_rgb(camera, unified: bool, sim, camera_sim, robot, wMo, target, features, reference_rows, k, desired, visible):
+def render_rgb(camera, omni_renderer, sim, camera_sim, robot, wMo, target, features, reference_rows, k, desired, visible,
+               conics=None):
     """(H, 2W, 3) uint8: the annotated camera image, then the scene seen from outside.
 
-    ``reference_rows`` (n+1, N, 2) is the planned reference; ``k`` the current step.
+    ``reference_rows`` (n+1, N, 2) is the planned reference and ``k`` the current step;
+    ``conics`` (n+1, M, 3, 3), for a unified camera, the planned line conics.
     """
     W, H = camera.width, camera.height
     wMc = robot.wMc
-    cam_img = sketch_unified_image(camera, wMo, target, wMc) if unified else render_camera(camera_sim, camera.K, W, H, wMc)
+    if omni_renderer is not None:
+        cam_img = omni_renderer.render(camera_sim, wMc)
+    else:
+        cam_img = render_camera(camera_sim, camera.K, W, H, wMc)
     n = len(reference_rows) - 1
+    if conics is not None:
+        cam_img = draw_conics(cam_img, conics[min(k, n)], omni_renderer.mask if omni_renderer is not None else None)
     traj = reference_rows[:: max(1, n // 50)]
     img = annotate(cam_img, features, reference_rows[min(k, n)], desired, traj, visible)
     if "camera_marker" not in sim.bodies:
@@ -38,30 +43,18 @@ def render_rgb(camera, unified: bool, sim, camera_sim, robot, wMo, target, featu
     return np.concatenate([img, ext], axis=1)
 
 
-def sketch_unified_image(camera, wMo, target, wMc) -> np.ndarray:
-    """A drawn stand-in for the catadioptric image (board outline, bars and discs through the unified model)."""
-    import cv2
-
-    W, H = camera.width, camera.height
-    img = np.full((H, W, 3), 60, np.uint8)
-
-    def to_camera(X_o):
-        X_w = X_o @ wMo[:3, :3].T + wMo[:3, 3]
-        return (X_w - wMc[:3, 3]) @ wMc[:3, :3]
-
-    s = np.linspace(-1.0, 1.0, 41) * BOARD_HALF
-    edges = [np.stack([s, np.full_like(s, y), np.zeros_like(s)], axis=1) for y in (-BOARD_HALF, BOARD_HALF)]
-    edges += [np.stack([np.full_like(s, x), s, np.zeros_like(s)], axis=1) for x in (-BOARD_HALF, BOARD_HALF)]
-    edges += [A + np.linspace(0.0, 1.0, 21)[:, None] * (B - A) for A, B in target.line_ends]
-    grey = (200, 200, 200)
-    colours = [grey] * 4 + [tuple(int(255 * c) for c in rgba[:3]) for rgba in target.rgba[target.n_points:]]
-    for pts, colour in zip(edges, colours):
-        uv, vis = camera.project_masked(to_camera(pts))
-        for a, b, ok in zip(uv[:-1], uv[1:], vis[:-1] & vis[1:]):
-            if ok:
-                cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), colour, 1 if colour == grey else 2)
-    uv, vis = camera.project_masked(to_camera(target.points))
-    for (u, v), ok, rgba in zip(uv, vis, target.rgba[: target.n_points]):
-        if ok:
-            cv2.circle(img, (int(u), int(v)), 3, tuple(int(255 * c) for c in rgba[:3]), -1)
+def draw_conics(img: np.ndarray, conics, mask=None, colour=(255, 255, 0)) -> np.ndarray:
+    """Paint the pixels where the sign of ``x^T C x`` (x = [u, v, 1]) changes to a neighbour's, for each conic."""
+    img = img.copy()
+    H, W = img.shape[:2]
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    for C in np.asarray(conics, float):
+        f = C[0, 0] * u * u + 2 * C[0, 1] * u * v + 2 * C[0, 2] * u + C[1, 1] * v * v + 2 * C[1, 2] * v + C[2, 2]
+        s = f > 0
+        edge = np.zeros((H, W), bool)
+        edge[:, 1:] |= s[:, 1:] != s[:, :-1]
+        edge[1:, :] |= s[1:, :] != s[:-1, :]
+        if mask is not None:
+            edge &= mask
+        img[edge] = colour
     return img

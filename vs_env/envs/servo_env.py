@@ -32,7 +32,8 @@ K : (3, 3) true intrinsics; default from ``fov_deg`` and the image size (:func:`
 fov_deg : vertical field of view of the default K: 60° pinhole, 120° unified.
 width, height : image size, default 640x480.  xi : mirror parameter of the unified camera (default 0.8).
 target : "square4" (default) | "plane8" | "nonplanar9" | "lines4".
-features : "analytic" (projection + optional noise, default) | "rendered" (TinyRenderer + blob detection; pinhole only).
+features : "analytic" (projection + optional noise, default) | "rendered" (TinyRenderer + blob detection; for the
+    unified camera a cube map remapped through the model, detection on the sphere).
 control : "kinematic" (default) | "dynamic" (velocity motors + stepSimulation; arms only).
 dt : control period (s), default 0.01.  plan_duration : T (s) of the reference, default 4.
 max_episode_steps : the env's own step limit, default ``round(1.5 T / dt)`` (600). ``gymnasium.make(id,
@@ -122,7 +123,7 @@ class VisualServoEnv(gym.Env):
         self.sim = self.camera_sim = None
         if not free or render_mode == "rgb_array":
             self.sim = self._scene(free)
-        if cfg.features == "rendered" or (render_mode == "rgb_array" and not self.is_unified):
+        if cfg.features == "rendered" or render_mode == "rgb_array":
             self.camera_sim = self._scene(free)
         self.robot = FreeCamera() if free else Arm(self.sim, cfg.robot, cfg.control)
         self.sensor = make_sensor(cfg.features, self.camera, Xw, Lw, self.is_unified, self.camera_sim, self.target)
@@ -131,6 +132,7 @@ class VisualServoEnv(gym.Env):
         self._K = _readonly(self.camera.K)
         self._eye4 = np.eye(4)
         self._progress = cfg.reward == "progress"
+        self._omni_renderer = None
         self._k = None  # no episode yet
         self._closed = False
 
@@ -338,8 +340,14 @@ class VisualServoEnv(gym.Env):
             return None
         from vs_env.envs.render import render_rgb
 
-        return render_rgb(self.camera, self.is_unified, self.sim, self.camera_sim, self.robot, self.wMo, self.target,
-                          self._s, self._ref.points, self._k, self._episode.sd, self._vis)
+        if self.is_unified and self._omni_renderer is None:
+            # The rendered sensor's renderer, or one of our own (its maps are built once per camera).
+            from vs_env.sim.omni_rendering import OmniRenderer
+
+            self._omni_renderer = getattr(self.sensor, "renderer", None) or OmniRenderer(self.camera)
+        return render_rgb(self.camera, self._omni_renderer, self.sim, self.camera_sim, self.robot, self.wMo, self.target,
+                          self._s, self._ref.points, self._k, self._episode.sd, self._vis,
+                          conics=self._ref.lines if self.is_unified and self.M else None)
 
     def close(self):
         """Free the PyBullet clients; safe to call twice."""

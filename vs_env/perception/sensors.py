@@ -4,7 +4,12 @@
   camera (pinhole, or unified: ``m = (X, Y)/(Z + xi |X|)``, Mei & Rives), with
   optional Gaussian pixel noise;
 * :class:`RenderedSensor` renders the camera image with PyBullet's TinyRenderer
-  and detects the coloured discs and bars in it (:mod:`vs_env.perception.blobs`).
+  and detects the coloured discs and bars in it: for a pinhole camera directly
+  (:mod:`vs_env.perception.blobs`: moment centroids, ``cv2.fitLine``); for a unified
+  camera through a cube map remapped by the unified model
+  (:class:`~vs_env.sim.omni_rendering.OmniRenderer`), with the discs' centres and the bars'
+  great circles found on the sphere (:class:`~vs_env.perception.sphere.SphereFeatureDetector`),
+  so lines come out as conics.
 
 Every sensor offers ``camera_points(wMc)``, ``project(P)`` (the one projection
 routine of the env), ``measure(wMc, rng, noise_px)``, ``lines(wMc)``,
@@ -167,17 +172,23 @@ class RenderedSensor(AnalyticSensor):
 
     rendered = True
 
-    def __init__(self, camera, Xw, Lw, unified, camera_sim, detector):
+    def __init__(self, camera, Xw, Lw, unified, camera_sim, detector, renderer=None):
         super().__init__(camera, Xw, Lw, unified)
         self.camera_sim, self.detector = camera_sim, detector
+        self.renderer = renderer  # the unified camera's cube-map renderer; None for TinyRenderer's pinhole image
         self._detected_lines = (None, np.ones(0, bool))
         self._last_lines = None
 
-    def _detect(self, wMc):
+    def image(self, wMc) -> np.ndarray:
+        """The camera's rendered (H, W, 3) image at pose wMc."""
+        if self.renderer is not None:
+            return self.renderer.render(self.camera_sim, wMc)
         from vs_env.sim.rendering import render_camera
 
-        img = render_camera(self.camera_sim, self.camera.K, self.camera.width, self.camera.height, wMc)
-        pts, found, lines, lfound = self.detector.detect(img)
+        return render_camera(self.camera_sim, self.camera.K, self.camera.width, self.camera.height, wMc)
+
+    def _detect(self, wMc):
+        pts, found, lines, lfound = self.detector.detect(self.image(wMc))
         self._detected_lines = (lines, lfound)
         return np.where(found[:, None], pts, 0.0), found
 
@@ -187,7 +198,7 @@ class RenderedSensor(AnalyticSensor):
     def lines(self, wMc):
         lines, found = self._detected_lines
         if not found.all():
-            lines = np.where(found[:, None], lines, self._last_lines)
+            lines = np.where(found.reshape((-1,) + (1,) * (lines.ndim - 1)), lines, self._last_lines)
         self._last_lines = lines
         return lines
 
@@ -211,7 +222,13 @@ def make_sensor(kind: str, camera, Xw, Lw, unified: bool, camera_sim=None, targe
     """``"analytic"`` or ``"rendered"`` (needs the camera's scene and the target's hues)."""
     if kind == "analytic":
         return AnalyticSensor(camera, Xw, Lw, unified)
+    point_hues, line_hues = target.hues[: target.n_points], target.hues[target.n_points:]
+    if unified:
+        from vs_env.perception.sphere import SphereFeatureDetector
+        from vs_env.sim.omni_rendering import OmniRenderer
+
+        return RenderedSensor(camera, Xw, Lw, unified, camera_sim, SphereFeatureDetector(camera, point_hues, line_hues),
+                              renderer=OmniRenderer(camera))
     from vs_env.perception.blobs import ColourFeatureDetector
 
-    detector = ColourFeatureDetector(target.hues[: target.n_points], target.hues[target.n_points:])
-    return RenderedSensor(camera, Xw, Lw, unified, camera_sim, detector)
+    return RenderedSensor(camera, Xw, Lw, unified, camera_sim, ColourFeatureDetector(point_hues, line_hues))
