@@ -39,11 +39,11 @@ def test_points_match_ground_truth_along_the_pose_path(seed, xi, timing):
     q = q_of(t, timing)
     X = np.array([sc.X(qi) for qi in q])
     assert (X[..., 2] < 0).any()  # the oracle covers points behind the camera plane
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-8)  # MATH.md: 1e-8 px on exact data (the issue asks 1e-6)
-    np.testing.assert_allclose(path.depth_ratios(t), X[..., 2] / sc.d_star, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=2**14 * np.finfo(float).eps * np.abs(project(sc.K, xi, X)).max())  # ~7e-9 px at 2000 px; hypothesis' worst scene: 560 eps
+    np.testing.assert_allclose(path.depth_ratios(t), X[..., 2] / sc.d_star, rtol=0, atol=2**18 * np.finfo(float).eps * np.abs(X[..., 2] / sc.d_star).max())  # worst scene: 6300 eps
     np.testing.assert_allclose(path.distance_ratios(t), np.linalg.norm(X, axis=-1) / sc.d_star, rtol=1e-9)
-    np.testing.assert_allclose(path.alphas(t), np.linalg.norm(X, axis=-1) / np.linalg.norm(sc.Xs, axis=1), rtol=1e-9)
-    np.testing.assert_allclose(path.points(0.0), sc.pixels(0.0), atol=1e-8)
+    np.testing.assert_allclose(path.alphas(t), np.linalg.norm(X, axis=-1) / np.linalg.norm(sc.Xs, axis=1), rtol=2**16 * np.finfo(float).eps)  # worst scene: 1400 eps
+    np.testing.assert_allclose(path.points(0.0), sc.pixels(0.0), rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(sc.pixels(0.0)).max())
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -55,11 +55,11 @@ def test_170_degree_rotation_with_points_behind_the_camera_plane(xi):
     t = np.linspace(0, 1, 101)
     X = np.array([sc.X(qi) for qi in q_of(t, "min_acceleration")])
     assert (X[..., 2] < 0).any()
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(project(sc.K, xi, X)).max())
     R, b = path.camera_path(t)
     R_true, b_true = zip(*[sc.pose(qi) for qi in q_of(t, "min_acceleration")])
-    np.testing.assert_allclose(R, np.array(R_true), atol=1e-9)
-    np.testing.assert_allclose(b, np.array(b_true) / sc.d_star, atol=1e-9)
+    np.testing.assert_allclose(R, np.array(R_true), rtol=0, atol=2**11 * np.finfo(float).eps)  # rotation entries are O(1)
+    np.testing.assert_allclose(b, np.array(b_true) / sc.d_star, rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(np.array(b_true) / sc.d_star).max())
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -69,10 +69,10 @@ def test_collineation_is_K_H_K_inv_at_exact_scale(xi):
     path = _plan(sc, cam)
     t = np.linspace(0, 1, 11)
     H = np.array([sc.H(qi) for qi in q_of(t, "min_acceleration")])
-    np.testing.assert_allclose(path.homography(t), H, atol=1e-9)
+    np.testing.assert_allclose(path.homography(t), H, rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(H).max())
     Kinv = np.linalg.inv(sc.K)
-    np.testing.assert_allclose(path.collineation(t), sc.K @ H @ Kinv, rtol=1e-9, atol=1e-9 * np.abs(sc.K @ H @ Kinv).max())
-    np.testing.assert_allclose(path.collineation(1.0), np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(path.collineation(t), sc.K @ H @ Kinv, rtol=0, atol=2**9 * np.finfo(float).eps * (np.abs(sc.K) @ np.abs(H) @ np.abs(Kinv)).max())
+    np.testing.assert_allclose(path.collineation(1.0), np.eye(3), rtol=0, atol=2**6 * np.finfo(float).eps * (np.abs(sc.K) @ np.abs(Kinv)).max())  # K I K^-1 sums terms of size |K||K^-1| ~ 1000 px: 4.4 eps of it seen
 
 
 @settings(max_examples=6, deadline=None)
@@ -120,7 +120,7 @@ def test_homography_from_lines_alone_equals_the_one_from_points(xi):
         return G * np.sign(np.sum(G * G_true))
 
     for G in (G_lines, G_both, G_true):
-        np.testing.assert_allclose(unit(G_pts), unit(G), atol=1e-10)
+        np.testing.assert_allclose(unit(G_pts), unit(G), rtol=0, atol=2**11 * np.finfo(float).eps)  # unit-norm matrices
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -130,7 +130,7 @@ def test_lines_only_plan_matches_ground_truth(xi):
     path = plan_image_path(np.zeros((0, 2)), np.zeros((0, 2)), cam, initial_conics=sc.conics(0.0, cam),
                            desired_conics=sc.conics(1.0, cam), normal_hint=sc.n_star)
     t = np.linspace(0, 1, 11)
-    np.testing.assert_allclose(path.homography(t), np.array([sc.H(q) for q in q_of(t, "min_acceleration")]), atol=1e-9)
+    np.testing.assert_allclose(path.homography(t), np.array([sc.H(q) for q in q_of(t, "min_acceleration")]), rtol=0, atol=2**13 * np.finfo(float).eps)  # |H| <= 2 in these scenes
     with pytest.raises(ValueError, match="conics"):
         _plan(sc, cam).conics(0.5)  # planned without conics
 
@@ -148,7 +148,7 @@ def test_pure_rotation_and_pure_translation_match_ground_truth(motion, xi):
     assert path.motion == motion
     t = np.linspace(0, 1, 21)
     X = np.array([sc.X(q) for q in q_of(t, "min_acceleration")])
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(project(sc.K, xi, X)).max())
 
 
 # -- derivatives ----------------------------------------------------------------------------
@@ -164,9 +164,9 @@ def test_velocities_match_central_differences_and_the_planned_twist(xi, timing):
     h = 1e-6
     fd = (path.points(t + h) - path.points(t - h)) / (2 * h)
     v = path.point_velocities(t)
-    np.testing.assert_allclose(v, fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+    np.testing.assert_allclose(v, fd, rtol=0, atol=2**8 * np.finfo(float).eps / h * np.abs(path.points(t)).max())  # central differences: rounding eps |x| / h dominates h^2 |x'''|
     dG = (path.collineation(t + h) - path.collineation(t - h)) / (2 * h)
-    np.testing.assert_allclose(path.collineation_velocity(t), dG, rtol=1e-6, atol=1e-6 * np.abs(dG).max())
+    np.testing.assert_allclose(path.collineation_velocity(t), dG, rtol=0, atol=2**8 * np.finfo(float).eps / h * np.abs(path.collineation(t)).max())
     # x' = L(x, Z) T_plan: the planned camera twist from R(t), b(t) (d* = 1 units, as depth_ratios).
     for k, tk in enumerate(t):
         R, b = path.camera_path(tk)
@@ -175,7 +175,7 @@ def test_velocities_match_central_differences_and_the_planned_twist(xi, timing):
         w = np.array([W[2, 1], W[0, 2], W[1, 0]])
         vel = -(bp - bm) / (2 * h) - np.cross(w, b)
         L = cam.interaction_matrix(path.points(tk), path.depth_ratios(tk))
-        np.testing.assert_allclose((L @ np.r_[vel, w]).reshape(-1, 2), v[k], rtol=1e-6, atol=1e-6 * np.abs(v).max())
+        np.testing.assert_allclose((L @ np.r_[vel, w]).reshape(-1, 2), v[k], rtol=0, atol=2**8 * np.finfo(float).eps / h * np.abs(L).max())  # L times the twist's eps/h error
 
 
 # -- the pinhole limit ----------------------------------------------------------------------
@@ -195,11 +195,11 @@ def test_xi_zero_equals_the_pinhole_planner(motion):
     pin = plan_image_path(x0, xs, PinholeCamera(K, 1024, 768), on_plane=sc.on_plane, motion=motion)
     cat = plan_catadioptric_path(x0, xs, UnifiedCamera(K, 0.0, 1024, 768), sc.on_plane, motion, "min_acceleration")
     t = np.linspace(0, 1, 21)
-    np.testing.assert_allclose(cat.points(t), pin.points(t), atol=1e-8)
-    np.testing.assert_allclose(cat.point_velocities(t), pin.point_velocities(t), atol=1e-7)
-    np.testing.assert_allclose(cat.collineation(t), pin.collineation(t), atol=1e-9 * np.abs(pin.collineation(t)).max())
+    np.testing.assert_allclose(cat.points(t), pin.points(t), rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(pin.points(t)).max())
+    np.testing.assert_allclose(cat.point_velocities(t), pin.point_velocities(t), rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(pin.point_velocities(t)).max())
+    np.testing.assert_allclose(cat.collineation(t), pin.collineation(t), rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(pin.collineation(t)).max())
     if motion == "general":
-        np.testing.assert_allclose(cat.depth_ratios(t), pin.depth_ratios(t), atol=1e-9)
+        np.testing.assert_allclose(cat.depth_ratios(t), pin.depth_ratios(t), rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(pin.depth_ratios(t)).max())
         # Conics at xi = 0 are double lines: their polar lines are the pinhole planner's lines.
         cam0 = UnifiedCamera(K, 0.0, 1024, 768)
         pl = PinholeCamera(K, 1024, 768)
@@ -209,10 +209,10 @@ def test_xi_zero_equals_the_pinhole_planner(motion):
                                 desired_lines=pl.project_line(Ls[:, 0], Ls[:, 1]))
         cat_c = plan_image_path(x0, xs, cam0, on_plane=sc.on_plane, initial_conics=sc.conics(0.0, cam0),
                                 desired_conics=sc.conics(1.0, cam0))
-        np.testing.assert_allclose(cat_c.points(t), pin_l.points(t), atol=1e-8)
+        np.testing.assert_allclose(cat_c.points(t), pin_l.points(t), rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(pin_l.points(t)).max())
         lines = cat_c.polar_lines(t)
         ref = pin_l.lines(t)
-        np.testing.assert_allclose(np.abs(np.einsum("tmi,tmi->tm", lines, ref / np.linalg.norm(ref, axis=-1, keepdims=True))), 1.0, atol=1e-10)
+        np.testing.assert_allclose(np.abs(np.einsum("tmi,tmi->tm", lines, ref / np.linalg.norm(ref, axis=-1, keepdims=True))), 1.0, rtol=0, atol=2**6 * np.finfo(float).eps)
 
 
 def test_xi_zero_points_equal_the_pinhole_planner_under_a_wrong_K_hat():
@@ -228,7 +228,7 @@ def test_xi_zero_points_equal_the_pinhole_planner_under_a_wrong_K_hat():
         cat = plan_catadioptric_path(sc.pixels(0.0), sc.pixels(1.0), UnifiedCamera(K_hat, 0.0, 1024, 768), sc.on_plane,
                                      "general", "min_acceleration")
         t = np.linspace(0, 1, 11)
-        np.testing.assert_allclose(cat.points(t), pin.points(t), atol=1e-7)
+        np.testing.assert_allclose(cat.points(t), pin.points(t), rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(pin.points(t)).max())
         return
     pytest.fail("no scene that the pinhole planner accepts under this K-hat")
 
@@ -245,7 +245,7 @@ def test_sign_flipped_homography_fails_the_oracle(xi):
     P = sc.on_plane
     Xs_star = cam.lift(sc.pixels(1.0)[P])
     H0 = path.homography(0.0)
-    np.testing.assert_allclose(cam.project(Xs_star @ H0.T), sc.pixels(0.0)[P], atol=1e-6)
+    np.testing.assert_allclose(cam.project(Xs_star @ H0.T), sc.pixels(0.0)[P], rtol=0, atol=2**7 * np.finfo(float).eps * np.abs(sc.pixels(0.0)[P]).max())
     uv, vis = cam.project_masked(-Xs_star @ H0.T)
     err = np.where(vis, np.linalg.norm(uv - sc.pixels(0.0)[P], axis=1), np.inf)
     assert err.min() > 10.0
@@ -342,7 +342,7 @@ def test_planning_is_deterministic_and_ransac_rejects_outliers():
     t = np.linspace(0, 1, 11)
     assert np.array_equal(a.points(t), b.points(t))
     assert np.array_equal(a.on_plane[:12], np.r_[True, False, True, True, False, np.ones(7, bool)])
-    np.testing.assert_allclose(a.homography(t), np.array([sc.H(q) for q in q_of(t, "min_acceleration")]), atol=1e-9)
+    np.testing.assert_allclose(a.homography(t), np.array([sc.H(q) for q in q_of(t, "min_acceleration")]), rtol=0, atol=2**9 * np.finfo(float).eps)  # |H| <= 2 in these scenes
     good = np.setdiff1d(np.arange(len(x0)), [1, 4])
     truth = np.array([sc.pixels(q) for q in q_of(t, "min_acceleration")])
-    np.testing.assert_allclose(a.points(t)[:, good], truth[:, good], atol=1e-6)
+    np.testing.assert_allclose(a.points(t)[:, good], truth[:, good], rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(truth[:, good]).max())
