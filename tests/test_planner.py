@@ -47,7 +47,7 @@ def test_general_motion_matches_ground_truth(seed, timing):
     path = plan(sc, timing=timing)
     pts = path.points(T_GRID)
     assert pts.shape == (len(T_GRID), len(sc.Xs), 2)
-    np.testing.assert_allclose(pts, gt_pixels(sc, T_GRID, timing), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(pts, gt_pixels(sc, T_GRID, timing), rtol=0, atol=2**17 * np.finfo(float).eps * np.abs(gt_pixels(sc, T_GRID, timing)).max())  # worst scene: 4000 eps
     # Depth ratios rho_i = Z_i / d* (corrected eq. 3 / Section 8.1), on and off the plane.
     rho = path.depth_ratios(T_GRID)
     rho_gt = np.stack([sc.points_3d(q_of(t, timing))[:, 2] / sc.d_star for t in T_GRID])
@@ -55,14 +55,14 @@ def test_general_motion_matches_ground_truth(seed, timing):
     # Exact-scale collineation G(t) = K H(t) K^-1, identity at t = 1.
     G = path.collineation(T_GRID)
     G_gt = np.stack([sc.K @ sc.H(q_of(t, timing)) @ np.linalg.inv(sc.K) for t in T_GRID])
-    np.testing.assert_allclose(G, G_gt, atol=1e-9 * np.abs(G_gt).max())
-    np.testing.assert_allclose(path.collineation(1.0), np.eye(3), atol=1e-12 * np.abs(sc.K).max())
+    np.testing.assert_allclose(G, G_gt, rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(G_gt).max())
+    np.testing.assert_allclose(path.collineation(1.0), np.eye(3), rtol=0, atol=2**12 * np.finfo(float).eps * (np.abs(sc.K) @ np.abs(np.linalg.inv(sc.K))).max())  # entries are sums of |K||K^-1|-sized terms
     # The estimated camera path, for plotting.
     R, b = path.camera_path(T_GRID)
     for k, t in enumerate(T_GRID):
         Rg, bg = sc.pose(q_of(t, timing))
-        np.testing.assert_allclose(R[k], Rg, atol=1e-9)
-        np.testing.assert_allclose(b[k], bg / sc.d_star, atol=1e-9)
+        np.testing.assert_allclose(R[k], Rg, rtol=0, atol=2**13 * np.finfo(float).eps)  # O(1) entries
+        np.testing.assert_allclose(b[k], bg / sc.d_star, rtol=0, atol=2**13 * np.finfo(float).eps)  # b/d* is O(1)
 
 
 def test_scalar_and_array_instants_agree():
@@ -77,8 +77,8 @@ def test_scalar_and_array_instants_agree():
 def test_end_points_are_the_images():
     sc = random_scene(np.random.default_rng(6))
     path = plan(sc)
-    np.testing.assert_allclose(path.points(0.0), sc.initial, atol=1e-8)
-    np.testing.assert_allclose(path.points(1.0), sc.desired, atol=1e-8)
+    np.testing.assert_allclose(path.points(0.0), sc.initial, rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(sc.initial).max())
+    np.testing.assert_allclose(path.points(1.0), sc.desired, rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(sc.desired).max())
 
 
 # -- derivatives -------------------------------------------------------------------------
@@ -92,9 +92,9 @@ def test_velocities_match_central_differences(seed, timing):
     h = 1e-6
     for t in [0.1, 0.37, 0.5, 0.83]:
         fd = (path.points(t + h) - path.points(t - h)) / (2 * h)
-        np.testing.assert_allclose(path.point_velocities(t), fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+        np.testing.assert_allclose(path.point_velocities(t), fd, rtol=0, atol=2**8 * np.finfo(float).eps / h * np.abs(path.points(t)).max())  # rounding eps |x| / h dominates h^2 |x'''|
         fdG = (path.collineation(t + h) - path.collineation(t - h)) / (2 * h)
-        np.testing.assert_allclose(path.collineation_velocity(t), fdG, rtol=1e-6, atol=1e-6 * np.abs(fdG).max())
+        np.testing.assert_allclose(path.collineation_velocity(t), fdG, rtol=0, atol=2**8 * np.finfo(float).eps / h * np.abs(path.collineation(t)).max())
 
 
 def test_velocities_equal_image_motion_of_the_planned_twist():
@@ -112,7 +112,7 @@ def test_velocities_equal_image_motion_of_the_planned_twist():
         v = RdRt @ b + dq * sc.b0
         X = sc.points_3d(q)
         L = cam.interaction_matrix(cam.project(X), X[:, 2])
-        np.testing.assert_allclose(path.point_velocities(t).reshape(-1), L @ np.r_[v, w], rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(path.point_velocities(t).reshape(-1), L @ np.r_[v, w], rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(L @ np.r_[v, w]).max())
 
 
 # -- scale normalisation ------------------------------------------------------------------
@@ -126,7 +126,7 @@ def test_normalisation_recovers_exact_scale_and_sign(seed, log_scale, negative):
     c = 10.0**log_scale * (-1 if negative else 1)
     P = sc.on_plane
     G0, H0 = normalise_collineation(c * G_true, sc.K, sc.desired[P], sc.initial[P])
-    np.testing.assert_allclose(G0, G_true, rtol=1e-9, atol=1e-12 * np.abs(G_true).max())
+    np.testing.assert_allclose(G0, G_true, rtol=0, atol=2**7 * np.finfo(float).eps * np.abs(G_true).max())
     Phi0 = sc.K @ np.outer(sc.b0 / sc.d_star, sc.n_star) @ np.linalg.inv(sc.K)
     assert np.linalg.det(G0 - Phi0) == pytest.approx(1.0, rel=1e-9)
 
@@ -161,13 +161,13 @@ def test_prop1_rotation_exact_and_calibration_free(angle, timing):
     sc = rotation_scene(rng, angle)
     path = plan(sc, motion="rotation", timing=timing)
     gt = gt_pixels(sc, T_GRID, timing)
-    np.testing.assert_allclose(path.points(T_GRID), gt, atol=1e-6)
+    np.testing.assert_allclose(path.points(T_GRID), gt, rtol=0, atol=2**14 * np.finfo(float).eps * np.abs(gt).max())
     # Exactly independent of K-hat: a 50% wrong K-hat gives the same points.
     wrong = plan(sc, K_hat=miscalibrated(sc.K, rng, 0.5), motion="rotation", timing=timing)
-    np.testing.assert_allclose(wrong.points(T_GRID), gt, atol=1e-6)
+    np.testing.assert_allclose(wrong.points(T_GRID), gt, rtol=0, atol=2**14 * np.finfo(float).eps * np.abs(gt).max())
     h = 1e-6
     fd = (path.points(0.4 + h) - path.points(0.4 - h)) / (2 * h)
-    np.testing.assert_allclose(path.point_velocities(0.4), fd, rtol=1e-5, atol=1e-5 * max(np.abs(fd).max(), 1))
+    np.testing.assert_allclose(path.point_velocities(0.4), fd, rtol=0, atol=2**8 * np.finfo(float).eps / h * np.abs(path.points(0.4)).max())
 
 
 @pytest.mark.parametrize("t", [0.0, 1e-3])
@@ -178,9 +178,9 @@ def test_general_motion_plans_pure_and_nearly_pure_rolls(t):
     m = np.c_[rng.uniform(-0.3, 0.3, (5, 2)), np.ones(5)]  # fronto-parallel plane z* = 1
     sc = Scene(K, m, np.ones(5, bool), random_rotation(rng, 170.0, [0, 0, 1]), np.array([t, 0.0, 0.0]), [0, 0, 1.0], 1.0)
     path = plan(sc)
-    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(gt_pixels(sc, T_GRID, "min_acceleration")).max())
     rho_gt = np.stack([sc.points_3d(q_of(ti, "min_acceleration"))[:, 2] for ti in T_GRID])
-    np.testing.assert_allclose(path.depth_ratios(T_GRID), rho_gt, rtol=1e-6)
+    np.testing.assert_allclose(path.depth_ratios(T_GRID), rho_gt, rtol=2**16 * np.finfo(float).eps)
 
 
 def test_prop1_refuses_rotations_near_pi():
@@ -191,7 +191,7 @@ def test_prop1_refuses_rotations_near_pi():
     sc.Xs = sc.Xs / sc.Xs[:, 2:3]
     sc.b0 = np.array([0.05, -0.02, 0.3])
     path = plan(sc, motion="general")
-    np.testing.assert_allclose(path.points(0.5), gt_pixels(sc, 0.5, "min_acceleration")[0], atol=1e-6)
+    np.testing.assert_allclose(path.points(0.5), gt_pixels(sc, 0.5, "min_acceleration")[0], rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(gt_pixels(sc, 0.5, "min_acceleration")).max())
 
 
 def test_motion_model_mismatch_is_reported():
@@ -233,7 +233,7 @@ def test_prop2_translation_exact_and_calibration_free(seed, timing):
     gt = gt_pixels(sc, T_GRID, timing)
     for K_hat in [sc.K, miscalibrated(sc.K, rng, 0.5), miscalibrated(sc.K, rng, 0.9)]:
         path = plan(sc, K_hat=K_hat, motion="translation", timing=timing)
-        np.testing.assert_allclose(path.points(T_GRID), gt, atol=1e-6)
+        np.testing.assert_allclose(path.points(T_GRID), gt, rtol=0, atol=2**13 * np.finfo(float).eps * np.abs(gt).max())
 
 
 @pytest.mark.parametrize("case", ["random", "parallel_to_plane"])
@@ -272,8 +272,8 @@ def test_prop3_end_points_exact_under_wrong_K(seed, rel):
         path = plan(sc, K_hat=miscalibrated(sc.K, rng, rel))
     except PlanningError:
         return  # the wrong K-hat can take a planned point behind the camera; that is reported, not hidden
-    np.testing.assert_allclose(path.points(0.0), sc.initial, atol=1e-6)
-    np.testing.assert_allclose(path.points(1.0), sc.desired, atol=1e-6)
+    np.testing.assert_allclose(path.points(0.0), sc.initial, rtol=0, atol=2**14 * np.finfo(float).eps * np.abs(sc.initial).max())
+    np.testing.assert_allclose(path.points(1.0), sc.desired, rtol=0, atol=2**14 * np.finfo(float).eps * np.abs(sc.desired).max())
 
 
 def test_prop3_middle_depends_on_K_hat():
@@ -307,7 +307,7 @@ def test_prop3_printed_eq22_is_wrong():
         h = xs @ G.T
         return h[:, :2] / h[:, 2:3]
 
-    np.testing.assert_allclose(px(G_correct), gt, atol=1e-6)
+    np.testing.assert_allclose(px(G_correct), gt, rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(gt).max())
     assert np.abs(px(G_printed) - gt).max() > 1.0
 
 
@@ -320,7 +320,7 @@ def test_printed_eq3_depth_is_wrong_on_the_plane():
     n = R @ sc.n_star
     r_correct = np.linalg.det(sc.H(0.3))
     r_printed = 1 + sc.n_star @ R @ b / sc.d_star
-    np.testing.assert_allclose(r_correct / (m @ n), X[:, 2] / sc.d_star, rtol=1e-9)
+    np.testing.assert_allclose(r_correct / (m @ n), X[:, 2] / sc.d_star, rtol=2**7 * np.finfo(float).eps)
     assert np.abs(r_printed / (m @ n) - X[:, 2] / sc.d_star).max() > 1e-3
 
 
@@ -342,7 +342,7 @@ def test_lines_follow_the_plane_lines():
     )
     for t in [0.0, 0.25, 0.5, 1.0]:
         gt = _plane_lines(sc, q_of(t, "min_acceleration"), i, j)
-        np.testing.assert_allclose(path.lines(t), normalise_lines(gt), atol=1e-9)
+        np.testing.assert_allclose(path.lines(t), normalise_lines(gt), rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(normalise_lines(gt)).max())
 
 
 def test_collineation_from_lines_equals_collineation_from_points():
@@ -352,7 +352,7 @@ def test_collineation_from_lines_equals_collineation_from_points():
     i, j = np.array([0, 1, 2, 3, 4]), np.array([2, 3, 4, 5, 0])
     Gp, _ = estimate_collineation(sc.desired, sc.initial)
     Gl, _ = estimate_collineation(lines_star=_plane_lines(sc, 1.0, i, j), lines=_plane_lines(sc, 0.0, i, j))
-    np.testing.assert_allclose(Gl * np.sign(Gl[2, 2] * Gp[2, 2]), Gp, atol=1e-9)
+    np.testing.assert_allclose(Gl * np.sign(Gl[2, 2] * Gp[2, 2]), Gp, rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(Gp).max())
 
 
 def test_nonplanar_target_with_a_three_point_virtual_plane():
@@ -373,9 +373,9 @@ def test_nonplanar_target_with_a_three_point_virtual_plane():
         if d + n @ R0.T @ b0 > 0.1 and min(sc.points_3d(q)[:, 2].min() for q in np.linspace(0, 1, 51)) > 0.2:
             break
     path = plan(sc)
-    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(gt_pixels(sc, T_GRID, "min_acceleration")).max())
     rho_gt = sc.points_3d(q_of(0.5, "min_acceleration"))[:, 2] / sc.d_star
-    np.testing.assert_allclose(path.depth_ratios(0.5), rho_gt, rtol=1e-6)
+    np.testing.assert_allclose(path.depth_ratios(0.5), rho_gt, rtol=2**9 * np.finfo(float).eps)
 
 
 def test_ransac_outliers_do_not_spoil_the_off_plane_points():
@@ -385,10 +385,10 @@ def test_ransac_outliers_do_not_spoil_the_off_plane_points():
     x0[[1, 4]] += [[25.0, -18.0], [-30.0, 22.0]]
     path = plan_image_path(x0, sc.desired, PinholeCamera(sc.K), on_plane=sc.on_plane, ransac=True)
     good = np.setdiff1d(np.arange(15), [1, 4])
-    np.testing.assert_allclose(path.points(T_GRID)[:, good], gt_pixels(sc, T_GRID, "min_acceleration")[:, good], atol=1e-6)
+    np.testing.assert_allclose(path.points(T_GRID)[:, good], gt_pixels(sc, T_GRID, "min_acceleration")[:, good], rtol=0, atol=2**13 * np.finfo(float).eps * np.abs(gt_pixels(sc, T_GRID, "min_acceleration")[:, good]).max())
     # The outliers fit no rigid motion: they end at their desired images, and start at the
     # point of their epipolar line that the least-squares tau gives (not at the bad measurement).
-    np.testing.assert_allclose(path.points(1.0)[[1, 4]], sc.desired[[1, 4]], atol=1e-6)
+    np.testing.assert_allclose(path.points(1.0)[[1, 4]], sc.desired[[1, 4]], rtol=0, atol=2**13 * np.finfo(float).eps * np.abs(sc.desired[[1, 4]]).max())
     assert np.all(np.linalg.norm(path.points(0.0)[[1, 4]] - x0[[1, 4]], axis=1) < 40.0)
 
 
