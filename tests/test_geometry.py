@@ -36,7 +36,7 @@ def test_float64_dlt_is_exact_where_opencv_is_float32(seed):
     sc = random_scene(np.random.default_rng(seed), n_plane=8, n_off=0)
     G, inl = estimate_collineation(sc.desired, sc.initial)
     assert inl.all()
-    assert _same_up_to_scale(G, _true_G(sc), 1e-11)
+    assert _same_up_to_scale(G, _true_G(sc), 2**9 * np.finfo(float).eps)
     Gcv, _ = cv2.findHomography(sc.desired, sc.initial, 0)
     assert _same_up_to_scale(Gcv, _true_G(sc), 1e-5)  # peer library agrees to its own precision
 
@@ -50,7 +50,7 @@ def test_ransac_rejects_outliers_and_is_seeded():
     assert not _same_up_to_scale(G_plain, _true_G(sc), 1e-4)
     G, inl = estimate_collineation(sc.desired, x0, ransac=True)
     assert inl.tolist() == [i not in (2, 7, 11) for i in range(20)]
-    assert _same_up_to_scale(G, _true_G(sc), 1e-10)
+    assert _same_up_to_scale(G, _true_G(sc), 2**6 * np.finfo(float).eps)
     G2, inl2 = estimate_collineation(sc.desired, x0, ransac=True)
     np.testing.assert_array_equal(G, G2)
     np.testing.assert_array_equal(inl, inl2)
@@ -64,11 +64,11 @@ def test_decomposition_picks_the_truth_with_off_plane_points(seed):
     G0, _ = normalise_collineation(G * -7.0, sc.K, sc.desired[P], sc.initial[P])
     dec, cands = decompose_collineation(G0, sc.K, sc.desired[P], sc.initial[P], sc.desired[O], sc.initial[O])
     assert 1 <= len(cands) <= 2
-    np.testing.assert_allclose(dec.R, sc.R0, atol=1e-8)
-    np.testing.assert_allclose(dec.t, sc.b0 / sc.d_star, atol=1e-8)
-    np.testing.assert_allclose(dec.n, sc.n_star, atol=1e-8)
+    np.testing.assert_allclose(dec.R, sc.R0, rtol=0, atol=2**12 * np.finfo(float).eps)  # R, t/d*, n have O(1) entries
+    np.testing.assert_allclose(dec.t, sc.b0 / sc.d_star, rtol=0, atol=2**12 * np.finfo(float).eps)
+    np.testing.assert_allclose(dec.n, sc.n_star, rtol=0, atol=2**12 * np.finfo(float).eps)
     # The true solution is always among those the visibility filter keeps.
-    assert any(np.allclose(c.R, sc.R0, atol=1e-8) for c in cands)
+    assert any(np.allclose(c.R, sc.R0, rtol=0, atol=2**12 * np.finfo(float).eps) for c in cands)
 
 
 def test_epipole_and_tau_from_parallax():
@@ -77,11 +77,11 @@ def test_epipole_and_tau_from_parallax():
     G0 = _true_G(sc)
     e = epipole_from_parallax(G0, sc.desired[O], sc.initial[O])
     e_true = sc.K @ sc.b0 / sc.d_star
-    assert _same_up_to_scale(e, e_true, 1e-9)
+    assert _same_up_to_scale(e, e_true, 2**10 * np.finfo(float).eps)
     tau = parallax_coefficients(G0, e_true, sc.desired, sc.initial)
     tau_true = (sc.d_star - sc.Xs @ sc.n_star) / sc.Xs[:, 2]
-    np.testing.assert_allclose(tau, tau_true, atol=1e-9)
-    assert np.abs(tau[P]).max() < 1e-9
+    np.testing.assert_allclose(tau, tau_true, rtol=0, atol=2**7 * np.finfo(float).eps)  # tau is O(1)
+    assert np.abs(tau[P]).max() < 2**7 * np.finfo(float).eps
     # No parallax, no epipole.
     assert epipole_from_parallax(G0, sc.desired[P], sc.initial[P]) is None
 
@@ -100,7 +100,7 @@ def test_tau_sign_for_points_on_the_epipole_row():
     x0 = (X / X[2] @ sc.K.T)[:2]
     tau = parallax_coefficients(G0, e, x_star[None], x0[None])[0]
     tau_true = (sc.d_star - Xs @ sc.n_star) / Xs[2]
-    assert tau == pytest.approx(tau_true, abs=1e-9)
+    assert tau == pytest.approx(tau_true, abs=2**7 * np.finfo(float).eps)
 
 
 def test_fundamental_matrix_against_ground_truth_and_opencv():
@@ -108,8 +108,8 @@ def test_fundamental_matrix_against_ground_truth_and_opencv():
     F, _ = fundamental_matrix(sc.desired, sc.initial)
     t = sc.b0
     F_true = np.linalg.inv(sc.K).T @ skew(t) @ sc.R0 @ np.linalg.inv(sc.K)  # x^T F x* = 0
-    assert _same_up_to_scale(F, F_true, 1e-8)
-    assert _same_up_to_scale(epipole_current(F), sc.K @ t, 1e-8)
+    assert _same_up_to_scale(F, F_true, 2**14 * np.finfo(float).eps)
+    assert _same_up_to_scale(epipole_current(F), sc.K @ t, 2**14 * np.finfo(float).eps)
     Fcv, _ = cv2.findFundamentalMat(sc.desired, sc.initial, cv2.FM_8POINT)
     assert _same_up_to_scale(Fcv, F_true, 1e-5)
 
@@ -125,8 +125,8 @@ def test_virtual_plane_collineation_is_the_plane_homography():
     F, _ = fundamental_matrix(sc.desired, sc.initial)
     G, e = virtual_plane_collineation(F, sc.desired[idx], sc.initial[idx])
     G_true = sc.K @ (sc.R0 + np.outer(sc.b0 / d, n)) @ np.linalg.inv(sc.K)
-    assert _same_up_to_scale(G, G_true, 1e-8)
-    assert _same_up_to_scale(e, sc.K @ sc.b0, 1e-8)
+    assert _same_up_to_scale(G, G_true, 2**14 * np.finfo(float).eps)
+    assert _same_up_to_scale(e, sc.K @ sc.b0, 2**14 * np.finfo(float).eps)
 
 
 def test_plane_and_parallax_refinement_recovers_the_truth_from_a_perturbed_start():
@@ -139,8 +139,8 @@ def test_plane_and_parallax_refinement_recovers_the_truth_from_a_perturbed_start
     G_start = G_true * (1 + 1e-3 * rng.normal(size=(3, 3)))  # relative: G's entries span 1e-3..1e3
     e_start = e_true * (1 + 1e-2 * rng.normal(size=3))
     G, e = refine_plane_and_parallax(G_start, e_start, sc.desired, sc.initial, sc.on_plane)
-    assert _same_up_to_scale(G, G_true, 1e-9)
-    assert _same_up_to_scale(e, e_true, 1e-9)
+    assert _same_up_to_scale(G, G_true, 2**10 * np.finfo(float).eps)
+    assert _same_up_to_scale(e, e_true, 2**10 * np.finfo(float).eps)
 
 
 def test_twist_exp_matches_matrix_exponential():
@@ -150,8 +150,8 @@ def test_twist_exp_matches_matrix_exponential():
     A = np.zeros((4, 4))
     A[:3, :3] = skew(xi[3:])
     A[:3, 3] = xi[:3]
-    np.testing.assert_allclose(twist_exp(xi, 0.37), expm(0.37 * A), atol=1e-12)
-    np.testing.assert_allclose(log_so3(twist_exp(xi, 0.1)[:3, :3]), 0.1 * xi[3:], atol=1e-12)
+    np.testing.assert_allclose(twist_exp(xi, 0.37), expm(0.37 * A), rtol=0, atol=2**5 * np.finfo(float).eps * np.abs(expm(0.37 * A)).max())
+    np.testing.assert_allclose(log_so3(twist_exp(xi, 0.1)[:3, :3]), 0.1 * xi[3:], rtol=0, atol=2**6 * np.finfo(float).eps)
 
 
 def test_bad_inputs():
@@ -184,10 +184,10 @@ def test_decomposition_near_a_pure_rotation(t):
     m0 = m_star @ H.T
     px = lambda m: (m / m[:, 2:3]) @ K.T  # noqa: E731
     dec, cands = decompose_collineation(K @ H @ np.linalg.inv(K), K, px(m_star)[:, :2], px(m0)[:, :2])
-    np.testing.assert_allclose(dec.R @ dec.R.T, np.eye(3), atol=1e-12)
-    np.testing.assert_allclose(dec.R + np.outer(dec.t, dec.n), H, atol=1e-12)
-    np.testing.assert_allclose(dec.R, R, atol=1e-9)
-    np.testing.assert_allclose(np.linalg.norm(dec.n), 1.0)
+    np.testing.assert_allclose(dec.R @ dec.R.T, np.eye(3), rtol=0, atol=2**9 * np.finfo(float).eps)
+    np.testing.assert_allclose(dec.R + np.outer(dec.t, dec.n), H, rtol=0, atol=2**6 * np.finfo(float).eps * np.abs(H).max())
+    np.testing.assert_allclose(dec.R, R, rtol=0, atol=2**7 * np.finfo(float).eps)
+    np.testing.assert_allclose(np.linalg.norm(dec.n), 1.0, rtol=2**6 * np.finfo(float).eps)
     if t == 0.0:
         np.testing.assert_allclose(dec.n, [0, 0, 1.0])  # unobservable: the hint
-        np.testing.assert_allclose(dec.R, R, atol=1e-12)
+        np.testing.assert_allclose(dec.R, R, rtol=0, atol=2**5 * np.finfo(float).eps)

@@ -23,17 +23,17 @@ def test_project_matches_opencv():
     uv = cam.project(P)
     m = P[:, :2] / P[:, 2:3]
     by_hand = np.c_[K[0, 0] * m[:, 0] + K[0, 1] * m[:, 1] + K[0, 2], K[1, 1] * m[:, 1] + K[1, 2]]
-    np.testing.assert_allclose(uv, by_hand, atol=1e-9)
+    np.testing.assert_allclose(uv, by_hand, rtol=0, atol=2**5 * np.finfo(float).eps * np.abs(by_hand).max())
     cam0 = PinholeCamera(intrinsics(812.0, 744.0, 330.2, 251.7))
     ref0, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), cam0.K, None)
-    np.testing.assert_allclose(cam0.project(P), ref0.reshape(-1, 2), atol=1e-8)
+    np.testing.assert_allclose(cam0.project(P), ref0.reshape(-1, 2), rtol=0, atol=2**6 * np.finfo(float).eps * np.abs(ref0).max())
 
 
 def test_lift_inverts_project():
     rng = np.random.default_rng(2)
     P = _points(rng)
     cam = PinholeCamera(K)
-    np.testing.assert_allclose(cam.lift(cam.project(P)), P / P[:, 2:3], atol=1e-12)
+    np.testing.assert_allclose(cam.lift(cam.project(P)), P / P[:, 2:3], rtol=0, atol=2**5 * np.finfo(float).eps * np.abs(P / P[:, 2:3]).max())
 
 
 def test_interaction_matrix_matches_finite_differences_of_a_moving_camera():
@@ -45,7 +45,7 @@ def test_interaction_matrix_matches_finite_differences_of_a_moving_camera():
     assert L.shape == (12, 6)
     fd = finite_difference_interaction_matrix(cam, P)
     for k in range(6):
-        np.testing.assert_allclose(L[:, k], fd[:, k], rtol=1e-6, atol=1e-4)
+        np.testing.assert_allclose(L[:, k], fd[:, k], rtol=0, atol=2**8 * np.finfo(float).eps / 1e-6 * np.abs(cam.project(P)).max())  # the oracle's step h = 1e-6: rounding eps |uv| / h
 
 
 def test_interaction_matrix_row_order():
@@ -109,4 +109,4 @@ def test_project_line_contains_projected_points():
         X = P1 + s * (P2 - P1)
         uv = cam.project(X)
         d = np.einsum("ij,ij->i", lines, np.c_[uv, np.ones(len(uv))])
-        np.testing.assert_allclose(d, 0.0, atol=1e-8)
+        np.testing.assert_allclose(d, 0.0, atol=2**7 * np.finfo(float).eps * np.abs(uv).max())  # l . [u, v, 1] sums pixel-sized terms

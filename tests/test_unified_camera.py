@@ -63,7 +63,7 @@ def test_projection_matches_the_eta_formulation(seed, xi):
     rng = np.random.default_rng(seed)
     P = _visible_points(rng, xi, 30, min_abs_z=0.05)
     cam = UnifiedCamera(K, xi)
-    np.testing.assert_allclose(cam.project(P), _eta_projection(K, xi, P), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(cam.project(P), _eta_projection(K, xi, P), rtol=0, atol=2**8 * np.finfo(float).eps * np.abs(_eta_projection(K, xi, P)).max())
 
 
 def test_xi_zero_matches_opencv_pinhole():
@@ -71,7 +71,7 @@ def test_xi_zero_matches_opencv_pinhole():
     P = np.c_[rng.uniform(-0.6, 0.6, (40, 2)), rng.uniform(0.5, 3.0, 40)]
     K0 = intrinsics(812.0, 744.0, 330.2, 251.7)
     ref, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K0, None)
-    np.testing.assert_allclose(UnifiedCamera(K0, 0.0).project(P), ref.reshape(-1, 2), atol=1e-8)
+    np.testing.assert_allclose(UnifiedCamera(K0, 0.0).project(P), ref.reshape(-1, 2), rtol=0, atol=2**5 * np.finfo(float).eps * np.abs(ref).max())
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -113,7 +113,7 @@ def test_lift_of_projection_is_the_unit_sphere_point(seed, xi):
     P = _visible_points(rng, xi, 30)
     cam = UnifiedCamera(K, xi)
     Xs = cam.lift(cam.project(P))
-    np.testing.assert_allclose(Xs, P / np.linalg.norm(P, axis=1, keepdims=True), atol=1e-12)
+    np.testing.assert_allclose(Xs, P / np.linalg.norm(P, axis=1, keepdims=True), rtol=0, atol=2**7 * np.finfo(float).eps)  # unit vectors
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -122,7 +122,7 @@ def test_lift_is_stable_on_the_horizon_circle(xi):
     cam = UnifiedCamera(K, xi)
     ang = np.linspace(0, 2 * np.pi, 13)
     P = np.c_[np.cos(ang), np.sin(ang), np.zeros_like(ang)]
-    np.testing.assert_allclose(cam.lift(cam.project(P)), P, atol=1e-12)
+    np.testing.assert_allclose(cam.lift(cam.project(P)), P, rtol=0, atol=2**7 * np.finfo(float).eps)
 
 
 def test_printed_lifting_quadratic_fails_the_oracle():
@@ -141,7 +141,7 @@ def test_printed_lifting_quadratic_fails_the_oracle():
         return Xs
 
     truth = P / np.linalg.norm(P, axis=1, keepdims=True)
-    np.testing.assert_allclose(lift_with(x**2 + y**2), truth, atol=1e-9)  # the corrected quadratic
+    np.testing.assert_allclose(lift_with(x**2 + y**2), truth, rtol=0, atol=2**7 * np.finfo(float).eps)  # the corrected quadratic
     assert np.abs(lift_with((x + y) ** 2) - truth).max() > 1e-2
 
 
@@ -157,10 +157,10 @@ def test_interaction_matrix_matches_finite_differences_of_a_moving_camera(xi):
     uv = cam.project(P)
     L = cam.interaction_matrix(uv, P[:, 2])
     assert L.shape == (16, 6)
-    np.testing.assert_allclose(cam.interaction_matrix(uv, distance=np.linalg.norm(P, axis=1)), L, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(cam.interaction_matrix(uv, distance=np.linalg.norm(P, axis=1)), L, rtol=0, atol=2**6 * np.finfo(float).eps * np.abs(L).max())
     fd = finite_difference_interaction_matrix(cam, P)
     for k in range(6):
-        np.testing.assert_allclose(L[:, k], fd[:, k], rtol=1e-6, atol=1e-5 * np.abs(L).max())
+        np.testing.assert_allclose(L[:, k], fd[:, k], rtol=0, atol=2**8 * np.finfo(float).eps / 1e-6 * np.abs(uv).max())  # the oracle's step h = 1e-6: rounding eps |uv| / h
 
 
 def test_interaction_matrix_with_xi_zero_is_the_pinhole_one():
@@ -168,7 +168,7 @@ def test_interaction_matrix_with_xi_zero_is_the_pinhole_one():
     P = np.c_[rng.uniform(-0.6, 0.6, (5, 2)), rng.uniform(0.5, 3.0, 5)]
     pin, uni = PinholeCamera(K), UnifiedCamera(K, 0.0)
     uv = pin.project(P)
-    np.testing.assert_allclose(uni.interaction_matrix(uv, P[:, 2]), pin.interaction_matrix(uv, P[:, 2]), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(uni.interaction_matrix(uv, P[:, 2]), pin.interaction_matrix(uv, P[:, 2]), rtol=0, atol=2**7 * np.finfo(float).eps * np.abs(pin.interaction_matrix(uv, P[:, 2])).max())
 
 
 def test_interaction_matrix_bad_depths():
@@ -205,10 +205,10 @@ def test_line_conic_holds_the_images_of_the_line(xi):
     for _ in range(5):
         A, B = rng.normal(size=(2, 3))
         C = cam.project_line(A[None], B[None])[0]
-        np.testing.assert_allclose(C, cam.line_conic(-3.0 * np.cross(A, B)), atol=1e-15)  # any scale/sign of h
+        np.testing.assert_allclose(C, cam.line_conic(-3.0 * np.cross(A, B)), rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(C).max())  # any scale/sign of h
         Q = A + np.linspace(-4, 4, 200)[:, None] * (B - A)
         Q = Q[cam.in_fov(Q)]
-        assert np.abs(_sampson(C, cam.project(Q))).max() < 1e-8
+        assert np.abs(_sampson(C, cam.project(Q))).max() < 2**8 * np.finfo(float).eps * np.abs(cam.project(Q)).max()
 
 
 def test_line_conic_with_xi_zero_is_the_double_pinhole_line():
@@ -216,7 +216,7 @@ def test_line_conic_with_xi_zero_is_the_double_pinhole_line():
     A, B = rng.normal(size=(2, 1, 3)) + np.array([0, 0, 3.0])
     l = PinholeCamera(K).project_line(A, B)[0]
     C = UnifiedCamera(K, 0.0).project_line(A, B)[0]
-    np.testing.assert_allclose(C / np.linalg.norm(C), np.outer(l, l) / np.linalg.norm(np.outer(l, l)), atol=1e-12)
+    np.testing.assert_allclose(C / np.linalg.norm(C), np.outer(l, l) / np.linalg.norm(np.outer(l, l)), rtol=0, atol=2**5 * np.finfo(float).eps)
 
 
 @pytest.mark.parametrize("xi", (0.0,) + XIS)
@@ -228,9 +228,9 @@ def test_polar_line_is_K_inv_T_h(xi):
     l = cam.polar_line(-7.0 * cam.line_conic(h))
     ref = h @ np.linalg.inv(K)
     ref /= np.linalg.norm(ref, axis=1, keepdims=True)
-    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", l, ref)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", l, ref)), 1.0, rtol=0, atol=2**5 * np.finfo(float).eps)
     hz = cam.line_conic([0.0, 0.0, 1.0])  # the horizon: polar is the line at infinity
-    np.testing.assert_allclose(cam.polar_line(hz), [0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(cam.polar_line(hz), [0.0, 0.0, 1.0], rtol=0, atol=2**5 * np.finfo(float).eps)
 
 
 def test_polar_line_undefined_when_h_z_is_zero():
@@ -261,4 +261,4 @@ def test_bad_conics_are_refused():
     with pytest.raises(ValueError, match="zero"):
         cam.line_conic([0.0, 0.0, 0.0])
     out = cam.check_line_conics(np.stack([-5 * good, good]))
-    np.testing.assert_allclose(np.abs(out[0]), np.abs(out[1]), atol=1e-15)
+    np.testing.assert_allclose(np.abs(out[0]), np.abs(out[1]), rtol=0, atol=2**5 * np.finfo(float).eps)
