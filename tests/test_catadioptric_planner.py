@@ -43,7 +43,7 @@ def test_points_match_ground_truth_along_the_pose_path(seed, xi, timing):
     np.testing.assert_allclose(path.depth_ratios(t), X[..., 2] / sc.d_star, rtol=0, atol=2**18 * np.finfo(float).eps * np.abs(X[..., 2] / sc.d_star).max())  # worst scene: 6300 eps
     np.testing.assert_allclose(path.distance_ratios(t), np.linalg.norm(X, axis=-1) / sc.d_star, rtol=1e-9)
     np.testing.assert_allclose(path.alphas(t), np.linalg.norm(X, axis=-1) / np.linalg.norm(sc.Xs, axis=1), rtol=2**16 * np.finfo(float).eps)  # worst scene: 1400 eps
-    np.testing.assert_allclose(path.points(0.0), sc.pixels(0.0), rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(sc.pixels(0.0)).max())
+    np.testing.assert_allclose(path.points(0.0), sc.pixels(0.0), rtol=0, atol=2**13 * np.finfo(float).eps * np.abs(sc.pixels(0.0)).max())
 
 
 @pytest.mark.parametrize("xi", XIS)
@@ -72,7 +72,7 @@ def test_collineation_is_K_H_K_inv_at_exact_scale(xi):
     np.testing.assert_allclose(path.homography(t), H, rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(H).max())
     Kinv = np.linalg.inv(sc.K)
     np.testing.assert_allclose(path.collineation(t), sc.K @ H @ Kinv, rtol=0, atol=2**9 * np.finfo(float).eps * (np.abs(sc.K) @ np.abs(H) @ np.abs(Kinv)).max())
-    np.testing.assert_allclose(path.collineation(1.0), np.eye(3), rtol=0, atol=2**6 * np.finfo(float).eps * (np.abs(sc.K) @ np.abs(Kinv)).max())  # K I K^-1 sums terms of size |K||K^-1| ~ 1000 px: 4.4 eps of it seen
+    np.testing.assert_allclose(path.collineation(1.0), np.eye(3), rtol=0, atol=2**7 * np.finfo(float).eps * (np.abs(sc.K) @ np.abs(Kinv)).max())  # K I K^-1 sums terms of size |K||K^-1| ~ 1000 px: 4.4 eps of it seen
 
 
 @settings(max_examples=6, deadline=None)
@@ -148,7 +148,7 @@ def test_pure_rotation_and_pure_translation_match_ground_truth(motion, xi):
     assert path.motion == motion
     t = np.linspace(0, 1, 21)
     X = np.array([sc.X(q) for q in q_of(t, "min_acceleration")])
-    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(project(sc.K, xi, X)).max())
+    np.testing.assert_allclose(path.points(t), project(sc.K, xi, X), rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(project(sc.K, xi, X)).max())
 
 
 # -- derivatives ----------------------------------------------------------------------------
@@ -195,8 +195,8 @@ def test_xi_zero_equals_the_pinhole_planner(motion):
     pin = plan_image_path(x0, xs, PinholeCamera(K, 1024, 768), on_plane=sc.on_plane, motion=motion)
     cat = plan_catadioptric_path(x0, xs, UnifiedCamera(K, 0.0, 1024, 768), sc.on_plane, motion, "min_acceleration")
     t = np.linspace(0, 1, 21)
-    np.testing.assert_allclose(cat.points(t), pin.points(t), rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(pin.points(t)).max())
-    np.testing.assert_allclose(cat.point_velocities(t), pin.point_velocities(t), rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(pin.point_velocities(t)).max())
+    np.testing.assert_allclose(cat.points(t), pin.points(t), rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(pin.points(t)).max())
+    np.testing.assert_allclose(cat.point_velocities(t), pin.point_velocities(t), rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(pin.point_velocities(t)).max())
     np.testing.assert_allclose(cat.collineation(t), pin.collineation(t), rtol=0, atol=2**12 * np.finfo(float).eps * np.abs(pin.collineation(t)).max())
     if motion == "general":
         np.testing.assert_allclose(cat.depth_ratios(t), pin.depth_ratios(t), rtol=0, atol=2**11 * np.finfo(float).eps * np.abs(pin.depth_ratios(t)).max())

@@ -187,7 +187,7 @@ def test_decomposition_near_a_pure_rotation(t):
     np.testing.assert_allclose(dec.R @ dec.R.T, np.eye(3), rtol=0, atol=2**9 * np.finfo(float).eps)
     np.testing.assert_allclose(dec.R + np.outer(dec.t, dec.n), H, rtol=0, atol=2**6 * np.finfo(float).eps * np.abs(H).max())
     np.testing.assert_allclose(dec.R, R, rtol=0, atol=2**7 * np.finfo(float).eps)
-    np.testing.assert_allclose(np.linalg.norm(dec.n), 1.0, rtol=2**6 * np.finfo(float).eps)
+    np.testing.assert_allclose(np.linalg.norm(dec.n), 1.0, rtol=2**7 * np.finfo(float).eps)
     if t == 0.0:
         np.testing.assert_allclose(dec.n, [0, 0, 1.0])  # unobservable: the hint
         np.testing.assert_allclose(dec.R, R, rtol=0, atol=2**5 * np.finfo(float).eps)

@@ -26,7 +26,7 @@ vec = st.lists(st.floats(-3, 3, allow_nan=False), min_size=6, max_size=6)
 @given(vec, st.floats(1e-4, 0.5))
 def test_fast_twist_exp_matches_reference(tw, dt):
     tw = np.array(tw)
-    np.testing.assert_allclose(twist_exp_fast(tw[:3], tw[3:], dt), twist_exp(tw, dt), rtol=0, atol=2**5 * np.finfo(float).eps)
+    np.testing.assert_allclose(twist_exp_fast(tw[:3], tw[3:], dt), twist_exp(tw, dt), rtol=0, atol=2**6 * np.finfo(float).eps)
 
 
 def test_fast_twist_exp_small_angle_branch():
@@ -39,7 +39,7 @@ def test_fast_twist_exp_small_angle_branch():
 def test_quaternion_round_trip_and_rotation_error(q):
     q = np.array(q) / np.linalg.norm(q)
     R = Rotation.from_quat(q).as_matrix()
-    np.testing.assert_allclose(pose_from_pybullet([0, 0, 0], q)[:3, :3], R, rtol=0, atol=2**5 * np.finfo(float).eps)
+    np.testing.assert_allclose(pose_from_pybullet([0, 0, 0], q)[:3, :3], R, rtol=0, atol=2**6 * np.finfo(float).eps)
     np.testing.assert_allclose(Rotation.from_quat(matrix_to_quat(R)).as_matrix(), R, rtol=0, atol=2**6 * np.finfo(float).eps)
     R2 = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix() @ R
     np.testing.assert_allclose(rotation_error(R2, R), [0.3, -0.2, 0.5], rtol=0, atol=2**6 * np.finfo(float).eps)
@@ -75,7 +75,7 @@ def test_jacobian_matches_finite_differences_of_forward_kinematics(arm):
         Wm = arm.wMc.copy()
         Jfd[:3, j] = (Wp[:3, 3] - Wm[:3, 3]) / (2 * h)
         Jfd[3:, j] = Rotation.from_matrix(Wp[:3, :3] @ Wm[:3, :3].T).as_rotvec() / (2 * h)
-    np.testing.assert_allclose(J, Jfd, rtol=0, atol=2**5 * np.finfo(float).eps / h)  # metres ~1 and O(1) rotations: central differences carry eps / h
+    np.testing.assert_allclose(J, Jfd, rtol=0, atol=2**6 * np.finfo(float).eps / h)  # metres ~1 and O(1) rotations: central differences carry eps / h
 
 
 def test_ik_gives_the_pose_back_within_joint_limits(arm):

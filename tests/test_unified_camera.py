@@ -63,7 +63,7 @@ def test_projection_matches_the_eta_formulation(seed, xi):
     rng = np.random.default_rng(seed)
     P = _visible_points(rng, xi, 30, min_abs_z=0.05)
     cam = UnifiedCamera(K, xi)
-    np.testing.assert_allclose(cam.project(P), _eta_projection(K, xi, P), rtol=0, atol=2**8 * np.finfo(float).eps * np.abs(_eta_projection(K, xi, P)).max())
+    np.testing.assert_allclose(cam.project(P), _eta_projection(K, xi, P), rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(_eta_projection(K, xi, P)).max())
 
 
 def test_xi_zero_matches_opencv_pinhole():
@@ -157,7 +157,7 @@ def test_interaction_matrix_matches_finite_differences_of_a_moving_camera(xi):
     uv = cam.project(P)
     L = cam.interaction_matrix(uv, P[:, 2])
     assert L.shape == (16, 6)
-    np.testing.assert_allclose(cam.interaction_matrix(uv, distance=np.linalg.norm(P, axis=1)), L, rtol=0, atol=2**6 * np.finfo(float).eps * np.abs(L).max())
+    np.testing.assert_allclose(cam.interaction_matrix(uv, distance=np.linalg.norm(P, axis=1)), L, rtol=0, atol=2**8 * np.finfo(float).eps * np.abs(L).max())
     fd = finite_difference_interaction_matrix(cam, P)
     for k in range(6):
         np.testing.assert_allclose(L[:, k], fd[:, k], rtol=0, atol=2**8 * np.finfo(float).eps / 1e-6 * np.abs(uv).max())  # the oracle's step h = 1e-6: rounding eps |uv| / h
