@@ -113,21 +113,28 @@ def _bench(a):
 
 
 def perf_main(argv=None):
+    from benchmarks.panda_venv import PANDA_GYM, venv_dir
+
     ap = _Parser(prog="vs-perf", description="Speed figures, each next to the same-run baseline it beats.")
     ap.add_argument("--out", default="out/perf.json", help="JSON file to write (default: out/perf.json)")
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--panda-venv", action="store_true",
+                    help=f"for the PandaReach-v3 baseline, create (once, from PyPI) and reuse a venv with {PANDA_GYM} "
+                         f"and its own gymnasium in {venv_dir()}; $VS_PANDA_PYTHON overrides it")
     a = ap.parse_args(argv)
     try:
         _writable_dir(os.path.dirname(os.path.abspath(a.out)))
     except ValueError as exc:
         _fail("vs-perf", str(exc))
-    from benchmarks.perf import run_all
+    from benchmarks.perf import format_table, run_all
 
-    res = run_all(quick=a.quick)
+    res = run_all(quick=a.quick, panda_venv=a.panda_venv)
     with open(a.out, "w") as f:
         json.dump(res, f, indent=2)
     print(json.dumps(res, indent=2))
-    print(f"written to {a.out}")
+    print()
+    print(format_table(res))
+    print(f"\nwritten to {a.out}")
     return 0
 
 

@@ -15,7 +15,7 @@ import os
 import tempfile
 import time
 
-__all__ = ["run_all", "bench_throughput"]
+__all__ = ["run_all", "bench_throughput", "format_table"]
 
 
 def bench_throughput(episodes: int = 20, workers: int | None = None) -> dict:
@@ -47,12 +47,51 @@ def _optional(module: str, fn: str, **kw):
     return getattr(mod, fn)(**kw)
 
 
-def run_all(quick: bool = False) -> dict:
+def run_all(quick: bool = False, panda_venv: bool = False) -> dict:
+    """Every figure; ``panda_venv`` creates the cached panda-gym venv for the PandaReach-v3 baseline if missing."""
     from benchmarks.perf_planner import run as planner
 
     res = {"planner": planner()}
-    res["environment"] = _optional("benchmarks.perf_env", "perf_env", quick=quick, with_lifecycle=not quick)
+    res["environment"] = _optional("benchmarks.perf_env", "perf_env", quick=quick, with_lifecycle=not quick,
+                                   panda_venv=panda_venv)
     res["controllers"] = _optional("benchmarks.perf_controllers", "run")
     res["catadioptric_planner"] = _optional("benchmarks.perf_catadioptric", "run")
     res["benchmark"] = bench_throughput(episodes=10 if quick else 20)
     return res
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return str(v)
+    if isinstance(v, int) or float(v).is_integer() and abs(v) < 1e15:
+        return f"{int(v):,}"
+    return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.3g}"
+
+
+def format_table(res: dict, width: int = 44) -> str:
+    """``run_all``'s figures as indented text: one line per group of plain figures, a heading per nested group.
+
+    >>> print(format_table({"planner": {"plan_s": 0.00298, "speedup": 5.25}, "PandaReach-v3": {"unavailable": "why"}}))
+    planner                                       plan_s 0.00298 | speedup 5.25
+    PandaReach-v3                                 unavailable: why
+    """
+    lines = []
+
+    def walk(name, v, depth):
+        label = "  " * depth + str(name)
+        if not isinstance(v, dict):
+            lines.append(f"{label:<{width}}  {_fmt(v)}")
+        elif "unavailable" in v:
+            lines.append(f"{label:<{width}}  unavailable: {v['unavailable']}")
+        elif all(not isinstance(x, dict) for x in v.values()):
+            pairs = [f"{k} {_fmt(x)}" for k, x in v.items()]
+            for i in range(0, len(pairs), 4):  # four figures a line
+                lines.append(f"{label if i == 0 else '':<{width}}  " + " | ".join(pairs[i:i + 4]))
+        else:
+            lines.append(label)
+            for k, x in v.items():
+                walk(k, x, depth + 1)
+
+    for k, v in res.items():
+        walk(k, v, 0)
+    return "\n".join(lines)

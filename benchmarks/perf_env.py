@@ -9,11 +9,11 @@
   the rendered mode at 320x240 and 640x480.
 * ``renderer_limit_320x240``: bare ``getCameraImage`` calls per second on the
   camera's own scene: what the rendered mode can at best approach.
-* ``PandaReach-v3`` (panda-gym) runs side by side, timed the same way, when
-  an interpreter with panda-gym is available: ``$VS_PANDA_PYTHON``, else
-  ``/tmp/pgvenv/bin/python`` (a throwaway ``venv --system-site-packages``,
-  so that the project's own environment is untouched). Otherwise the entry
-  says why it is missing.
+* ``PandaReach-v3`` (panda-gym) runs side by side, timed the same way, in an
+  interpreter with panda-gym: ``$VS_PANDA_PYTHON``, else the venv that
+  ``vs-perf --panda-venv`` creates and caches (``benchmarks.panda_venv``;
+  panda-gym pins an older gymnasium, so it cannot share vs-env's environment).
+  Otherwise the entry says why it is missing and how to get it.
 * ``lifecycle``: RSS growth over 1000 create/close cycles of an env that owns
   PyBullet clients.
 """
@@ -63,16 +63,24 @@ print(json.dumps(out))
 """
 
 
-def panda_reach_steps_per_second(n_steps: int = 2000) -> dict:
-    """PandaReach-v3 timed like our envs, in an interpreter that has panda-gym (see the module docstring)."""
-    python = os.environ.get("VS_PANDA_PYTHON", "/tmp/pgvenv/bin/python")
-    if not os.path.exists(python):
-        return {"unavailable": f"no interpreter with panda-gym at {python} (set VS_PANDA_PYTHON)"}
+def panda_reach_steps_per_second(n_steps: int = 2000, create_venv: bool = False) -> dict:
+    """PandaReach-v3 timed like our envs, in an interpreter that has panda-gym (see the module docstring).
+
+    ``create_venv``: build the cached panda-gym venv if there is none yet (``vs-perf --panda-venv``).
+    """
+    from benchmarks.panda_venv import panda_python
+
+    python, source = panda_python(create=create_venv)
+    if python is None:
+        return {"unavailable": source}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     proc = subprocess.run([python, "-c", _PANDA_SNIPPET.format(root=root, n=n_steps)], capture_output=True, text=True)
     if proc.returncode != 0:
-        return {"unavailable": f"panda-gym failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}"}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        why = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+        return {"unavailable": f"panda-gym failed in {source}: {why}"}
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["python"] = source
+    return out
 
 
 def renderer_limit(width: int, height: int, n: int = 50) -> float:
@@ -110,8 +118,12 @@ def lifecycle(n: int = 1000) -> dict:
     }
 
 
-def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, with_lifecycle: bool = True) -> dict:
-    """All speed figures of the environments (see the module docstring). ``quick`` divides the counts by 10."""
+def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, with_lifecycle: bool = True,
+             panda_venv: bool = False) -> dict:
+    """All speed figures of the environments (see the module docstring). ``quick`` divides the counts by 10.
+
+    ``panda_venv``: create the cached panda-gym venv for the PandaReach-v3 baseline if missing.
+    """
     import gymnasium as gym
 
     import vs_env
@@ -135,7 +147,7 @@ def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, w
         size: out["rendered"][f"vs_env/EyeInHand-v0 {size}"]["steps_per_s"] / fps
         for size, fps in out["renderer_limit_fps"].items()
     }
-    out["PandaReach-v3"] = panda_reach_steps_per_second(max(500, n_steps // 10))
+    out["PandaReach-v3"] = panda_reach_steps_per_second(max(500, n_steps // 10), create_venv=panda_venv)
     ref = out["PandaReach-v3"].get("steps_per_s")
     if ref:
         out["ratio_to_PandaReach"] = {k: v["steps_per_s"] / ref for k, v in out["analytic"].items()}
@@ -146,5 +158,4 @@ def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, w
 
 
 if __name__ == "__main__":
-    quick = "--quick" in sys.argv
-    print(json.dumps(perf_env(quick=quick), indent=2))
+    print(json.dumps(perf_env(quick="--quick" in sys.argv, panda_venv="--panda-venv" in sys.argv), indent=2))

@@ -1,0 +1,82 @@
+"""The interpreter that runs panda-gym's ``PandaReach-v3``, vs-perf's speed baseline.
+
+panda-gym 3.0.7 pins an older gymnasium than vs-env's, so it cannot share vs-env's environment.
+``vs-perf --panda-venv`` creates a virtual environment for it once, with ``pip`` from PyPI, in
+
+    ``$XDG_CACHE_HOME/vs-env/panda-gym-<version>-py<major.minor>/``  (default ``~/.cache/vs-env/...``)
+
+and reuses it afterwards (with or without the flag). A venv is complete only once panda-gym
+imports in it and ``complete.json`` (its ``pip freeze``) is written, so an interrupted install
+is rebuilt rather than half-used. ``$VS_PANDA_PYTHON`` overrides all of this with an interpreter
+of your own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import venv
+
+__all__ = ["PANDA_GYM", "panda_python", "venv_dir"]
+
+PANDA_GYM = "panda-gym==3.0.7"  # the version vs-perf's published PandaReach-v3 figure was timed with
+_STAMP = "complete.json"
+
+
+def venv_dir(cache_home: str | None = None) -> str:
+    """Where the cached venv lives for this Python version and panda-gym pin."""
+    cache_home = cache_home or os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    version = PANDA_GYM.split("==")[1]
+    return os.path.join(cache_home, "vs-env", f"panda-gym-{version}-py{sys.version_info[0]}.{sys.version_info[1]}")
+
+
+def _python_of(d: str) -> str:
+    return os.path.join(d, "Scripts" if os.name == "nt" else "bin", "python")
+
+
+def _run(cmd: list[str]) -> None:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [f"exit {proc.returncode}"]
+        raise RuntimeError(f"{' '.join(cmd[:4])} ... failed: {tail[0]}")
+
+
+def _create(d: str, log) -> None:
+    log(f"vs-perf: creating the panda-gym venv in {d} (once; {PANDA_GYM} and its own gymnasium from PyPI)")
+    venv.EnvBuilder(with_pip=True, clear=True).create(d)
+    py = _python_of(d)
+    _run([py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", PANDA_GYM])
+    _run([py, "-c", "import panda_gym, gymnasium; gymnasium.make('PandaReach-v3').close()"])
+    freeze = subprocess.run([py, "-m", "pip", "freeze"], capture_output=True, text=True, check=True).stdout.split()
+    with open(os.path.join(d, _STAMP), "w") as f:
+        json.dump({"requirement": PANDA_GYM, "packages": freeze}, f, indent=1)
+
+
+def panda_python(create: bool = False, cache_home: str | None = None, log=None, creator=_create) -> tuple[str | None, str]:
+    """``(interpreter, where it comes from)``, or ``(None, why not)``.
+
+    Order: ``$VS_PANDA_PYTHON``; else the cached venv if complete; else, with ``create=True``,
+    a new cached venv (network to PyPI, a minute or two); else None with the flag to use.
+    ``creator(directory, log)`` builds the venv (replaceable, so the logic is testable offline).
+    """
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    own = os.environ.get("VS_PANDA_PYTHON")
+    if own:
+        if not os.path.exists(own):
+            return None, f"VS_PANDA_PYTHON={own} does not exist"
+        return own, f"VS_PANDA_PYTHON={own}"
+    d = venv_dir(cache_home)
+    if os.path.exists(os.path.join(d, _STAMP)) and os.path.exists(_python_of(d)):
+        return _python_of(d), f"cached venv {d}"
+    if not create:
+        return None, "no interpreter with panda-gym: run `vs-perf --panda-venv` (creates and caches one) or set VS_PANDA_PYTHON"
+    try:
+        if os.path.exists(d):  # an interrupted or broken install: start over
+            shutil.rmtree(d)
+        creator(d, log)
+    except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
+        return None, f"could not create the panda-gym venv in {d}: {exc}"
+    return _python_of(d), f"new cached venv {d}"
