@@ -1,18 +1,21 @@
 """The interpreter that runs panda-gym's ``PandaReach-v3``, vs-perf's speed baseline.
 
-panda-gym 3.0.7 pins an older gymnasium than vs-env's, so it cannot share vs-env's environment.
-``vs-perf --panda-venv`` creates a virtual environment for it once, with ``pip`` from PyPI, in
+panda-gym is kept out of vs-env's own environment (it is no dependency of vs-env, and vs-perf
+must not change what it measures). ``vs-perf --panda-venv`` creates a virtual environment for it
+once, with ``pip`` from PyPI, under the versions of the repository's ``constraints.txt`` when
+there is one (so PandaReach-v3 runs on the same gymnasium, pybullet and numpy as vs-env), in
 
     ``$XDG_CACHE_HOME/vs-env/panda-gym-<version>-py<major.minor>/``  (default ``~/.cache/vs-env/...``)
 
 and reuses it afterwards (with or without the flag). A venv is complete only once panda-gym
-imports in it and ``complete.json`` (its ``pip freeze``) is written, so an interrupted install
-is rebuilt rather than half-used. ``$VS_PANDA_PYTHON`` overrides all of this with an interpreter
+imports in it and ``complete.json`` (its ``pip freeze`` and the constraints' hash) is written, so
+an interrupted install, or one made under other constraints, is rebuilt rather than used. ``$VS_PANDA_PYTHON`` overrides all of this with an interpreter
 of your own.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -24,6 +27,23 @@ __all__ = ["PANDA_GYM", "panda_python", "venv_dir"]
 
 PANDA_GYM = "panda-gym==3.0.7"  # the version vs-perf's published PandaReach-v3 figure was timed with
 _STAMP = "complete.json"
+_CONSTRAINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "constraints.txt")
+
+
+def _constraints_sha() -> str | None:
+    if not os.path.exists(_CONSTRAINTS):
+        return None
+    with open(_CONSTRAINTS, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def _complete(d: str) -> bool:
+    try:
+        with open(os.path.join(d, _STAMP)) as f:
+            stamp = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return os.path.exists(_python_of(d)) and stamp.get("requirement") == PANDA_GYM and stamp.get("constraints_sha256") == _constraints_sha()
 
 
 def venv_dir(cache_home: str | None = None) -> str:
@@ -48,11 +68,12 @@ def _create(d: str, log) -> None:
     log(f"vs-perf: creating the panda-gym venv in {d} (once; {PANDA_GYM} and its own gymnasium from PyPI)")
     venv.EnvBuilder(with_pip=True, clear=True).create(d)
     py = _python_of(d)
-    _run([py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", PANDA_GYM])
+    lock = ["-c", _CONSTRAINTS] if os.path.exists(_CONSTRAINTS) else []
+    _run([py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", *lock, PANDA_GYM])
     _run([py, "-c", "import panda_gym, gymnasium; gymnasium.make('PandaReach-v3').close()"])
     freeze = subprocess.run([py, "-m", "pip", "freeze"], capture_output=True, text=True, check=True).stdout.split()
     with open(os.path.join(d, _STAMP), "w") as f:
-        json.dump({"requirement": PANDA_GYM, "packages": freeze}, f, indent=1)
+        json.dump({"requirement": PANDA_GYM, "constraints_sha256": _constraints_sha(), "packages": freeze}, f, indent=1)
 
 
 def panda_python(create: bool = False, cache_home: str | None = None, log=None, creator=_create) -> tuple[str | None, str]:
@@ -69,10 +90,11 @@ def panda_python(create: bool = False, cache_home: str | None = None, log=None, 
             return None, f"VS_PANDA_PYTHON={own} does not exist"
         return own, f"VS_PANDA_PYTHON={own}"
     d = venv_dir(cache_home)
-    if os.path.exists(os.path.join(d, _STAMP)) and os.path.exists(_python_of(d)):
+    if _complete(d):
         return _python_of(d), f"cached venv {d}"
     if not create:
-        return None, "no interpreter with panda-gym: run `vs-perf --panda-venv` (creates and caches one) or set VS_PANDA_PYTHON"
+        state = "is incomplete or out of date" if os.path.exists(d) else "does not exist yet"
+        return None, f"the panda-gym venv {d} {state}: run `vs-perf --panda-venv` (creates and caches it) or set VS_PANDA_PYTHON"
     try:
         if os.path.exists(d):  # an interrupted or broken install: start over
             shutil.rmtree(d)

@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from benchmarks.cli import perf_main
-from benchmarks.panda_venv import PANDA_GYM, panda_python, venv_dir
+from benchmarks.panda_venv import PANDA_GYM, _constraints_sha, panda_python, venv_dir
 from benchmarks.perf import format_table
 
 
@@ -27,7 +27,7 @@ def _fake_creator(calls):
         os.makedirs(os.path.join(d, "bin"), exist_ok=True)
         os.symlink(sys.executable, os.path.join(d, "bin", "python"))
         with open(os.path.join(d, "complete.json"), "w") as f:
-            json.dump({"requirement": PANDA_GYM, "packages": []}, f)
+            json.dump({"requirement": PANDA_GYM, "constraints_sha256": _constraints_sha(), "packages": []}, f)
 
     return create
 
@@ -63,6 +63,19 @@ def test_an_interrupted_install_is_not_used(cache):
     calls = []
     assert panda_python(create=True, cache_home=cache, creator=_fake_creator(calls))[0] is not None
     assert calls == [d]
+
+
+def test_a_venv_made_under_other_constraints_is_rebuilt(cache):
+    calls = []
+    panda_python(create=True, cache_home=cache, creator=_fake_creator(calls))
+    stamp = os.path.join(venv_dir(cache), "complete.json")
+    with open(stamp) as f:
+        doc = json.load(f)
+    with open(stamp, "w") as f:
+        json.dump(dict(doc, constraints_sha256="an older lock file"), f)
+    python, why = panda_python(create=False, cache_home=cache)
+    assert python is None and "out of date" in why
+    assert panda_python(create=True, cache_home=cache, creator=_fake_creator(calls))[0] is not None and len(calls) == 2
 
 
 def test_a_failed_install_is_reported_not_raised(cache):
