@@ -120,7 +120,7 @@ def perf_main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--panda-venv", action="store_true",
                     help=f"for the PandaReach-v3 baseline, create (once, from PyPI) and reuse a venv with {PANDA_GYM} "
-                         f"and its own gymnasium in {venv_dir()}; $VS_PANDA_PYTHON overrides it")
+                         f"(versions of constraints.txt) in {venv_dir()}; $VS_PANDA_PYTHON overrides it")
     a = ap.parse_args(argv)
     try:
         _writable_dir(os.path.dirname(os.path.abspath(a.out)))

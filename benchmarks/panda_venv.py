@@ -65,7 +65,7 @@ def _run(cmd: list[str]) -> None:
 
 
 def _create(d: str, log) -> None:
-    log(f"vs-perf: creating the panda-gym venv in {d} (once; {PANDA_GYM} and its own gymnasium from PyPI)")
+    log(f"vs-perf: creating the panda-gym venv in {d} (once: {PANDA_GYM} from PyPI, under constraints.txt)")
     venv.EnvBuilder(with_pip=True, clear=True).create(d)
     py = _python_of(d)
     lock = ["-c", _CONSTRAINTS] if os.path.exists(_CONSTRAINTS) else []
