@@ -131,8 +131,8 @@ def test_planned_camera_centres_are_the_geodesic_end_points():
     cdMo = make_pose(np.eye(3), [0.0, 0.0, 0.5])
     cMo = make_pose(exp_so3([0.3, -0.2, 1.0]), [0.05, 0.02, 0.6])
     c = planned_camera_centres(cMo, cdMo)
-    np.testing.assert_allclose(c[-1], 0.0, atol=1e-12)  # ends at the desired camera
-    np.testing.assert_allclose(c[0], (cdMo @ inverse_pose(cMo))[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(c[-1], 0.0, rtol=0, atol=2**5 * np.finfo(float).eps)  # ends at the desired camera
+    np.testing.assert_allclose(c[0], (cdMo @ inverse_pose(cMo))[:3, 3], rtol=0, atol=2**6 * np.finfo(float).eps)  # metres, < 1 m
 
 
 def _cli(*args, cwd=None):

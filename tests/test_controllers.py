@@ -248,7 +248,7 @@ def test_smooth_start_starts_from_rest_and_fades_in():
     for k in range(1, 4):
         a = agent.act(obs).astype(float)
         # Same observation: T(t) = (1 - exp(-mu t)) T_raw.
-        assert np.allclose(a, (1.0 - np.exp(-10.0 * k * 0.01)) * raw, atol=1e-6)
+        assert np.allclose(a, (1.0 - np.exp(-10.0 * k * 0.01)) * raw, rtol=0, atol=2**4 * np.finfo(np.float32).eps * np.abs(raw).max())  # float32 actions
 
 
 # -- the laws' algebra --------------------------------------------------------------------------
@@ -285,7 +285,7 @@ def test_feedforward_reproduces_the_planned_camera_twist(t):
     }
     T = agent.twist(agent._contexts[0], o)
     T_plan = _plan_twist(h, t)
-    assert np.allclose(T, T_plan, rtol=1e-5, atol=1e-7 * np.abs(T_plan).max())
+    assert np.allclose(T, T_plan, rtol=0, atol=2**6 * (np.finfo(float).eps / 1e-5 + 1e-5**2) * np.abs(T_plan).max())  # the oracle's step h = 1e-5: rounding eps/h, truncation h^2
 
 
 def test_ibvs_is_minus_gain_times_the_pseudo_inverse_of_L_on_the_error():
@@ -301,7 +301,7 @@ def test_ibvs_is_minus_gain_times_the_pseudo_inverse_of_L_on_the_error():
         T = agent.twist(agent._contexts[0], {k: np.asarray(v, float) for k, v in obs.items()})
         L = cam.interaction_matrix(at, h.d_star)
         expected = np.linalg.lstsq(L, -0.7 * e, rcond=None)[0]
-        assert np.allclose(T, expected, rtol=1e-9, atol=1e-12)
+        assert np.allclose(T, expected, rtol=0, atol=2**10 * np.finfo(float).eps * np.abs(expected).max())
 
 
 def test_invisible_points_are_left_out():
@@ -352,7 +352,7 @@ def test_decomposition_with_a_known_normal_is_exact(rotvec, t, n):
     R, t = exp_so3(rotvec), np.array(t)
     n = np.array(n) / np.linalg.norm(n)
     Rh, th, nh = decompose_with_normal(R + np.outer(t, n), n)
-    assert np.allclose(Rh, R, atol=1e-10) and np.allclose(th, t, atol=1e-10)
+    assert np.allclose(Rh, R, rtol=0, atol=2**8 * np.finfo(float).eps) and np.allclose(th, t, rtol=0, atol=2**8 * np.finfo(float).eps)
 
 
 def test_pbvs_twist_is_the_gain_times_the_pose_error():

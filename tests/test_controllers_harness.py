@@ -179,7 +179,7 @@ def test_harness_pose_after_a_constant_twist_matches_closed_form():
     c, s = np.cos(-0.5), np.sin(-0.5)
     d = obs0["features"].reshape(-1, 2).astype(float) - K_TRUE[:2, 2]
     expected = d @ np.array([[c, -s], [s, c]]).T + K_TRUE[:2, 2]
-    assert np.allclose(obs["features"].reshape(-1, 2), expected, atol=1e-3)
+    assert np.allclose(obs["features"].reshape(-1, 2), expected, rtol=0, atol=2**4 * np.finfo(np.float32).eps * np.abs(expected).max())  # float32 observations
 
 
 if __name__ == "__main__":  # pragma: no cover

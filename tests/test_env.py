@@ -189,7 +189,7 @@ def test_reference_equals_features_at_reset_and_along_the_plan(camera):
         for seed in (0, 1, 2):
             obs, info = env.reset(seed=seed)
             u = env.unwrapped
-            np.testing.assert_allclose(u.current_features, u.current_reference, atol=1e-9)
+            np.testing.assert_allclose(u.current_features, u.current_reference, rtol=0, atol=2**8 * np.finfo(float).eps * np.abs(u.current_reference).max())
             assert np.array_equal(obs["features"], obs["reference"])
             worst, steps = 0.0, 0
             for obs, _, term, trunc, step_info in follow_plan(env, info):
@@ -243,8 +243,8 @@ def test_reference_velocity_is_the_derivative_of_the_reference():
         for _ in range(k):
             obs, *_ = env.step(np.zeros(6))
         np.testing.assert_allclose(obs["reference_velocity"], fd.reshape(-1).astype(np.float32), rtol=1e-4, atol=1e-3)
-        np.testing.assert_allclose(obs["phase"], [k * dt / T], rtol=1e-6)
-        np.testing.assert_allclose(obs["reference_depth"], info["d_star_hat"] * p.depth_ratios(t), rtol=1e-6)
+        np.testing.assert_allclose(obs["phase"], [k * dt / T], rtol=2**3 * np.finfo(np.float32).eps)  # float32 observation
+        np.testing.assert_allclose(obs["reference_depth"], info["d_star_hat"] * p.depth_ratios(t), rtol=2**3 * np.finfo(np.float32).eps)
         assert info["on_plane"].sum() == 3  # the virtual plane of Section 8.3
     finally:
         env.close()
@@ -258,9 +258,9 @@ def test_info_contract_and_ground_truth_depths():
         assert info["assumed_camera"].K[0, 0] == pytest.approx(1.1 * gt["K"][0, 0])
         assert info["d_star_hat"] == pytest.approx(2.0 * gt["d_star"])
         assert info["action_scale"].shape == (6,) and info["n_points"] == 4
-        np.testing.assert_allclose(gt["wMc"] @ gt["cMo"], np.eye(4), atol=1e-12)  # free camera: world = object
+        np.testing.assert_allclose(gt["wMc"] @ gt["cMo"], np.eye(4), rtol=0, atol=2**5 * np.finfo(float).eps)  # free camera: world = object
         X_c = env.unwrapped.target.points @ gt["cMo"][:3, :3].T + gt["cMo"][:3, 3]
-        np.testing.assert_allclose(gt["depths"], X_c[:, 2], rtol=1e-12)
+        np.testing.assert_allclose(gt["depths"], X_c[:, 2], rtol=2**5 * np.finfo(float).eps)
         uv = X_c[:, :2] / X_c[:, 2:] @ gt["K"][:2, :2].T + gt["K"][:2, 2]
         np.testing.assert_allclose(obs["features"], uv.reshape(-1).astype(np.float32), atol=1e-4)
         _, _, _, _, step_info = env.step(np.zeros(6))
@@ -506,11 +506,11 @@ def test_motion_options_sample_pure_rotations_and_translations():
         _, info = env.reset(seed=0, options={"motion": "rotation", "rotation_deg": 40.0})
         gt = info["ground_truth"]
         centre = lambda cMo: -cMo[:3, :3].T @ cMo[:3, 3]  # noqa: E731
-        np.testing.assert_allclose(centre(gt["cMo"]), centre(gt["cdMo"]), atol=1e-12)
+        np.testing.assert_allclose(centre(gt["cMo"]), centre(gt["cdMo"]), rtol=0, atol=2**5 * np.finfo(float).eps)  # metres, |centre| < 1 m
         assert info["motion"] == "rotation"
         _, info = env.reset(seed=0, options={"motion": "translation", "translation": 0.08})
         gt = info["ground_truth"]
-        np.testing.assert_allclose(gt["cMo"][:3, :3], gt["cdMo"][:3, :3], atol=1e-12)
+        np.testing.assert_allclose(gt["cMo"][:3, :3], gt["cdMo"][:3, :3], rtol=0, atol=2**5 * np.finfo(float).eps)
         assert np.linalg.norm(centre(gt["cMo"]) - centre(gt["cdMo"])) == pytest.approx(0.08)
     finally:
         env.close()
@@ -560,5 +560,5 @@ def test_compute_reward_batch_rows_equal_single_rows_bit_for_bit(target):
     single = np.array([env.compute_reward(a, g) for a, g in zip(A, G)])
     assert np.array_equal(batch, single)
     d = (A.astype(float) - G.astype(float)).reshape(64, -1, 2)
-    np.testing.assert_allclose(batch, -0.01 * np.linalg.norm(d, axis=2).mean(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(batch, -0.01 * np.linalg.norm(d, axis=2).mean(axis=1), rtol=2**5 * np.finfo(float).eps)
     np.testing.assert_allclose(env.compute_reward(A.reshape(8, 8, -1), G.reshape(8, 8, -1)), batch.reshape(8, 8))

@@ -55,7 +55,7 @@ def test_rendered_lines_agree_with_analytic_lines():
 
 def test_projection_matrix_round_trip():
     K = intrinsics(500.0, 480.0, 300.2, 250.7, skew=1.5)
-    np.testing.assert_allclose(intrinsics_from_projection(projection_matrix(K, 640, 480), 640, 480), K, atol=1e-9)
+    np.testing.assert_allclose(intrinsics_from_projection(projection_matrix(K, 640, 480), 640, 480), K, rtol=0, atol=2**5 * np.finfo(float).eps * np.abs(K).max())
 
 
 def test_detector_on_a_synthetic_image():
