@@ -23,7 +23,7 @@ import subprocess
 import sys
 import venv
 
-__all__ = ["PANDA_GYM", "panda_python", "venv_dir"]
+__all__ = ["PANDA_GYM", "clean_env", "panda_python", "venv_dir"]
 
 PANDA_GYM = "panda-gym==3.0.7"  # the version vs-perf's published PandaReach-v3 figure was timed with
 _STAMP = "complete.json"
@@ -57,8 +57,13 @@ def _python_of(d: str) -> str:
     return os.path.join(d, "Scripts" if os.name == "nt" else "bin", "python")
 
 
+def clean_env() -> dict:
+    """The environment for the panda-gym interpreter: without PYTHONPATH, which would let vs-env's packages in."""
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+
+
 def _run(cmd: list[str]) -> None:
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=clean_env())
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [f"exit {proc.returncode}"]
         raise RuntimeError(f"{' '.join(cmd[:4])} ... failed: {tail[0]}")
@@ -71,7 +76,7 @@ def _create(d: str, log) -> None:
     lock = ["-c", _CONSTRAINTS] if os.path.exists(_CONSTRAINTS) else []
     _run([py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", *lock, PANDA_GYM])
     _run([py, "-c", "import panda_gym, gymnasium; gymnasium.make('PandaReach-v3').close()"])
-    freeze = subprocess.run([py, "-m", "pip", "freeze"], capture_output=True, text=True, check=True).stdout.split()
+    freeze = subprocess.run([py, "-m", "pip", "freeze"], capture_output=True, text=True, check=True, env=clean_env()).stdout.split()
     with open(os.path.join(d, _STAMP), "w") as f:
         json.dump({"requirement": PANDA_GYM, "constraints_sha256": _constraints_sha(), "packages": freeze}, f, indent=1)
 

@@ -68,13 +68,14 @@ def panda_reach_steps_per_second(n_steps: int = 2000, create_venv: bool = False)
 
     ``create_venv``: build the cached panda-gym venv if there is none yet (``vs-perf --panda-venv``).
     """
-    from benchmarks.panda_venv import panda_python
+    from benchmarks.panda_venv import clean_env, panda_python
 
     python, source = panda_python(create=create_venv)
     if python is None:
         return {"unavailable": source}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    proc = subprocess.run([python, "-c", _PANDA_SNIPPET.format(root=root, n=n_steps)], capture_output=True, text=True)
+    proc = subprocess.run([python, "-c", _PANDA_SNIPPET.format(root=root, n=n_steps)], capture_output=True, text=True,
+                          env=clean_env())
     if proc.returncode != 0:
         why = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
         return {"unavailable": f"panda-gym failed in {source}: {why}"}
