@@ -1,0 +1,472 @@
+"""Plans that respect the image bounds and the speed limits: ``plan_within_limits``.
+
+Mezouar & Chaumette leave the constraint that keeps the target in view to future
+work (their Section 9). This module checks a closed-form plan of
+:func:`~vs_env.planning.plan_image_path` and changes it when it violates
+
+* the image bounds with a margin (every planned point, at every instant);
+* the speed limits ``|v_k| <= v_max``, ``|w_k| <= w_max`` per component of the
+  camera twist (the env clips each component, so that is the limit that
+  matters) at the nominal duration.
+
+The rigid model. Under the planner's model every point moves rigidly with the
+estimated camera path (docs/math.md §Conventions):
+
+    X_i(q) = R(q) X*_i + b(q),     R(q) = R0 exp(q [r0]),   [r0] = log(R0^T),
+    b(q) = (1 - q) t0,             X*_i = rho*_i m*_i,   m*_i = K-hat^-1 [x*_i; 1],
+
+in units of d* (``rho*_i = Z*_i/d*``, the plan's ``depth_ratios(1)``), and the
+planned pixels are the K-hat projections ``x_i = K-hat X_i / Z_i``: this is the
+collineation path ``G(q) x*_i + tau_i e(q)`` of the paper's eqs. (22), (26)
+written point by point. :class:`RigidImagePath` rebuilds a plan in this form
+from the plan's public outputs (``camera_path``, ``depth_ratios``) and checks
+that it reproduces the plan's points, so that its derivatives are analytic.
+
+Speed: the body twist of the camera per unit of q (derived from
+``dX/dq = -v - w x X`` for a point fixed in F*) is
+
+    w(q) = -R(q) r0,     v(q) = d-hat* ((R(q) r0) x b(q) - db/dq),
+
+and per second ``q'(t)/T`` times that. Time-scaling: the twist scales as 1/T,
+so the shortest duration that respects both limits is
+
+    T = max(T_nominal, max_t |v_k(t)| / v_max, max_t |w_k(t)| / w_max)
+
+with v, w taken per unit of normalised time (peaks over a dense grid).
+
+Visibility: a retreat along the optical axis. The camera backs off along its
+own optical axis during the motion, by ``beta(q) = delta 4 q (1 - q)`` (in
+units of d*, zero at both ends, largest half way):
+
+    b_delta(q) = (1 - q) t0 + beta(q) e3.
+
+Backing off shrinks the image of the target toward the principal point (the
+angle of a point off the axis falls from ``atan(X/Z)`` to ``atan(X/(Z + beta))``),
+which is what brings back the points that a large rotation sweeps out of the
+image half way along the path. The path stays the image of a rigid motion (the
+planned one plus the retreat), its ends are untouched, and the smallest delta
+on a grid that keeps every planned point ``image_margin_px`` inside the image
+is kept (the one with the largest margin if none does; ``feasible`` is then
+False). This is the "via pose" method of the issue, with the via pose spread
+over the whole path so that the velocity stays smooth; Mezouar & Chaumette's
+potential-field repulsion would instead bend the image trajectories in pixel
+space, which leaves the image of no rigid motion.
+
+Time laws. :func:`start_speed_timing` is the cubic with ``q(0) = 0``,
+``q(1) = 1``, ``q'(1) = 0`` and a given start speed ``q'(0) = v0``,
+
+    q(t) = v0 t + (3 - 2 v0) t^2 + (v0 - 2) t^3,
+    q'(t) = (1 - t)(v0 + (6 - 3 v0) t),
+
+monotone for ``0 <= v0 <= 3``; ``v0 = 0`` is the minimum-acceleration law
+``3t^2 - 2t^3`` (Section 4). A re-plan made while the camera moves continues
+its current speed with it instead of restarting from rest.
+
+Arm joint limits along the estimated camera path are not checked here (no IK in
+the planning layer, which sits below ``sim``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from vs_env._checks import as_points
+from vs_env.cameras import Camera, PinholeCamera, homogeneous
+from vs_env.geometry.se3 import exp_so3, log_so3
+from vs_env.planning.planner import plan_image_path
+from vs_env.planning.timing import check_instants, timing_law
+
+__all__ = [
+    "PlanConstraints",
+    "PlanCheck",
+    "RigidImagePath",
+    "RetimedPath",
+    "plan_within_limits",
+    "check_plan",
+    "start_speed_timing",
+    "image_margin_px",
+]
+
+#: Instants of the dense grid on which margins and speed peaks are measured.
+CHECK_INSTANTS = 2001
+#: A rebuilt rigid path must reproduce the plan's pixels to this fraction of the image size.
+REBUILD_TOL = 1e-7
+
+
+# -- timing ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _StartSpeedTiming:
+    v0: float
+
+    def __call__(self, t):
+        t = np.asarray(t, float)
+        v0 = self.v0
+        q = v0 * t + (3.0 - 2.0 * v0) * t**2 + (v0 - 2.0) * t**3
+        dq = (1.0 - t) * (v0 + (6.0 - 3.0 * v0) * t)
+        return q, dq
+
+
+def start_speed_timing(v0: float):
+    """The cubic timing law that starts at ``q'(0) = v0`` and stops at t = 1 (module docstring).
+
+    ``v0`` is per unit of normalised time, in [0, 3] (beyond 3 the law would
+    overshoot q = 1 and come back). Returns ``t -> (q, dq/dt)``, like
+    :func:`~vs_env.planning.timing.timing_law`.
+    """
+    try:
+        v0 = float(v0)
+    except (TypeError, ValueError):
+        raise ValueError(f"v0 (the start speed dq/dt) must be a number, got {v0!r}") from None
+    if not (np.isfinite(v0) and 0.0 <= v0 <= 3.0):
+        raise ValueError(f"the start speed v0 = dq/dt(0) must lie in [0, 3] for a monotone law, got {v0}")
+    return _StartSpeedTiming(v0)
+
+
+def _as_timing(timing):
+    if callable(timing):
+        return timing
+    return timing_law(timing)
+
+
+# -- constraints and checks ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlanConstraints:
+    """Limits a plan must respect (None switches a check off).
+
+    Attributes
+    ----------
+    image_margin_px : every planned point keeps this distance (px) from the image border; default 20.
+    v_max, w_max : per-component limits of the camera twist (m/s, rad/s); default None (unchecked).
+    duration : the nominal duration T (s); time-scaling only ever lengthens it. Default 4.
+    max_retreat : largest retreat delta tried, in units of d* (default 2).
+    retreat_steps : number of retreat values on the grid [0, max_retreat] (default 41).
+    """
+
+    image_margin_px: float | None = 20.0
+    v_max: float | None = None
+    w_max: float | None = None
+    duration: float = 4.0
+    max_retreat: float = 2.0
+    retreat_steps: int = 41
+
+    def __post_init__(self):
+        for name in ("image_margin_px", "v_max", "w_max"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and (v > 0 or (name == "image_margin_px" and v >= 0))):
+                raise ValueError(f"{name} must be a positive finite number or None, got {v!r}")
+        if not (np.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
+        if not (np.isfinite(self.max_retreat) and self.max_retreat >= 0):
+            raise ValueError(f"max_retreat must be >= 0 (units of d*), got {self.max_retreat!r}")
+        if int(self.retreat_steps) < 1:
+            raise ValueError(f"retreat_steps must be >= 1, got {self.retreat_steps!r}")
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    """What a plan does against the constraints, at a given duration.
+
+    ``margin_px`` is the smallest distance of a planned point to the image
+    border (negative outside); ``peak_v``/``peak_w`` the largest twist
+    components (m/s, rad/s) at ``duration``.
+    """
+
+    margin_px: float
+    peak_v: float
+    peak_w: float
+    duration: float
+    in_image: bool
+    speed_ok: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.in_image and self.speed_ok
+
+
+def image_margin_px(points, camera: Camera) -> np.ndarray:
+    """Signed distance (px) of pixels (..., 2) to the border of ``camera``'s image (negative outside).
+
+    The image spans ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` (pixel centres at integers).
+    """
+    p = np.asarray(points, float)
+    u, v = p[..., 0], p[..., 1]
+    return np.minimum.reduce([u + 0.5, camera.width - 0.5 - u, v + 0.5, camera.height - 0.5 - v])
+
+
+def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: float | None = None) -> PlanCheck:
+    """Check a :class:`RigidImagePath` against ``constraints`` at ``duration`` (default: the path's)."""
+    T = float(path.duration if duration is None else duration)
+    t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
+    margin = float(image_margin_px(path.points(t), path.camera).min())
+    v, w = path.twists(t, d_star_hat)  # per unit of normalised time
+    peak_v = float(np.abs(v).max()) / T
+    peak_w = float(np.abs(w).max()) / T
+    c = constraints
+    in_image = c.image_margin_px is None or margin >= c.image_margin_px
+    # Relative slack of a few ulps: a time-scaled plan meets its limit with equality.
+    speed_ok = (c.v_max is None or peak_v <= c.v_max * (1 + 1e-12)) and (c.w_max is None or peak_w <= c.w_max * (1 + 1e-12))
+    return PlanCheck(margin, peak_v, peak_w, T, bool(in_image), bool(speed_ok))
+
+
+# -- paths ------------------------------------------------------------------------------
+
+
+class RigidImagePath:
+    """The K-hat image of a rigid camera path, ``x_i(t) = K-hat X_i(q(t)) / Z_i`` (module docstring).
+
+    Same interface as :class:`~vs_env.planning.ImagePath` for points:
+    ``points``, ``point_velocities`` (per unit of normalised time),
+    ``depth_ratios`` (``Z_i/d*``), ``camera_path`` (``(R, b/d*)`` with
+    ``X = R X* + b``), plus ``twists`` and the chosen ``duration`` (s).
+
+    Parameters
+    ----------
+    camera : the assumed pinhole camera (K-hat).
+    R0, t0 : the estimated initial pose of F* in F, t0 in units of d*.
+    X_star : (N, 3) the estimated desired points in F*, units of d*.
+    timing : a law name of :data:`~vs_env.planning.TIMING_LAWS` or a callable ``t -> (q, dq/dt)``.
+    retreat : delta, the largest retreat along the optical axis (units of d*), 0 for none.
+    duration : T (s).
+    r0 : the rotation vector of ``R0^T`` if known (it fixes the direction near 180°).
+    """
+
+    def __init__(self, camera, R0, t0, X_star, timing="min_acceleration", retreat=0.0, duration=4.0, r0=None):
+        if not isinstance(camera, PinholeCamera):
+            raise ValueError(f"a rigid image path needs a PinholeCamera (K-hat), got {type(camera).__name__}")
+        self.camera = camera
+        self.R0 = np.asarray(R0, float)
+        self.t0 = np.asarray(t0, float)
+        self.X_star = np.asarray(X_star, float)
+        self.r0 = log_so3(self.R0.T) if r0 is None else np.asarray(r0, float)
+        self.timing = timing
+        self._law = _as_timing(timing)
+        self.retreat = float(retreat)
+        self.duration = float(duration)
+        self.motion = "general"
+
+    @property
+    def n_points(self) -> int:
+        return len(self.X_star)
+
+    def with_changes(self, **kw) -> "RigidImagePath":
+        """A copy with other ``timing``, ``retreat`` or ``duration``."""
+        args = dict(timing=self.timing, retreat=self.retreat, duration=self.duration)
+        args.update(kw)
+        return RigidImagePath(self.camera, self.R0, self.t0, self.X_star, r0=self.r0, **args)
+
+    # -- the pose path per unit of q -----------------------------------------------------
+
+    def _pose_q(self, q):
+        R = self.R0 @ exp_so3(q[:, None] * self.r0)
+        e3 = np.array([0.0, 0.0, 1.0])
+        b = (1.0 - q)[:, None] * self.t0 + (self.retreat * 4.0 * q * (1.0 - q))[:, None] * e3
+        db = -self.t0 + (self.retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * e3
+        return R, b, db
+
+    def _eval(self, t):
+        t, scalar = check_instants(t)
+        q, dq = self._law(t)
+        R, b, db = self._pose_q(q)
+        X = np.matmul(R, self.X_star.T).transpose(0, 2, 1) + b[:, None, :]  # (T, N, 3)
+        Rr = R @ self.r0  # (T, 3)
+        # dX/dq = R [r0] X* + db/dq = (R r0) x (R X*) + db/dq
+        dX = np.cross(Rr[:, None, :], X - b[:, None, :]) + db[:, None, :]
+        return scalar, q, dq, R, b, db, X, dX * dq[:, None, None], Rr
+
+    @staticmethod
+    def _out(a, scalar):
+        return a[0] if scalar else a
+
+    # -- public ---------------------------------------------------------------------------
+
+    def points(self, t):
+        """Planned pixels: (N, 2) for scalar t, (T, N, 2) for an array."""
+        scalar, *_, X, _, _ = self._eval(t)
+        h = X @ self.camera.K.T
+        return self._out(h[..., :2] / h[..., 2:3], scalar)
+
+    def point_velocities(self, t):
+        """d/dt of :meth:`points` per unit of normalised time."""
+        scalar, *_, X, dX, _ = self._eval(t)
+        h, dh = X @ self.camera.K.T, dX @ self.camera.K.T
+        x = h[..., :2] / h[..., 2:3]
+        return self._out((dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3], scalar)
+
+    def depth_ratios(self, t):
+        """``Z_i(t)/d*``, (N,) or (T, N)."""
+        scalar, *_, X, _, _ = self._eval(t)
+        return self._out(X[..., 2], scalar)
+
+    def camera_path(self, t):
+        """``(R(t), b(t)/d*)`` with ``X = R X* + b``: (3, 3)/(3,) or (T, 3, 3)/(T, 3)."""
+        scalar, q, dq, R, b, *_ = self._eval(t)
+        return self._out(R, scalar), self._out(b, scalar)
+
+    def twists(self, t, d_star_hat: float = 1.0):
+        """Body twist of the camera per unit of normalised time: ``(v, w)``, (3,) or (T, 3) each.
+
+        ``w = -q' R r0``, ``v = d-hat* q' ((R r0) x b - db/dq)`` (module docstring);
+        divide by the duration for m/s and rad/s.
+        """
+        scalar, q, dq, R, b, db, X, dX, Rr = self._eval(t)
+        w = -dq[:, None] * Rr
+        v = float(d_star_hat) * dq[:, None] * (np.cross(Rr, b) - db)
+        return self._out(v, scalar), self._out(w, scalar)
+
+    @classmethod
+    def from_plan(cls, path, desired, timing=None, duration=4.0) -> "RigidImagePath":
+        """Rebuild a pinhole plan of :func:`plan_image_path` as a rigid path (module docstring).
+
+        Raises ValueError when the rebuild misses the plan's pixels (e.g. off-plane
+        points whose depth fell back to the plane: their planned image is then not
+        that of a rigid point).
+        """
+        camera = path.camera
+        if not isinstance(camera, PinholeCamera):
+            raise ValueError("only pinhole plans can be rebuilt as rigid paths (the unified camera has no K-hat projection of X)")
+        law = timing_law(path.timing)
+        half = float(law(np.array([0.5]))[0][0])
+        if abs(half - 0.5) > 1e-12:
+            raise ValueError(f"the plan's timing law {path.timing!r} does not pass q = 1/2 at t = 1/2")
+        R0, t0 = path.camera_path(0.0)
+        Rh, _ = path.camera_path(0.5)
+        # Half the rotation is below 90°, so its log is unambiguous even when R0 is near 180°.
+        r0 = 2.0 * log_so3(R0.T @ Rh)
+        X_star = path.depth_ratios(1.0)[:, None] * (homogeneous(desired) @ camera.K_inv.T)
+        rigid = cls(camera, R0, t0, X_star, timing=path.timing, duration=duration, r0=r0)
+        t = np.linspace(0.0, 1.0, 21)
+        miss = float(np.abs(rigid.points(t) - path.points(t)).max())
+        scale = max(camera.width, camera.height)
+        if not miss <= REBUILD_TOL * scale:
+            raise ValueError(
+                f"the plan is not the image of a rigid motion under its own model (the rebuild misses it by {miss:.3g} px)"
+            )
+        return rigid if timing is None else rigid.with_changes(timing=timing)
+
+
+class RetimedPath:
+    """A ``min_energy`` plan (q = t) re-timed with another law: ``points(t) = base.points(q(t))``.
+
+    Velocities are ``base.point_velocities(q) q'(t)``. This serves the cameras
+    that :class:`RigidImagePath` does not (the unified camera) with any timing,
+    e.g. :func:`start_speed_timing`.
+    """
+
+    def __init__(self, base, timing, duration=4.0):
+        if getattr(base, "timing", None) != "min_energy":
+            raise ValueError("RetimedPath needs a plan made with timing='min_energy' (q = t)")
+        self.base = base
+        self.camera = base.camera
+        self.timing = timing
+        self._law = _as_timing(timing)
+        self.duration = float(duration)
+        self.motion = base.motion
+
+    @property
+    def n_points(self) -> int:
+        return self.base.n_points
+
+    def _q(self, t):
+        t, scalar = check_instants(t)
+        q, dq = self._law(t)
+        q = np.clip(q, 0.0, 1.0)
+        return (q[0], dq[0]) if scalar else (q, dq)
+
+    def points(self, t):
+        return self.base.points(self._q(t)[0])
+
+    def point_velocities(self, t):
+        q, dq = self._q(t)
+        v = self.base.point_velocities(q)
+        return v * (dq if np.ndim(dq) == 0 else dq[:, None, None])
+
+    def depth_ratios(self, t):
+        return self.base.depth_ratios(self._q(t)[0])
+
+    def distance_ratios(self, t):
+        return self.base.distance_ratios(self._q(t)[0])
+
+    def camera_path(self, t):
+        return self.base.camera_path(self._q(t)[0])
+
+
+# -- the constrained planner -------------------------------------------------------------------
+
+
+def plan_within_limits(
+    initial,
+    desired,
+    camera: Camera,
+    on_plane=None,
+    motion: str = "general",
+    timing="min_acceleration",
+    *,
+    constraints: PlanConstraints = PlanConstraints(),
+    d_star_hat: float = 1.0,
+    **plan_kwargs,
+) -> RigidImagePath:
+    """Plan with :func:`plan_image_path`, then change the plan where it breaks ``constraints``.
+
+    1. Plan (``plan_kwargs`` go to the planner) and rebuild the plan as a rigid path.
+    2. Visibility: if a planned point comes closer than ``image_margin_px`` to the
+       border, retreat along the optical axis by the smallest delta on the grid
+       that keeps every point inside (module docstring).
+    3. Speed: lengthen the duration to the shortest that respects ``v_max`` and
+       ``w_max`` (linear speeds use ``d_star_hat``, the assumed d*).
+
+    ``timing`` is a law name or a callable ``t -> (q, dq/dt)`` (e.g.
+    :func:`start_speed_timing`). Returns a :class:`RigidImagePath` with
+    ``duration``, ``retreat``, ``feasible`` (every constraint met) and
+    ``check_before``/``check_after`` (:class:`PlanCheck` of the plain plan at the
+    nominal duration and of the returned one).
+    """
+    if not isinstance(constraints, PlanConstraints):
+        raise ValueError(f"constraints must be a PlanConstraints, got {type(constraints).__name__}")
+    if not isinstance(camera, PinholeCamera):
+        raise ValueError(
+            f"plan_within_limits needs a PinholeCamera (its visibility method projects with K-hat), got {type(camera).__name__}"
+        )
+    try:
+        d_star_hat = float(d_star_hat)
+    except (TypeError, ValueError):
+        raise ValueError(f"d_star_hat must be a positive number (m), got {d_star_hat!r}") from None
+    if not (np.isfinite(d_star_hat) and d_star_hat > 0):
+        raise ValueError(f"d_star_hat must be a positive number (m), got {d_star_hat!r}")
+    xs = as_points(desired, 2, "desired points")
+    base_timing = timing if isinstance(timing, str) else "min_acceleration"
+    plain = plan_image_path(initial, xs, camera, on_plane=on_plane, motion=motion, timing=base_timing, **plan_kwargs)
+    rigid = RigidImagePath.from_plan(plain, xs, timing=timing, duration=constraints.duration)
+    before = check_plan(rigid, constraints, d_star_hat)
+
+    c = constraints
+    if c.image_margin_px is not None and not before.in_image and c.max_retreat > 0:
+        t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
+        best, best_margin = rigid, before.margin_px
+        for delta in np.linspace(0.0, c.max_retreat, int(c.retreat_steps))[1:]:
+            trial = rigid.with_changes(retreat=float(delta))
+            m = float(image_margin_px(trial.points(t), camera).min())
+            if m >= c.image_margin_px:
+                best, best_margin = trial, m
+                break
+            if m > best_margin:
+                best, best_margin = trial, m
+        rigid = best
+
+    T = c.duration
+    if c.v_max is not None or c.w_max is not None:
+        t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
+        v, w = rigid.twists(t, d_star_hat)
+        if c.v_max is not None:
+            T = max(T, float(np.abs(v).max()) / c.v_max)
+        if c.w_max is not None:
+            T = max(T, float(np.abs(w).max()) / c.w_max)
+    rigid = rigid.with_changes(duration=T)
+    after = check_plan(rigid, constraints, d_star_hat)
+    rigid.check_before, rigid.check_after, rigid.feasible = before, after, after.ok
+    return rigid
