@@ -13,6 +13,8 @@ Every agent has ``reset(observation, info)``, ``act(observation)`` and SB3's
 ``ibvs-desired``          same, L at the desired features
 ``ibvs-mean``             same, L the mean of the current and desired matrices
 ``planned-ibvs``          ``-lambda L^+(s - s*(t)) + L^+ ds*/dt``, L at the plan (seed Sec. 8.1)
+``planned-ibvs-replan``   planned-ibvs on its own plans, re-planned from the current image
+``planned-ibvs-replan-limits``  same, plans kept inside the image and under the speed limits
 ``pbvs``                  ``(c*t_c, theta u)`` from the homography decomposed with K-hat
 ========================  ==========================================================
 """
@@ -25,6 +27,7 @@ from controllers.base import Agent, ServoAgent, adaptive_gain
 from controllers.ibvs import IBVS, IBVSDesired, IBVSMean
 from controllers.pbvs import PBVS
 from controllers.planned_ibvs import PlannedIBVS
+from controllers.replanning import ConstrainedReplanningPlannedIBVS, ReplanningPlannedIBVS
 
 __all__ = [
     "Agent",
@@ -33,6 +36,8 @@ __all__ = [
     "IBVSDesired",
     "IBVSMean",
     "PlannedIBVS",
+    "ReplanningPlannedIBVS",
+    "ConstrainedReplanningPlannedIBVS",
     "PBVS",
     "CONTROLLERS",
     "make_controller",
@@ -43,7 +48,8 @@ __all__ = [
 
 #: Registered agents by name; the CLIs iterate over this.
 CONTROLLERS: dict[str, type[Agent]] = {
-    cls.name: cls for cls in (IBVS, IBVSDesired, IBVSMean, PlannedIBVS, PBVS)
+    cls.name: cls
+    for cls in (IBVS, IBVSDesired, IBVSMean, PlannedIBVS, ReplanningPlannedIBVS, ConstrainedReplanningPlannedIBVS, PBVS)
 }
 
 

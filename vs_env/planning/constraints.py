@@ -254,6 +254,11 @@ class RigidImagePath:
     def n_points(self) -> int:
         return len(self.X_star)
 
+    def timing_of(self, t):
+        """``(q(t), dq/dt)`` of the path's timing law, arrays like t."""
+        t, _ = check_instants(t)
+        return self._law(t)
+
     def with_changes(self, **kw) -> "RigidImagePath":
         """A copy with other ``timing``, ``retreat`` or ``duration``."""
         args = dict(timing=self.timing, retreat=self.retreat, duration=self.duration)
@@ -371,6 +376,11 @@ class RetimedPath:
     @property
     def n_points(self) -> int:
         return self.base.n_points
+
+    def timing_of(self, t):
+        """``(q(t), dq/dt)`` of the path's timing law, arrays like t."""
+        t, _ = check_instants(t)
+        return self._law(t)
 
     def _q(self, t):
         t, scalar = check_instants(t)

@@ -1,0 +1,329 @@
+"""Planned IBVS that re-plans from the current image during the episode.
+
+Under a wrong K-hat the plan of :func:`~vs_env.planning.plan_image_path` is the
+image of no rigid motion: its ends are exact but its middle is distorted
+(docs/math.md §Calibration), so the tracker follows a reference the camera
+cannot produce. Re-planning from the *measured* features to the desired ones
+shrinks that distortion as the camera approaches: the new plan starts where the
+camera is and, like every plan, ends exactly at the desired image whatever K-hat
+is.
+
+The agent keeps its own plan; the env's ``reference`` keys in the observation
+are the env's plan and are left untouched (the tracking law of
+:class:`~controllers.planned_ibvs.PlannedIBVS` is handed a copy of the
+observation with the agent's reference in it).
+
+A re-plan at time t_r (s):
+
+1. Start ``s_0``: the measured features, or with ``start_window`` = m > 1 the
+   current reference plus the mean tracking residual of the last m steps
+   (``s_ref(t) + mean(s_k - s_ref_k)``), which divides white pixel noise by
+   sqrt(m) while the residual itself varies slowly.
+2. The plan from ``s_0`` to the desired features with the assumed camera,
+   rebuilt as a rigid path (:class:`~vs_env.planning.constraints.RigidImagePath`),
+   optionally changed by :func:`~vs_env.planning.constraints.plan_within_limits`
+   to stay ``image_margin_px`` inside the image and under ``speed_fraction``
+   of the action scale. Its pixels at t = 0 are made exactly ``s_0`` by an
+   offset that decays with the plan, ``s_ref(t) = x(t) + (1 - q(t)) (s_0 - x(0))``
+   (zero for a 4-point plane target, whose homography fits exactly).
+3. Duration: ``duration`` if set, else what is left of the env's plan
+   duration, never less than ``min_duration``.
+4. Timing ``"start_speed"``: the cubic law of
+   :func:`~vs_env.planning.constraints.start_speed_timing` whose start speed
+   ``q'(0) = v0`` continues the current reference velocity: ``v0 = T <P0, ds/dt> / |P0|^2``
+   with ``P0`` the new plan's pixel velocity per unit of q at its start
+   (least squares over the points), clipped to [0, 3] ([0, 1.5] with
+   constraints, where the time-scaling assumed a peak ``q'`` of 1.5). A
+   minimum-acceleration re-plan would restart from rest at every re-plan,
+   which the issue measured to fail.
+
+When to re-plan: every ``replan_every`` s, and when the tracking error
+``max_i |s_i - s_ref_i|`` exceeds ``error_high_px``; that trigger is re-armed
+only once the error falls below ``error_low_px`` (hysteresis), and no two
+re-plans are closer than ``min_interval`` s. There is none once every feature
+is within ``settle_px`` of the desired one (the tracker converges on its own
+there, and a plan between two nearly equal noisy images is pure noise), nor
+while a feature is not visible. A plan that fails (``PlanningError`` or a
+degenerate image) keeps the current plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.base import EpisodeContext
+from controllers.ibvs import point_features, visible_mask
+from controllers.planned_ibvs import PlannedIBVS
+from vs_env.cameras import PinholeCamera
+from vs_env.planning import plan_image_path
+from vs_env.planning.constraints import PlanConstraints, RetimedPath, RigidImagePath, plan_within_limits, start_speed_timing
+
+__all__ = ["ReplanningPlannedIBVS", "ConstrainedReplanningPlannedIBVS", "TIMINGS"]
+
+#: Timing laws of the agent's plans.
+TIMINGS = ("start_speed", "min_energy", "min_acceleration")
+
+
+def _non_negative(name, value, allow_none=False):
+    if value is None and allow_none:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number{' or None' if allow_none else ''}, got {value!r}") from None
+    if not (np.isfinite(v) and v >= 0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    return v
+
+
+class _AgentPlan:
+    """One of the agent's plans: a path started at ``t_start`` (s) of the episode, lasting ``T`` s."""
+
+    def __init__(self, path, t_start, T, s_start, d_star_hat):
+        self.path, self.t_start, self.T = path, float(t_start), float(T)
+        self.offset = s_start - path.points(0.0)
+        self.d_star_hat = d_star_hat
+        # The unified camera's interaction matrix takes distances |X_i|, which only its plan gives.
+        self.has_distance = not isinstance(path.camera, PinholeCamera) and hasattr(path, "distance_ratios")
+
+    def local(self, t):
+        return min(max((t - self.t_start) / self.T, 0.0), 1.0)
+
+    def _q(self, u):
+        q, dq = self.path.timing_of(np.array([u]))
+        return float(q[0]), float(dq[0])
+
+    def reference(self, t):
+        """(s_ref, ds_ref/dt in px/s, depth d-hat* rho, distance or None) at episode time t."""
+        u = self.local(t)
+        q, dq = self._q(u)
+        s = self.path.points(u) + (1.0 - q) * self.offset
+        if u >= 1.0:
+            ds = np.zeros_like(s)
+        else:
+            ds = (self.path.point_velocities(u) - dq * self.offset) / self.T
+        depth = self.d_star_hat * self.path.depth_ratios(u)
+        dist = self.d_star_hat * self.path.distance_ratios(u) if self.has_distance else None
+        return s, ds, depth, dist
+
+
+class ReplanningPlannedIBVS(PlannedIBVS):
+    """Planned IBVS on the agent's own plans, re-planned from the current image (module docstring).
+
+    Parameters
+    ----------
+    replan_every : float, default 1.0
+        Period (s) of the re-plans; 0 switches the periodic re-plan off.
+    error_high_px, error_low_px : float or None, default None and None
+        Hysteresis of the error trigger: re-plan when the tracking error exceeds
+        ``error_high_px`` (None: no error trigger), re-armed below ``error_low_px``
+        (None: half of ``error_high_px``).
+    min_interval : float, default 0.25
+        No two re-plans closer than this (s).
+    duration : float or None, default None
+        Duration (s) of each re-plan; None: the rest of the env's plan duration.
+    min_duration : float, default 1.0
+        Floor of a re-plan's duration (s), also after the env's plan has ended.
+    timing : "start_speed" (default) | "min_energy" | "min_acceleration"
+        Timing law of the agent's plans (the first one starts from rest with any law but min_energy).
+    start_window : int, default 1
+        Steps averaged for a re-plan's start (1: exactly the measured features).
+    settle_px : float, default 3.0
+        No re-plan once every feature is within this distance (px) of the desired one.
+    constraints : bool, default False
+        Plan with :func:`~vs_env.planning.constraints.plan_within_limits`.
+    image_margin_px : float, default 20.0
+        The constrained plans' margin from the image border (px).
+    speed_fraction : float, default 0.8
+        The constrained plans keep every twist component under this fraction of the action scale
+        (room for the feedback term).
+    max_duration : float, default 10.0
+        Cap (s) on a time-scaled plan's duration.
+    gain : float, default 4.0
+        lambda (1/s); the plain planned-IBVS default of 1 converges too slowly after a re-plan.
+    feedforward, gain_zero, gain_slope, saturate, smooth_start, camera, d_star_hat :
+        see :class:`~controllers.planned_ibvs.PlannedIBVS`.
+    """
+
+    name = "planned-ibvs-replan"
+
+    def __init__(
+        self,
+        *,
+        replan_every: float = 1.0,
+        error_high_px: float | None = None,
+        error_low_px: float | None = None,
+        min_interval: float = 0.25,
+        duration: float | None = None,
+        min_duration: float = 1.0,
+        timing: str = "start_speed",
+        start_window: int = 1,
+        settle_px: float = 3.0,
+        constraints: bool = False,
+        image_margin_px: float = 20.0,
+        speed_fraction: float = 0.8,
+        max_duration: float = 10.0,
+        gain: float = 4.0,
+        **kwargs,
+    ):
+        super().__init__(gain=gain, **kwargs)
+        self.replan_every = _non_negative("replan_every", replan_every)
+        self.error_high_px = _non_negative("error_high_px", error_high_px, allow_none=True)
+        low = _non_negative("error_low_px", error_low_px, allow_none=True)
+        if low is None and self.error_high_px is not None:
+            low = 0.5 * self.error_high_px
+        if low is not None and self.error_high_px is not None and low > self.error_high_px:
+            raise ValueError(f"error_low_px ({low}) must not exceed error_high_px ({self.error_high_px}): it re-arms the trigger")
+        self.error_low_px = low
+        self.min_interval = _non_negative("min_interval", min_interval)
+        self.duration = _non_negative("duration", duration, allow_none=True)
+        if self.duration == 0:
+            raise ValueError("duration must be > 0 s (or None for the rest of the env's plan)")
+        self.min_duration = _non_negative("min_duration", min_duration)
+        if self.min_duration == 0:
+            raise ValueError("min_duration must be > 0 s")
+        if timing not in TIMINGS:
+            raise ValueError(f"unknown timing {timing!r}; valid choices: {', '.join(TIMINGS)}")
+        self.timing = timing
+        w = _non_negative("start_window", start_window)
+        if w < 1 or w != int(w):
+            raise ValueError(f"start_window must be an integer >= 1 (steps), got {start_window!r}")
+        self.start_window = int(w)
+        self.settle_px = _non_negative("settle_px", settle_px)
+        self.constraints = bool(constraints)
+        self.image_margin_px = _non_negative("image_margin_px", image_margin_px)
+        f = _non_negative("speed_fraction", speed_fraction)
+        if not 0 < f <= 1:
+            raise ValueError(f"speed_fraction must lie in (0, 1], got {speed_fraction!r}")
+        self.speed_fraction = f
+        self.max_duration = _non_negative("max_duration", max_duration)
+        if self.max_duration < self.min_duration:
+            raise ValueError(f"max_duration ({max_duration}) must be >= min_duration ({min_duration})")
+
+    # -- episode context: keep the env's plan duration (the default remaining time) -------------
+
+    def _context_from_info(self, info: dict) -> EpisodeContext:
+        ctx = super()._context_from_info(info)
+        ctx.memory["plan_duration"] = float(info.get("plan_duration", 4.0))
+        return ctx
+
+    def _restart(self, ctx: EpisodeContext) -> EpisodeContext:
+        new = super()._restart(ctx)
+        new.memory["plan_duration"] = ctx.memory.get("plan_duration", 4.0)
+        return new
+
+    # -- planning ---------------------------------------------------------------------------------
+
+    def plan_from(self, ctx: EpisodeContext, s_start, s_desired, t: float, velocity=None):
+        """The agent's plan from ``s_start`` (N, 2) to ``s_desired`` at episode time t (s).
+
+        ``velocity`` (N, 2, px/s) is the reference velocity to continue (None: start from rest).
+        Returns the plan object whose ``reference(t)`` gives the agent's reference.
+        """
+        T_env = ctx.memory.get("plan_duration", 4.0)
+        T = self.duration if self.duration is not None else T_env - t
+        T = max(T, self.min_duration)
+        cam = ctx.camera
+        on_plane = ctx.on_plane
+        geometry = None
+        if isinstance(cam, PinholeCamera):
+            if self.constraints:
+                scale = ctx.action_scale * self.speed_fraction
+                c = PlanConstraints(image_margin_px=self.image_margin_px, v_max=float(scale[:3].min()),
+                                    w_max=float(scale[3:].min()), duration=T)
+                geometry = plan_within_limits(s_start, s_desired, cam, on_plane=on_plane, timing=start_speed_timing(0.0),
+                                              constraints=c, d_star_hat=ctx.d_star_hat)
+                T = min(geometry.duration, max(self.max_duration, T))
+                geometry = geometry.with_changes(timing="min_energy")
+            else:
+                base = plan_image_path(s_start, s_desired, cam, on_plane=on_plane, timing="min_energy")
+                try:
+                    geometry = RigidImagePath.from_plan(base, s_desired)
+                except ValueError:
+                    geometry = None
+        if geometry is None:
+            base = plan_image_path(s_start, s_desired, cam, on_plane=on_plane, timing="min_energy")
+            geometry = RetimedPath(base, "min_energy")
+        law = self._timing_for(geometry, velocity, T)
+        if isinstance(geometry, RigidImagePath):
+            path = geometry.with_changes(timing=law, duration=T)
+        else:
+            path = RetimedPath(geometry.base, law, duration=T)
+        return _AgentPlan(path, t, T, np.asarray(s_start, float), ctx.d_star_hat)
+
+    def _timing_for(self, geometry, velocity, T):
+        if self.timing == "min_energy":
+            return "min_energy"
+        if self.timing == "min_acceleration" or velocity is None:
+            return start_speed_timing(0.0)
+        P0 = np.asarray(geometry.point_velocities(0.0), float)  # px per unit of q (q = t here)
+        den = float(np.sum(P0 * P0))
+        if not den > 0:
+            return start_speed_timing(0.0)
+        k = float(np.sum(P0 * velocity)) / den  # dq/ds (1/s)
+        v0 = np.clip(k * T, 0.0, 1.5 if self.constraints else 3.0)
+        return start_speed_timing(float(v0))
+
+    # -- the law ----------------------------------------------------------------------------------
+
+    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        mem = ctx.memory
+        s = point_features(obs, "features")
+        n = len(s)
+        s_des = point_features(obs, "desired", n)
+        vis = visible_mask(obs, n)
+        t = ctx.steps * ctx.dt
+        plan = mem.get("plan")
+        if plan is None:
+            plan = mem["plan"] = self.plan_from(ctx, s, s_des, t)
+            mem.update(t_last=t, armed=True, residuals=[], replans=0, failed=0)
+        s_ref, ds_ref, _, _ = plan.reference(t)
+        err = float(np.max(np.linalg.norm((s - s_ref)[vis], axis=1))) if vis.any() else 0.0
+        res = mem["residuals"]
+        res.append(s - s_ref)
+        if len(res) > self.start_window:
+            del res[0]
+
+        trigger = False
+        if self.error_high_px is not None:
+            if mem["armed"] and err > self.error_high_px:
+                trigger = True
+            elif err < self.error_low_px:
+                mem["armed"] = True
+        periodic = self.replan_every > 0 and t - mem["t_last"] >= self.replan_every - 1e-9
+        settled = float(np.max(np.linalg.norm(s - s_des, axis=1))) <= self.settle_px
+        if (trigger or periodic) and t - mem["t_last"] >= self.min_interval - 1e-9 and vis.all() and not settled:
+            start = s_ref + np.mean(res, axis=0)
+            try:
+                new = self.plan_from(ctx, start, s_des, t, velocity=ds_ref)
+            except ValueError:  # PlanningError included: keep the current plan
+                mem["failed"] += 1
+                new = None
+            mem["t_last"] = t
+            if new is not None:
+                plan = mem["plan"] = new
+                mem["replans"] += 1
+                if trigger:
+                    mem["armed"] = False
+                res.clear()
+
+        s_ref, ds_ref, depth, dist = plan.reference(t)
+        mine = dict(obs)
+        mine["reference"] = s_ref.reshape(-1)
+        mine["reference_velocity"] = ds_ref.reshape(-1)
+        mine["reference_depth"] = depth
+        if dist is not None:
+            mine["reference_distance"] = dist
+        return super().twist(ctx, mine)
+
+
+class ConstrainedReplanningPlannedIBVS(ReplanningPlannedIBVS):
+    """:class:`ReplanningPlannedIBVS` whose plans respect the image margin and the speed limits.
+
+    Same parameters; ``constraints`` defaults to True.
+    """
+
+    name = "planned-ibvs-replan-limits"
+
+    def __init__(self, *, constraints: bool = True, **kwargs):
+        super().__init__(constraints=constraints, **kwargs)
