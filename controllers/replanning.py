@@ -56,7 +56,14 @@ from controllers.ibvs import point_features, visible_mask
 from controllers.planned_ibvs import PlannedIBVS
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
-from vs_env.planning.constraints import PlanConstraints, RetimedPath, RigidImagePath, plan_within_limits, start_speed_timing
+from vs_env.planning.constraints import (
+    PlanConstraints,
+    RetimedPath,
+    RigidImagePath,
+    image_margin_px,
+    plan_within_limits,
+    start_speed_timing,
+)
 
 __all__ = ["ReplanningPlannedIBVS", "ConstrainedReplanningPlannedIBVS", "TIMINGS"]
 
@@ -130,15 +137,23 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         Steps averaged for a re-plan's start (1: exactly the measured features).
     settle_px : float, default 3.0
         No re-plan once every feature is within this distance (px) of the desired one.
-    constraints : bool, default False
-        Plan with :func:`~vs_env.planning.constraints.plan_within_limits`.
+    border_px : float or None, default None
+        Also re-plan when a measured feature comes within this distance (px) of the image border
+        (re-armed once every feature is 1.5 times farther); None: no border trigger. Useful with
+        ``keep_in_image``, whose new plan then leads the points back inward.
+    keep_in_image : bool, default False
+        Plan with :func:`~vs_env.planning.constraints.plan_within_limits` so that every planned
+        point stays ``image_margin_px`` inside the image (a retreat along the optical axis).
+    limit_speed : bool, default False
+        Time-scale the first plan so that every twist component stays under ``speed_fraction``
+        of the action scale; the re-plans keep its end time (``max(end - t, min_duration)``)
+        and rely on the law's saturation.
     image_margin_px : float, default 20.0
         The constrained plans' margin from the image border (px).
     speed_fraction : float, default 0.8
-        The constrained plans keep every twist component under this fraction of the action scale
-        (room for the feedback term).
-    max_duration : float, default 10.0
-        Cap (s) on a time-scaled plan's duration.
+        Fraction of the action scale a time-scaled plan may use (room for the feedback term).
+    max_duration : float, default 6.0
+        Cap (s) on a time-scaled plan's duration (the episode must leave time to converge).
     gain : float, default 4.0
         lambda (1/s); the plain planned-IBVS default of 1 converges too slowly after a re-plan.
     feedforward, gain_zero, gain_slope, saturate, smooth_start, camera, d_star_hat :
@@ -159,10 +174,12 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         timing: str = "start_speed",
         start_window: int = 1,
         settle_px: float = 3.0,
-        constraints: bool = False,
+        border_px: float | None = None,
+        keep_in_image: bool = False,
+        limit_speed: bool = False,
         image_margin_px: float = 20.0,
         speed_fraction: float = 0.8,
-        max_duration: float = 10.0,
+        max_duration: float = 6.0,
         gain: float = 4.0,
         **kwargs,
     ):
@@ -190,7 +207,9 @@ class ReplanningPlannedIBVS(PlannedIBVS):
             raise ValueError(f"start_window must be an integer >= 1 (steps), got {start_window!r}")
         self.start_window = int(w)
         self.settle_px = _non_negative("settle_px", settle_px)
-        self.constraints = bool(constraints)
+        self.border_px = _non_negative("border_px", border_px, allow_none=True)
+        self.keep_in_image = bool(keep_in_image)
+        self.limit_speed = bool(limit_speed)
         self.image_margin_px = _non_negative("image_margin_px", image_margin_px)
         f = _non_negative("speed_fraction", speed_fraction)
         if not 0 < f <= 1:
@@ -220,21 +239,31 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         ``velocity`` (N, 2, px/s) is the reference velocity to continue (None: start from rest).
         Returns the plan object whose ``reference(t)`` gives the agent's reference.
         """
-        T_env = ctx.memory.get("plan_duration", 4.0)
-        T = self.duration if self.duration is not None else T_env - t
+        end = ctx.memory.get("plan_end", ctx.memory.get("plan_duration", 4.0))
+        T = self.duration if self.duration is not None else end - t
         T = max(T, self.min_duration)
         cam = ctx.camera
         on_plane = ctx.on_plane
+        first = velocity is None and "plan_end" not in ctx.memory
         geometry = None
         if isinstance(cam, PinholeCamera):
-            if self.constraints:
+            speed = self.limit_speed and first
+            if self.keep_in_image or speed:
                 scale = ctx.action_scale * self.speed_fraction
-                c = PlanConstraints(image_margin_px=self.image_margin_px, v_max=float(scale[:3].min()),
-                                    w_max=float(scale[3:].min()), duration=T)
-                geometry = plan_within_limits(s_start, s_desired, cam, on_plane=on_plane, timing=start_speed_timing(0.0),
-                                              constraints=c, d_star_hat=ctx.d_star_hat)
-                T = min(geometry.duration, max(self.max_duration, T))
-                geometry = geometry.with_changes(timing="min_energy")
+                c = PlanConstraints(
+                    image_margin_px=self.image_margin_px if self.keep_in_image else None,
+                    v_max=float(scale[:3].min()) if speed else None,
+                    w_max=float(scale[3:].min()) if speed else None,
+                    duration=T,
+                )
+                try:
+                    geometry = plan_within_limits(s_start, s_desired, cam, on_plane=on_plane,
+                                                  timing=start_speed_timing(0.0), constraints=c, d_star_hat=ctx.d_star_hat)
+                except ValueError:  # not a rigid-motion plan (depth fall-back): plan without the limits
+                    geometry = None
+                else:
+                    T = min(geometry.duration, max(self.max_duration, T))
+                    geometry = geometry.with_changes(timing="min_energy")
             else:
                 base = plan_image_path(s_start, s_desired, cam, on_plane=on_plane, timing="min_energy")
                 try:
@@ -244,6 +273,8 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         if geometry is None:
             base = plan_image_path(s_start, s_desired, cam, on_plane=on_plane, timing="min_energy")
             geometry = RetimedPath(base, "min_energy")
+        # Every plan ends at the episode's plan end; one made later (a trigger) moves that end.
+        ctx.memory["plan_end"] = t + T
         law = self._timing_for(geometry, velocity, T)
         if isinstance(geometry, RigidImagePath):
             path = geometry.with_changes(timing=law, duration=T)
@@ -261,7 +292,7 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         if not den > 0:
             return start_speed_timing(0.0)
         k = float(np.sum(P0 * velocity)) / den  # dq/ds (1/s)
-        v0 = np.clip(k * T, 0.0, 1.5 if self.constraints else 3.0)
+        v0 = np.clip(k * T, 0.0, 1.5 if self.limit_speed else 3.0)
         return start_speed_timing(float(v0))
 
     # -- the law ----------------------------------------------------------------------------------
@@ -284,15 +315,27 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         if len(res) > self.start_window:
             del res[0]
 
-        trigger = False
+        trigger = border = False
         if self.error_high_px is not None:
             if mem["armed"] and err > self.error_high_px:
                 trigger = True
             elif err < self.error_low_px:
                 mem["armed"] = True
-        periodic = self.replan_every > 0 and t - mem["t_last"] >= self.replan_every - 1e-9
+        if self.border_px is not None:
+            near = float(image_margin_px(s[vis], ctx.camera).min()) if vis.any() else np.inf
+            if mem.get("border_armed", True) and near < self.border_px:
+                border = True
+            elif near > 1.5 * self.border_px:
+                mem["border_armed"] = True
+        # No periodic re-plan in a plan's final approach: each would push the end away (Zeno) and
+        # restart near rest; a trigger still may.
+        periodic = (
+            self.replan_every > 0
+            and t - mem["t_last"] >= self.replan_every - 1e-9
+            and mem["plan_end"] - t >= self.min_duration - 1e-9
+        )
         settled = float(np.max(np.linalg.norm(s - s_des, axis=1))) <= self.settle_px
-        if (trigger or periodic) and t - mem["t_last"] >= self.min_interval - 1e-9 and vis.all() and not settled:
+        if (trigger or border or periodic) and t - mem["t_last"] >= self.min_interval - 1e-9 and vis.all() and not settled:
             start = s_ref + np.mean(res, axis=0)
             try:
                 new = self.plan_from(ctx, start, s_des, t, velocity=ds_ref)
@@ -305,6 +348,8 @@ class ReplanningPlannedIBVS(PlannedIBVS):
                 mem["replans"] += 1
                 if trigger:
                     mem["armed"] = False
+                if border:
+                    mem["border_armed"] = False
                 res.clear()
 
         s_ref, ds_ref, depth, dist = plan.reference(t)
@@ -320,10 +365,10 @@ class ReplanningPlannedIBVS(PlannedIBVS):
 class ConstrainedReplanningPlannedIBVS(ReplanningPlannedIBVS):
     """:class:`ReplanningPlannedIBVS` whose plans respect the image margin and the speed limits.
 
-    Same parameters; ``constraints`` defaults to True.
+    Same parameters; ``keep_in_image`` and ``limit_speed`` default to True.
     """
 
     name = "planned-ibvs-replan-limits"
 
-    def __init__(self, *, constraints: bool = True, **kwargs):
-        super().__init__(constraints=constraints, **kwargs)
+    def __init__(self, *, keep_in_image: bool = True, limit_speed: bool = True, **kwargs):
+        super().__init__(keep_in_image=keep_in_image, limit_speed=limit_speed, **kwargs)

@@ -87,6 +87,7 @@ __all__ = [
     "check_plan",
     "start_speed_timing",
     "image_margin_px",
+    "required_margin_px",
 ]
 
 #: Instants of the dense grid on which margins and speed peaks are measured.
@@ -199,6 +200,17 @@ def image_margin_px(points, camera: Camera) -> np.ndarray:
     return np.minimum.reduce([u + 0.5, camera.width - 0.5 - u, v + 0.5, camera.height - 0.5 - v])
 
 
+def required_margin_px(path, margin_px: float) -> float:
+    """The margin a plan can be held to: ``min(margin_px, margin at t = 0, margin at t = 1)``.
+
+    The ends are fixed (the measured and the desired image): a plan that starts
+    (or must end) nearer the border than the margin is asked never to come
+    nearer than its ends, less a hundredth of a pixel for the rounding of the ends.
+    """
+    ends = float(image_margin_px(path.points(np.array([0.0, 1.0])), path.camera).min())
+    return min(float(margin_px), ends - 1e-2)
+
+
 def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: float | None = None) -> PlanCheck:
     """Check a :class:`RigidImagePath` against ``constraints`` at ``duration`` (default: the path's)."""
     T = float(path.duration if duration is None else duration)
@@ -208,7 +220,7 @@ def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: 
     peak_v = float(np.abs(v).max()) / T
     peak_w = float(np.abs(w).max()) / T
     c = constraints
-    in_image = c.image_margin_px is None or margin >= c.image_margin_px
+    in_image = c.image_margin_px is None or margin >= required_margin_px(path, c.image_margin_px)
     # Relative slack of a few ulps: a time-scaled plan meets its limit with equality.
     speed_ok = (c.v_max is None or peak_v <= c.v_max * (1 + 1e-12)) and (c.w_max is None or peak_w <= c.w_max * (1 + 1e-12))
     return PlanCheck(margin, peak_v, peak_w, T, bool(in_image), bool(speed_ok))
@@ -458,10 +470,11 @@ def plan_within_limits(
     if c.image_margin_px is not None and not before.in_image and c.max_retreat > 0:
         t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
         best, best_margin = rigid, before.margin_px
+        need = required_margin_px(rigid, c.image_margin_px)
         for delta in np.linspace(0.0, c.max_retreat, int(c.retreat_steps))[1:]:
             trial = rigid.with_changes(retreat=float(delta))
             m = float(image_margin_px(trial.points(t), camera).min())
-            if m >= c.image_margin_px:
+            if m >= need:
                 best, best_margin = trial, m
                 break
             if m > best_margin:
