@@ -363,12 +363,24 @@ class ReplanningPlannedIBVS(PlannedIBVS):
 
 
 class ConstrainedReplanningPlannedIBVS(ReplanningPlannedIBVS):
-    """:class:`ReplanningPlannedIBVS` whose plans respect the image margin and the speed limits.
+    """:class:`ReplanningPlannedIBVS` whose plans stay in the image and under the speed limits.
 
-    Same parameters; ``keep_in_image`` and ``limit_speed`` default to True.
+    Same parameters with other defaults: ``keep_in_image`` and ``limit_speed``
+    True, ``image_margin_px`` 40 and ``border_px`` 30 (the measured tracking
+    errors under a 50% K-hat error reach 30 px: a 20 px margin is not enough).
     """
 
     name = "planned-ibvs-replan-limits"
 
-    def __init__(self, *, keep_in_image: bool = True, limit_speed: bool = True, **kwargs):
-        super().__init__(keep_in_image=keep_in_image, limit_speed=limit_speed, **kwargs)
+    def __init__(
+        self,
+        *,
+        keep_in_image: bool = True,
+        limit_speed: bool = True,
+        image_margin_px: float = 40.0,
+        border_px: float | None = 30.0,
+        **kwargs,
+    ):
+        super().__init__(
+            keep_in_image=keep_in_image, limit_speed=limit_speed, image_margin_px=image_margin_px, border_px=border_px, **kwargs
+        )
