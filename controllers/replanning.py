@@ -65,7 +65,7 @@ from vs_env.planning.constraints import (
     start_speed_timing,
 )
 
-__all__ = ["ReplanningPlannedIBVS", "ConstrainedReplanningPlannedIBVS", "TIMINGS"]
+__all__ = ["ReplanningPlannedIBVS", "ConstrainedReplanningPlannedIBVS", "AgentPlan", "TIMINGS"]
 
 #: Timing laws of the agent's plans.
 TIMINGS = ("start_speed", "min_energy", "min_acceleration")
@@ -83,8 +83,11 @@ def _non_negative(name, value, allow_none=False):
     return v
 
 
-class _AgentPlan:
-    """One of the agent's plans: a path started at ``t_start`` (s) of the episode, lasting ``T`` s."""
+class AgentPlan:
+    """One of the agent's plans: ``path`` started at ``t_start`` (s) of the episode, lasting ``T`` s.
+
+    ``reference(t)`` is what the tracking law is given at episode time t.
+    """
 
     def __init__(self, path, t_start, T, s_start, d_star_hat):
         self.path, self.t_start, self.T = path, float(t_start), float(T)
@@ -231,6 +234,16 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         new.memory["plan_duration"] = ctx.memory.get("plan_duration", 4.0)
         return new
 
+    # -- inspection ---------------------------------------------------------------------------------
+
+    def current_plan(self, index: int = 0) -> AgentPlan | None:
+        """The plan sub-env ``index`` currently tracks (None before the first action)."""
+        return self._contexts[index].memory.get("plan") if index < len(self._contexts) else None
+
+    def replan_count(self, index: int = 0) -> int:
+        """Re-plans made so far in sub-env ``index``'s episode (the first plan not counted)."""
+        return self._contexts[index].memory.get("replans", 0) if index < len(self._contexts) else 0
+
     # -- planning ---------------------------------------------------------------------------------
 
     def plan_from(self, ctx: EpisodeContext, s_start, s_desired, t: float, velocity=None):
@@ -280,7 +293,7 @@ class ReplanningPlannedIBVS(PlannedIBVS):
             path = geometry.with_changes(timing=law, duration=T)
         else:
             path = RetimedPath(geometry.base, law, duration=T)
-        return _AgentPlan(path, t, T, np.asarray(s_start, float), ctx.d_star_hat)
+        return AgentPlan(path, t, T, np.asarray(s_start, float), ctx.d_star_hat)
 
     def _timing_for(self, geometry, velocity, T):
         if self.timing == "min_energy":
