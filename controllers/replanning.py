@@ -2,7 +2,7 @@
 
 Under a wrong K-hat the plan of :func:`~vs_env.planning.plan_image_path` is the
 image of no rigid motion: its ends are exact but its middle is distorted
-(docs/math.md §Calibration), so the tracker follows a reference the camera
+(docs/math.md §Prop. 3 depends on K̂), so the tracker follows a reference the camera
 cannot produce. Re-planning from the *measured* features to the desired ones
 shrinks that distortion as the camera approaches: the new plan starts where the
 camera is and, like every plan, ends exactly at the desired image whatever K-hat
@@ -20,30 +20,37 @@ A re-plan at time t_r (s):
    (``s_ref(t) + mean(s_k - s_ref_k)``), which divides white pixel noise by
    sqrt(m) while the residual itself varies slowly.
 2. The plan from ``s_0`` to the desired features with the assumed camera,
-   rebuilt as a rigid path (:class:`~vs_env.planning.constraints.RigidImagePath`),
+   rebuilt as a rigid path (:class:`~vs_env.planning.constraints.RigidImagePath`;
+   other cameras: the plan re-timed, :class:`~vs_env.planning.constraints.RetimedPath`),
    optionally changed by :func:`~vs_env.planning.constraints.plan_within_limits`
    to stay ``image_margin_px`` inside the image and under ``speed_fraction``
    of the action scale. Its pixels at t = 0 are made exactly ``s_0`` by an
    offset that decays with the plan, ``s_ref(t) = x(t) + (1 - q(t)) (s_0 - x(0))``
    (zero for a 4-point plane target, whose homography fits exactly).
-3. Duration: ``duration`` if set, else what is left of the env's plan
-   duration, never less than ``min_duration``.
+3. Duration: ``duration`` if set, else what is left until the plan end (the
+   first plan's end: the env's plan duration, or its time-scaled duration
+   with ``limit_speed``), never less than ``min_duration``; a re-plan made
+   after that end moves it to ``t_r + min_duration``.
 4. Timing ``"start_speed"``: the cubic law of
    :func:`~vs_env.planning.constraints.start_speed_timing` whose start speed
    ``q'(0) = v0`` continues the current reference velocity: ``v0 = T <P0, ds/dt> / |P0|^2``
    with ``P0`` the new plan's pixel velocity per unit of q at its start
    (least squares over the points), clipped to [0, 3] ([0, 1.5] with
-   constraints, where the time-scaling assumed a peak ``q'`` of 1.5). A
-   minimum-acceleration re-plan would restart from rest at every re-plan,
-   which the issue measured to fail.
+   ``limit_speed``, whose time-scaling assumed a peak ``q'`` of 1.5). A
+   minimum-acceleration re-plan restarts from rest at every re-plan (the
+   ``timing="min_acceleration"`` option, measured in the issue's report).
 
-When to re-plan: every ``replan_every`` s, and when the tracking error
+When to re-plan: every ``replan_every`` s while at least ``min_duration``
+is left before the plan end (later periodic re-plans would each push the end
+away and never arrive), and when the tracking error
 ``max_i |s_i - s_ref_i|`` exceeds ``error_high_px``; that trigger is re-armed
 only once the error falls below ``error_low_px`` (hysteresis), and no two
 re-plans are closer than ``min_interval`` s. There is none once every feature
 is within ``settle_px`` of the desired one (the tracker converges on its own
 there, and a plan between two nearly equal noisy images is pure noise), nor
-while a feature is not visible. A plan that fails (``PlanningError`` or a
+while a feature is not visible. With ``border_px`` a measured feature that comes
+that near the image border also triggers a re-plan (hysteresis: re-armed at 1.5
+times the distance). A plan that fails (``PlanningError`` or a
 degenerate image) keeps the current plan.
 """
 
@@ -131,9 +138,9 @@ class ReplanningPlannedIBVS(PlannedIBVS):
     min_interval : float, default 0.25
         No two re-plans closer than this (s).
     duration : float or None, default None
-        Duration (s) of each re-plan; None: the rest of the env's plan duration.
+        Duration (s) of each re-plan; None: what is left until the plan end (module docstring).
     min_duration : float, default 1.0
-        Floor of a re-plan's duration (s), also after the env's plan has ended.
+        Floor of a re-plan's duration (s); no periodic re-plan when less is left.
     timing : "start_speed" (default) | "min_energy" | "min_acceleration"
         Timing law of the agent's plans (the first one starts from rest with any law but min_energy).
     start_window : int, default 1

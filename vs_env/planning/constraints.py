@@ -1,7 +1,7 @@
 """Plans that respect the image bounds and the speed limits: ``plan_within_limits``.
 
 Mezouar & Chaumette leave the constraint that keeps the target in view to future
-work (their Section 9). This module checks a closed-form plan of
+work. This module checks a closed-form plan of
 :func:`~vs_env.planning.plan_image_path` and changes it when it violates
 
 * the image bounds with a margin (every planned point, at every instant);
@@ -68,7 +68,7 @@ the planning layer, which sits below ``sim``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -157,16 +157,24 @@ class PlanConstraints:
     retreat_steps: int = 41
 
     def __post_init__(self):
-        for name in ("image_margin_px", "v_max", "w_max"):
+        def number(name, allow_zero, allow_none, what):
             v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and (v > 0 or (name == "image_margin_px" and v >= 0))):
-                raise ValueError(f"{name} must be a positive finite number or None, got {v!r}")
-        if not (np.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
-        if not (np.isfinite(self.max_retreat) and self.max_retreat >= 0):
-            raise ValueError(f"max_retreat must be >= 0 (units of d*), got {self.max_retreat!r}")
-        if int(self.retreat_steps) < 1:
-            raise ValueError(f"retreat_steps must be >= 1, got {self.retreat_steps!r}")
+            if v is None and allow_none:
+                return
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                x = np.nan
+            if not (np.isfinite(x) and (x > 0 or (allow_zero and x == 0))):
+                raise ValueError(f"{name} must be {what}, got {v!r}")
+
+        number("image_margin_px", True, True, "a finite number of pixels >= 0, or None")
+        number("v_max", False, True, "a positive finite speed (m/s), or None")
+        number("w_max", False, True, "a positive finite angular speed (rad/s), or None")
+        number("duration", False, False, "a positive number of seconds")
+        number("max_retreat", True, False, "a finite number >= 0 (units of d*)")
+        if not isinstance(self.retreat_steps, (int, np.integer)) or self.retreat_steps < 1:
+            raise ValueError(f"retreat_steps must be an integer >= 1, got {self.retreat_steps!r}")
 
 
 @dataclass(frozen=True)
