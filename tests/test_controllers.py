@@ -21,7 +21,7 @@ from controllers.pbvs import decompose_with_normal, homography_pose
 from vs_env.cameras import PinholeCamera
 from vs_env.geometry import exp_so3, inverse_pose, make_pose, transform
 
-NAMES = ["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "pbvs"]
+NAMES = ["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "planned-ibvs-replan", "planned-ibvs-replan-limits", "pbvs"]
 
 
 def _scene(angle=90.0, translation=(0.03, -0.02, 0.1), axis=(0.1, -0.05, 1.0), **kw):
