@@ -310,6 +310,6 @@ def test_latency_benchmark_reports_every_controller():
 
     res = perf(n_calls=20, batch=2)
     assert res["points"] == 8
-    assert sorted(res["controllers"]) == sorted(["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "pbvs"])
+    assert sorted(res["controllers"]) == sorted(["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "planned-ibvs-replan", "planned-ibvs-replan-limits", "pbvs"])
     for r in res["controllers"].values():
         assert 0.0 < r["act_best_us"] <= r["act_median_us"] <= r["act_p99_us"]
