@@ -102,6 +102,7 @@ class AgentPlan:
         self.d_star_hat = d_star_hat
         # The unified camera's interaction matrix takes distances |X_i|, which only its plan gives.
         self.has_distance = not isinstance(path.camera, PinholeCamera) and hasattr(path, "distance_ratios")
+        self._last = None  # (t, reference): the law asks twice per step
 
     def local(self, t):
         return min(max((t - self.t_start) / self.T, 0.0), 1.0)
@@ -112,16 +113,19 @@ class AgentPlan:
 
     def reference(self, t):
         """(s_ref, ds_ref/dt in px/s, depth d-hat* rho, distance or None) at episode time t."""
+        if self._last is not None and self._last[0] == t:
+            return self._last[1]
         u = self.local(t)
         q, dq = self._q(u)
-        s = self.path.points(u) + (1.0 - q) * self.offset
-        if u >= 1.0:
-            ds = np.zeros_like(s)
+        if isinstance(self.path, RigidImagePath):
+            x, v, rho = self.path.points_velocities_depths(u)
         else:
-            ds = (self.path.point_velocities(u) - dq * self.offset) / self.T
-        depth = self.d_star_hat * self.path.depth_ratios(u)
+            x, v, rho = self.path.points(u), self.path.point_velocities(u), self.path.depth_ratios(u)
+        s = x + (1.0 - q) * self.offset
+        ds = np.zeros_like(s) if u >= 1.0 else (v - dq * self.offset) / self.T
         dist = self.d_star_hat * self.path.distance_ratios(u) if self.has_distance else None
-        return s, ds, depth, dist
+        self._last = (t, (s, ds, self.d_star_hat * rho, dist))
+        return self._last[1]
 
 
 class ReplanningPlannedIBVS(PlannedIBVS):

@@ -328,6 +328,14 @@ class RigidImagePath:
         scalar, *_, X, _, _ = self._eval(t)
         return self._out(X[..., 2], scalar)
 
+    def points_velocities_depths(self, t):
+        """:meth:`points`, :meth:`point_velocities` and :meth:`depth_ratios` from one evaluation of the path."""
+        scalar, *_, X, dX, _ = self._eval(t)
+        h, dh = X @ self.camera.K.T, dX @ self.camera.K.T
+        x = h[..., :2] / h[..., 2:3]
+        v = (dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3]
+        return self._out(x, scalar), self._out(v, scalar), self._out(X[..., 2], scalar)
+
     def camera_path(self, t):
         """``(R(t), b(t)/d*)`` with ``X = R X* + b``: (3, 3)/(3,) or (T, 3, 3)/(T, 3)."""
         scalar, q, dq, R, b, *_ = self._eval(t)
