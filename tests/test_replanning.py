@@ -226,3 +226,25 @@ def test_deterministic_and_batched():
             outs.append(env.step(a)[0])
         envs = [(e[0], o, e[2]) for e, o in zip(envs, outs)]
         obs_b = {k: np.stack([o[k] for o in outs]) for k in outs[0]}
+
+
+def test_unified_camera_plans_are_retimed_catadioptric_plans():
+    """The catadioptric camera has no rigid rebuild: its plans are the planner's, re-timed, and still end
+    exactly at the desired features and start at the measured ones."""
+    env = gym.make("vs_env/OmniEyeInHand-v0", time_limit=2.0)
+    obs, info = env.reset(seed=1, options={"rotation_deg": 90.0, "translation": 0.05})
+    agent = make_controller("planned-ibvs-replan")
+    checked = []
+
+    def check(k, o):
+        plan = agent.current_plan()
+        if plan.t_start == k * info["dt"]:
+            s = np.asarray(o["features"], float).reshape(-1, 2)
+            s_star = np.asarray(o["desired"], float).reshape(-1, 2)
+            np.testing.assert_allclose(plan.reference(plan.t_start)[0], s, atol=1e-9 * 1024, rtol=0)
+            np.testing.assert_allclose(plan.reference(plan.t_start + plan.T)[0], s_star, atol=1e-9 * 1024, rtol=0)
+            assert plan.reference(plan.t_start)[3] is not None  # distances for the unified interaction matrix
+            checked.append(type(plan.path).__name__)
+
+    _run(agent, env, obs, info, on_step=check)
+    assert len(checked) >= 2 and set(checked) == {"RetimedPath"}
