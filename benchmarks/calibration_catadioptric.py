@@ -1,7 +1,7 @@
 """How the catadioptric plan reacts to a wrong K-hat or xi-hat (a finding, not in the seed).
 
 For random scenes (60-170° rotations about an axis near the optical axis,
-translation, points at Z < 0; ``tests/catadioptric_scenes.py``) this plans with
+translation, points at Z < 0; ``vs_env.planning.catadioptric_scenes``) this plans with
 a wrong camera estimate and compares the planned points with the true
 projections along the true pose path:
 
@@ -23,8 +23,8 @@ import json
 
 import numpy as np
 
-from benchmarks.perf_catadioptric import load_scenes
 from vs_env.cameras import UnifiedCamera
+from vs_env.planning import catadioptric_scenes as scenes
 from vs_env.planning import plan_image_path
 
 #: (label, relative error on fx and fy, error on cx and cy in pixels, error on xi)
@@ -38,7 +38,6 @@ CASES = [
 
 
 def run(n_scenes: int = 60, seed: int = 0) -> dict:
-    scenes = load_scenes()
     t = np.array([0.0, 0.5, 1.0])
     out = {}
     for label, df, dc, dxi in CASES:

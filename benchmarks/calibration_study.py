@@ -1,7 +1,7 @@
 """The calibration-error study of Mezouar & Chaumette's Section 7.2, done honestly.
 
 The paper claims that the Prop. 3 path does not depend on K-hat. It does
-(MATH.md, "Calibration"): the end points stay exact, the middle moves. For
+(docs/math.md §Proposition 3): the end points stay exact, the middle moves. For
 random 60-120° motions with translation, this plans each scene with the true K
 and with a wrong K-hat, and reports the deviation of the planned mid-path
 points (t in [0.25, 0.75]) from the true-K plan.
@@ -17,9 +17,9 @@ import os
 
 import numpy as np
 
-from benchmarks.scenes import random_scene
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
+from vs_env.planning.scenes import random_scene
 
 #: (label, relative errors on fx, fy, cx, cy)
 CASES = [

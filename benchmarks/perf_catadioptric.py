@@ -16,21 +16,15 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from benchmarks.scenes import load_test_module
 from benchmarks.timing import best_time
 from vs_env.cameras import UnifiedCamera
+from vs_env.planning import catadioptric_scenes as scenes
 from vs_env.planning import plan_image_path
 
-__all__ = ["run", "load_scenes"]
-
-
-def load_scenes():
-    """The tests' catadioptric scene generator (``tests/catadioptric_scenes.py``), the planner oracle."""
-    return load_test_module("catadioptric_scenes.py")
+__all__ = ["run"]
 
 
 def run(n_plane: int = 60, n_off: int = 40, n_conics: int = 20, n_instants: int = 1000, xi: float = 1.0, seed: int = 0) -> dict:
-    scenes = load_scenes()
     sc = scenes.random_scene(np.random.default_rng(seed), xi, n_plane=n_plane, n_off=n_off, n_lines=n_conics,
                              angle=(150.0, 150.0), tilt=0.1, translation=0.2)
     cam = UnifiedCamera(sc.K, xi, 1024, 768)

@@ -14,10 +14,10 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from benchmarks.scenes import random_scene
 from benchmarks.timing import best_time
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
+from vs_env.planning.scenes import random_scene
 
 
 def run(n_plane: int = 60, n_off: int = 40, n_instants: int = 1000, seed: int = 0) -> dict:

@@ -1,12 +1,11 @@
 """The catadioptric planner against ground truth: projections along the pose path, line images, FD.
 
-Scenes come from ``catadioptric_scenes`` (scipy poses, the sphere projection
+Scenes come from ``vs_env.planning.catadioptric_scenes`` (scipy poses, the sphere projection
 written out in numpy: independent of vs_env's camera and planner code).
 """
 
 import numpy as np
 import pytest
-from catadioptric_scenes import project, q_of, random_scene
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -14,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
 from vs_env.planning import PlanningError, plan_image_path
 from vs_env.planning.catadioptric import CatadioptricImagePath, catadioptric_homography, plan_catadioptric_path
+from vs_env.planning.catadioptric_scenes import project, q_of, random_scene
 
 XIS = (0.4, 0.8, 1.0)
 TIMINGS = ("min_acceleration", "min_energy")

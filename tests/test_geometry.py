@@ -4,7 +4,6 @@ import cv2
 import numpy as np
 import pytest
 
-from scenes import random_scene
 from vs_env.cameras import homogeneous
 from vs_env.geometry import (
     decompose_collineation,
@@ -19,6 +18,7 @@ from vs_env.geometry import (
     twist_exp,
     virtual_plane_collineation,
 )
+from vs_env.planning.scenes import random_scene
 
 
 def _true_G(sc):

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from scenes import finite_difference_interaction_matrix
 from vs_env.cameras import PinholeCamera, fov_intrinsics, intrinsics
+from vs_env.planning.scenes import finite_difference_interaction_matrix
 
 K = intrinsics(812.0, 744.0, 330.2, 251.7, skew=2.5)
 

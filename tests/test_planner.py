@@ -1,7 +1,7 @@
 """The perspective planner against ground truth: projections of 3D points along the pose path.
 
-Oracle (MATH.md, "Test oracles"): R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0,
-X = R X* + b, projected with the true K (tests/scenes.py, plain numpy + scipy).
+Oracle (docs/math.md §Test oracles): R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0,
+X = R X* + b, projected with the true K (vs_env/planning/scenes.py, plain numpy + scipy).
 """
 
 import numpy as np
@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from scenes import Scene, q_of, random_K, random_rotation, random_scene
 from vs_env.cameras import PinholeCamera, homogeneous, normalise_lines
 from vs_env.geometry import normalise_collineation, skew
 from vs_env.planning import PlanningError, TranslationPath, plan_image_path
+from vs_env.planning.scenes import Scene, q_of, random_K, random_rotation, random_scene
 
 TIMINGS = ["min_acceleration", "min_energy"]
 T_GRID = np.linspace(0.0, 1.0, 21)
@@ -220,7 +220,7 @@ def test_prop1_printed_eq14_is_wrong():
     with np.errstate(invalid="ignore"):
         phi_printed = np.arccos(0.5 * np.cbrt(D0) ** -1 * T0 - 1)
     assert not np.isclose(phi_printed, phi_true, atol=1e-2)
-    # np.power's cube root of a negative determinant is nan, the pitfall MATH.md names.
+    # np.power's cube root of a negative determinant is nan, the pitfall docs/math.md §Proposition 1 names.
     with np.errstate(invalid="ignore"):
         assert np.isnan(np.power(D0, 1 / 3))
 
@@ -277,7 +277,7 @@ def test_prop3_end_points_exact_under_wrong_K(seed, rel):
 
 
 def test_prop3_middle_depends_on_K_hat():
-    """The paper's claim that Prop. 3 is independent of K-hat does not hold (MATH.md)."""
+    """The paper's claim that Prop. 3 is independent of K-hat does not hold (docs/math.md §Proposition 3)."""
     rng = np.random.default_rng(3)
     sc = random_scene(rng, angle_range=(80, 100))
     true = plan(sc).points(0.5)
@@ -312,7 +312,7 @@ def test_prop3_printed_eq22_is_wrong():
 
 
 def test_printed_eq3_depth_is_wrong_on_the_plane():
-    """r = 1 + n*^T R b / d* (printed) vs r = det H = 1 + n*^T R^T b / d* (MATH.md)."""
+    """r = 1 + n*^T R b / d* (printed) vs r = det H = 1 + n*^T R^T b / d* (docs/math.md §Image trajectories of points)."""
     sc = random_scene(np.random.default_rng(9))
     R, b = sc.pose(0.3)
     X = sc.points_3d(0.3)[sc.on_plane]

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scenes import finite_difference_interaction_matrix
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
+from vs_env.planning.scenes import finite_difference_interaction_matrix
 
 K = intrinsics(310.0, 287.0, 512.3, 384.9, skew=1.5)
 XIS = (0.4, 0.8, 1.0)
@@ -126,7 +126,7 @@ def test_lift_is_stable_on_the_horizon_circle(xi):
 
 
 def test_printed_lifting_quadratic_fails_the_oracle():
-    """The seed's quadratic eta^2 - (x + y)^2 (1 + xi eta)^2 - 1 = 0 (MATH.md: a typo for x^2 + y^2)."""
+    """The seed's quadratic eta^2 - (x + y)^2 (1 + xi eta)^2 - 1 = 0 (docs/math.md §Central catadioptric cameras: a typo for x^2 + y^2)."""
     xi = 0.8
     cam = UnifiedCamera(K, xi)
     P = _visible_points(np.random.default_rng(9), xi, 20, min_abs_z=0.1)

@@ -1,6 +1,6 @@
 """Camera models: projection, lifting and the point interaction matrix in pixels.
 
-Conventions (MATH.md, "Conventions"): camera axes follow OpenCV (x right,
+Conventions (docs/math.md §Conventions): camera axes follow OpenCV (x right,
 y down, z forward); pixels are homogeneous ``x = K m``; the camera twist is
 ``[v; w]`` expressed in the camera frame.
 
@@ -14,8 +14,11 @@ from __future__ import annotations
 import numpy as np
 
 from vs_env._checks import as_points
+from vs_env.geometry.projective import homogeneous, normalise_lines
+from vs_env.geometry.se3 import skew as _skew
 
-__all__ = ["Camera", "PinholeCamera", "UnifiedCamera", "intrinsics", "fov_intrinsics"]
+# homogeneous and normalise_lines live in vs_env.geometry.projective; re-exported here for users.
+__all__ = ["Camera", "PinholeCamera", "UnifiedCamera", "intrinsics", "fov_intrinsics", "homogeneous", "normalise_lines"]
 
 
 def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
@@ -114,7 +117,7 @@ class Camera:
 
 
 class PinholeCamera(Camera):
-    """Perspective camera: ``x = K m`` with ``m = X / Z`` (MATH.md, "Conventions")."""
+    """Perspective camera: ``x = K m`` with ``m = X / Z`` (docs/math.md §Conventions)."""
 
     xi = 0.0
 
@@ -159,7 +162,7 @@ class PinholeCamera(Camera):
             [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
             [   0   -1/Z   y/Z  1 + y^2     -x y      -x ]
 
-        with ``(x, y) = K^-1 (u, v)``. MATH.md ("Interaction matrix") notes the
+        with ``(x, y) = K^-1 (u, v)``. docs/math.md §Interaction matrix and control notes the
         seed's L is for normalised coordinates: using it on pixel errors scales
         the gain by about f, hence the ``K_2x2`` factor. Rows ``2i`` and ``2i+1``
         belong to point i; the twist is ``[v; w]`` in the camera frame.
@@ -186,27 +189,6 @@ class PinholeCamera(Camera):
 
 
 # -- shared helpers ---------------------------------------------------------------------
-
-
-def homogeneous(uv: np.ndarray) -> np.ndarray:
-    """Append a column of ones: (..., 2) -> (..., 3)."""
-    uv = np.asarray(uv, dtype=float)
-    return np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-
-
-def normalise_lines(l: np.ndarray) -> np.ndarray:
-    """Scale homogeneous lines (..., 3) so that a^2 + b^2 = 1, with a fixed sign.
-
-    Fixing the sign (first non-negligible of a, b positive) makes lines comparable
-    across instants; the distance of a pixel to the line is then ``l . [u, v, 1]``.
-    """
-    l = np.asarray(l, dtype=float)
-    nrm = np.linalg.norm(l[..., :2], axis=-1, keepdims=True)
-    if np.any(nrm < 1e-300):
-        raise ValueError("a line with a = b = 0 is the line at infinity; it has no image")
-    l = l / nrm
-    sign = np.where(np.abs(l[..., :1]) > 1e-9, np.sign(l[..., :1]), np.sign(l[..., 1:2]))
-    return l * np.where(sign == 0, 1.0, sign)
 
 
 def normalised_point_jacobian(x, y, Z) -> np.ndarray:
@@ -345,14 +327,14 @@ class UnifiedCamera(Camera):
         return uv, ok & self.in_image(uv)
 
     def lift(self, uv) -> np.ndarray:
-        """(N, 2) pixels -> (N, 3) unit-sphere points X_s (MATH.md, "Central catadioptric").
+        """(N, 2) pixels -> (N, 3) unit-sphere points X_s (docs/math.md §Central catadioptric cameras).
 
         With ``(x, y, 1) = K^-1 (u, v, 1)`` and ``r^2 = x^2 + y^2``:
 
             lambda = (xi + sqrt(1 + (1 - xi^2) r^2)) / (1 + r^2),   X_s = (lambda x, lambda y, lambda - xi).
 
         This equals the paper's eqs. (3)-(4), ``X_s = (1/eta + xi) (x, y, 1/(1 + xi eta))``,
-        without their 0/0 on the horizon circle r = 1/xi; MATH.md also notes the
+        without their 0/0 on the horizon circle r = 1/xi; docs/math.md §Central catadioptric cameras also notes the
         paper's quadratic has a typo, ``(x + y)^2`` for ``x^2 + y^2``.
         """
         m = self.normalised(uv)
@@ -537,8 +519,3 @@ def _as_conics(conic, name: str) -> np.ndarray:
         raise ValueError(f"{name}: conic matrices must be symmetric")
     return 0.5 * (C + np.swapaxes(C, 1, 2))
 
-
-def _skew(w: np.ndarray) -> np.ndarray:
-    from vs_env.geometry.se3 import skew  # geometry imports this module: import at call time
-
-    return skew(w)

@@ -1,6 +1,6 @@
 """Homography decomposition, disambiguation, and the epipole from parallax.
 
-``H0 = R0 + t0 n*^T`` with ``t0 = b0/d*`` (MATH.md, "Proposition 3"). OpenCV's
+``H0 = R0 + t0 n*^T`` with ``t0 = b0/d*`` (docs/math.md §Proposition 3). OpenCV's
 ``decomposeHomographyMat(G, K)`` uses exactly this convention and returns four
 solutions. Two are removed by the visibility filter, which must be given
 ``K^-1``-normalised points. The last ambiguity is removed by the parallax of
@@ -16,8 +16,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from vs_env.cameras import homogeneous
 from vs_env.geometry.homography import conditioning_transform
+from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import project_to_so3
 
 #: The parallax test decides between the two decompositions only when the loser's
@@ -70,7 +70,7 @@ def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
 
 
 def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
-    """tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (MATH.md, "Image trajectories").
+    """tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (docs/math.md §Image trajectories of points).
 
     ``tau = -(a . c)/(c . c)`` with ``a = G0 x* × x`` and ``c = e0 × x``: the
     least-squares solution of ``a + tau c = 0``. The paper's
@@ -138,7 +138,7 @@ def decompose_collineation(
 ):
     """The decomposition of a normalised G0 that fits the images.
 
-    Steps (MATH.md, "Proposition 3"):
+    Steps (docs/math.md §Proposition 3):
 
     1. ``cv2.decomposeHomographyMat(G0, K)``: four solutions.
     2. ``cv2.filterHomographyDecompByVisibleRefpoints`` with K^-1-normalised

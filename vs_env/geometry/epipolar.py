@@ -17,8 +17,9 @@ import cv2
 import numpy as np
 
 from vs_env._checks import as_points
-from vs_env.cameras import homogeneous
+from vs_env.geometry.decomposition import parallax_coefficients
 from vs_env.geometry.homography import check_not_degenerate, conditioning_transform
+from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import skew
 
 __all__ = ["fundamental_matrix", "epipole_current", "virtual_plane_collineation", "refine_plane_and_parallax"]
@@ -115,8 +116,6 @@ def refine_plane_and_parallax(G, e0, x_star, x, on_plane):
     Gc = Tc @ np.asarray(G, float) @ np.linalg.inv(Ts)
     ec = Tc @ np.asarray(e0, float)
     Gc, ec = Gc / np.linalg.norm(Gc), ec / np.linalg.norm(ec)
-    from vs_env.geometry.decomposition import parallax_coefficients
-
     tau0 = parallax_coefficients(Gc, ec, hs[off, :2], xc[off]) if off.any() else np.zeros(0)
 
     def residuals(p):

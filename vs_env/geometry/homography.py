@@ -1,13 +1,13 @@
 """Collineation (homography) estimation and its scale/sign normalisation.
 
-Notation (MATH.md, "Conventions"): the collineation G maps desired-image pixels
+Notation (docs/math.md §Conventions): the collineation G maps desired-image pixels
 to current-image pixels, ``x ∝ G x*``, for points of the reference plane; lines
 of that plane map by ``l ∝ G^-T l*``. Its Euclidean counterpart is
 ``H = K^-1 G K = R + (b/d*) n*^T``.
 
 The estimator is a float64 normalised DLT (Hartley & Zisserman, Alg. 4.2) that
 takes points and lines together. OpenCV's ``findHomography`` runs in float32
-(about 1e-8 relative, MATH.md), so it is used only for the opt-in RANSAC inlier
+(about 1e-8 relative, docs/math.md §Scale normalisation), so it is used only for the opt-in RANSAC inlier
 search, after which the inliers are refitted here in float64.
 """
 
@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from vs_env._checks import as_matrix, as_points
-from vs_env.cameras import homogeneous
+from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import skew
 
 __all__ = [
@@ -194,8 +194,8 @@ def estimate_collineation(
 def normalise_euclidean_homography(H, src, dst) -> np.ndarray:
     """Exact scale and sign of a Euclidean homography known up to a factor.
 
-    ``H = R + t n^T`` has middle singular value 1 (MATH.md, "Scale
-    normalisation"), so ``H / sigma_2(H)`` has the exact scale. The sign is then
+    ``H = R + t n^T`` has middle singular value 1 (docs/math.md
+    §Scale normalisation), so ``H / sigma_2(H)`` has the exact scale. The sign is then
     the one that sends ``src`` towards ``dst`` with a *positive* factor
     (``(H src) . dst > 0``): for the pinhole camera this is ``(H m*)_3 > 0``, for
     the unified camera it keeps sphere points off their antipodes.
@@ -220,7 +220,7 @@ def normalise_euclidean_homography(H, src, dst) -> np.ndarray:
 
 
 def normalise_collineation(G, K, x_star, x):
-    """G0 at exact scale and sign: ``G0 = K H0 K^-1`` with H0 normalised (MATH.md steps 1-3).
+    """G0 at exact scale and sign: ``G0 = K H0 K^-1`` with H0 normalised (docs/math.md §Scale normalisation).
 
     ``x_star`` and ``x`` are the (N, 2) pixel plane points used to fix the sign.
     Returns ``(G0, H0)``. After this, ``det(G0 - Phi0) = 1``.

@@ -1,7 +1,7 @@
 """Image-space path planning for central catadioptric cameras (unified model).
 
-Hadj-Abdelkader, Mezouar & Martinet, Sections III-IV, with MATH.md's
-corrections ("Central catadioptric cameras"):
+Hadj-Abdelkader, Mezouar & Martinet, Sections III-IV, with the corrections of
+docs/math.md §Central catadioptric cameras:
 
 1. Pixels are lifted to the unit sphere (stable closed form). Plane points
    obey ``X_s ∝ H X*_s`` with a *positive* factor (eq. (14)); ``-H`` sends
@@ -19,7 +19,7 @@ corrections ("Central catadioptric cameras"):
    :class:`~vs_env.planning.collineation.GeneralPath` in mirror coordinates).
    Points follow ``h_i(t) = H(t) X*_s,i + tau_i (1 - q) t0``, which equals
    ``X_i(t) / |X*_i|`` exactly, with ``tau_i = (d* - n*^T X*_i)/|X*_i|`` (zero on
-   the plane; the off-plane term is MATH.md's extension, not in the paper), and
+   the plane; the off-plane term is docs/math.md's extension, not in the paper), and
    are reprojected with the camera model. Conics follow ``h(t) ∝ H(t)^-T h*``
    through eq. (6).
 """
@@ -29,15 +29,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vs_env._checks import as_points, check_choice
+from vs_env._checks import as_points
 from vs_env.cameras import FOV_EPS, Camera, UnifiedCamera
 from vs_env.geometry.decomposition import Decomposition
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
 from vs_env.geometry.se3 import project_to_so3
 from vs_env.planning.collineation import GeneralPath, TranslationPath
+from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs
 from vs_env.planning.image_path import ImagePath
-from vs_env.planning.planner import MOTIONS, PlanningError
-from vs_env.planning.timing import TIMING_LAWS
 
 __all__ = [
     "CatadioptricImagePath",
@@ -46,9 +45,6 @@ __all__ = [
     "decompose_sphere_homography",
     "interpretation_normals",
 ]
-
-#: The planned path is checked on this many instants for points leaving the field of view.
-CHECK_INSTANTS = 201
 
 #: RANSAC on sphere points: confidence of the adaptive stop and the iteration cap.
 RANSAC_CONFIDENCE = 0.999
@@ -381,16 +377,7 @@ def plan_catadioptric_path(
     line would pass through the camera centre.
     """
     cam = as_unified(camera)
-    check_choice(motion, MOTIONS, "motion")
-    check_choice(timing, tuple(TIMING_LAWS), "timing law")
-    x0 = as_points(x0, 2, "initial points")
-    xs = as_points(xs, 2, "desired points")
-    if x0.shape != xs.shape:
-        raise ValueError(f"initial and desired points differ in shape: {x0.shape} vs {xs.shape}")
-    on_plane = np.ones(len(x0), bool) if on_plane is None else np.asarray(on_plane)
-    if on_plane.shape != (len(x0),):
-        raise ValueError(f"on_plane must be a (N,) bool mask with N = {len(x0)} points, got shape {on_plane.shape}")
-    on_plane = on_plane.astype(bool)
+    x0, xs, on_plane = check_plan_inputs(x0, xs, on_plane, motion, timing)
     hint = _unit(normal_hint)
     have_conics = initial_conics is not None or desired_conics is not None
     h_star, h0 = _normals_pair(cam, desired_conics, initial_conics)
@@ -409,7 +396,7 @@ def plan_catadioptric_path(
     # Plane points rejected as outliers are planned as off-plane points.
     P[np.flatnonzero(P)[~inl]] = False
     O = ~P
-    # Exact scale and the sign that keeps sphere points off their antipodes (MATH.md);
+    # Exact scale and the sign that keeps sphere points off their antipodes (docs/math.md §Central catadioptric cameras);
     # conics only: det H0 = d/d* > 0 (both cameras on the plane's front side).
     if P.any():
         H0 = normalise_euclidean_homography(H, Xs_star[P], Xs0[P])

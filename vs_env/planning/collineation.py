@@ -17,7 +17,7 @@ __all__ = ["RotationPath", "TranslationPath", "GeneralPath", "PROP1_MARGIN_DEG",
 
 #: Prop. 1 refuses rotations within this many degrees of 180°: there G0 does not
 #: determine the path, and near it the path is ill-conditioned like 1/(pi - phi)
-#: (MATH.md: with 0.1 px noise, 9 px error at 179.4°, 85 px at 179.94°).
+#: (docs/math.md §Proposition 1: with 0.1 px noise, 9 px error at 179.4°, 85 px at 179.94°).
 PROP1_MARGIN_DEG = 1.0
 #: A G0 whose normalised eigenvalues leave the unit circle by more than this is not a pure
 #: rotation (Prop. 1): the images then need motion="general". Noise of a few pixels stays far below.
@@ -44,10 +44,10 @@ class RotationPath(_Path):
     """Prop. 1, pure rotation: ``G(q) = A Gamma(q)`` with ``A = G0 / cbrt(det G0) = K R0 K^-1``.
 
     ``Gamma(q) = I + sin(phi q)/phi {g0} + (1 - cos(phi q))/phi^2 {g0}^2`` and
-    ``{g0} = K log(R0^T) K^-1``, computed in MATH.md's robust form:
+    ``{g0} = K log(R0^T) K^-1``, computed in the robust form of docs/math.md §Proposition 1:
     ``M = (A - A^-1)/2``, ``sin phi = sqrt(-tr(M^2)/2)``, ``cos phi = (tr A - 1)/2``,
     ``{g0} = -(phi / sin phi) M``. The paper's eq. (14) is wrong as printed
-    (MATH.md gives ``phi = arccos((D0^(-1/3) T0 - 1)/2)``) and both printed
+    (docs/math.md §Proposition 1 gives ``phi = arccos((D0^(-1/3) T0 - 1)/2)``) and both printed
     forms give nan at phi = 0; ``np.cbrt`` takes the real cube root when
     ``det G0 < 0``. The path needs no K: it is exactly calibration-free.
     """
@@ -105,7 +105,7 @@ class TranslationPath(_Path):
     """Prop. 2, pure translation: ``G(q) = q I + (1 - q) G0/alpha0`` (eq. (20)).
 
     alpha0 is the real root of ``2 a^3 - T0 a^2 + D0 = 0`` that makes
-    ``G0/alpha - I`` rank 1 (a double eigenvalue of G0): MATH.md shows that the
+    ``G0/alpha - I`` rank 1 (a double eigenvalue of G0): docs/math.md §Proposition 2 shows that the
     largest or the smallest positive root is wrong in most cases. When
     ``n*^T b0 = 0`` two roots merge and are averaged. ``G0/alpha0 = K(I + t0 n*^T)K^-1``
     at exact scale and sign, so the path is exactly calibration-free; K-hat
@@ -136,7 +136,7 @@ class TranslationPath(_Path):
 
     @staticmethod
     def root(G0) -> float:
-        """The rank-1 root alpha0 (MATH.md, "Proposition 2")."""
+        """The rank-1 root alpha0 (docs/math.md §Proposition 2)."""
         T0, D0 = np.trace(G0), np.linalg.det(G0)
         roots = np.real(np.roots([2.0, -T0, 0.0, D0]))
         nG = np.linalg.norm(G0)
@@ -156,7 +156,7 @@ class TranslationPath(_Path):
 
 
 class GeneralPath(_Path):
-    """Prop. 3, general motion, corrected (MATH.md): ``G(q) = K H(q) K^-1`` with
+    """Prop. 3, general motion, corrected (docs/math.md §Proposition 3): ``G(q) = K H(q) K^-1`` with
 
         H(q) = R0 exp(q [r0]) + (1 - q) t0 n*^T,    [r0] = log(R0^T),
 
@@ -165,7 +165,7 @@ class GeneralPath(_Path):
     which is wrong, and so is its Section 8.1 derivative; the correct one is
     ``dG/dq = -Phi0 + (G0 - Phi0) Gamma(q) {g0}``, ``{g0} = K [r0] K^-1``.
     (R0, t0, n*) come from decomposing G0 with K-hat, so this path depends on
-    K-hat: its end points do not, its middle does (MATH.md, "Calibration").
+    K-hat: its end points do not, its middle does (docs/math.md §Proposition 3).
     """
 
     motion = "general"

@@ -1,6 +1,6 @@
 """Image trajectories of points and lines along a planned collineation path.
 
-Mezouar & Chaumette, Section 6, corrected in MATH.md ("Image trajectories"):
+Mezouar & Chaumette, Section 6, corrected in docs/math.md §Image trajectories of points:
 
     h_i(t) = alpha_i(t) x_i(t) = G(t) x*_i + tau_i e(t),   e(t) = (1 - q) e0,
 
@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_env.cameras import Camera, homogeneous, normalise_lines
+from vs_env.cameras import Camera
+from vs_env.geometry.projective import homogeneous, normalise_lines
 from vs_env.planning.timing import check_instants, timing_law
 
 __all__ = ["ImagePath", "PerspectiveImagePath"]
@@ -63,7 +64,7 @@ class ImagePath:
 
         Returns rotations (3, 3) or (T, 3, 3) and scaled translations (3,) or
         (T, 3). The camera centre in F* is ``-R^T b``: it bows away from the
-        chord even though b(t) is linear (MATH.md, "Conventions").
+        chord even though b(t) is linear (docs/math.md §Conventions).
         """
         t, q, _, scalar = self._q(t)
         R, b = self._path.camera_path(q)

@@ -1,8 +1,9 @@
-"""Random catadioptric scenes for the planner oracles and benchmarks (independent of vs_env's planner).
+"""Synthetic central catadioptric scenes with ground truth, for the planner's oracles and the benchmarks.
 
 Scenes are built with scipy and projected with the sphere formula written out
-in numpy. The pose path is R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0 with
-X = R X* + b (MATH.md).
+in numpy (not with :class:`~vs_env.cameras.UnifiedCamera`, and nothing here
+uses the planner's code). The pose path is R(t) = R0 exp(q log R0^T),
+b(t) = (1 - q) b0 with X = R X* + b (docs/math.md §Conventions).
 """
 
 from __future__ import annotations
@@ -11,11 +12,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vs_env.cameras import intrinsics
+from vs_env.planning.scenes import q_of
 
-
-def q_of(t, timing):
-    t = np.asarray(t, float)
-    return 3 * t**2 - 2 * t**3 if timing == "min_acceleration" else t
+__all__ = ["Scene", "random_scene", "random_K", "project", "q_of"]
 
 
 def project(K, xi, X):
@@ -26,6 +25,7 @@ def project(K, xi, X):
 
 
 def random_K(rng):
+    """A random generalised K of a 1024x768 catadioptric image: f in [220, 340], slight skew."""
     f = rng.uniform(220, 340)
     return intrinsics(f, f * rng.uniform(0.85, 1.15), rng.uniform(480, 540), rng.uniform(360, 400), rng.uniform(-3, 3))
 

@@ -1,9 +1,10 @@
-"""Ground-truth scenes for the planner oracles (independent of vs_env's planner code).
+"""Synthetic pinhole scenes with ground truth: the planner's test oracle and the benchmarks' input.
 
 A scene is a desired frame F* with the reference plane n*^T X* = d*, points on
 and off it, and an initial pose (R0, b0) of F* in F. The ground-truth pose path
-is R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0 (MATH.md), built here with scipy
-and projected with plain numpy.
+is R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0 (docs/math.md §Conventions),
+built here with scipy and projected with plain numpy. Nothing here uses the
+planner's code, so that the tests compare it with an independent truth.
 """
 
 from __future__ import annotations
@@ -11,13 +12,19 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from vs_env.geometry import inverse_pose, transform, twist_exp
+
+__all__ = ["Scene", "random_scene", "random_K", "random_rotation", "q_of", "finite_difference_interaction_matrix"]
+
 
 def q_of(t, timing):
+    """Ground-truth timing law: ``3t^2 - 2t^3`` ("min_acceleration") or ``t`` ("min_energy")."""
     t = np.asarray(t, float)
     return 3 * t**2 - 2 * t**3 if timing == "min_acceleration" else t
 
 
 def random_K(rng, skew=True):
+    """A random K: fx in [400, 1200], non-square pixels, skew in [-5, 5] unless ``skew=False``."""
     fx = rng.uniform(400, 1200)
     fy = fx * rng.uniform(0.7, 1.4)  # non-square pixels
     s = rng.uniform(-5, 5) if skew else 0.0
@@ -32,6 +39,8 @@ def random_rotation(rng, angle_deg, axis=None):
 
 
 class Scene:
+    """Ground truth of one planning problem: K, the points ``Xs`` in F*, which are on the plane, the pose path."""
+
     def __init__(self, K, Xs, on_plane, R0, b0, n_star, d_star):
         self.K, self.Xs, self.on_plane = np.asarray(K, float), np.asarray(Xs, float), np.asarray(on_plane, bool)
         self.R0, self.b0 = np.asarray(R0, float), np.asarray(b0, float)
@@ -102,8 +111,6 @@ def finite_difference_interaction_matrix(cam, P, h=1e-6):
     The points are fixed in the world: in the moved camera, ``X' = (c M c')^-1 X``; the
     independent oracle of any camera's ``interaction_matrix`` (twist ``[v; w]``).
     """
-    from vs_env.geometry import inverse_pose, transform, twist_exp
-
     cols = []
     for k in range(6):
         twist = np.zeros(6)
