@@ -114,6 +114,14 @@ def test_fundamental_matrix_against_ground_truth_and_opencv():
     assert _same_up_to_scale(Fcv, F_true, 1e-5)
 
 
+def test_fundamental_matrix_from_exactly_eight_points():
+    """The minimum of the 8-point algorithm: the unique F, not the 8th singular vector of A."""
+    sc = random_scene(np.random.default_rng(9), n_plane=3, n_off=5)
+    F, _ = fundamental_matrix(sc.desired, sc.initial)
+    F_true = np.linalg.inv(sc.K).T @ skew(sc.b0) @ sc.R0 @ np.linalg.inv(sc.K)
+    assert _same_up_to_scale(F, F_true, 1e-8)
+
+
 def test_virtual_plane_collineation_is_the_plane_homography():
     rng = np.random.default_rng(10)
     sc = random_scene(rng, n_plane=0 + 4, n_off=8)

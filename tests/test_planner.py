@@ -378,6 +378,32 @@ def test_nonplanar_target_with_a_three_point_virtual_plane():
     np.testing.assert_allclose(path.depth_ratios(0.5), rho_gt, rtol=1e-6)
 
 
+@pytest.mark.parametrize("seed", range(20))
+def test_virtual_plane_is_exact_at_eight_points(seed):
+    """Section 8.3's minimum, 3 plane + 5 off-plane points: F from 8 points is unique.
+
+    Before the fix the thin SVD of the (8, 9) system returned its 8th singular vector, not
+    the null vector: 16 of these 20 scenes were refused and a planned one started 36 px off.
+    """
+    sc = random_scene(np.random.default_rng(seed), n_plane=3, n_off=5)
+    path = plan(sc)
+    scale = np.abs(sc.initial).max()
+    np.testing.assert_allclose(path.points(0.0), sc.initial, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(path.points(1.0), sc.desired, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+
+
+def test_virtual_plane_degenerate_configurations_are_named():
+    """Eight points that do not fix F (no translation; every point on one plane) say so."""
+    sc = random_scene(np.random.default_rng(3), n_plane=3, n_off=5)
+    rot = Scene(sc.K, sc.Xs, sc.on_plane, sc.R0, np.zeros(3), sc.n_star, sc.d_star)
+    flat = random_scene(np.random.default_rng(3), n_plane=8, n_off=0)
+    three = np.r_[np.ones(3, bool), np.zeros(5, bool)]
+    for x0, xs, K in ((rot.initial, rot.desired, rot.K), (flat.initial, flat.desired, flat.K)):
+        with pytest.raises(ValueError, match="do not determine a fundamental matrix"):
+            plan_image_path(x0, xs, PinholeCamera(K), on_plane=three)
+
+
 def test_ransac_outliers_do_not_spoil_the_off_plane_points():
     """Plane points rejected by RANSAC are planned off the plane but never vote for the epipole."""
     sc = random_scene(np.random.default_rng(80), n_plane=12, n_off=3)

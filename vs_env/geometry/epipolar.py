@@ -24,9 +24,16 @@ from vs_env.geometry.se3 import skew
 
 __all__ = ["fundamental_matrix", "epipole_current", "virtual_plane_collineation", "refine_plane_and_parallax"]
 
+#: The 8-point system (Hartley-conditioned, unit rows) must have rank 8: its 8th singular
+#: value at least this fraction of the 1st, else F is not determined by the points.
+FUNDAMENTAL_RANK_RTOL = 1e-8
+
 
 def fundamental_matrix(x_star, x, ransac: bool = False, ransac_threshold_px: float = 1.0, seed: int | None = 0):
     """F with ``x^T F x* = 0``, by the float64 normalised 8-point algorithm with rank 2 enforced.
+
+    Exact (to rounding) from 8 or more exact correspondences in general position.
+    Raises ValueError when they do not determine F (see ``FUNDAMENTAL_RANK_RTOL``).
 
     ``ransac=True`` first selects inliers with ``cv2.findFundamentalMat(FM_RANSAC)``.
     Returns ``(F, inliers)`` with F of unit Frobenius norm.
@@ -49,9 +56,19 @@ def fundamental_matrix(x_star, x, ransac: bool = False, ransac_threshold_px: flo
     a = homogeneous(x_star[inliers]) @ Ts.T
     b = homogeneous(x[inliers]) @ Tc.T
     A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)  # b^T F a = vec(b a^T) . vec(F)
+    if len(A) < 9:
+        # With exactly 8 points A is (8, 9): its null vector is the 9th right singular vector,
+        # which a thin SVD of the 8 rows does not return. A zero row leaves the null space as is.
+        A = np.vstack([A, np.zeros((9 - len(A), 9))])
     _, sv, Vt = np.linalg.svd(A, full_matrices=False)
-    if len(A) > 8 and sv[7] < 1e-8 * sv[0]:
-        raise ValueError("the points do not determine a fundamental matrix (a critical configuration, e.g. all on one plane)")
+    # 8 correspondences in general position fix F (a 1-D null space); a second null direction
+    # means they do not (FUNDAMENTAL_RANK_RTOL).
+    if sv[7] < FUNDAMENTAL_RANK_RTOL * sv[0]:
+        raise ValueError(
+            f"the {len(x)} point correspondences do not determine a fundamental matrix (a degenerate "
+            "configuration: the camera did not translate, all points lie on one plane, or points and "
+            "both camera centres lie on one quadric); add points off those surfaces, or give 4 plane points"
+        )
     Fc = Vt[-1].reshape(3, 3)
     U, s, Vt2 = np.linalg.svd(Fc)
     Fc = U @ np.diag([s[0], s[1], 0.0]) @ Vt2
