@@ -78,6 +78,21 @@ def test_bad_K(K_bad, msg):
         PinholeCamera(K_bad)
 
 
+@pytest.mark.parametrize("fx, fy", [(-500.0, 500.0), (500.0, -400.0), (-500.0, -500.0)])
+def test_non_positive_focal_lengths_are_refused(fx, fy):
+    """A negative focal length mirrors the image: refused, with both focal lengths named."""
+    with pytest.raises(ValueError, match="focal lengths must be positive"):
+        PinholeCamera(intrinsics(fx, fy, 320.0, 240.0))
+
+
+def test_pixels_at_an_absurd_scale_are_refused():
+    """1e12 x the pixels: a ValueError naming the scale, never a LinAlgError or a RuntimeWarning."""
+    cam = PinholeCamera(K)
+    cam.check_pixels([[320.0, 240.0], [1e5, -1e5]])  # far outside the image, still a ray
+    with pytest.raises(ValueError, match="focal lengths from the principal point"):
+        cam.check_pixels([[320.0, 240.0], [3.2e14, 2.4e14]])
+
+
 def test_bad_points():
     cam = PinholeCamera(K)
     with pytest.raises(ValueError, match="behind"):

@@ -43,6 +43,12 @@ def test_xi_outside_unit_interval_is_refused(xi):
         UnifiedCamera(K, xi)
 
 
+@pytest.mark.parametrize("fx, fy", [(-300.0, 300.0), (300.0, -250.0)])
+def test_non_positive_focal_lengths_are_refused(fx, fy):
+    with pytest.raises(ValueError, match="focal lengths must be positive"):
+        UnifiedCamera(intrinsics(fx, fy, 512.0, 384.0), 0.8)
+
+
 def test_xi_end_points_accepted_and_kept_by_with_intrinsics():
     for xi in (0.0, 1.0):
         cam = UnifiedCamera(K, xi, 800, 600)

@@ -39,13 +39,18 @@ def fov_intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
     return intrinsics(f, f, width / 2.0 - 0.5, height / 2.0 - 0.5)
 
 
+#: Measured pixels more than this many focal lengths from the principal point (|K^-1 x|, a
+#: ray 89.94° off the optical axis) are refused by :meth:`Camera.check_pixels`.
+MAX_NORMALISED = 1e3
+
+
 class Camera:
     """Base of the camera models: intrinsics, image size and pixel helpers.
 
     Parameters
     ----------
     K : (3, 3) array
-        Intrinsic matrix; finite, invertible, with last row ``[0, 0, 1]``.
+        Intrinsic matrix; finite, invertible, with positive fx and fy and last row ``[0, 0, 1]``.
     width, height : int
         Image size in pixels; features outside ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``
         are outside the image.
@@ -61,6 +66,11 @@ class Camera:
             raise ValueError(f"K's last row must be [0, 0, 1], got {K[2].tolist()}")
         if abs(np.linalg.det(K)) < 1e-12 or np.linalg.cond(K) > 1e12:
             raise ValueError("K is singular: fx and fy must be non-zero")
+        if not (K[0, 0] > 0.0 and K[1, 1] > 0.0):
+            raise ValueError(
+                f"K's focal lengths must be positive (fx = {K[0, 0]:g}, fy = {K[1, 1]:g}); a negative one "
+                "mirrors the image, which these camera models do not describe"
+            )
         if int(width) <= 0 or int(height) <= 0:
             raise ValueError(f"image size must be positive, got {width}x{height}")
         self.K = K
@@ -83,6 +93,24 @@ class Camera:
         """(N, 2) pixels -> (N, 3) normalised homogeneous coordinates ``m = K^-1 [u, v, 1]``."""
         uv = as_points(uv, 2, "uv")
         return homogeneous(uv) @ self.K_inv.T
+
+    def check_pixels(self, uv, name: str = "pixels") -> np.ndarray:
+        """Validated (N, 2) measured pixels: finite, and within ``MAX_NORMALISED`` focal lengths of the principal point.
+
+        A measured feature lies in (or near) the image; a pixel at ``|K^-1 x| > MAX_NORMALISED``
+        is a ray within 0.06° of the image plane, where the planner's linear algebra no longer
+        holds (wrong units, or a scale error upstream).
+        """
+        uv = as_points(uv, 2, name)
+        r = np.linalg.norm(self.normalised(uv)[:, :2], axis=1)
+        if np.any(r > MAX_NORMALISED):
+            i = int(np.argmax(r))
+            raise ValueError(
+                f"{name}: row {i} {uv[i].tolist()} is {r[i]:.3g} focal lengths from the principal point "
+                f"(more than MAX_NORMALISED = {MAX_NORMALISED:g}, a ray 89.94° off the optical axis); "
+                "pixels must be measured in this camera's image (check their units and scale)"
+            )
+        return uv
 
     def in_image(self, uv) -> np.ndarray:
         """(N,) bool: the pixel lies inside the image rectangle."""

@@ -35,7 +35,7 @@ from vs_env.geometry.decomposition import Decomposition
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
 from vs_env.geometry.se3 import project_to_so3
 from vs_env.planning.collineation import GeneralPath, TranslationPath
-from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs
+from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs, check_plane_model
 from vs_env.planning.image_path import ImagePath
 
 __all__ = [
@@ -377,7 +377,7 @@ def plan_catadioptric_path(
     line would pass through the camera centre.
     """
     cam = as_unified(camera)
-    x0, xs, on_plane = check_plan_inputs(x0, xs, on_plane, motion, timing)
+    x0, xs, on_plane = check_plan_inputs(camera, x0, xs, on_plane, motion, timing)
     hint = _unit(normal_hint)
     have_conics = initial_conics is not None or desired_conics is not None
     h_star, h0 = _normals_pair(cam, desired_conics, initial_conics)
@@ -400,6 +400,8 @@ def plan_catadioptric_path(
     # conics only: det H0 = d/d* > 0 (both cameras on the plane's front side).
     if P.any():
         H0 = normalise_euclidean_homography(H, Xs_star[P], Xs0[P])
+        # The plan starts at H0 X*_s: refuse a planar model that the plane points contradict.
+        check_plane_model(lambda u: _transfer(cam, H0, u), xs[P], x0[P], np.flatnonzero(P), motion)
     else:
         H0 = H / np.linalg.svd(H, compute_uv=False)[1]
         H0 = H0 * np.sign(np.linalg.det(H0))
@@ -452,6 +454,12 @@ def plan_catadioptric_path(
     )
     _check_visible(image_path)
     return image_path
+
+
+def _transfer(cam, H, uv):
+    """Desired pixels mapped through the sphere homography H; inf where the image is out of view."""
+    uv, D, rho = cam._image_of(cam.lift(uv) @ H.T)
+    return np.where((D > FOV_EPS * rho)[:, None], uv, np.inf)
 
 
 def _unit(v) -> np.ndarray:

@@ -27,7 +27,7 @@ from vs_env.geometry.epipolar import fundamental_matrix, refine_plane_and_parall
 from vs_env.geometry.homography import estimate_collineation, normalise_euclidean_homography
 from vs_env.geometry.projective import homogeneous
 from vs_env.planning.collineation import GeneralPath, RotationPath, TranslationPath
-from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs
+from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs, check_plane_model
 from vs_env.planning.image_path import PerspectiveImagePath
 
 __all__ = ["plan_perspective_path", "TRANSLATION_MODEL_PX"]
@@ -55,7 +55,7 @@ def plan_perspective_path(
     Arguments as :func:`~vs_env.planning.plan_image_path`. Raises ValueError for bad
     input and PlanningError when a planned point would pass behind the camera.
     """
-    x0, xs, on_plane = check_plan_inputs(x0, xs, on_plane, motion, timing)
+    x0, xs, on_plane = check_plan_inputs(camera, x0, xs, on_plane, motion, timing)
     ransac_thr = ransac_threshold_px
     K = camera.K
     Kinv = camera.K_inv
@@ -92,6 +92,8 @@ def plan_perspective_path(
             idx = np.flatnonzero(on_plane)
             on_plane = on_plane.copy()
             on_plane[idx[~inl]] = False
+        # The plan starts at G0 x*: refuse a planar model that the plane points contradict.
+        check_plane_model(lambda u: _transfer(G0, u), xs[on_plane], x0[on_plane], np.flatnonzero(on_plane), motion)
         e_img = None
 
     m_star = homogeneous(xs) @ Kinv.T
@@ -154,6 +156,12 @@ def plan_perspective_path(
     image_path = PerspectiveImagePath(camera, path, timing, xs, x0, tau, on_plane, lines_star=lines_star)
     _check_in_front(image_path)
     return image_path
+
+
+def _transfer(G, uv):
+    """Pixels ``uv`` mapped by the collineation G (dehomogenised)."""
+    h = homogeneous(uv) @ G.T
+    return h[:, :2] / h[:, 2:3]
 
 
 def _decompose_lines_only(G0, K, normal_hint):

@@ -39,7 +39,7 @@ def plan_image_path(
     initial, desired : (N, 2) pixels at t = 0 and t = 1.
     camera : the ASSUMED camera (K-hat), a :class:`~vs_env.cameras.PinholeCamera`
         or :class:`~vs_env.cameras.UnifiedCamera`.
-    on_plane : (N,) bool, or None for "every point on the reference plane".
+    on_plane : (N,) bool mask (boolean dtype), or None for "every point on the reference plane".
         At least 4 plane points (or 4 plane features counting lines) are needed;
         exactly 3 with at least 8 points in all selects the virtual plane through
         those 3 (Section 8.3, via a fundamental matrix).
@@ -54,6 +54,10 @@ def plan_image_path(
         Under Prop. 1 (no translation, so no plane is observable) it is also the
         plane normal that the depth ratios assume.
 
+    ValueError for bad input: among others a non-boolean ``on_plane``, pixels more than
+    ``MAX_NORMALISED`` focal lengths from the principal point, and plane points that the
+    fitted planar model misses by more than ``PLANE_MODEL_PX`` (5 px, first-order distance
+    over both images: points off the plane must be marked ``on_plane=False``).
     Prop. 1 refuses images that are not a pure rotation (eigenvalues of
     ``G0/det(G0)^(1/3)`` off the unit circle) and Prop. 2 images that its
     rank-1 pure-translation model misses by more than ``TRANSLATION_MODEL_PX``.
@@ -63,9 +67,7 @@ def plan_image_path(
     ImagePath with ``points``, ``point_velocities``, ``depth_ratios``,
     ``collineation``, ``camera_path`` (and ``lines`` / ``conics``).
     """
-    if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be a PinholeCamera or UnifiedCamera, got {type(camera).__name__}")
-    x0, xs, on_plane = check_plan_inputs(initial, desired, on_plane, motion, timing)
+    x0, xs, on_plane = check_plan_inputs(camera, initial, desired, on_plane, motion, timing)
     common = dict(ransac=ransac, ransac_threshold_px=ransac_threshold_px, normal_hint=normal_hint)
     if getattr(camera, "xi", 0.0) != 0.0 or initial_conics is not None or desired_conics is not None:
         return plan_catadioptric_path(
