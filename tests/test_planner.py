@@ -489,6 +489,85 @@ def test_bad_input_messages(scene):
         path.lines(0.5)
 
 
+def test_on_plane_must_be_a_boolean_mask(scene):
+    """np.arange(N) is not a mask: read as truthy it planned every point on the plane (33 px off)."""
+    cam = PinholeCamera(scene.K)
+    for bad in (np.arange(len(scene.initial)), scene.on_plane.astype(int), scene.on_plane.astype(float)):
+        with pytest.raises(ValueError, match="boolean mask"):
+            plan_image_path(scene.initial, scene.desired, cam, on_plane=bad)
+    plan_image_path(scene.initial, scene.desired, cam, on_plane=list(scene.on_plane))  # a list of bools is a mask
+
+
+@pytest.mark.parametrize("scale", [1e9, 1e12])
+def test_pixels_at_an_absurd_scale_give_a_value_error(scene, scale):
+    """Before: LinAlgError (1e12) or a RuntimeWarning (1e9) from deep inside the decomposition."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="focal lengths from the principal point"):
+            plan_image_path(scene.initial * scale, scene.desired * scale, PinholeCamera(scene.K), on_plane=scene.on_plane)
+
+
+def _bumpy_plane_scene(rng, n_plane=6, n_bumped=2, bump=(0.04, 0.05)):
+    """A planar scene where ``n_bumped`` of the "plane" points sit 4-5 cm off it (both sides)."""
+    sc = random_scene(rng, n_plane=n_plane + n_bumped, n_off=0)
+    Xs = sc.Xs.copy()
+    Xs[n_plane:] += sc.n_star * (rng.uniform(*bump, (n_bumped, 1)) * rng.choice([-1.0, 1.0], (n_bumped, 1)))
+    return Scene(sc.K, Xs, np.ones(n_plane + n_bumped, bool), sc.R0, sc.b0, sc.n_star, sc.d_star)
+
+
+def test_points_off_the_plane_declared_on_it_are_refused():
+    """on_plane=None with 2 of 8 points 4-5 cm off the plane: no silent plan.
+
+    Before the check these plans started up to tens of px from the initial image. Oracle:
+    the bumped points' distance to the TRUE plane homography, over both images; where it
+    exceeds 3 PLANE_MODEL_PX no least-squares fit can absorb the bumps, so the planner
+    must refuse. Declared off the plane, the same points plan exactly.
+    """
+    from vs_env.planning.common import PLANE_MODEL_PX
+
+    refused = 0
+    for seed in range(20):
+        sc = _bumpy_plane_scene(np.random.default_rng(seed))
+        G = sc.K @ sc.H(0.0) @ np.linalg.inv(sc.K)
+        h0, hs = homogeneous(sc.desired) @ G.T, homogeneous(sc.initial) @ np.linalg.inv(G).T
+        e0 = np.linalg.norm(h0[:, :2] / h0[:, 2:3] - sc.initial, axis=1)[6:]
+        es = np.linalg.norm(hs[:, :2] / hs[:, 2:3] - sc.desired, axis=1)[6:]
+        if min(np.max(e0), np.max(es)) > 3 * PLANE_MODEL_PX:
+            refused += 1
+            with pytest.raises(ValueError, match="does not explain the plane points"):
+                plan_image_path(sc.initial, sc.desired, PinholeCamera(sc.K), on_plane=None)
+        mask = np.r_[np.ones(6, bool), np.zeros(2, bool)]
+        path = plan_image_path(sc.initial, sc.desired, PinholeCamera(sc.K), on_plane=mask)
+        np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+    assert refused >= 15
+
+
+def test_plane_model_check_accepts_one_pixel_noise():
+    """The threshold (5 px over both images) is far above 1 px of Gaussian noise: no refusal in 40 scenes.
+
+    Seed 83 sees the plane almost edge-on (a 41 px wide initial image): the DLT's algebraic
+    fit misses a point by 5.6 px there, and the geometric refinement brings it back.
+    """
+    from vs_env.planning.common import PLANE_MODEL_PX, plane_model_distances
+
+    worst = 0.0
+    for seed in range(60, 100):
+        rng = np.random.default_rng(seed)
+        sc = random_scene(rng, n_plane=8, n_off=0)
+        x0 = sc.initial + rng.normal(0.0, 1.0, sc.initial.shape)
+        xs = sc.desired + rng.normal(0.0, 1.0, sc.desired.shape)
+        G0 = sc.K @ sc.H(0.0) @ np.linalg.inv(sc.K)  # the true model: d is the noise's own distance
+        h = lambda u: (homogeneous(u) @ G0.T)[:, :2] / (homogeneous(u) @ G0.T)[:, 2:3]  # noqa: E731
+        worst = max(worst, float(plane_model_distances(h, xs, x0).max()))
+        try:
+            plan_image_path(x0, xs, PinholeCamera(sc.K))
+        except PlanningError:
+            pass  # noise can still put a planned point behind the camera; that is another check
+    assert worst < PLANE_MODEL_PX
+
+
 def test_degenerate_plane_points(scene):
     cam = PinholeCamera(scene.K)
     line = np.c_[np.linspace(100, 500, 5), np.linspace(100, 300, 5)]

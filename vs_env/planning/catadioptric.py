@@ -401,7 +401,9 @@ def plan_catadioptric_path(
     if P.any():
         H0 = normalise_euclidean_homography(H, Xs_star[P], Xs0[P])
         # The plan starts at H0 X*_s: refuse a planar model that the plane points contradict.
-        check_plane_model(lambda u: _transfer(cam, H0, u), xs[P], x0[P], np.flatnonzero(P), motion)
+        H_checked = check_plane_model(lambda M: _transfer_of(cam, M), H0, xs[P], x0[P], np.flatnonzero(P), motion)
+        if H_checked is not H0:
+            H0 = normalise_euclidean_homography(H_checked, Xs_star[P], Xs0[P])
     else:
         H0 = H / np.linalg.svd(H, compute_uv=False)[1]
         H0 = H0 * np.sign(np.linalg.det(H0))
@@ -456,10 +458,14 @@ def plan_catadioptric_path(
     return image_path
 
 
-def _transfer(cam, H, uv):
-    """Desired pixels mapped through the sphere homography H; inf where the image is out of view."""
-    uv, D, rho = cam._image_of(cam.lift(uv) @ H.T)
-    return np.where((D > FOV_EPS * rho)[:, None], uv, np.inf)
+def _transfer_of(cam, H):
+    """The pixel map of the sphere homography H (positive factor); inf where the image is out of view."""
+
+    def transfer(uv):
+        uv, D, rho = cam._image_of(cam.lift(uv) @ H.T)
+        return np.where((D > FOV_EPS * rho)[:, None], uv, np.inf)
+
+    return transfer
 
 
 def _unit(v) -> np.ndarray:

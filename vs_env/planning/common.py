@@ -99,13 +99,46 @@ def plane_model_distances(transfer, x_star, x, step_px: float = 1e-3) -> np.ndar
     return np.where(np.isfinite(d), d, np.inf)
 
 
-def check_plane_model(transfer, x_star, x, index=None, motion: str = "general") -> None:
-    """ValueError when the fitted planar model misses a plane point by more than ``PLANE_MODEL_PX``.
+def _sampson_residuals(transfer, x_star, x, step_px: float = 1e-3) -> np.ndarray:
+    """(2N,) whitened residuals ``L_i^-1 e_i`` with ``L_i L_i^T = I + J_i J_i^T``: their squares sum to d_i^2."""
+    with np.errstate(all="ignore"):
+        e = transfer(x_star) - x
+        J = np.empty((len(x), 2, 2))
+        for k in range(2):
+            dx = np.zeros(2)
+            dx[k] = step_px
+            J[:, :, k] = (transfer(x_star + dx) - transfer(x_star - dx)) / (2.0 * step_px)
+        L = np.linalg.cholesky(np.eye(2) + J @ np.swapaxes(J, 1, 2))
+        r = np.linalg.solve(L, e[..., None])[..., 0]
+    return np.where(np.isfinite(r), r, 1e6 * PLANE_MODEL_PX).ravel()
 
+
+def check_plane_model(make_transfer, M, x_star, x, index=None, motion: str = "general") -> np.ndarray:
+    """The planar model M, refined if needed; ValueError if it misses a plane point by more than ``PLANE_MODEL_PX``.
+
+    ``make_transfer(M)`` is the pixel transfer of a (3, 3) collineation M (pixels or sphere
+    points). The DLT minimises an algebraic error, which under strong foreshortening can
+    miss noisy points by more than their geometric distance: when it fails the test, M is
+    first refined on the distance itself (``scipy.optimize.least_squares``), and only a
+    model that still misses is refused. Returns M unchanged when it passes at once.
     ``index`` maps the rows back to the caller's point numbers (default 0..N-1). Under
     ``motion="rotation"`` every point must fit the model (the infinite homography).
     """
-    d = plane_model_distances(transfer, x_star, x)
+    M = np.asarray(M, float)
+    d = plane_model_distances(make_transfer(M), x_star, x)
+    if len(d) and d.max() > PLANE_MODEL_PX and len(d) > 4:
+        from scipy.optimize import least_squares
+
+        scale = np.linalg.norm(M)
+
+        def residuals(p):
+            return np.r_[_sampson_residuals(make_transfer(p.reshape(3, 3)), x_star, x), np.sum(p * p) / scale**2 - 1.0]
+
+        sol = least_squares(residuals, M.ravel(), method="lm", max_nfev=100 * 9)
+        M_ref = sol.x.reshape(3, 3)
+        d_ref = plane_model_distances(make_transfer(M_ref), x_star, x)
+        if d_ref.max() < d.max():
+            M, d = M_ref, d_ref
     if len(d) and d.max() > PLANE_MODEL_PX:
         index = np.arange(len(d)) if index is None else np.asarray(index)
         bad = index[d > PLANE_MODEL_PX].tolist()
@@ -119,3 +152,4 @@ def check_plane_model(transfer, x_star, x, index=None, motion: str = "general") 
             f"the reference-plane model does not explain the plane points: the homography fitted to them {fit}. "
             "Points off the plane need on_plane=False; outliers need ransac=True"
         )
+    return M

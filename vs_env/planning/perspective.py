@@ -93,7 +93,7 @@ def plan_perspective_path(
             on_plane = on_plane.copy()
             on_plane[idx[~inl]] = False
         # The plan starts at G0 x*: refuse a planar model that the plane points contradict.
-        check_plane_model(lambda u: _transfer(G0, u), xs[on_plane], x0[on_plane], np.flatnonzero(on_plane), motion)
+        G0 = check_plane_model(_transfer_of, G0, xs[on_plane], x0[on_plane], np.flatnonzero(on_plane), motion)
         e_img = None
 
     m_star = homogeneous(xs) @ Kinv.T
@@ -158,10 +158,14 @@ def plan_perspective_path(
     return image_path
 
 
-def _transfer(G, uv):
-    """Pixels ``uv`` mapped by the collineation G (dehomogenised)."""
-    h = homogeneous(uv) @ G.T
-    return h[:, :2] / h[:, 2:3]
+def _transfer_of(G):
+    """The pixel map of the collineation G (dehomogenised)."""
+
+    def transfer(uv):
+        h = homogeneous(uv) @ G.T
+        return h[:, :2] / h[:, 2:3]
+
+    return transfer
 
 
 def _decompose_lines_only(G0, K, normal_hint):
