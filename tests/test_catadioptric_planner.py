@@ -312,6 +312,43 @@ def test_bad_input_is_refused():
         catadioptric_homography(cam, project(sc.K, xi, Xc), project(sc.K, xi, Xc + [0.1, 0.0, 0.0]))
 
 
+def test_catadioptric_on_plane_mask_and_pixel_scale_are_checked():
+    """The shared input checks hold for the unified camera too: boolean mask, sane pixel scale."""
+    import warnings
+
+    sc = random_scene(np.random.default_rng(72), 0.8)
+    cam = UnifiedCamera(sc.K, 0.8, 1024, 768)
+    x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+    with pytest.raises(ValueError, match="boolean mask"):
+        plan_image_path(x0, xs, cam, on_plane=np.arange(len(x0)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="focal lengths from the principal point"):
+            plan_image_path(x0 * 1e12, xs * 1e12, cam, on_plane=sc.on_plane)
+
+
+@pytest.mark.parametrize("xi", XIS)
+def test_catadioptric_points_off_the_plane_declared_on_it_are_refused(xi):
+    """Off-plane points passed as plane points (on_plane=None): the sphere homography misses them.
+
+    Oracle: their distance to the true H's transfer; above 3 PLANE_MODEL_PX the planner must refuse.
+    """
+    from vs_env.planning.common import PLANE_MODEL_PX
+
+    refused = 0
+    for seed in range(8):
+        sc = random_scene(np.random.default_rng([seed, 5]), xi, n_plane=6, n_off=3)
+        cam = UnifiedCamera(sc.K, xi, 1024, 768)
+        x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+        Xs0 = cam.lift(xs) @ sc.H(0.0).T  # true plane transfer of the desired sphere points
+        miss = np.linalg.norm(project(sc.K, xi, Xs0) - x0, axis=1)[6:]
+        if miss.max() > 3 * PLANE_MODEL_PX:
+            refused += 1
+            with pytest.raises(ValueError, match="plane points"):  # the model's miss, or its sign
+                plan_image_path(x0, xs, cam, on_plane=None)
+    assert refused >= 6
+
+
 def test_direct_calls_validate_their_arguments():
     sc = random_scene(np.random.default_rng(71), 0.8)
     cam = UnifiedCamera(sc.K, 0.8, 1024, 768)

@@ -33,6 +33,14 @@ MOTIONS = ("general", "rotation", "translation")
 #: few cm off a plane seen from ~1 m miss it by 10 px or more.
 PLANE_MODEL_PX = 5.0
 
+#: The normalised DLT minimises an algebraic error, close to but not the geometric one: a
+#: fit that misses by up to this many times PLANE_MODEL_PX is refined on the geometric
+#: distance before the verdict (on noisy edge-on views the two differed by a factor 1.5);
+#: a worse miss is a wrong model, refused at once.
+REFINE_FACTOR = 3.0
+#: Cap on the residual evaluations of that refinement (Levenberg-Marquardt, 9 parameters).
+REFINE_MAX_NFEV = 200
+
 #: A planned path is checked on this many evenly spaced instants of [0, 1] for points that
 #: leave the camera's field of view (behind a pinhole camera, outside a mirror's cone).
 CHECK_INSTANTS = 201
@@ -118,15 +126,15 @@ def check_plane_model(make_transfer, M, x_star, x, index=None, motion: str = "ge
 
     ``make_transfer(M)`` is the pixel transfer of a (3, 3) collineation M (pixels or sphere
     points). The DLT minimises an algebraic error, which under strong foreshortening can
-    miss noisy points by more than their geometric distance: when it fails the test, M is
-    first refined on the distance itself (``scipy.optimize.least_squares``), and only a
-    model that still misses is refused. Returns M unchanged when it passes at once.
+    miss noisy points by more than their geometric distance: when it fails the test by
+    less than ``REFINE_FACTOR``, M is first refined on the distance itself
+    (``scipy.optimize.least_squares``), and only a model that still misses is refused. Returns M unchanged when it passes at once.
     ``index`` maps the rows back to the caller's point numbers (default 0..N-1). Under
     ``motion="rotation"`` every point must fit the model (the infinite homography).
     """
     M = np.asarray(M, float)
     d = plane_model_distances(make_transfer(M), x_star, x)
-    if len(d) and d.max() > PLANE_MODEL_PX and len(d) > 4:
+    if len(d) > 4 and PLANE_MODEL_PX < d.max() <= REFINE_FACTOR * PLANE_MODEL_PX:
         from scipy.optimize import least_squares
 
         scale = np.linalg.norm(M)
@@ -134,7 +142,7 @@ def check_plane_model(make_transfer, M, x_star, x, index=None, motion: str = "ge
         def residuals(p):
             return np.r_[_sampson_residuals(make_transfer(p.reshape(3, 3)), x_star, x), np.sum(p * p) / scale**2 - 1.0]
 
-        sol = least_squares(residuals, M.ravel(), method="lm", max_nfev=100 * 9)
+        sol = least_squares(residuals, M.ravel(), method="lm", max_nfev=REFINE_MAX_NFEV)
         M_ref = sol.x.reshape(3, 3)
         d_ref = plane_model_distances(make_transfer(M_ref), x_star, x)
         if d_ref.max() < d.max():
