@@ -102,7 +102,10 @@ class Camera:
         holds (wrong units, or a scale error upstream).
         """
         uv = as_points(uv, 2, name)
-        r = np.linalg.norm(self.normalised(uv)[:, :2], axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 px overflows to inf: refused below
+            m = uv @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
+            r = np.hypot(m[:, 0], m[:, 1])
+        r = np.where(np.isfinite(r), r, np.inf)
         if np.any(r > MAX_NORMALISED):
             i = int(np.argmax(r))
             raise ValueError(

@@ -77,8 +77,12 @@ class RotationPath(_Path):
                 "determine the rotation path (Prop. 1 is ill-conditioned like 1/(pi - phi)); "
                 "use motion='general', which decomposes G0 with K-hat"
             )
-        self.A, self.phi = A, phi
+        self.phi = phi
         self.g0 = -M / np.sinc(phi / np.pi)  # phi/sin(phi) -> 1 as phi -> 0
+        # A = K R0 K^-1 only for exact images; then A Gamma(1) = I. For noisy ones the path
+        # must still end at the desired image, so it starts from Gamma(1)^-1 (= A to rounding
+        # on exact data) and the planner checks that this start reproduces the initial image.
+        self.A = np.linalg.inv(self._Gamma(np.ones(1))[0])
         self.K = np.asarray(K_hat, float)
         self.e0 = np.zeros(3)
         n = np.asarray(n_star_hint, float)
@@ -116,10 +120,10 @@ class TranslationPath(_Path):
 
     def __init__(self, G0, K_hat, m_star_plane):
         G0 = np.asarray(G0, float)
-        self.alpha0 = self.root(G0)
-        self.Phi = G0 / self.alpha0 - np.eye(3)
         self.K = K = np.asarray(K_hat, float)
         Kinv = np.linalg.inv(K)
+        self.alpha0 = self.polish_root(self.root(G0), Kinv @ G0 @ K)
+        self.Phi = G0 / self.alpha0 - np.eye(3)
         # K^-1 Phi K = t0 n*^T: rank 1, split with |n*| = 1 and n*^T m* > 0 (plane in front).
         U, s, Vt = np.linalg.svd(Kinv @ self.Phi @ K)
         if s[0] < 1e-12:
@@ -144,6 +148,23 @@ class TranslationPath(_Path):
         best = int(np.argmin(score))
         close = [a for a in roots if abs(a - roots[best]) <= 1e-4 * abs(roots[best])]
         return float(np.mean(close))
+
+    @staticmethod
+    def polish_root(alpha, H) -> float:
+        """alpha0 to rounding accuracy: ``|alpha0| = sigma_2(H)`` with ``H = K-hat^-1 G0 K-hat``.
+
+        Where two roots of the cubic merge (``n*^T b0 -> 0``, which includes small
+        translations) ``np.roots`` finds them to only sqrt(eps), 1e-8, and the rank-1
+        split then misses the initial image by that fraction. ``H = alpha0 (I + t n^T)``
+        for any K-hat, and the middle singular value of ``I + t n^T`` is 1 (as for a
+        Euclidean homography, docs/math.md §Scale normalisation), so ``sigma_2(H)`` is
+        ``|alpha0|``, and singular values are accurate to eps ``|H|`` whatever their
+        multiplicity. Kept only when it confirms the root (1e-4), e.g. not on noisy images
+        far from a translation, which the planner refuses anyway.
+        """
+        s2 = np.linalg.svd(np.asarray(H, float), compute_uv=False)[1]
+        polished = float(np.copysign(s2, alpha))
+        return polished if abs(polished - alpha) <= 1e-4 * abs(alpha) else float(alpha)
 
     def G(self, q):
         return np.eye(3) + (1.0 - q)[:, None, None] * self.Phi

@@ -30,10 +30,13 @@ from vs_env.planning.collineation import GeneralPath, RotationPath, TranslationP
 from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs, check_plane_model
 from vs_env.planning.image_path import PerspectiveImagePath
 
-__all__ = ["plan_perspective_path", "TRANSLATION_MODEL_PX"]
+__all__ = ["plan_perspective_path", "MOTION_MODEL_PX", "TRANSLATION_MODEL_PX"]
 
-#: Prop. 2 refuses images that its pure-translation model misses by more than this (px).
-TRANSLATION_MODEL_PX = 5.0
+#: Props 1 and 2 refuse images that their pure-rotation or pure-translation model misses by
+#: more than this (px, initial image of the plane points).
+MOTION_MODEL_PX = 5.0
+#: The former name, when only Prop. 2 had this check.
+TRANSLATION_MODEL_PX = MOTION_MODEL_PX
 
 
 def plan_perspective_path(
@@ -116,19 +119,23 @@ def plan_perspective_path(
             "the initial camera is behind the reference plane (det H0 = d/d* <= 0): the plane's "
             "points are seen from its back side; Prop. 3 needs both cameras on the same side"
         )
-    if motion == "rotation":
-        path = RotationPath(G0, K, n_star_hint=normal_hint)
-    elif motion == "translation":
-        path = TranslationPath(G0, K, m_star[P] if P.any() else np.array([[0.0, 0.0, 1.0]]))
+    if motion in ("rotation", "translation"):
+        if motion == "rotation":
+            path = RotationPath(G0, K, n_star_hint=normal_hint)
+        else:
+            path = TranslationPath(G0, K, m_star[P] if P.any() else np.array([[0.0, 0.0, 1.0]]))
         if P.any():
-            # Prop. 2's rank-1 model must still reproduce the initial image of the plane points.
+            # Props 1 and 2 keep only the exact part of G0 for their model (a rotation, a rank-1
+            # translation), so that the path ends at the desired image; it must still start at the
+            # initial image of the plane points.
             h = homogeneous(xs[P]) @ path.G(np.zeros(1))[0].T
             miss = float(np.linalg.norm(h[:, :2] / h[:, 2:3] - x0[P], axis=1).max())
-            if miss > TRANSLATION_MODEL_PX:
+            if miss > MOTION_MODEL_PX:
+                other = "rotated" if motion == "translation" else "translated"
                 raise ValueError(
-                    f"the images are not related by a pure translation: the best pure-translation collineation "
-                    f"misses the initial plane points by {miss:.1f} px (> {TRANSLATION_MODEL_PX} px); "
-                    "the camera rotated: use motion='general'"
+                    f"the images are not related by a pure {motion}: the best pure-{motion} collineation "
+                    f"misses the initial plane points by {miss:.1f} px (> MOTION_MODEL_PX = {MOTION_MODEL_PX} px); "
+                    f"the camera {other}: use motion='general'"
                 )
     else:
         if P.any():

@@ -11,9 +11,9 @@ from __future__ import annotations
 from vs_env.cameras import Camera
 from vs_env.planning.catadioptric import plan_catadioptric_path
 from vs_env.planning.common import MOTIONS, PlanningError, check_plan_inputs
-from vs_env.planning.perspective import TRANSLATION_MODEL_PX, plan_perspective_path
+from vs_env.planning.perspective import MOTION_MODEL_PX, TRANSLATION_MODEL_PX, plan_perspective_path
 
-__all__ = ["plan_image_path", "PlanningError", "MOTIONS", "TRANSLATION_MODEL_PX"]
+__all__ = ["plan_image_path", "PlanningError", "MOTIONS", "MOTION_MODEL_PX", "TRANSLATION_MODEL_PX"]
 
 
 def plan_image_path(
@@ -59,8 +59,9 @@ def plan_image_path(
     fitted planar model misses by more than ``PLANE_MODEL_PX`` (5 px, first-order distance
     over both images: points off the plane must be marked ``on_plane=False``).
     Prop. 1 refuses images that are not a pure rotation (eigenvalues of
-    ``G0/det(G0)^(1/3)`` off the unit circle) and Prop. 2 images that its
-    rank-1 pure-translation model misses by more than ``TRANSLATION_MODEL_PX``.
+    ``G0/det(G0)^(1/3)`` off the unit circle), and Props 1 and 2 refuse images whose
+    initial plane points their exact rotation or rank-1 translation model misses by
+    more than ``MOTION_MODEL_PX``.
 
     Returns
     -------
