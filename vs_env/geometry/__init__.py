@@ -1,6 +1,12 @@
 """Geometry: projective helpers, SE(3) helpers, collineation estimation/normalisation/decomposition, epipolar tools."""
 
-from vs_env.geometry.decomposition import Decomposition, decompose_collineation, epipole_from_parallax, parallax_coefficients
+from vs_env.geometry.decomposition import (
+    Decomposition,
+    accurate_decompositions,
+    decompose_collineation,
+    epipole_from_parallax,
+    parallax_coefficients,
+)
 from vs_env.geometry.epipolar import epipole_current, fundamental_matrix, refine_plane_and_parallax, virtual_plane_collineation
 from vs_env.geometry.homography import (
     conditioning_transform,
@@ -14,6 +20,7 @@ from vs_env.geometry.se3 import exp_so3, inverse_pose, log_so3, make_pose, proje
 
 __all__ = [
     "Decomposition",
+    "accurate_decompositions",
     "decompose_collineation",
     "epipole_from_parallax",
     "parallax_coefficients",

@@ -25,7 +25,18 @@ from vs_env.geometry.se3 import project_to_so3
 #: nearly planar nonplanar9 with 0.1-0.5 px noise, wrong choices won by factors of 2 to 10).
 PARALLAX_DECISIVE = 20.0
 
-__all__ = ["Decomposition", "decompose_collineation", "epipole_from_parallax", "parallax_coefficients"]
+#: OpenCV's solutions are used when they reproduce H and are rotations to this relative
+#: accuracy (on the benchmark suites they do to 5e-13 at worst); otherwise the SVD method's
+#: are, if better.
+DECOMPOSITION_RTOL = 1e-10
+
+__all__ = [
+    "Decomposition",
+    "accurate_decompositions",
+    "decompose_collineation",
+    "epipole_from_parallax",
+    "parallax_coefficients",
+]
 
 
 @dataclass(frozen=True)
@@ -117,6 +128,31 @@ def _svd_decompositions(H):
     return out
 
 
+def accurate_decompositions(H, sols):
+    """OpenCV's four solutions of ``H = R + t n^T``, or the SVD method's where those are inaccurate.
+
+    OpenCV's analytic formulas reproduce H to ~1e-15 almost always, but can leave R off
+    SO(3) by 1e-8 or return NaN for a valid H (seen with R0 = I and t0 parallel to the
+    image plane). Past ``DECOMPOSITION_RTOL`` the SVD method's solutions
+    (:func:`_svd_decompositions`) replace them when they are better.
+    """
+    if _decomposition_error(H, sols) <= DECOMPOSITION_RTOL:
+        return sols
+    svd_sols = _svd_decompositions(H)
+    if svd_sols is not None and _decomposition_error(H, svd_sols) < _decomposition_error(H, sols):
+        return svd_sols
+    return sols
+
+
+def _decomposition_error(H, sols) -> float:
+    """Worst of ``|R^T R - I|`` and ``|R + t n^T - H| / |H|`` over the solutions (inf for NaN)."""
+    worst = 0.0
+    for c in sols:
+        err = max(np.abs(c.R.T @ c.R - np.eye(3)).max(), np.abs(c.R + np.outer(c.t, c.n) - H).max() / np.abs(H).max())
+        worst = max(worst, float(err) if np.isfinite(err) else np.inf)
+    return worst
+
+
 def _collinearity_residual(e, G0, x_star_off, x_off) -> float:
     """Sum of |det[x_j, G0 x*_j, e]| with unit vectors: zero for the true epipole."""
     a = homogeneous(x_off)
@@ -167,16 +203,18 @@ def decompose_collineation(
     sols = [Decomposition(np.asarray(R, float), np.asarray(t, float).ravel(), np.asarray(n, float).ravel()) for R, t, n in zip(Rs, ts, ns)]
     m_star = (homogeneous(np.asarray(x_star_plane, float)) @ Kinv.T)[:, :2]
     m = (homogeneous(np.asarray(x_plane, float)) @ Kinv.T)[:, :2]
+    H = Kinv @ G0 @ K
     if len(sols) == 1:
         # OpenCV's "rotation" branch: when H is within its threshold of a rotation it returns
         # R = H (not orthonormal), t = 0 and n = 0, dropping a small translation.
-        H = Kinv @ G0 @ K
         sols = _svd_decompositions(H)
         if sols is None:  # an exact rotation: n is unobservable, take the hint
             hint = np.asarray(normal_hint, float)
             d = Decomposition(project_to_so3(H), np.zeros(3), hint / np.linalg.norm(hint))
             return d, [d]
-        Rs, ns = [c.R for c in sols], [c.n.reshape(3, 1) for c in sols]
+    else:
+        sols = accurate_decompositions(H, sols)
+    Rs, ns = [c.R for c in sols], [c.n.reshape(3, 1) for c in sols]
     keep = cv2.filterHomographyDecompByVisibleRefpoints(
         Rs,
         ns,
