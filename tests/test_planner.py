@@ -393,6 +393,30 @@ def test_virtual_plane_is_exact_at_eight_points(seed):
     np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
 
 
+@pytest.mark.parametrize("case", ["nan", "off_so3"])
+def test_decomposition_where_opencv_is_inaccurate(case):
+    """Found by the API property test: R0 = I, t0 parallel to the image plane, K = I, virtual plane.
+
+    OpenCV's analytic decomposition returned NaN ("nan") or an R off SO(3) by 1e-8 ("off_so3",
+    the path then ended 6e-9 px from the desired image at a pixel scale of 0.5).
+    """
+    if case == "nan":
+        Xs = np.array([[0.0, 0.55901699, 1.11803399], [0.49084419, 0.51811331, 0.87261189], [0.5014213, 0.21683083, 0.86732334],
+                       [0.375, 0.3125, 1.0], [0.4375, 0.125, 1.0], [0.1875, 0.15625, 1.0], [0.0625, 0.09375, 1.0], [0.03125, 0.046875, 1.0]])
+        b0 = np.array([0.0, 0.5, 0.0])
+    else:
+        Xs = np.array([[0.0, 0.62889412, 1.11803399], [0.51187098, 0.49840069, 0.8620985], [0.248452, 0.372678, 0.99380799],
+                       [0.3125, 0.4375, 1.0], [0.125, 0.1875, 1.0], [0.15625, 0.0625, 1.0], [0.09375, 0.03125, 1.0],
+                       [0.015625, -0.5, 1.0], [0.40625, 0.5, 1.0]])
+        b0 = np.array([0.0, 0.46875, 0.0])
+    on = np.arange(len(Xs)) < 3
+    n = np.cross(Xs[1] - Xs[0], Xs[2] - Xs[0])
+    n = n / np.linalg.norm(n) * np.sign(n @ Xs[0])
+    sc = Scene(np.eye(3), Xs, on, np.eye(3), b0, n, n @ Xs[0])
+    path = plan(sc)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), rtol=0, atol=1e-12)
+
+
 def test_virtual_plane_degenerate_configurations_are_named():
     """Eight points that do not fix F (no translation; every point on one plane) say so."""
     sc = random_scene(np.random.default_rng(3), n_plane=3, n_off=5)
