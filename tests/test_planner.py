@@ -417,6 +417,20 @@ def test_decomposition_where_opencv_is_inaccurate(case):
     np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), rtol=0, atol=1e-12)
 
 
+def test_undecomposable_collineation_is_refused():
+    """Found by the API property test: noise of the order of the focal length (f = 0.5 px).
+
+    H has singular values 1.4e7, 1, 0.034: both decompositions lose R's orthonormality (3%),
+    and the plan ended 0.009 px (1% of the pixel scale) away from the desired image.
+    """
+    x0 = np.array([[1.12573034, -0.13210486], [2.01542265, 0.22990012], [0.46433063, 0.79909505], [2.30400005, 1.44708096],
+                   [0.85876476, -1.01542147]])
+    xs = np.array([[1.00000012, 0.0], [1.375, 0.125], [1.0, 0.4375], [1.0, 0.5], [1.5625, 0.25]])
+    K = np.array([[0.5, 0, 0.5], [0, 1, 0], [0, 0, 1.0]])
+    with pytest.raises(ValueError, match="no accurate decomposition"):
+        plan_image_path(x0, xs, PinholeCamera(K), on_plane=np.arange(5) < 4)
+
+
 def test_virtual_plane_degenerate_configurations_are_named():
     """Eight points that do not fix F (no translation; every point on one plane) say so."""
     sc = random_scene(np.random.default_rng(3), n_plane=3, n_off=5)

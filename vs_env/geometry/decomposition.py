@@ -33,6 +33,7 @@ DECOMPOSITION_RTOL = 1e-10
 __all__ = [
     "Decomposition",
     "accurate_decompositions",
+    "check_decompositions",
     "decompose_collineation",
     "epipole_from_parallax",
     "parallax_coefficients",
@@ -144,6 +145,24 @@ def accurate_decompositions(H, sols):
     return sols
 
 
+def check_decompositions(H, sols) -> None:
+    """ValueError unless the solutions reproduce H with rotations R to ``DECOMPOSITION_RTOL``.
+
+    Every H at exact scale has an exact decomposition, but a badly conditioned one (from
+    images that no rigid motion of a plane relates, e.g. noise of the order of the focal
+    length) loses it in rounding; a path built on an R off SO(3) would not end at the
+    desired image.
+    """
+    err = _decomposition_error(H, sols)
+    if err > DECOMPOSITION_RTOL:
+        sv = np.linalg.svd(H, compute_uv=False)
+        raise ValueError(
+            f"the collineation has no accurate decomposition H = R + t n^T (relative error {err:.2g}; singular "
+            f"values of H {sv[0]:.3g}, {sv[1]:.3g}, {sv[2]:.3g}): the images are not those of a plane moved "
+            "rigidly (wrong correspondences, or noise comparable to the focal length?)"
+        )
+
+
 def _decomposition_error(H, sols) -> float:
     """Worst of ``|R^T R - I|`` and ``|R + t n^T - H| / |H|`` over the solutions (inf for NaN)."""
     worst = 0.0
@@ -214,6 +233,7 @@ def decompose_collineation(
             return d, [d]
     else:
         sols = accurate_decompositions(H, sols)
+    check_decompositions(H, sols)
     Rs, ns = [c.R for c in sols], [c.n.reshape(3, 1) for c in sols]
     keep = cv2.filterHomographyDecompByVisibleRefpoints(
         Rs,

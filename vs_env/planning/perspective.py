@@ -19,6 +19,8 @@ import numpy as np
 from vs_env._checks import as_points
 from vs_env.geometry.decomposition import (
     Decomposition,
+    accurate_decompositions,
+    check_decompositions,
     decompose_collineation,
     epipole_from_parallax,
     parallax_coefficients,
@@ -180,6 +182,10 @@ def _decompose_lines_only(G0, K, normal_hint):
     _, Rs, ts, ns = cv2.decomposeHomographyMat(G0, K)
     hint = np.asarray(normal_hint, float) / np.linalg.norm(normal_hint)
     sols = [Decomposition(np.asarray(R), np.asarray(t).ravel(), np.asarray(n).ravel()) for R, t, n in zip(Rs, ts, ns)]
+    if len(sols) > 1:
+        H = np.linalg.solve(K, G0 @ K)
+        sols = accurate_decompositions(H, sols)
+        check_decompositions(H, sols)
     return max(sols, key=lambda s: s.n @ hint)
 
 
