@@ -101,6 +101,17 @@ class ImagePath:
         return 1.0 / np.where(denom > 1e-9, denom, 1.0)
 
 
+#: Points are evaluated this many instants at a time: the (B, 3, N) temporaries then stay
+#: small enough for the allocator to reuse, where whole (T, 3, N) arrays are fresh pages
+#: on every call (page faults cost more than the arithmetic at T = 1000, N = 100).
+EVAL_BLOCK = 128
+
+
+def _blocks(T: int):
+    """Slices of at most EVAL_BLOCK instants covering range(T)."""
+    return [slice(s, s + EVAL_BLOCK) for s in range(0, T, EVAL_BLOCK)]
+
+
 class PerspectiveImagePath(ImagePath):
     """Image path of a pinhole camera (see the module docstring for the formulas)."""
 
@@ -108,47 +119,75 @@ class PerspectiveImagePath(ImagePath):
         self._init_common(camera, path, timing, x_star, x0, tau, on_plane)
         self.e0 = np.asarray(path.e0, float)
         self._hs = homogeneous(self.x_star)  # (N, 3)
+        self._hs_tau = np.vstack([self._hs.T, self.tau])  # (4, N): [x*; tau]
         self.Z_star_over_d = self._desired_scale(self._hs @ camera.K_inv.T)
         self.lines_star = None if lines_star is None else np.asarray(lines_star, float)
 
     # -- internals ---------------------------------------------------------------------
+    # Points are kept as (T, 3, N): one (3T, 3) @ (3, N) product gives every instant, and
+    # each homogeneous coordinate is a contiguous (T, N) block for the divisions.
 
     def _h(self, q):
-        """(T, N, 3) homogeneous points at exact scale: alpha_i x_i."""
-        Gx = np.matmul(self._path.G(q), self._hs.T).transpose(0, 2, 1)  # matmul: einsum is 10x slower here
-        if not self.tau.any():
-            return Gx
-        return Gx + ((1.0 - q)[:, None, None] * self.tau[None, :, None]) * self.e0
+        """(T, 3, N) homogeneous points at exact scale: alpha_i x_i, coordinates on axis 1.
+
+        ``[G(q) | (1 - q) e0] @ [x*; tau]``: the parallax term rides in the same product.
+        """
+        return self._apply(self._path.G(q), (1.0 - q)[:, None] * self.e0)
 
     def _hdot(self, q, dq):
-        dGx = np.matmul(self._path.dG_dq(q), self._hs.T).transpose(0, 2, 1)
-        return dq[:, None, None] * (dGx - self.tau[:, None] * self.e0)
+        """(T, 3, N) derivative of :meth:`_h` per unit of normalised time: ``q' [G'(q) | -e0] @ [x*; tau]``."""
+        hd = self._apply(self._path.dG_dq(q), np.broadcast_to(-self.e0, (len(q), 3)))
+        hd *= dq[:, None, None]
+        return hd
+
+    def _apply(self, M, e):
+        """(T, 3, N) ``M x*_i + tau_i e`` for (T, 3, 3) M and (T, 3) e, as one (3T, 4) @ (4, N) product."""
+        T = len(M)
+        if not self.tau.any():
+            return (M.reshape(3 * T, 3) @ self._hs.T).reshape(T, 3, -1)
+        A = np.concatenate([M, e[:, :, None]], axis=2)
+        return (A.reshape(3 * T, 4) @ self._hs_tau).reshape(T, 3, -1)
 
     # -- public ------------------------------------------------------------------------
 
     def points(self, t):
         """Planned pixels: (N, 2) for scalar t, (T, N, 2) for an array of instants."""
         _, q, _, scalar = self._q(t)
-        h = self._h(q)
-        return self._out(h[..., :2] / h[..., 2:3], scalar)
+        G, e = self._path.G(q), (1.0 - q)[:, None] * self.e0
+        out = np.empty((len(q), self.n_points, 2))
+        for sl in _blocks(len(q)):
+            h = self._apply(G[sl], e[sl])
+            np.divide(h[:, 0], h[:, 2], out=out[sl, :, 0])
+            np.divide(h[:, 1], h[:, 2], out=out[sl, :, 1])
+        return self._out(out, scalar)
 
     def point_velocities(self, t):
-        """d/dt of :meth:`points` per unit of normalised time (corrected eq. (31))."""
+        """d/dt of :meth:`points` per unit of normalised time (corrected eq. (31)).
+
+        ``x' = (h'_xy - x h'_z) / h_z`` with ``h = alpha x``, evaluated per coordinate.
+        """
         _, q, dq, scalar = self._q(t)
-        h, hd = self._h(q), self._hdot(q, dq)
-        x = h[..., :2] / h[..., 2:3]
-        v = (hd[..., :2] - x * hd[..., 2:3]) / h[..., 2:3]
-        return self._out(v, scalar)
+        G, e = self._path.G(q), (1.0 - q)[:, None] * self.e0
+        dG, de = self._path.dG_dq(q), np.broadcast_to(-self.e0, (len(q), 3))
+        out = np.empty((len(q), self.n_points, 2))
+        for sl in _blocks(len(q)):
+            h = self._apply(G[sl], e[sl])
+            hd = self._apply(dG[sl], de[sl])
+            hd *= dq[sl, None, None]
+            for k in range(2):
+                x = h[:, k] / h[:, 2]
+                out[sl, :, k] = (hd[:, k] - x * hd[:, 2]) / h[:, 2]
+        return self._out(out, scalar)
 
     def alphas(self, t):
         """alpha_i(t) = Z_i(t)/Z*_i, (N,) or (T, N)."""
         _, q, _, scalar = self._q(t)
-        return self._out(self._h(q)[..., 2], scalar)
+        return self._out(self._h(q)[:, 2], scalar)
 
     def depth_ratios(self, t):
         """Estimated ``rho_i(t) = Z_i(t)/d*``, (N,) or (T, N); multiply by d-hat* for depths."""
         _, q, _, scalar = self._q(t)
-        return self._out(self._h(q)[..., 2] * self.Z_star_over_d, scalar)
+        return self._out(self._h(q)[:, 2] * self.Z_star_over_d, scalar)
 
     def collineation(self, t):
         """G(t) at exact scale, (3, 3) or (T, 3, 3); G(0) = G0 normalised, G(1) = I."""
