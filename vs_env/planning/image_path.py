@@ -124,8 +124,9 @@ class PerspectiveImagePath(ImagePath):
         self.lines_star = None if lines_star is None else np.asarray(lines_star, float)
 
     # -- internals ---------------------------------------------------------------------
-    # Points are kept as (T, 3, N): one (3T, 3) @ (3, N) product gives every instant, and
-    # each homogeneous coordinate is a contiguous (T, N) block for the divisions.
+    # Points are kept as (T, 3, N): one (3T, 4) @ (4, N) product per block of instants gives
+    # them all, and each homogeneous coordinate is a contiguous (T, N) block for the divisions.
+    # ``tau`` is fixed at construction (``_hs_tau``): the path treats it as read-only.
 
     def _h(self, q):
         """(T, 3, N) homogeneous points at exact scale: alpha_i x_i, coordinates on axis 1.
