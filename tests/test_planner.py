@@ -236,6 +236,32 @@ def test_prop2_translation_exact_and_calibration_free(seed, timing):
         np.testing.assert_allclose(path.points(T_GRID), gt, atol=1e-6)
 
 
+def test_prop1_path_ends_at_the_desired_image_on_noisy_images():
+    """Noisy images are never exactly a rotation: the Prop. 1 path still ends at s* (to rounding).
+
+    Before, it ended at A Gamma(1), off the desired image by the model error (1e-4 px here).
+    """
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        sc = rotation_scene(rng, 60.0)
+        x0 = sc.initial + rng.normal(0.0, 0.5, sc.initial.shape)
+        path = plan_image_path(x0, sc.desired, PinholeCamera(sc.K), motion="rotation")
+        np.testing.assert_allclose(path.points(1.0), sc.desired, rtol=0, atol=1e-12 * np.abs(sc.desired).max())
+        assert np.abs(path.points(0.0) - x0).max() < 5.0  # MOTION_MODEL_PX
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1e-6, 1e-8])
+def test_prop2_small_translations_are_exact(scale):
+    """Where the cubic's roots merge (|b0| -> 0) np.roots gives alpha0 to sqrt(eps) only.
+
+    Before the sigma_2 polish the path missed the initial image by ~1e-8 of the pixel scale.
+    """
+    sc = translation_scene(np.random.default_rng(5), b0=scale * np.array([0.3, -0.2, 0.1]))
+    path = plan(sc, motion="translation")
+    gt = gt_pixels(sc, T_GRID, "min_acceleration")
+    np.testing.assert_allclose(path.points(T_GRID), gt, rtol=0, atol=1e-12 * np.abs(gt).max())
+
+
 @pytest.mark.parametrize("case", ["random", "parallel_to_plane"])
 def test_prop2_root_is_the_rank_one_root(case):
     rng = np.random.default_rng(7)
