@@ -349,6 +349,20 @@ def test_catadioptric_points_off_the_plane_declared_on_it_are_refused(xi):
     assert refused >= 6
 
 
+@pytest.mark.parametrize("xi", XIS)
+def test_catadioptric_rotation_model_on_translated_images_is_refused(xi):
+    """motion="rotation" keeps the polar part of H0: with a translation it misses the initial image.
+
+    Plane points only, so one homography explains every point and the plane-model check passes;
+    before the start check the plan began tens of px from the initial image.
+    """
+    sc = random_scene(np.random.default_rng(31), xi, n_plane=8, n_off=0, translation=0.3)
+    cam = UnifiedCamera(sc.K, xi, 1024, 768)
+    x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+    with pytest.raises(ValueError, match="not related by a pure rotation"):
+        plan_image_path(x0, xs, cam, motion="rotation")
+
+
 def test_direct_calls_validate_their_arguments():
     sc = random_scene(np.random.default_rng(71), 0.8)
     cam = UnifiedCamera(sc.K, 0.8, 1024, 768)

@@ -35,7 +35,13 @@ from vs_env.geometry.decomposition import Decomposition, accurate_decompositions
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
 from vs_env.geometry.se3 import project_to_so3
 from vs_env.planning.collineation import GeneralPath, TranslationPath
-from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs, check_plane_model
+from vs_env.planning.common import (
+    CHECK_INSTANTS,
+    MOTION_MODEL_PX,
+    PlanningError,
+    check_plan_inputs,
+    check_plane_model,
+)
 from vs_env.planning.image_path import ImagePath
 
 __all__ = [
@@ -429,6 +435,18 @@ def plan_catadioptric_path(
                 H0, Xs_star[P], Xs_star[O] if O.any() else None, Xs0[O] if O.any() else None, hint
             )
             path = GeneralPath(dec.R, dec.t, dec.n, np.eye(3))
+
+    if motion != "general" and P.any():
+        # The exact rotation (polar part of H0) or rank-1 translation keeps the path's end at the
+        # desired image; it must still start at the initial image of the plane points.
+        miss = float(np.linalg.norm(_transfer_of(cam, path.G(np.zeros(1))[0])(xs[P]) - x0[P], axis=1).max())
+        if not miss <= MOTION_MODEL_PX:
+            other = "rotated" if motion == "translation" else "translated"
+            raise ValueError(
+                f"the images are not related by a pure {motion}: the best pure-{motion} homography misses the "
+                f"initial plane points by {miss:.1f} px (> MOTION_MODEL_PX = {MOTION_MODEL_PX} px); "
+                f"the camera {other}: use motion='general'"
+            )
 
     tau = np.zeros(len(x0))
     t0 = path.t0

@@ -17,6 +17,7 @@ __all__ = [
     "PlanningError",
     "CHECK_INSTANTS",
     "PLANE_MODEL_PX",
+    "MOTION_MODEL_PX",
     "check_plan_inputs",
     "check_plane_model",
     "plane_model_distances",
@@ -40,6 +41,10 @@ PLANE_MODEL_PX = 5.0
 REFINE_FACTOR = 3.0
 #: Cap on the residual evaluations of that refinement (Levenberg-Marquardt, 9 parameters).
 REFINE_MAX_NFEV = 200
+
+#: Props 1 and 2 (both cameras) refuse images whose initial plane points their exact
+#: pure-rotation or pure-translation model misses by more than this (px).
+MOTION_MODEL_PX = 5.0
 
 #: A planned path is checked on this many evenly spaced instants of [0, 1] for points that
 #: leave the camera's field of view (behind a pinhole camera, outside a mirror's cone).

@@ -29,15 +29,18 @@ from vs_env.geometry.epipolar import fundamental_matrix, refine_plane_and_parall
 from vs_env.geometry.homography import estimate_collineation, normalise_euclidean_homography
 from vs_env.geometry.projective import homogeneous
 from vs_env.planning.collineation import GeneralPath, RotationPath, TranslationPath
-from vs_env.planning.common import CHECK_INSTANTS, PlanningError, check_plan_inputs, check_plane_model
+from vs_env.planning.common import (
+    CHECK_INSTANTS,
+    MOTION_MODEL_PX,
+    PlanningError,
+    check_plan_inputs,
+    check_plane_model,
+)
 from vs_env.planning.image_path import PerspectiveImagePath
 
 __all__ = ["plan_perspective_path", "MOTION_MODEL_PX", "TRANSLATION_MODEL_PX"]
 
-#: Props 1 and 2 refuse images that their pure-rotation or pure-translation model misses by
-#: more than this (px, initial image of the plane points).
-MOTION_MODEL_PX = 5.0
-#: The former name, when only Prop. 2 had this check.
+#: The former name of MOTION_MODEL_PX, when only Prop. 2 had this check.
 TRANSLATION_MODEL_PX = MOTION_MODEL_PX
 
 
