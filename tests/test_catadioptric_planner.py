@@ -1,12 +1,11 @@
 """The catadioptric planner against ground truth: projections along the pose path, line images, FD.
 
-Scenes come from ``catadioptric_scenes`` (scipy poses, the sphere projection
+Scenes come from ``vs_env.planning.catadioptric_scenes`` (scipy poses, the sphere projection
 written out in numpy: independent of vs_env's camera and planner code).
 """
 
 import numpy as np
 import pytest
-from catadioptric_scenes import project, q_of, random_scene
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -14,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
 from vs_env.planning import PlanningError, plan_image_path
 from vs_env.planning.catadioptric import CatadioptricImagePath, catadioptric_homography, plan_catadioptric_path
+from vs_env.planning.catadioptric_scenes import project, q_of, random_scene
 
 XIS = (0.4, 0.8, 1.0)
 TIMINGS = ("min_acceleration", "min_energy")
@@ -310,6 +310,57 @@ def test_bad_input_is_refused():
     Xc[2] = 0.4 * Xc[0] + 0.7 * Xc[1]
     with pytest.raises(ValueError, match="degenerate"):
         catadioptric_homography(cam, project(sc.K, xi, Xc), project(sc.K, xi, Xc + [0.1, 0.0, 0.0]))
+
+
+def test_catadioptric_on_plane_mask_and_pixel_scale_are_checked():
+    """The shared input checks hold for the unified camera too: boolean mask, sane pixel scale."""
+    import warnings
+
+    sc = random_scene(np.random.default_rng(72), 0.8)
+    cam = UnifiedCamera(sc.K, 0.8, 1024, 768)
+    x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+    with pytest.raises(ValueError, match="boolean mask"):
+        plan_image_path(x0, xs, cam, on_plane=np.arange(len(x0)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="focal lengths from the principal point"):
+            plan_image_path(x0 * 1e12, xs * 1e12, cam, on_plane=sc.on_plane)
+
+
+@pytest.mark.parametrize("xi", XIS)
+def test_catadioptric_points_off_the_plane_declared_on_it_are_refused(xi):
+    """Off-plane points passed as plane points (on_plane=None): the sphere homography misses them.
+
+    Oracle: their distance to the true H's transfer; above 3 PLANE_MODEL_PX the planner must refuse.
+    """
+    from vs_env.planning.common import PLANE_MODEL_PX
+
+    refused = 0
+    for seed in range(8):
+        sc = random_scene(np.random.default_rng([seed, 5]), xi, n_plane=6, n_off=3)
+        cam = UnifiedCamera(sc.K, xi, 1024, 768)
+        x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+        Xs0 = cam.lift(xs) @ sc.H(0.0).T  # true plane transfer of the desired sphere points
+        miss = np.linalg.norm(project(sc.K, xi, Xs0) - x0, axis=1)[6:]
+        if miss.max() > 3 * PLANE_MODEL_PX:
+            refused += 1
+            with pytest.raises(ValueError, match="plane points"):  # the model's miss, or its sign
+                plan_image_path(x0, xs, cam, on_plane=None)
+    assert refused >= 6
+
+
+@pytest.mark.parametrize("xi", XIS)
+def test_catadioptric_rotation_model_on_translated_images_is_refused(xi):
+    """motion="rotation" keeps the polar part of H0: with a translation it misses the initial image.
+
+    Plane points only, so one homography explains every point and the plane-model check passes;
+    before the start check the plan began tens of px from the initial image.
+    """
+    sc = random_scene(np.random.default_rng(31), xi, n_plane=8, n_off=0, translation=0.3)
+    cam = UnifiedCamera(sc.K, xi, 1024, 768)
+    x0, xs = sc.pixels(0.0), sc.pixels(1.0)
+    with pytest.raises(ValueError, match="not related by a pure rotation"):
+        plan_image_path(x0, xs, cam, motion="rotation")
 
 
 def test_direct_calls_validate_their_arguments():

@@ -4,7 +4,6 @@ import cv2
 import numpy as np
 import pytest
 
-from scenes import random_scene
 from vs_env.cameras import homogeneous
 from vs_env.geometry import (
     decompose_collineation,
@@ -19,6 +18,7 @@ from vs_env.geometry import (
     twist_exp,
     virtual_plane_collineation,
 )
+from vs_env.planning.scenes import random_scene
 
 
 def _true_G(sc):
@@ -112,6 +112,14 @@ def test_fundamental_matrix_against_ground_truth_and_opencv():
     assert _same_up_to_scale(epipole_current(F), sc.K @ t, 2**14 * np.finfo(float).eps)
     Fcv, _ = cv2.findFundamentalMat(sc.desired, sc.initial, cv2.FM_8POINT)
     assert _same_up_to_scale(Fcv, F_true, 1e-5)
+
+
+def test_fundamental_matrix_from_exactly_eight_points():
+    """The minimum of the 8-point algorithm: the unique F, not the 8th singular vector of A."""
+    sc = random_scene(np.random.default_rng(9), n_plane=3, n_off=5)
+    F, _ = fundamental_matrix(sc.desired, sc.initial)
+    F_true = np.linalg.inv(sc.K).T @ skew(sc.b0) @ sc.R0 @ np.linalg.inv(sc.K)
+    assert _same_up_to_scale(F, F_true, 1e-8)
 
 
 def test_virtual_plane_collineation_is_the_plane_homography():

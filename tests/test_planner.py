@@ -1,7 +1,7 @@
 """The perspective planner against ground truth: projections of 3D points along the pose path.
 
-Oracle (MATH.md, "Test oracles"): R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0,
-X = R X* + b, projected with the true K (tests/scenes.py, plain numpy + scipy).
+Oracle (docs/math.md §Test oracles): R(t) = R0 exp(q log R0^T), b(t) = (1 - q) b0,
+X = R X* + b, projected with the true K (vs_env/planning/scenes.py, plain numpy + scipy).
 """
 
 import numpy as np
@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from scenes import Scene, q_of, random_K, random_rotation, random_scene
 from vs_env.cameras import PinholeCamera, homogeneous, normalise_lines
 from vs_env.geometry import normalise_collineation, skew
 from vs_env.planning import PlanningError, TranslationPath, plan_image_path
+from vs_env.planning.scenes import Scene, q_of, random_K, random_rotation, random_scene
 
 TIMINGS = ["min_acceleration", "min_energy"]
 T_GRID = np.linspace(0.0, 1.0, 21)
@@ -220,7 +220,7 @@ def test_prop1_printed_eq14_is_wrong():
     with np.errstate(invalid="ignore"):
         phi_printed = np.arccos(0.5 * np.cbrt(D0) ** -1 * T0 - 1)
     assert not np.isclose(phi_printed, phi_true, atol=1e-2)
-    # np.power's cube root of a negative determinant is nan, the pitfall MATH.md names.
+    # np.power's cube root of a negative determinant is nan, the pitfall docs/math.md §Proposition 1 names.
     with np.errstate(invalid="ignore"):
         assert np.isnan(np.power(D0, 1 / 3))
 
@@ -234,6 +234,32 @@ def test_prop2_translation_exact_and_calibration_free(seed, timing):
     for K_hat in [sc.K, miscalibrated(sc.K, rng, 0.5), miscalibrated(sc.K, rng, 0.9)]:
         path = plan(sc, K_hat=K_hat, motion="translation", timing=timing)
         np.testing.assert_allclose(path.points(T_GRID), gt, rtol=0, atol=2**13 * np.finfo(float).eps * np.abs(gt).max())
+
+
+def test_prop1_path_ends_at_the_desired_image_on_noisy_images():
+    """Noisy images are never exactly a rotation: the Prop. 1 path still ends at s* (to rounding).
+
+    Before, it ended at A Gamma(1), off the desired image by the model error (1e-4 px here).
+    """
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        sc = rotation_scene(rng, 60.0)
+        x0 = sc.initial + rng.normal(0.0, 0.5, sc.initial.shape)
+        path = plan_image_path(x0, sc.desired, PinholeCamera(sc.K), motion="rotation")
+        np.testing.assert_allclose(path.points(1.0), sc.desired, rtol=0, atol=1e-12 * np.abs(sc.desired).max())
+        assert np.abs(path.points(0.0) - x0).max() < 5.0  # MOTION_MODEL_PX
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1e-6, 1e-8])
+def test_prop2_small_translations_are_exact(scale):
+    """Where the cubic's roots merge (|b0| -> 0) np.roots gives alpha0 to sqrt(eps) only.
+
+    Before the sigma_2 polish the path missed the initial image by ~1e-8 of the pixel scale.
+    """
+    sc = translation_scene(np.random.default_rng(5), b0=scale * np.array([0.3, -0.2, 0.1]))
+    path = plan(sc, motion="translation")
+    gt = gt_pixels(sc, T_GRID, "min_acceleration")
+    np.testing.assert_allclose(path.points(T_GRID), gt, rtol=0, atol=1e-12 * np.abs(gt).max())
 
 
 @pytest.mark.parametrize("case", ["random", "parallel_to_plane"])
@@ -277,7 +303,7 @@ def test_prop3_end_points_exact_under_wrong_K(seed, rel):
 
 
 def test_prop3_middle_depends_on_K_hat():
-    """The paper's claim that Prop. 3 is independent of K-hat does not hold (MATH.md)."""
+    """The paper's claim that Prop. 3 is independent of K-hat does not hold (docs/math.md §Proposition 3)."""
     rng = np.random.default_rng(3)
     sc = random_scene(rng, angle_range=(80, 100))
     true = plan(sc).points(0.5)
@@ -312,7 +338,7 @@ def test_prop3_printed_eq22_is_wrong():
 
 
 def test_printed_eq3_depth_is_wrong_on_the_plane():
-    """r = 1 + n*^T R b / d* (printed) vs r = det H = 1 + n*^T R^T b / d* (MATH.md)."""
+    """r = 1 + n*^T R b / d* (printed) vs r = det H = 1 + n*^T R^T b / d* (docs/math.md §Image trajectories of points)."""
     sc = random_scene(np.random.default_rng(9))
     R, b = sc.pose(0.3)
     X = sc.points_3d(0.3)[sc.on_plane]
@@ -376,6 +402,70 @@ def test_nonplanar_target_with_a_three_point_virtual_plane():
     np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), rtol=0, atol=2**9 * np.finfo(float).eps * np.abs(gt_pixels(sc, T_GRID, "min_acceleration")).max())
     rho_gt = sc.points_3d(q_of(0.5, "min_acceleration"))[:, 2] / sc.d_star
     np.testing.assert_allclose(path.depth_ratios(0.5), rho_gt, rtol=2**9 * np.finfo(float).eps)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_virtual_plane_is_exact_at_eight_points(seed):
+    """Section 8.3's minimum, 3 plane + 5 off-plane points: F from 8 points is unique.
+
+    Before the fix the thin SVD of the (8, 9) system returned its 8th singular vector, not
+    the null vector: 16 of these 20 scenes were refused and a planned one started 36 px off.
+    """
+    sc = random_scene(np.random.default_rng(seed), n_plane=3, n_off=5)
+    path = plan(sc)
+    scale = np.abs(sc.initial).max()
+    np.testing.assert_allclose(path.points(0.0), sc.initial, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(path.points(1.0), sc.desired, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+
+
+@pytest.mark.parametrize("case", ["nan", "off_so3"])
+def test_decomposition_where_opencv_is_inaccurate(case):
+    """Found by the API property test: R0 = I, t0 parallel to the image plane, K = I, virtual plane.
+
+    OpenCV's analytic decomposition returned NaN ("nan") or an R off SO(3) by 1e-8 ("off_so3",
+    the path then ended 6e-9 px from the desired image at a pixel scale of 0.5).
+    """
+    if case == "nan":
+        Xs = np.array([[0.0, 0.55901699, 1.11803399], [0.49084419, 0.51811331, 0.87261189], [0.5014213, 0.21683083, 0.86732334],
+                       [0.375, 0.3125, 1.0], [0.4375, 0.125, 1.0], [0.1875, 0.15625, 1.0], [0.0625, 0.09375, 1.0], [0.03125, 0.046875, 1.0]])
+        b0 = np.array([0.0, 0.5, 0.0])
+    else:
+        Xs = np.array([[0.0, 0.62889412, 1.11803399], [0.51187098, 0.49840069, 0.8620985], [0.248452, 0.372678, 0.99380799],
+                       [0.3125, 0.4375, 1.0], [0.125, 0.1875, 1.0], [0.15625, 0.0625, 1.0], [0.09375, 0.03125, 1.0],
+                       [0.015625, -0.5, 1.0], [0.40625, 0.5, 1.0]])
+        b0 = np.array([0.0, 0.46875, 0.0])
+    on = np.arange(len(Xs)) < 3
+    n = np.cross(Xs[1] - Xs[0], Xs[2] - Xs[0])
+    n = n / np.linalg.norm(n) * np.sign(n @ Xs[0])
+    sc = Scene(np.eye(3), Xs, on, np.eye(3), b0, n, n @ Xs[0])
+    path = plan(sc)
+    np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), rtol=0, atol=1e-12)
+
+
+def test_undecomposable_collineation_is_refused():
+    """Found by the API property test: noise of the order of the focal length (f = 0.5 px).
+
+    H has singular values 1.4e7, 1, 0.034: both decompositions lose R's orthonormality (3%),
+    and the plan ended 0.009 px (1% of the pixel scale) away from the desired image.
+    """
+    x0 = np.array([[1.12573034, -0.13210486], [2.01542265, 0.22990012], [0.46433063, 0.79909505], [2.30400005, 1.44708096],
+                   [0.85876476, -1.01542147]])
+    xs = np.array([[1.00000012, 0.0], [1.375, 0.125], [1.0, 0.4375], [1.0, 0.5], [1.5625, 0.25]])
+    K = np.array([[0.5, 0, 0.5], [0, 1, 0], [0, 0, 1.0]])
+    with pytest.raises(ValueError, match="no accurate decomposition"):
+        plan_image_path(x0, xs, PinholeCamera(K), on_plane=np.arange(5) < 4)
+
+
+def test_virtual_plane_degenerate_configurations_are_named():
+    """Eight points that do not fix F (no translation; every point on one plane) say so."""
+    sc = random_scene(np.random.default_rng(3), n_plane=3, n_off=5)
+    rot = Scene(sc.K, sc.Xs, sc.on_plane, sc.R0, np.zeros(3), sc.n_star, sc.d_star)
+    flat = random_scene(np.random.default_rng(3), n_plane=8, n_off=0)
+    three = np.r_[np.ones(3, bool), np.zeros(5, bool)]
+    for x0, xs, K in ((rot.initial, rot.desired, rot.K), (flat.initial, flat.desired, flat.K)):
+        with pytest.raises(ValueError, match="do not determine a fundamental matrix"):
+            plan_image_path(x0, xs, PinholeCamera(K), on_plane=three)
 
 
 def test_ransac_outliers_do_not_spoil_the_off_plane_points():
@@ -461,6 +551,85 @@ def test_bad_input_messages(scene):
         path.points(np.nan)
     with pytest.raises(ValueError, match="without lines"):
         path.lines(0.5)
+
+
+def test_on_plane_must_be_a_boolean_mask(scene):
+    """np.arange(N) is not a mask: read as truthy it planned every point on the plane (33 px off)."""
+    cam = PinholeCamera(scene.K)
+    for bad in (np.arange(len(scene.initial)), scene.on_plane.astype(int), scene.on_plane.astype(float)):
+        with pytest.raises(ValueError, match="boolean mask"):
+            plan_image_path(scene.initial, scene.desired, cam, on_plane=bad)
+    plan_image_path(scene.initial, scene.desired, cam, on_plane=list(scene.on_plane))  # a list of bools is a mask
+
+
+@pytest.mark.parametrize("scale", [1e9, 1e12])
+def test_pixels_at_an_absurd_scale_give_a_value_error(scene, scale):
+    """Before: LinAlgError (1e12) or a RuntimeWarning (1e9) from deep inside the decomposition."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="focal lengths from the principal point"):
+            plan_image_path(scene.initial * scale, scene.desired * scale, PinholeCamera(scene.K), on_plane=scene.on_plane)
+
+
+def _bumpy_plane_scene(rng, n_plane=6, n_bumped=2, bump=(0.04, 0.05)):
+    """A planar scene where ``n_bumped`` of the "plane" points sit 4-5 cm off it (both sides)."""
+    sc = random_scene(rng, n_plane=n_plane + n_bumped, n_off=0)
+    Xs = sc.Xs.copy()
+    Xs[n_plane:] += sc.n_star * (rng.uniform(*bump, (n_bumped, 1)) * rng.choice([-1.0, 1.0], (n_bumped, 1)))
+    return Scene(sc.K, Xs, np.ones(n_plane + n_bumped, bool), sc.R0, sc.b0, sc.n_star, sc.d_star)
+
+
+def test_points_off_the_plane_declared_on_it_are_refused():
+    """on_plane=None with 2 of 8 points 4-5 cm off the plane: no silent plan.
+
+    Before the check these plans started up to tens of px from the initial image. Oracle:
+    the bumped points' distance to the TRUE plane homography, over both images; where it
+    exceeds 3 PLANE_MODEL_PX no least-squares fit can absorb the bumps, so the planner
+    must refuse. Declared off the plane, the same points plan exactly.
+    """
+    from vs_env.planning.common import PLANE_MODEL_PX
+
+    refused = 0
+    for seed in range(20):
+        sc = _bumpy_plane_scene(np.random.default_rng(seed))
+        G = sc.K @ sc.H(0.0) @ np.linalg.inv(sc.K)
+        h0, hs = homogeneous(sc.desired) @ G.T, homogeneous(sc.initial) @ np.linalg.inv(G).T
+        e0 = np.linalg.norm(h0[:, :2] / h0[:, 2:3] - sc.initial, axis=1)[6:]
+        es = np.linalg.norm(hs[:, :2] / hs[:, 2:3] - sc.desired, axis=1)[6:]
+        if min(np.max(e0), np.max(es)) > 3 * PLANE_MODEL_PX:
+            refused += 1
+            with pytest.raises(ValueError, match="does not explain the plane points"):
+                plan_image_path(sc.initial, sc.desired, PinholeCamera(sc.K), on_plane=None)
+        mask = np.r_[np.ones(6, bool), np.zeros(2, bool)]
+        path = plan_image_path(sc.initial, sc.desired, PinholeCamera(sc.K), on_plane=mask)
+        np.testing.assert_allclose(path.points(T_GRID), gt_pixels(sc, T_GRID, "min_acceleration"), atol=1e-6)
+    assert refused >= 15
+
+
+def test_plane_model_check_accepts_one_pixel_noise():
+    """The threshold (5 px over both images) is far above 1 px of Gaussian noise: no refusal in 40 scenes.
+
+    Seed 83 sees the plane almost edge-on (a 41 px wide initial image): the DLT's algebraic
+    fit misses a point by 5.6 px there, and the geometric refinement brings it back.
+    """
+    from vs_env.planning.common import PLANE_MODEL_PX, plane_model_distances
+
+    worst = 0.0
+    for seed in range(60, 100):
+        rng = np.random.default_rng(seed)
+        sc = random_scene(rng, n_plane=8, n_off=0)
+        x0 = sc.initial + rng.normal(0.0, 1.0, sc.initial.shape)
+        xs = sc.desired + rng.normal(0.0, 1.0, sc.desired.shape)
+        G0 = sc.K @ sc.H(0.0) @ np.linalg.inv(sc.K)  # the true model: d is the noise's own distance
+        h = lambda u: (homogeneous(u) @ G0.T)[:, :2] / (homogeneous(u) @ G0.T)[:, 2:3]  # noqa: E731
+        worst = max(worst, float(plane_model_distances(h, xs, x0).max()))
+        try:
+            plan_image_path(x0, xs, PinholeCamera(sc.K))
+        except PlanningError:
+            pass  # noise can still put a planned point behind the camera; that is another check
+    assert worst < PLANE_MODEL_PX
 
 
 def test_degenerate_plane_points(scene):

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scenes import finite_difference_interaction_matrix
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
+from vs_env.planning.scenes import finite_difference_interaction_matrix
 
 K = intrinsics(310.0, 287.0, 512.3, 384.9, skew=1.5)
 XIS = (0.4, 0.8, 1.0)
@@ -41,6 +41,12 @@ def _eta_projection(K, xi, X):
 def test_xi_outside_unit_interval_is_refused(xi):
     with pytest.raises(ValueError, match="xi"):
         UnifiedCamera(K, xi)
+
+
+@pytest.mark.parametrize("fx, fy", [(-300.0, 300.0), (300.0, -250.0)])
+def test_non_positive_focal_lengths_are_refused(fx, fy):
+    with pytest.raises(ValueError, match="focal lengths must be positive"):
+        UnifiedCamera(intrinsics(fx, fy, 512.0, 384.0), 0.8)
 
 
 def test_xi_end_points_accepted_and_kept_by_with_intrinsics():
@@ -126,7 +132,7 @@ def test_lift_is_stable_on_the_horizon_circle(xi):
 
 
 def test_printed_lifting_quadratic_fails_the_oracle():
-    """The seed's quadratic eta^2 - (x + y)^2 (1 + xi eta)^2 - 1 = 0 (MATH.md: a typo for x^2 + y^2)."""
+    """The seed's quadratic eta^2 - (x + y)^2 (1 + xi eta)^2 - 1 = 0 (docs/math.md §Central catadioptric cameras: a typo for x^2 + y^2)."""
     xi = 0.8
     cam = UnifiedCamera(K, xi)
     P = _visible_points(np.random.default_rng(9), xi, 20, min_abs_z=0.1)

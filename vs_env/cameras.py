@@ -1,6 +1,6 @@
 """Camera models: projection, lifting and the point interaction matrix in pixels.
 
-Conventions (MATH.md, "Conventions"): camera axes follow OpenCV (x right,
+Conventions (docs/math.md §Conventions): camera axes follow OpenCV (x right,
 y down, z forward); pixels are homogeneous ``x = K m``; the camera twist is
 ``[v; w]`` expressed in the camera frame.
 
@@ -14,8 +14,11 @@ from __future__ import annotations
 import numpy as np
 
 from vs_env._checks import as_points
+from vs_env.geometry.projective import homogeneous, normalise_lines
+from vs_env.geometry.se3 import skew as _skew
 
-__all__ = ["Camera", "PinholeCamera", "UnifiedCamera", "intrinsics", "fov_intrinsics"]
+# homogeneous and normalise_lines live in vs_env.geometry.projective; re-exported here for users.
+__all__ = ["Camera", "PinholeCamera", "UnifiedCamera", "intrinsics", "fov_intrinsics", "homogeneous", "normalise_lines"]
 
 
 def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
@@ -36,13 +39,18 @@ def fov_intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
     return intrinsics(f, f, width / 2.0 - 0.5, height / 2.0 - 0.5)
 
 
+#: Measured pixels more than this many focal lengths from the principal point (|K^-1 x|, a
+#: ray 89.94° off the optical axis) are refused by :meth:`Camera.check_pixels`.
+MAX_NORMALISED = 1e3
+
+
 class Camera:
     """Base of the camera models: intrinsics, image size and pixel helpers.
 
     Parameters
     ----------
     K : (3, 3) array
-        Intrinsic matrix; finite, invertible, with last row ``[0, 0, 1]``.
+        Intrinsic matrix; finite, invertible, with positive fx and fy and last row ``[0, 0, 1]``.
     width, height : int
         Image size in pixels; features outside ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``
         are outside the image.
@@ -58,6 +66,11 @@ class Camera:
             raise ValueError(f"K's last row must be [0, 0, 1], got {K[2].tolist()}")
         if abs(np.linalg.det(K)) < 1e-12 or np.linalg.cond(K) > 1e12:
             raise ValueError("K is singular: fx and fy must be non-zero")
+        if not (K[0, 0] > 0.0 and K[1, 1] > 0.0):
+            raise ValueError(
+                f"K's focal lengths must be positive (fx = {K[0, 0]:g}, fy = {K[1, 1]:g}); a negative one "
+                "mirrors the image, which these camera models do not describe"
+            )
         if int(width) <= 0 or int(height) <= 0:
             raise ValueError(f"image size must be positive, got {width}x{height}")
         self.K = K
@@ -80,6 +93,27 @@ class Camera:
         """(N, 2) pixels -> (N, 3) normalised homogeneous coordinates ``m = K^-1 [u, v, 1]``."""
         uv = as_points(uv, 2, "uv")
         return homogeneous(uv) @ self.K_inv.T
+
+    def check_pixels(self, uv, name: str = "pixels") -> np.ndarray:
+        """Validated (N, 2) measured pixels: finite, and within ``MAX_NORMALISED`` focal lengths of the principal point.
+
+        A measured feature lies in (or near) the image; a pixel at ``|K^-1 x| > MAX_NORMALISED``
+        is a ray within 0.06° of the image plane, where the planner's linear algebra no longer
+        holds (wrong units, or a scale error upstream).
+        """
+        uv = as_points(uv, 2, name)
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 px overflows to inf: refused below
+            m = uv @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
+            r = np.hypot(m[:, 0], m[:, 1])
+        r = np.where(np.isfinite(r), r, np.inf)
+        if np.any(r > MAX_NORMALISED):
+            i = int(np.argmax(r))
+            raise ValueError(
+                f"{name}: row {i} {uv[i].tolist()} is {r[i]:.3g} focal lengths from the principal point "
+                f"(more than MAX_NORMALISED = {MAX_NORMALISED:g}, a ray 89.94° off the optical axis); "
+                "pixels must be measured in this camera's image (check their units and scale)"
+            )
+        return uv
 
     def in_image(self, uv) -> np.ndarray:
         """(N,) bool: the pixel lies inside the image rectangle."""
@@ -114,7 +148,7 @@ class Camera:
 
 
 class PinholeCamera(Camera):
-    """Perspective camera: ``x = K m`` with ``m = X / Z`` (MATH.md, "Conventions")."""
+    """Perspective camera: ``x = K m`` with ``m = X / Z`` (docs/math.md §Conventions)."""
 
     xi = 0.0
 
@@ -159,7 +193,7 @@ class PinholeCamera(Camera):
             [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
             [   0   -1/Z   y/Z  1 + y^2     -x y      -x ]
 
-        with ``(x, y) = K^-1 (u, v)``. MATH.md ("Interaction matrix") notes the
+        with ``(x, y) = K^-1 (u, v)``. docs/math.md §Interaction matrix and control notes the
         seed's L is for normalised coordinates: using it on pixel errors scales
         the gain by about f, hence the ``K_2x2`` factor. Rows ``2i`` and ``2i+1``
         belong to point i; the twist is ``[v; w]`` in the camera frame.
@@ -186,27 +220,6 @@ class PinholeCamera(Camera):
 
 
 # -- shared helpers ---------------------------------------------------------------------
-
-
-def homogeneous(uv: np.ndarray) -> np.ndarray:
-    """Append a column of ones: (..., 2) -> (..., 3)."""
-    uv = np.asarray(uv, dtype=float)
-    return np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-
-
-def normalise_lines(l: np.ndarray) -> np.ndarray:
-    """Scale homogeneous lines (..., 3) so that a^2 + b^2 = 1, with a fixed sign.
-
-    Fixing the sign (first non-negligible of a, b positive) makes lines comparable
-    across instants; the distance of a pixel to the line is then ``l . [u, v, 1]``.
-    """
-    l = np.asarray(l, dtype=float)
-    nrm = np.linalg.norm(l[..., :2], axis=-1, keepdims=True)
-    if np.any(nrm < 1e-300):
-        raise ValueError("a line with a = b = 0 is the line at infinity; it has no image")
-    l = l / nrm
-    sign = np.where(np.abs(l[..., :1]) > 1e-9, np.sign(l[..., :1]), np.sign(l[..., 1:2]))
-    return l * np.where(sign == 0, 1.0, sign)
 
 
 def normalised_point_jacobian(x, y, Z) -> np.ndarray:
@@ -345,14 +358,14 @@ class UnifiedCamera(Camera):
         return uv, ok & self.in_image(uv)
 
     def lift(self, uv) -> np.ndarray:
-        """(N, 2) pixels -> (N, 3) unit-sphere points X_s (MATH.md, "Central catadioptric").
+        """(N, 2) pixels -> (N, 3) unit-sphere points X_s (docs/math.md §Central catadioptric cameras).
 
         With ``(x, y, 1) = K^-1 (u, v, 1)`` and ``r^2 = x^2 + y^2``:
 
             lambda = (xi + sqrt(1 + (1 - xi^2) r^2)) / (1 + r^2),   X_s = (lambda x, lambda y, lambda - xi).
 
         This equals the paper's eqs. (3)-(4), ``X_s = (1/eta + xi) (x, y, 1/(1 + xi eta))``,
-        without their 0/0 on the horizon circle r = 1/xi; MATH.md also notes the
+        without their 0/0 on the horizon circle r = 1/xi; docs/math.md §Central catadioptric cameras also notes the
         paper's quadratic has a typo, ``(x + y)^2`` for ``x^2 + y^2``.
         """
         m = self.normalised(uv)
@@ -537,8 +550,3 @@ def _as_conics(conic, name: str) -> np.ndarray:
         raise ValueError(f"{name}: conic matrices must be symmetric")
     return 0.5 * (C + np.swapaxes(C, 1, 2))
 
-
-def _skew(w: np.ndarray) -> np.ndarray:
-    from vs_env.geometry.se3 import skew  # geometry imports this module: import at call time
-
-    return skew(w)

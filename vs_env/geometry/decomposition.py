@@ -1,6 +1,6 @@
 """Homography decomposition, disambiguation, and the epipole from parallax.
 
-``H0 = R0 + t0 n*^T`` with ``t0 = b0/d*`` (MATH.md, "Proposition 3"). OpenCV's
+``H0 = R0 + t0 n*^T`` with ``t0 = b0/d*`` (docs/math.md §Proposition 3). OpenCV's
 ``decomposeHomographyMat(G, K)`` uses exactly this convention and returns four
 solutions. Two are removed by the visibility filter, which must be given
 ``K^-1``-normalised points. The last ambiguity is removed by the parallax of
@@ -16,8 +16,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from vs_env.cameras import homogeneous
 from vs_env.geometry.homography import conditioning_transform
+from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import project_to_so3
 
 #: The parallax test decides between the two decompositions only when the loser's
@@ -25,7 +25,19 @@ from vs_env.geometry.se3 import project_to_so3
 #: nearly planar nonplanar9 with 0.1-0.5 px noise, wrong choices won by factors of 2 to 10).
 PARALLAX_DECISIVE = 20.0
 
-__all__ = ["Decomposition", "decompose_collineation", "epipole_from_parallax", "parallax_coefficients"]
+#: OpenCV's solutions are used when they reproduce H and are rotations to this relative
+#: accuracy (on the benchmark suites they do to 5e-13 at worst); otherwise the SVD method's
+#: are, if better.
+DECOMPOSITION_RTOL = 1e-10
+
+__all__ = [
+    "Decomposition",
+    "accurate_decompositions",
+    "check_decompositions",
+    "decompose_collineation",
+    "epipole_from_parallax",
+    "parallax_coefficients",
+]
 
 
 @dataclass(frozen=True)
@@ -70,7 +82,7 @@ def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
 
 
 def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
-    """tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (MATH.md, "Image trajectories").
+    """tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (docs/math.md §Image trajectories of points).
 
     ``tau = -(a . c)/(c . c)`` with ``a = G0 x* × x`` and ``c = e0 × x``: the
     least-squares solution of ``a + tau c = 0``. The paper's
@@ -117,6 +129,49 @@ def _svd_decompositions(H):
     return out
 
 
+def accurate_decompositions(H, sols):
+    """OpenCV's four solutions of ``H = R + t n^T``, or the SVD method's where those are inaccurate.
+
+    OpenCV's analytic formulas reproduce H to ~1e-15 almost always, but can leave R off
+    SO(3) by 1e-8 or return NaN for a valid H (seen with R0 = I and t0 parallel to the
+    image plane). Past ``DECOMPOSITION_RTOL`` the SVD method's solutions
+    (:func:`_svd_decompositions`) replace them when they are better.
+    """
+    if _decomposition_error(H, sols) <= DECOMPOSITION_RTOL:
+        return sols
+    svd_sols = _svd_decompositions(H)
+    if svd_sols is not None and _decomposition_error(H, svd_sols) < _decomposition_error(H, sols):
+        return svd_sols
+    return sols
+
+
+def check_decompositions(H, sols) -> None:
+    """ValueError unless the solutions reproduce H with rotations R to ``DECOMPOSITION_RTOL``.
+
+    Every H at exact scale has an exact decomposition, but a badly conditioned one (from
+    images that no rigid motion of a plane relates, e.g. noise of the order of the focal
+    length) loses it in rounding; a path built on an R off SO(3) would not end at the
+    desired image.
+    """
+    err = _decomposition_error(H, sols)
+    if err > DECOMPOSITION_RTOL:
+        sv = np.linalg.svd(H, compute_uv=False)
+        raise ValueError(
+            f"the collineation has no accurate decomposition H = R + t n^T (relative error {err:.2g}; singular "
+            f"values of H {sv[0]:.3g}, {sv[1]:.3g}, {sv[2]:.3g}): the images are not those of a plane moved "
+            "rigidly (wrong correspondences, or noise comparable to the focal length?)"
+        )
+
+
+def _decomposition_error(H, sols) -> float:
+    """Worst of ``|R^T R - I|`` and ``|R + t n^T - H| / |H|`` over the solutions (inf for NaN)."""
+    worst = 0.0
+    for c in sols:
+        err = max(np.abs(c.R.T @ c.R - np.eye(3)).max(), np.abs(c.R + np.outer(c.t, c.n) - H).max() / np.abs(H).max())
+        worst = max(worst, float(err) if np.isfinite(err) else np.inf)
+    return worst
+
+
 def _collinearity_residual(e, G0, x_star_off, x_off) -> float:
     """Sum of |det[x_j, G0 x*_j, e]| with unit vectors: zero for the true epipole."""
     a = homogeneous(x_off)
@@ -138,7 +193,7 @@ def decompose_collineation(
 ):
     """The decomposition of a normalised G0 that fits the images.
 
-    Steps (MATH.md, "Proposition 3"):
+    Steps (docs/math.md §Proposition 3):
 
     1. ``cv2.decomposeHomographyMat(G0, K)``: four solutions.
     2. ``cv2.filterHomographyDecompByVisibleRefpoints`` with K^-1-normalised
@@ -167,16 +222,19 @@ def decompose_collineation(
     sols = [Decomposition(np.asarray(R, float), np.asarray(t, float).ravel(), np.asarray(n, float).ravel()) for R, t, n in zip(Rs, ts, ns)]
     m_star = (homogeneous(np.asarray(x_star_plane, float)) @ Kinv.T)[:, :2]
     m = (homogeneous(np.asarray(x_plane, float)) @ Kinv.T)[:, :2]
+    H = Kinv @ G0 @ K
     if len(sols) == 1:
         # OpenCV's "rotation" branch: when H is within its threshold of a rotation it returns
         # R = H (not orthonormal), t = 0 and n = 0, dropping a small translation.
-        H = Kinv @ G0 @ K
         sols = _svd_decompositions(H)
         if sols is None:  # an exact rotation: n is unobservable, take the hint
             hint = np.asarray(normal_hint, float)
             d = Decomposition(project_to_so3(H), np.zeros(3), hint / np.linalg.norm(hint))
             return d, [d]
-        Rs, ns = [c.R for c in sols], [c.n.reshape(3, 1) for c in sols]
+    else:
+        sols = accurate_decompositions(H, sols)
+    check_decompositions(H, sols)
+    Rs, ns = [c.R for c in sols], [c.n.reshape(3, 1) for c in sols]
     keep = cv2.filterHomographyDecompByVisibleRefpoints(
         Rs,
         ns,

@@ -17,7 +17,7 @@ __all__ = ["RotationPath", "TranslationPath", "GeneralPath", "PROP1_MARGIN_DEG",
 
 #: Prop. 1 refuses rotations within this many degrees of 180°: there G0 does not
 #: determine the path, and near it the path is ill-conditioned like 1/(pi - phi)
-#: (MATH.md: with 0.1 px noise, 9 px error at 179.4°, 85 px at 179.94°).
+#: (docs/math.md §Proposition 1: with 0.1 px noise, 9 px error at 179.4°, 85 px at 179.94°).
 PROP1_MARGIN_DEG = 1.0
 #: A G0 whose normalised eigenvalues leave the unit circle by more than this is not a pure
 #: rotation (Prop. 1): the images then need motion="general". Noise of a few pixels stays far below.
@@ -44,10 +44,10 @@ class RotationPath(_Path):
     """Prop. 1, pure rotation: ``G(q) = A Gamma(q)`` with ``A = G0 / cbrt(det G0) = K R0 K^-1``.
 
     ``Gamma(q) = I + sin(phi q)/phi {g0} + (1 - cos(phi q))/phi^2 {g0}^2`` and
-    ``{g0} = K log(R0^T) K^-1``, computed in MATH.md's robust form:
+    ``{g0} = K log(R0^T) K^-1``, computed in the robust form of docs/math.md §Proposition 1:
     ``M = (A - A^-1)/2``, ``sin phi = sqrt(-tr(M^2)/2)``, ``cos phi = (tr A - 1)/2``,
     ``{g0} = -(phi / sin phi) M``. The paper's eq. (14) is wrong as printed
-    (MATH.md gives ``phi = arccos((D0^(-1/3) T0 - 1)/2)``) and both printed
+    (docs/math.md §Proposition 1 gives ``phi = arccos((D0^(-1/3) T0 - 1)/2)``) and both printed
     forms give nan at phi = 0; ``np.cbrt`` takes the real cube root when
     ``det G0 < 0``. The path needs no K: it is exactly calibration-free.
     """
@@ -77,8 +77,12 @@ class RotationPath(_Path):
                 "determine the rotation path (Prop. 1 is ill-conditioned like 1/(pi - phi)); "
                 "use motion='general', which decomposes G0 with K-hat"
             )
-        self.A, self.phi = A, phi
+        self.phi = phi
         self.g0 = -M / np.sinc(phi / np.pi)  # phi/sin(phi) -> 1 as phi -> 0
+        # A = K R0 K^-1 only for exact images; then A Gamma(1) = I. For noisy ones the path
+        # must still end at the desired image, so it starts from Gamma(1)^-1 (= A to rounding
+        # on exact data) and the planner checks that this start reproduces the initial image.
+        self.A = np.linalg.inv(self._Gamma(np.ones(1))[0])
         self.K = np.asarray(K_hat, float)
         self.e0 = np.zeros(3)
         n = np.asarray(n_star_hint, float)
@@ -105,7 +109,7 @@ class TranslationPath(_Path):
     """Prop. 2, pure translation: ``G(q) = q I + (1 - q) G0/alpha0`` (eq. (20)).
 
     alpha0 is the real root of ``2 a^3 - T0 a^2 + D0 = 0`` that makes
-    ``G0/alpha - I`` rank 1 (a double eigenvalue of G0): MATH.md shows that the
+    ``G0/alpha - I`` rank 1 (a double eigenvalue of G0): docs/math.md §Proposition 2 shows that the
     largest or the smallest positive root is wrong in most cases. When
     ``n*^T b0 = 0`` two roots merge and are averaged. ``G0/alpha0 = K(I + t0 n*^T)K^-1``
     at exact scale and sign, so the path is exactly calibration-free; K-hat
@@ -116,10 +120,10 @@ class TranslationPath(_Path):
 
     def __init__(self, G0, K_hat, m_star_plane):
         G0 = np.asarray(G0, float)
-        self.alpha0 = self.root(G0)
-        self.Phi = G0 / self.alpha0 - np.eye(3)
         self.K = K = np.asarray(K_hat, float)
         Kinv = np.linalg.inv(K)
+        self.alpha0 = self.polish_root(self.root(G0), Kinv @ G0 @ K)
+        self.Phi = G0 / self.alpha0 - np.eye(3)
         # K^-1 Phi K = t0 n*^T: rank 1, split with |n*| = 1 and n*^T m* > 0 (plane in front).
         U, s, Vt = np.linalg.svd(Kinv @ self.Phi @ K)
         if s[0] < 1e-12:
@@ -136,7 +140,7 @@ class TranslationPath(_Path):
 
     @staticmethod
     def root(G0) -> float:
-        """The rank-1 root alpha0 (MATH.md, "Proposition 2")."""
+        """The rank-1 root alpha0 (docs/math.md §Proposition 2)."""
         T0, D0 = np.trace(G0), np.linalg.det(G0)
         roots = np.real(np.roots([2.0, -T0, 0.0, D0]))
         nG = np.linalg.norm(G0)
@@ -144,6 +148,23 @@ class TranslationPath(_Path):
         best = int(np.argmin(score))
         close = [a for a in roots if abs(a - roots[best]) <= 1e-4 * abs(roots[best])]
         return float(np.mean(close))
+
+    @staticmethod
+    def polish_root(alpha, H) -> float:
+        """alpha0 to rounding accuracy: ``|alpha0| = sigma_2(H)`` with ``H = K-hat^-1 G0 K-hat``.
+
+        Where two roots of the cubic merge (``n*^T b0 -> 0``, which includes small
+        translations) ``np.roots`` finds them to only sqrt(eps), 1e-8, and the rank-1
+        split then misses the initial image by that fraction. ``H = alpha0 (I + t n^T)``
+        for any K-hat, and the middle singular value of ``I + t n^T`` is 1 (as for a
+        Euclidean homography, docs/math.md §Scale normalisation), so ``sigma_2(H)`` is
+        ``|alpha0|``, and singular values are accurate to eps ``|H|`` whatever their
+        multiplicity. Kept only when it confirms the root (1e-4), e.g. not on noisy images
+        far from a translation, which the planner refuses anyway.
+        """
+        s2 = np.linalg.svd(np.asarray(H, float), compute_uv=False)[1]
+        polished = float(np.copysign(s2, alpha))
+        return polished if abs(polished - alpha) <= 1e-4 * abs(alpha) else float(alpha)
 
     def G(self, q):
         return np.eye(3) + (1.0 - q)[:, None, None] * self.Phi
@@ -156,7 +177,7 @@ class TranslationPath(_Path):
 
 
 class GeneralPath(_Path):
-    """Prop. 3, general motion, corrected (MATH.md): ``G(q) = K H(q) K^-1`` with
+    """Prop. 3, general motion, corrected (docs/math.md §Proposition 3): ``G(q) = K H(q) K^-1`` with
 
         H(q) = R0 exp(q [r0]) + (1 - q) t0 n*^T,    [r0] = log(R0^T),
 
@@ -165,7 +186,7 @@ class GeneralPath(_Path):
     which is wrong, and so is its Section 8.1 derivative; the correct one is
     ``dG/dq = -Phi0 + (G0 - Phi0) Gamma(q) {g0}``, ``{g0} = K [r0] K^-1``.
     (R0, t0, n*) come from decomposing G0 with K-hat, so this path depends on
-    K-hat: its end points do not, its middle does (MATH.md, "Calibration").
+    K-hat: its end points do not, its middle does (docs/math.md §Proposition 3).
     """
 
     motion = "general"
