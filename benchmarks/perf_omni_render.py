@@ -3,7 +3,7 @@
 ``run()`` returns a dict of figures; ``python -m benchmarks.perf_omni_render`` prints it as JSON
 and the tables as Markdown. The camera is the env's default unified camera (640x480, xi = 0.8,
 120° vertical field of view), the scene the lines4 target on the table, the poses the tests'
-(``tests/omni_scenes.py``: the env's desired-pose sampler, turned by up to 70° about the camera centre).
+(:mod:`benchmarks.omni_scenes`: the env's desired-pose sampler, turned by up to 70° about the camera centre).
 
 * frame time: :class:`OmniRenderer` against one pinhole TinyRenderer frame of the same size
   (the env's default pinhole, 60° vertical field of view) at the same poses, interleaved in the
@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from benchmarks.scenes import load_test_module
+from benchmarks import omni_scenes
 from vs_env.cameras import fov_intrinsics
 from vs_env.perception import SphereFeatureDetector, pixel_solid_angles
 from vs_env.sim.omni_rendering import OmniRenderer
@@ -37,7 +37,7 @@ __all__ = ["run", "frame_times", "accuracy", "centroid_bias"]
 
 
 def _setup(n_poses: int, seed: int = 0):
-    osc = load_test_module("omni_scenes.py")
+    osc = omni_scenes
     cam = osc.env_camera()
     target = make_target("lines4")
     sim, wMo = osc.scene(target)
@@ -128,7 +128,7 @@ def accuracy(n_poses: int = 8, densities=(0.25, 0.5, 1.0, 2.0)) -> dict:
 
 def centroid_bias(distances=(0.5, 0.25), radii=(0.008, 0.02, 0.03), angles=(0.0, 30.0, 60.0, 75.0)) -> list[dict]:
     """Bias (px) of three disc-centre estimators on exact (coverage-weighted) images of facing discs."""
-    osc = load_test_module("omni_scenes.py")
+    osc = omni_scenes
     cam = osc.env_camera()
     K, xi, W, H = cam.K, cam.xi, cam.width, cam.height
     u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))

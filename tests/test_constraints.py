@@ -1,6 +1,6 @@
 """plan_within_limits: plans kept inside the image (retreat along the optical axis) and under v_max/w_max.
 
-Oracles: ground-truth scenes (tests/scenes.py: scipy rotations, plain numpy
+Oracles: ground-truth scenes (vs_env/planning/scenes.py: scipy rotations, plain numpy
 projection), central finite differences of the returned camera path and points,
 and the image bounds themselves.
 """
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from scenes import q_of, random_scene
+from vs_env.planning.scenes import q_of, random_scene
 from vs_env.cameras import PinholeCamera, UnifiedCamera
 from vs_env.planning import plan_image_path
 from vs_env.planning.constraints import (

@@ -1,6 +1,6 @@
 """Rendered catadioptric images (cube map + unified-model remap) and detection on the sphere.
 
-Oracles (tests/omni_scenes.py): the unified projection and lift written out in
+Oracles (benchmarks/omni_scenes.py): the unified projection and lift written out in
 numpy, scenes built with vs_env.sim.targets, and exact supersampled disc images.
 """
 
@@ -11,7 +11,7 @@ import colorsys
 import numpy as np
 import pytest
 
-from omni_scenes import camera_poses, disc_coverage, env_camera, lift, project, sampson, scene, to_camera
+from benchmarks.omni_scenes import camera_poses, disc_coverage, env_camera, lift, project, sampson, scene, to_camera
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
 from vs_env.perception import ColourFeatureDetector, SphereFeatureDetector
 from vs_env.sim.omni_rendering import FACES, OmniRenderer, face_rotations, face_sampling

@@ -9,10 +9,7 @@ without spoiling the other rows.
 import numpy as np
 import pytest
 
-try:  # the scene generators are moving into the package
-    from vs_env.planning.scenes import Scene, random_K, random_rotation, random_scene
-except ImportError:
-    from scenes import Scene, random_K, random_rotation, random_scene
+from vs_env.planning.scenes import Scene, random_K, random_rotation, random_scene
 
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import PlanningError, plan_image_path

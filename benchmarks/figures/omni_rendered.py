@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks.figures.catadioptric import conic_arc  # noqa: E402
-from benchmarks.scenes import load_test_module  # noqa: E402
+from benchmarks import omni_scenes  # noqa: E402
 from vs_env.envs.scenarios import initial_from_desired  # noqa: E402
 from vs_env.geometry.se3 import inverse_pose, make_pose  # noqa: E402
 from vs_env.perception import SphereFeatureDetector  # noqa: E402
@@ -49,7 +49,7 @@ def poses():
 
 
 def make_figure(out: str) -> dict:
-    osc = load_test_module("omni_scenes.py")
+    osc = omni_scenes
     cam = osc.env_camera()
     target = make_target("lines4")
     sim, wMo = osc.scene(target)

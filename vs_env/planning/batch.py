@@ -59,14 +59,13 @@ from vs_env._checks import check_choice
 from vs_env.geometry.decomposition import PARALLAX_DECISIVE
 from vs_env.geometry.se3 import log_so3, skew
 from vs_env.planning.collineation import MOTION_MODEL_TOL, PROP1_MARGIN_DEG
+from vs_env.planning.common import MOTION_MODEL_PX
 from vs_env.planning.timing import TIMING_LAWS, check_instants, timing_law
 
 __all__ = ["plan_image_paths_batch", "BatchImagePath", "MOTIONS"]
 
 MOTIONS = ("general", "rotation", "translation")
 
-#: Prop. 2 refuses images its pure-translation model misses by more than this (px), as the scalar planner.
-TRANSLATION_MODEL_PX = 5.0
 #: The planned path is checked on this many instants for points crossing the camera plane, as the scalar planner.
 _CHECK_INSTANTS = 201
 #: Rows x instants x points per evaluation chunk: the chunk's temporaries stay in the cache.
@@ -749,9 +748,9 @@ def _translation_basis(live, n_pts):
     if n_pts:
         h = _homog(live["xs_P"]) @ np.swapaxes(np.eye(3) + Phi, 1, 2)
         miss = np.linalg.norm(h[..., :2] / h[..., 2:3] - live["x0_P"], axis=2).max(axis=1)
-        live.fail(miss > TRANSLATION_MODEL_PX, lambda j: (
+        live.fail(miss > MOTION_MODEL_PX, lambda j: (
             f"the images are not related by a pure translation: the best pure-translation collineation "
-            f"misses the initial plane points by {miss[j]:.1f} px (> {TRANSLATION_MODEL_PX} px); "
+            f"misses the initial plane points by {miss[j]:.1f} px (> MOTION_MODEL_PX = {MOTION_MODEL_PX} px); "
             "the camera rotated: use motion='general'"))
 
 
