@@ -118,7 +118,7 @@ def planned_camera_centres(cMo0, cdMo, n: int = 201) -> np.ndarray:
 
     (R0, b0) = pose of F* in F at t = 0, ``cMc* = cMo (c*Mo)^-1``; the path is
     ``R(q) = R0 exp(q log R0^T)``, ``b(q) = (1 - q) b0`` and the centre in F* is
-    ``-R^T b`` (MATH.md, "Conventions"). The timing law does not change the curve.
+    ``-R^T b`` (docs/math.md §Conventions). The timing law does not change the curve.
     """
     M0 = np.asarray(cMo0, float) @ inverse_pose(np.asarray(cdMo, float))
     R0, b0 = M0[:3, :3], M0[:3, 3]

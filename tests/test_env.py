@@ -59,7 +59,7 @@ def se3_log(M: np.ndarray) -> np.ndarray:
 def planned_wMc(env, info, t):
     """The ground-truth camera pose on the plan's camera path at normalised time t.
 
-    The plan gives (R(t), b(t)/d*) with X = R X* + b (MATH.md): cMo(t) = [R, d* b/d*] cdMo.
+    The plan gives (R(t), b(t)/d*) with X = R X* + b (docs/math.md §Conventions): cMo(t) = [R, d* b/d*] cdMo.
     """
     gt = info["ground_truth"]
     R, b = env.unwrapped.path.camera_path(t)

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from vs_env.cameras import normalise_lines  # geometry.projective once the layers split lands
+from vs_env.geometry.projective import normalise_lines
 
 __all__ = ["AnalyticSensor", "RenderedSensor", "FRONT_EPS", "make_sensor"]
 
