@@ -33,7 +33,7 @@ ENV_ID = "vs_env/FreeCamera-v1"
 def _single(agent_name: str | None, n_steps: int) -> float:
     import gymnasium as gym
 
-    import vs_env  # noqa: F401
+    import vs_env  # noqa: F401  (registers the ids)
     from controllers import make_controller
 
     env = gym.make(ENV_ID)
@@ -55,7 +55,7 @@ def _single(agent_name: str | None, n_steps: int) -> float:
 def _vector(B: int, agent_name: str | None, n_steps: int) -> dict:
     import gymnasium as gym
 
-    import vs_env  # noqa: F401
+    import vs_env  # noqa: F401  (registers the ids)
     from controllers import make_controller
 
     venv = gym.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point")
@@ -102,7 +102,7 @@ def _subproc(n: int):
 
     def make(i):
         def thunk():
-            import vs_env  # noqa: F401
+            import vs_env  # noqa: F401  (registers the ids)
 
             return gym.make(ENV_ID)
         return thunk

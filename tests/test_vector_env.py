@@ -15,7 +15,8 @@ from gymnasium.vector.utils import batch_space
 
 import vs_env
 from controllers import make_controller
-from vs_env.envs.vector_env import VisualServoVectorEnv, se3_exp_batch
+from vs_env.envs.vector_env import VisualServoVectorEnv
+from vs_env.sim.kinematics import se3_exp_batch
 from vs_env.sim.kinematics import twist_exp_fast
 
 B = 6

@@ -23,35 +23,8 @@ Action: ``Box(-1, 1, (6,))``; the camera twist ``[v; w]`` (camera frame) is
 ``clip(action, -1, 1) * action_scale`` with ``action_scale = [v_max]*3 + [w_max]*3``
 (defaults 0.25 m/s, 1.5 rad/s). NaN or inf actions raise ``ValueError``.
 
-Keyword settings (the registered ids set ``robot``, ``camera`` and, for ``-v1``, ``reward``,
-``reward_scale`` and ``plan_failure``):
-
-robot : "xarm6" (default) | "panda" | "free" (kinematic free-flying camera, the fast backend).
-camera : "pinhole" (default) | "unified" (central catadioptric).
-K : (3, 3) true intrinsics; default from ``fov_deg`` and the image size (:func:`~vs_env.envs.config.make_camera`).
-fov_deg : vertical field of view of the default K: 60° pinhole, 120° unified.
-width, height : image size, default 640x480.  xi : mirror parameter of the unified camera (default 0.8).
-target : "square4" (default) | "plane8" | "nonplanar9" | "lines4".
-features : "analytic" (projection + optional noise, default) | "rendered" (TinyRenderer + blob detection; for the
-    unified camera a cube map remapped through the model, detection on the sphere).
-control : "kinematic" (default) | "dynamic" (velocity motors + stepSimulation; arms only).
-dt : control period (s), default 0.01.  plan_duration : T (s) of the reference, default 4.
-max_episode_steps : the env's own step limit, default ``round(1.5 T / dt)`` (600). ``gymnasium.make(id,
-    max_episode_steps=n)`` consumes the name (a ``TimeLimit`` that can only shorten episodes); to lengthen
-    them use ``time_limit`` (seconds), which passes through.
-noise_px : std of Gaussian pixel noise on every measured feature (default 0).
-reward : "tracking" (-v0 default) | "goal" | "progress" (-v1 default); reward_scale (per px; 0.01, -v1 0.1);
-    success_bonus, failure_penalty (10, 10): see :mod:`vs_env.envs.task`.
-success_tol_px : default 1 px; settle_time : default 0.1 s.
-motion : "general" (default) | "rotation" | "translation": the planner's motion, and the sampler draws matching scenarios.
-timing : "min_acceleration" (default) | "min_energy".
-v_max, w_max : action scale, default 0.25 m/s and 1.5 rad/s.  min_depth : ``too_close`` threshold (m), 0.1.
-calibration_error, depth_error : defaults of the reset options (0 and 1).
-allow_feature_loss : a lost feature keeps its last value (``visible`` = 0) instead of ending the episode.
-scenario : :class:`~vs_env.envs.scenarios.ScenarioConfig` or a dict of its fields.  max_tries : draws (200).
-plan_failure : "redraw" (-v0: a scenario the planner refuses under K-hat is replaced by the next draw) |
-    "fallback" (-v1: the episode starts anyway, with the held-desired reference and ``info["plan_ok"] = False``).
-render_mode : None | "rgb_array".
+The keyword settings are the fields of :class:`~vs_env.envs.config.EnvConfig` (documented there); the
+registered ids set ``robot``, ``camera`` and, for ``-v1``, ``reward``, ``reward_scale`` and ``plan_failure``.
 """
 
 from __future__ import annotations
@@ -65,7 +38,8 @@ from gymnasium import spaces
 from vs_env.envs.config import EnvConfig, make_camera
 from vs_env.envs.observation import MAX_DEPTH, ObservationLayout
 from vs_env.envs.reference import Reference, plan_feasibility
-from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, Episode, ScenarioSampler, calibrated_K, parse_options
+from vs_env.envs.options import calibrated_K, parse_options
+from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, Episode, ScenarioSampler
 from vs_env.envs.task import TERMINATIONS, Task, max_sq_distances
 from vs_env.geometry.se3 import inverse_pose, make_pose
 from vs_env.perception.sensors import make_sensor

@@ -54,47 +54,19 @@ from gymnasium.vector.utils import batch_space
 
 from vs_env.envs.config import EnvConfig, make_camera
 from vs_env.envs.observation import ObservationLayout
-from vs_env.envs.reference import Reference, batch_feasibility, plan_feasibility
-from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, ScenarioSampler, calibrated_K, parse_options
+from vs_env.envs.scenarios import ScenarioSampler
+from vs_env.envs.vector_episodes import EpisodeBatch
 from vs_env.envs.task import Task, distance_sum
 from vs_env.geometry.se3 import inverse_pose
 from vs_env.perception.sensors import FRONT_EPS, AnalyticSensor
-from vs_env.planning.batch import plan_image_paths_batch
+from vs_env.sim.kinematics import compose_poses, rotate_rows, se3_exp_batch
 from vs_env.sim.robots import FreeCamera
 from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, CAMERA_RADIUS, FEATURE_HEIGHT, make_target
 
-__all__ = ["VisualServoVectorEnv", "se3_exp_batch"]
+__all__ = ["VisualServoVectorEnv"]
 
 AUTORESET_MODES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
                    "disabled": AutoresetMode.DISABLED}
-#: The reset info keys (one per sub-env, masked to the sub-envs that restarted).
-RESET_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "n_points", "on_plane", "motion",
-              "plan_ok", "plan_error", "plan_feasibility")
-
-
-def se3_exp_batch(twist: np.ndarray, dt: float) -> np.ndarray:
-    """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6): :func:`~vs_env.sim.kinematics.twist_exp_fast`, stacked."""
-    v, w = twist[:, :3] * dt, twist[:, 3:] * dt
-    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-    th2 = wx * wx + wy * wy + wz * wz
-    small = th2 < 1e-16
-    th = np.sqrt(np.where(small, 1.0, th2))
-    s, c = np.sin(th), np.cos(th)
-    A = np.where(small, 1.0 - th2 / 6.0, s / th)
-    Bc = np.where(small, 0.5 - th2 / 24.0, (1.0 - c) / np.where(small, 1.0, th2))
-    C = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - s) / (np.where(small, 1.0, th2) * th))
-    xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
-    E = np.zeros((len(twist), 4, 4))
-    E[:, 0, 0], E[:, 0, 1], E[:, 0, 2] = 1.0 - Bc * (yy + zz), -A * wz + Bc * xy, A * wy + Bc * xz
-    E[:, 1, 0], E[:, 1, 1], E[:, 1, 2] = A * wz + Bc * xy, 1.0 - Bc * (xx + zz), -A * wx + Bc * yz
-    E[:, 2, 0], E[:, 2, 1], E[:, 2, 2] = -A * wy + Bc * xz, A * wx + Bc * yz, 1.0 - Bc * (xx + yy)
-    V = np.empty((len(twist), 3, 3))
-    V[:, 0, 0], V[:, 0, 1], V[:, 0, 2] = 1.0 - C * (yy + zz), -Bc * wz + C * xy, Bc * wy + C * xz
-    V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = Bc * wz + C * xy, 1.0 - C * (xx + zz), -Bc * wx + C * yz
-    V[:, 2, 0], V[:, 2, 1], V[:, 2, 2] = -Bc * wy + C * xz, Bc * wx + C * yz, 1.0 - C * (xx + yy)
-    E[:, :3, 3] = (V[:, :, 0] * v[:, 0:1] + V[:, :, 1] * v[:, 1:2]) + V[:, :, 2] * v[:, 2:3]
-    E[:, 3, 3] = 1.0
-    return E
 
 
 class VisualServoVectorEnv(VectorEnv):
@@ -147,9 +119,7 @@ class VisualServoVectorEnv(VectorEnv):
         n1 = cfg.plan_steps + 1
         self._n_plan = cfg.plan_steps
         self._row0 = np.arange(B) * n1  # row of sub-env b's first plan instant in the flattened tables
-        self._template = np.zeros((B, n1, self.layout.size), np.float32)
-        self._ref = np.zeros((B, n1, self.N, 2))
-        self._sd = np.zeros((B, self.N, 2))
+        self.episodes = EpisodeBatch(cfg, self.camera, self.target, self.layout, self.sensor, self.sampler, B)
         self._wMc = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
         self._s = np.zeros((B, self.N, 2))
         self._vis = np.ones((B, self.N), bool)
@@ -158,13 +128,9 @@ class VisualServoVectorEnv(VectorEnv):
         self._settle = np.zeros(B, np.int64)
         self._noise = np.zeros(B)
         self._prev_goal_error = np.zeros(B)
-        self._cdMo = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
-        self._d_star = np.zeros(B)
-        self._episodes = [None] * B
         self._autoreset = np.zeros(B, bool)
         self._started = False
         self._progress = cfg.reward == "progress"
-        self._assumed_cache = {}
 
     # -- reset -------------------------------------------------------------------------------
 
@@ -200,156 +166,25 @@ class VisualServoVectorEnv(VectorEnv):
         return self._observe(), self._reset_infos(mask)
 
     def _reset_rows(self, rows, options) -> None:
-        """Draw, measure and plan the episodes of ``rows`` (each from its own generator), then tabulate them.
-
-        Drawing and measuring run per sub-env (each consumes its own generator in the single env's
-        order); the planning and the tables run once for all rows of the same motion.
-        """
-        cfg = self.config
-        reqs, tries, drafts = {}, {}, {}
-        for i, opts in zip(rows, options):
-            reqs[i] = parse_options(opts, target_name=self.target.name, motion=cfg.motion, noise_px=cfg.noise_px,
-                                    calibration_error=cfg.calibration_error, depth_error=cfg.depth_error,
-                                    max_noise_px=0.25 * max(self.camera.width, self.camera.height))
-            tries[i] = self.sampler.tries(self._rngs[i], reqs[i])
-        pending = list(rows)
-        while pending:
-            for i in pending:
-                drafts[i] = self._draft(i, next(tries[i]), reqs[i])
-            again = []
-            for motion in sorted({drafts[i]["req"].motion for i in pending}):
-                group = [i for i in pending if drafts[i]["req"].motion == motion]
-                for i, error in zip(group, self._plan_group([drafts[i] for i in group], motion)):
-                    if error is not None and cfg.plan_failure == "redraw":
-                        tries[i].reject(f"no valid plan: {error}")
-                        again.append(i)
-            pending = again
-        for i in rows:
-            self._start_row(i, drafts[i])
-
-    def _draft(self, i, draw, req) -> dict:
-        """The two measured images of a drawn scenario, noise from sub-env i's generator (the single env's order)."""
-        wMc0, wMcd = inverse_pose(draw.cMo), inverse_pose(draw.cdMo)
-        s0, sd, l0, ld, _ = self.sensor.end_images(wMc0, wMcd)
-        if req.noise_px > 0:
-            s0 = self.sensor.add_noise(s0, self._rngs[i], req.noise_px)
-            sd = self.sensor.add_noise(sd, self._rngs[i], req.noise_px)
-        d_star = self.target.plane_distance(draw.cdMo)
-        return {"draw": draw, "req": req, "s0": s0, "sd": sd, "l0": l0, "ld": ld, "d_star": d_star,
-                "d_star_hat": req.depth_factor * d_star,
-                "assumed": self._assumed_camera(req.calibration_error)}
-
-    def _assumed_camera(self, err):
-        """The assumed camera of a calibration error, built once per distinct error (cameras are immutable)."""
-        key = tuple(np.asarray(err, float).tolist())
-        cam = self._assumed_cache.get(key)
-        if cam is None:
-            cam = self._assumed_cache[key] = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
-        return cam
-
-    def _plan_group(self, drafts, motion) -> list:
-        """Plan the drafts of one motion in one batched call and tabulate the planned ones.
-
-        Returns each draft's refusal (None when planned). The tables are those of
-        :meth:`Reference.from_path`, computed for the whole group at once.
-        """
-        cfg = self.config
-        S0 = np.stack([d["s0"] for d in drafts])
-        SD = np.stack([d["sd"] for d in drafts])
-        K_hat = np.stack([d["assumed"].K for d in drafts])
-        lines = {}
-        if self.M:
-            lines = {"initial_lines": np.stack([d["l0"] for d in drafts]), "desired_lines": np.stack([d["ld"] for d in drafts])}
-        # agreement_px=inf: no rounding probe; the batch then stays within ~2e-9 px of plan_image_path
-        # (the scalar planner's own OpenCV decomposition loses more than that), far inside the 1e-4 px
-        # that the vector env promises, at half the planning cost.
-        bp = plan_image_paths_batch(S0, SD, K_hat, on_plane=self.target.on_plane, motion=motion, timing=cfg.timing,
-                                    agreement_px=float("inf"), **lines)
-        T = cfg.plan_duration
-        t = np.minimum(np.arange(cfg.plan_steps + 1) * cfg.dt / T, 1.0)
-        pts, vel, rho = bp.evaluate(t)
-        vel /= T
-        vel[:, np.arange(cfg.plan_steps + 1) * cfg.dt >= T - 1e-12] = 0.0
-        d_hat = np.array([d["d_star_hat"] for d in drafts])
-        ref = Reference(t, pts, vel, d_hat[:, None, None] * rho, None, bp.lines(t) if self.M else None)
-        feas = batch_feasibility(ref, bp, K_hat, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, d_hat, cfg.v_max, cfg.w_max)
-        template = self.layout.template(ref, SD, lines.get("desired_lines"))
-        errors = bp.reasons
-        for j, d in enumerate(drafts):
-            d["plan_error"], d["path"] = errors[j], (None if errors[j] is not None else (bp, j))
-            if errors[j] is None:
-                d["tables"], d["feasibility"] = (template[j], pts[j]), feas[j]
-        return errors
-
-    def _start_row(self, i, d) -> None:
-        cfg = self.config
-        if d["path"] is None:
-            ref = Reference.hold(d["sd"], d["ld"], cfg.plan_steps, cfg.dt, cfg.plan_duration, d["d_star_hat"], False)
-            d["feasibility"] = plan_feasibility(ref, None, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, cfg.plan_duration,
-                                                d["d_star_hat"], cfg.v_max, cfg.w_max)
-            d["tables"] = (self.layout.template(ref, d["sd"], d["ld"]), ref.points)
-        self._template[i], self._ref[i] = d.pop("tables")  # the rows hold them now
-        self._sd[i] = d["sd"]
-        draw = d["draw"]
-        self._wMc[i] = inverse_pose(draw.cMo)
-        self._cdMo[i] = draw.cdMo
-        self._d_star[i] = d["d_star"]
-        self._s[i] = d["s0"]
-        self._vis[i] = self.sensor.project(self.sensor.camera_points(self._wMc[i]))[1]
-        if self.M:
-            self._lines[i] = d["l0"]
-        self._k[i] = 0
-        self._settle[i] = 0
-        self._noise[i] = d["req"].noise_px
-        self._episodes[i] = d
-        if self._progress:
-            # The potential of the first observation, on its float32 values as the single env computes it.
-            s32 = d["s0"].reshape(-1).astype(np.float32)
-            self._prev_goal_error[i] = self.task.goal_error(
-                {"achieved_goal": s32, "desired": self._template[i, 0, self.layout.slices["desired"]]})
+        """New episodes for ``rows`` (:meth:`EpisodeBatch.draw`), then their dynamic state."""
+        for i, d in zip(rows, self.episodes.draw(rows, options, self._rngs)):
+            self._wMc[i] = inverse_pose(d["draw"].cMo)
+            self._s[i] = d["s0"]
+            self._vis[i] = self.sensor.project(self.sensor.camera_points(self._wMc[i]))[1]
+            if self.M:
+                self._lines[i] = d["l0"]
+            self._k[i], self._settle[i], self._noise[i] = 0, 0, d["req"].noise_px
+            if self._progress:
+                # The potential of the first observation, on its float32 values as the single env computes it.
+                s32 = d["s0"].reshape(-1).astype(np.float32)
+                self._prev_goal_error[i] = self.task.goal_error(
+                    {"achieved_goal": s32, "desired": self.episodes.template[i, 0, self.layout.slices["desired"]]})
 
     def _reset_infos(self, mask) -> dict:
-        """The reset keys for the sub-envs of ``mask``, as Gymnasium's dict of arrays with ``_key`` masks."""
-        B = self.num_envs
-        info = {}
-        for key in RESET_KEYS:
-            values = np.empty(B, dtype=object)
-            for i in np.flatnonzero(mask):
-                values[i] = self._reset_value(key, self._episodes[i])
-            if key in ("d_star_hat", "dt", "plan_duration"):
-                values = np.where(mask, values, 0.0).astype(np.float64)
-            elif key == "n_points":
-                values = np.where(mask, values, 0).astype(np.int64)
-            elif key == "plan_ok":
-                values = np.where(mask, values, False).astype(bool)
-            info[key] = values
-            info["_" + key] = mask.copy()
-        info["ground_truth"] = self._ground_truth(np.matmul(self.target.points[None] - self._wMc[:, None, :3, 3], self._wMc[:, :3, :3])[..., 2])
-        info["_ground_truth"] = mask.copy()
+        info = self.episodes.infos(mask, self.action_scale)
+        Z = rotate_rows(self.target.points[None] - self._wMc[:, None, :3, 3], self._wMc[:, :3, :3])[..., 2]
+        info["ground_truth"], info["_ground_truth"] = self._ground_truth(Z), mask.copy()
         return info
-
-    def _reset_value(self, key, d):
-        if key == "assumed_camera":
-            return d["assumed"]
-        if key == "d_star_hat":
-            return float(d["d_star_hat"])
-        if key == "action_scale":
-            return self.action_scale.copy()
-        if key == "dt":
-            return self.dt
-        if key == "plan_duration":
-            return self.config.plan_duration
-        if key == "n_points":
-            return self.N
-        if key == "on_plane":
-            return self.target.on_plane.copy()
-        if key == "motion":
-            return d["req"].motion
-        if key == "plan_ok":
-            return d["path"] is not None
-        if key == "plan_error":
-            return d["plan_error"]
-        return dict(d["feasibility"])
 
     # -- step --------------------------------------------------------------------------------
 
@@ -368,7 +203,7 @@ class VisualServoVectorEnv(VectorEnv):
         live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)
         twist = np.clip(a, -1.0, 1.0) * self.action_scale
         E = se3_exp_batch(twist, self.dt)
-        wMc = _compose(self._wMc, E)
+        wMc = compose_poses(self._wMc, E)
         self._wMc = wMc if live.all() else np.where(live[:, None, None], wMc, self._wMc)
         self._k[live] += 1
         reason, terminated, truncated, bonus, info = self._judge(live)
@@ -409,7 +244,7 @@ class VisualServoVectorEnv(VectorEnv):
         B = self.num_envs
         R, t = self._wMc[:, :3, :3], self._wMc[:, :3, 3]
         # X_c = wRc^T (X_w - t_wc), for every sub-env at once.
-        P = _rotate_rows(self.target.points[None] - t[:, None, :], R)
+        P = rotate_rows(self.target.points[None] - t[:, None, :], R)
         Z = P[..., 2]
         front = Z > FRONT_EPS
         uv = self._pixels(P, front)
@@ -424,7 +259,7 @@ class VisualServoVectorEnv(VectorEnv):
         self._vis = np.where(live[:, None], vis, self._vis)
         lines_ok = np.ones(B, bool)
         if self.M:
-            L = _rotate_rows((self.target.line_ends[None] - t[:, None, None, :]).reshape(B, -1, 3), R).reshape(B, self.M, 2, 3)
+            L = rotate_rows((self.target.line_ends[None] - t[:, None, None, :]).reshape(B, -1, 3), R).reshape(B, self.M, 2, 3)
             lines = _normalise_lines(np.cross(L[:, :, 0], L[:, :, 1]) @ self.camera.K_inv)
             self._lines = np.where(live[:, None, None], lines, self._lines)
             E = L.reshape(B, -1, 3)
@@ -432,9 +267,9 @@ class VisualServoVectorEnv(VectorEnv):
             ue = self._pixels(E, Ze > FRONT_EPS)
             lines_ok = ((Ze > FRONT_EPS) & ((ue >= self._lo) & (ue <= self._hi)).all(axis=2)).all(axis=1)
         i = np.minimum(self._k, self._n_plan)
-        ref = np.take(self._ref.reshape(-1, self.N, 2), self._row0 + i, axis=0)
+        ref = np.take(self.episodes.ref.reshape(-1, self.N, 2), self._row0 + i, axis=0)
         tracking = np.sqrt(_max_sq_distance(self._s, ref))
-        error = np.sqrt(_max_sq_distance(self._s, self._sd))
+        error = np.sqrt(_max_sq_distance(self._s, self.episodes.sd))
         cfg, r = self.config, CAMERA_RADIUS
         # The camera housing against the board (the free camera's target frame is the world frame).
         hits = ((np.abs(t[:, 0]) < BOARD_HALF + r) & (np.abs(t[:, 1]) < BOARD_HALF + r)
@@ -478,12 +313,12 @@ class VisualServoVectorEnv(VectorEnv):
         cMw[:, :3, 3] = -np.einsum("bij,bj->bi", Rt, self._wMc[:, :3, 3])
         cMw[:, 3, 3] = 1.0
         return {"wMc": self._wMc.copy(), "cMo": cMw, "K": np.broadcast_to(self.camera.K, (B, 3, 3)).copy(),
-                "depths": Z.copy(), "cdMo": self._cdMo.copy(), "d_star": self._d_star.copy()}
+                "depths": Z.copy(), "cdMo": self.episodes.cdMo.copy(), "d_star": self.episodes.d_star.copy()}
 
     def _observe(self) -> dict:
         B = self.num_envs
         i = np.minimum(self._k, self._n_plan)
-        buf = np.take(self._template.reshape(-1, self.layout.size), self._row0 + i, axis=0)
+        buf = np.take(self.episodes.template.reshape(-1, self.layout.size), self._row0 + i, axis=0)
         sl = self.layout.slices
         buf[:, sl["features"]] = self._s.reshape(B, -1)
         buf[:, sl["achieved_goal"]] = buf[:, sl["features"]]
@@ -495,19 +330,6 @@ class VisualServoVectorEnv(VectorEnv):
 
     def close_extras(self, **kwargs):
         self._started = False
-
-
-def _rotate_rows(d: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """``d[b, n] @ R[b]`` for (B, N, 3) rows and (B, 3, 3) rotations, as sums of products (numpy's stacked
-    matmul of 3x3 blocks costs a BLAS call per block)."""
-    return d[..., 0:1] * R[:, None, 0] + d[..., 1:2] * R[:, None, 1] + d[..., 2:3] * R[:, None, 2]
-
-
-def _compose(A: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """``A[b] @ E[b]`` for stacks of (4, 4) poses."""
-    out = A[:, :, 0:1] * E[:, None, 0] + A[:, :, 1:2] * E[:, None, 1] + A[:, :, 2:3] * E[:, None, 2]
-    out += A[:, :, 3:4] * E[:, None, 3]
-    return out
 
 
 def _max_sq_distance(s: np.ndarray, g: np.ndarray) -> np.ndarray:

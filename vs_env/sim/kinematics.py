@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-__all__ = ["twist_exp_fast", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls"]
+__all__ = ["twist_exp_fast", "se3_exp_batch", "rotate_rows", "compose_poses", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls"]
 
 
 def twist_exp_fast(v, w, dt: float) -> np.ndarray:
@@ -126,3 +126,44 @@ def dls(J: np.ndarray, twist: np.ndarray, damping: float):
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     qdot = Vt.T @ ((S / (S * S + damping * damping)) * (U.T @ twist))
     return qdot, float(S[-1])
+
+
+# -- stacks, for the vector env ------------------------------------------------------------------
+
+
+def se3_exp_batch(twist: np.ndarray, dt: float) -> np.ndarray:
+    """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6): :func:`~vs_env.sim.kinematics.twist_exp_fast`, stacked."""
+    v, w = twist[:, :3] * dt, twist[:, 3:] * dt
+    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+    th2 = wx * wx + wy * wy + wz * wz
+    small = th2 < 1e-16
+    th = np.sqrt(np.where(small, 1.0, th2))
+    s, c = np.sin(th), np.cos(th)
+    A = np.where(small, 1.0 - th2 / 6.0, s / th)
+    Bc = np.where(small, 0.5 - th2 / 24.0, (1.0 - c) / np.where(small, 1.0, th2))
+    C = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - s) / (np.where(small, 1.0, th2) * th))
+    xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
+    E = np.zeros((len(twist), 4, 4))
+    E[:, 0, 0], E[:, 0, 1], E[:, 0, 2] = 1.0 - Bc * (yy + zz), -A * wz + Bc * xy, A * wy + Bc * xz
+    E[:, 1, 0], E[:, 1, 1], E[:, 1, 2] = A * wz + Bc * xy, 1.0 - Bc * (xx + zz), -A * wx + Bc * yz
+    E[:, 2, 0], E[:, 2, 1], E[:, 2, 2] = -A * wy + Bc * xz, A * wx + Bc * yz, 1.0 - Bc * (xx + yy)
+    V = np.empty((len(twist), 3, 3))
+    V[:, 0, 0], V[:, 0, 1], V[:, 0, 2] = 1.0 - C * (yy + zz), -Bc * wz + C * xy, Bc * wy + C * xz
+    V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = Bc * wz + C * xy, 1.0 - C * (xx + zz), -Bc * wx + C * yz
+    V[:, 2, 0], V[:, 2, 1], V[:, 2, 2] = -Bc * wy + C * xz, Bc * wx + C * yz, 1.0 - C * (xx + yy)
+    E[:, :3, 3] = (V[:, :, 0] * v[:, 0:1] + V[:, :, 1] * v[:, 1:2]) + V[:, :, 2] * v[:, 2:3]
+    E[:, 3, 3] = 1.0
+    return E
+
+
+def rotate_rows(d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``d[b, n] @ R[b]`` for (B, N, 3) rows and (B, 3, 3) rotations, as sums of products (numpy's stacked
+    matmul of 3x3 blocks costs a BLAS call per block)."""
+    return d[..., 0:1] * R[:, None, 0] + d[..., 1:2] * R[:, None, 1] + d[..., 2:3] * R[:, None, 2]
+
+
+def compose_poses(A: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """``A[b] @ E[b]`` for stacks of (4, 4) poses."""
+    out = A[:, :, 0:1] * E[:, None, 0] + A[:, :, 1:2] * E[:, None, 1] + A[:, :, 2:3] * E[:, None, 2]
+    out += A[:, :, 3:4] * E[:, None, 3]
+    return out
