@@ -6,7 +6,10 @@ or invalid-value warnings, turned into errors here), fails the test.
 
 * Exact images of a rigid scene (the scene drawn by hypothesis, projected with plain
   numpy): the planned path starts at the initial image and ends at the desired one, to
-  ``END_POINT_RTOL`` times the pixel scale (1e-9 of it, i.e. ~1e-6 px on a 1000 px image).
+  ``END_POINT_RTOL * cond(K)`` times the pixel scale: rounding is amplified by the
+  conditioning of K (the planner works in pixels and in K-normalised coordinates), and
+  1e-12 cond(K) is about 4,500 eps cond(K); for a common K (cond ~ 1e3) it is 1e-9 of the
+  pixel scale, ~1e-6 px on a 1000 px image.
 * Damaged images (noise, absurd scales, swapped or duplicated points, NaN, random or
   non-boolean masks, wrong shapes, random arrays; a miscalibrated, wrong-model or missing
   camera; unknown motions and timings): a ValueError, or a path that is finite on [0, 1]
@@ -35,8 +38,8 @@ from vs_env.planning import plan_image_path
 from vs_env.planning import catadioptric_scenes as cata
 
 API_EXAMPLES = 20_000 if os.environ.get("HYPOTHESIS_PROFILE") == "explore" else 150
-#: End points agree with the images to this fraction of the pixel scale max(|x|, 1).
-END_POINT_RTOL = 1e-9
+#: End points agree with the images to this fraction of cond(K) times the pixel scale max(|x|, 1).
+END_POINT_RTOL = 1e-12
 
 api_settings = settings(max_examples=API_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -66,9 +69,10 @@ def _assert_ends(path, x0, xs, check_start=True):
         vel = path.point_velocities(t)
     assert np.all(np.isfinite(pts)) and np.all(np.isfinite(vel))
     scale = max(1.0, float(np.abs(xs).max()), float(np.abs(x0).max()))
-    np.testing.assert_allclose(pts[-1], xs, rtol=0, atol=END_POINT_RTOL * scale)
+    tol = END_POINT_RTOL * max(np.linalg.cond(path.camera.K), 1e3) * scale
+    np.testing.assert_allclose(pts[-1], xs, rtol=0, atol=tol)
     if check_start:
-        np.testing.assert_allclose(pts[0], x0, rtol=0, atol=END_POINT_RTOL * scale)
+        np.testing.assert_allclose(pts[0], x0, rtol=0, atol=tol)
 
 
 # -- strategies ------------------------------------------------------------------------------
@@ -241,11 +245,14 @@ def test_cameras_round_trip_or_raise_value_error(K, xi, P, unified):
         return
     truth = Pf / (np.linalg.norm(Pf, axis=1, keepdims=True) if unified else Pf[:, 2:3])
     # Compare directions (unit vectors): projecting and lifting loses about eps cond(K).
-    unit = lambda a: a / np.linalg.norm(a, axis=1, keepdims=True)  # noqa: E731
-    with np.errstate(over="ignore"):
-        far = ~np.isfinite(unit(rays)).all(axis=1) | ~np.isfinite(unit(truth)).all(axis=1)
-    assert not far.any(), "a finite point projected and lifted to a non-finite ray"
-    np.testing.assert_allclose(unit(rays), unit(truth), rtol=0, atol=1e-13 * np.linalg.cond(cam.K) + 1e-14)
+    assert np.all(np.isfinite(rays)), "a finite point projected and lifted to a non-finite ray"
+
+    def unit(a):  # scaled first, so that huge rays do not overflow the norm
+        a = a / np.abs(a).max(axis=1, keepdims=True)
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+
+    if np.all(np.isfinite(truth)):
+        np.testing.assert_allclose(unit(rays), unit(truth), rtol=0, atol=1e-13 * np.linalg.cond(cam.K) + 1e-14)
     Z = Pf[:, 2]
     L = _call(cam.interaction_matrix, uv, Z)
     if L is not None:

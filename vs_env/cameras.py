@@ -163,7 +163,9 @@ class PinholeCamera(Camera):
         if np.any(P[:, 2] <= 0.0):
             bad = np.flatnonzero(P[:, 2] <= 0.0).tolist()
             raise ValueError(f"points {bad} are at or behind the camera (Z <= 0); a pinhole camera cannot see them")
-        return (P[:, :2] / P[:, 2:3]) @ self.K2.T + self.K[:2, 2]
+        with np.errstate(over="ignore", invalid="ignore"):
+            uv = (P[:, :2] / P[:, 2:3]) @ self.K2.T + self.K[:2, 2]
+        return _finite_image(uv)
 
     def project_masked(self, P) -> tuple[np.ndarray, np.ndarray]:
         """Projection that never raises on geometry: ``(uv, visible)``.
@@ -319,7 +321,7 @@ class UnifiedCamera(Camera):
 
     def in_fov(self, P) -> np.ndarray:
         """(N,) bool: the point is inside the mirror's field of view, ``Z + xi |X| > FOV_EPS |X|``."""
-        P = as_points(P, 3, "P")
+        P = _unit_scale(as_points(P, 3, "P"))
         rho = np.linalg.norm(P, axis=1)
         return (rho > 0.0) & (P[:, 2] + self.xi * rho > FOV_EPS * rho)
 
@@ -338,7 +340,9 @@ class UnifiedCamera(Camera):
                 f"points {bad} are outside the mirror's field of view (Z + xi |X| <= 0 with xi = {self.xi}); "
                 "a central catadioptric camera cannot see them"
             )
-        return self._image_of(P)[0]
+        with np.errstate(over="ignore", invalid="ignore"):
+            uv = self._image_of(_unit_scale(P))[0]
+        return _finite_image(uv)
 
     def project_masked(self, P) -> tuple[np.ndarray, np.ndarray]:
         """Projection that never raises on geometry: ``(uv, visible)``.
@@ -529,6 +533,29 @@ class UnifiedCamera(Camera):
                     f"or a point); with xi = {self.xi} the image of a 3D line is a proper conic"
                 )
         return C
+
+
+def _unit_scale(P: np.ndarray) -> np.ndarray:
+    """Rows of P with |coordinates| beyond [1e-150, 1e150] rescaled to max 1 (their images are
+    scale-invariant) so that |X| neither overflows nor underflows; other rows are kept as they are."""
+    s = np.max(np.abs(P), axis=1)
+    far = (s > 1e150) | ((s < 1e-150) & (s > 0))
+    if not far.any():
+        return P
+    P = P.copy()
+    P[far] /= s[far, None]
+    return P
+
+
+def _finite_image(uv: np.ndarray) -> np.ndarray:
+    """uv, or ValueError where a point's image is beyond the float range (a ray at grazing angle)."""
+    bad = ~np.isfinite(uv).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"points {np.flatnonzero(bad).tolist()} project beyond the float range (|X/Z| too large): "
+            "they are practically in the camera's Z = 0 plane; such points have no usable image"
+        )
+    return uv
 
 
 def _as_conics(conic, name: str) -> np.ndarray:

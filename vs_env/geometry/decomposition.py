@@ -35,6 +35,7 @@ __all__ = [
     "accurate_decompositions",
     "check_decompositions",
     "decompose_collineation",
+    "svd_decompositions",
     "epipole_from_parallax",
     "parallax_coefficients",
 ]
@@ -99,7 +100,7 @@ def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
     return np.where(cc > 1e-300, -np.einsum("ij,ij->i", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
 
 
-def _svd_decompositions(H):
+def svd_decompositions(H):
     """The four ``H = R + t n^T`` of a normalised H by the SVD method, or None for a rotation.
 
     Ma, Soatto, Kosecka & Sastry, *An Invitation to 3-D Vision*, Alg. 5.2: with
@@ -135,11 +136,11 @@ def accurate_decompositions(H, sols):
     OpenCV's analytic formulas reproduce H to ~1e-15 almost always, but can leave R off
     SO(3) by 1e-8 or return NaN for a valid H (seen with R0 = I and t0 parallel to the
     image plane). Past ``DECOMPOSITION_RTOL`` the SVD method's solutions
-    (:func:`_svd_decompositions`) replace them when they are better.
+    (:func:`svd_decompositions`) replace them when they are better.
     """
     if _decomposition_error(H, sols) <= DECOMPOSITION_RTOL:
         return sols
-    svd_sols = _svd_decompositions(H)
+    svd_sols = svd_decompositions(H)
     if svd_sols is not None and _decomposition_error(H, svd_sols) < _decomposition_error(H, sols):
         return svd_sols
     return sols
@@ -212,7 +213,7 @@ def decompose_collineation(
     solution), the solutions with the fewest violations are kept and the
     chosen one has ``visibility_fallback = True``. Near a pure rotation OpenCV returns
     a single solution with R = H and t = n = 0; its four are then recomputed by the
-    SVD method (:func:`_svd_decompositions`), and for an exact rotation
+    SVD method (:func:`svd_decompositions`), and for an exact rotation
     ``R = polar(H)``, t = 0 and n = ``normal_hint`` (unobservable).
     """
     G0 = np.asarray(G0, float)
@@ -226,7 +227,7 @@ def decompose_collineation(
     if len(sols) == 1:
         # OpenCV's "rotation" branch: when H is within its threshold of a rotation it returns
         # R = H (not orthonormal), t = 0 and n = 0, dropping a small translation.
-        sols = _svd_decompositions(H)
+        sols = svd_decompositions(H)
         if sols is None:  # an exact rotation: n is unobservable, take the hint
             hint = np.asarray(normal_hint, float)
             d = Decomposition(project_to_so3(H), np.zeros(3), hint / np.linalg.norm(hint))

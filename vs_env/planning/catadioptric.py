@@ -31,7 +31,12 @@ import numpy as np
 
 from vs_env._checks import as_points
 from vs_env.cameras import FOV_EPS, Camera, UnifiedCamera
-from vs_env.geometry.decomposition import Decomposition, accurate_decompositions, check_decompositions
+from vs_env.geometry.decomposition import (
+    Decomposition,
+    accurate_decompositions,
+    check_decompositions,
+    svd_decompositions,
+)
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
 from vs_env.geometry.se3 import project_to_so3
 from vs_env.planning.collineation import GeneralPath, TranslationPath
@@ -195,6 +200,14 @@ def decompose_sphere_homography(H0, Xs_star_plane=None, Xs_star_off=None, Xs_off
     if len(sols) > 1:
         sols = accurate_decompositions(H0, sols)
         check_decompositions(H0, sols)
+    else:
+        # OpenCV's rotation branch returns R = H0 (not orthonormal on noisy images) and drops a
+        # small translation; the SVD method keeps it, and an exact rotation gets R = polar(H0).
+        sols = svd_decompositions(H0)
+        if sols is None:
+            sols = [Decomposition(project_to_so3(H0), np.zeros(3), np.zeros(3))]
+        else:
+            check_decompositions(H0, sols)
     hint = np.asarray(normal_hint, float)
     hint = hint / np.linalg.norm(hint)
     if max(np.linalg.norm(s.t) for s in sols) < 1e-12:
