@@ -363,6 +363,22 @@ def test_catadioptric_rotation_model_on_translated_images_is_refused(xi):
         plan_image_path(x0, xs, cam, motion="rotation")
 
 
+def test_sphere_decomposition_near_a_rotation_returns_a_rotation():
+    """OpenCV's near-rotation branch returns R = H0, which noise makes non-orthonormal.
+
+    Found by the API property test: a path built on it ended 0.5 px from the desired image.
+    """
+    from scipy.spatial.transform import Rotation as Rot
+
+    from vs_env.planning.catadioptric import decompose_sphere_homography
+
+    H0 = Rot.from_rotvec([0.3, -0.5, 0.8]).as_matrix() @ (np.eye(3) + 1e-4 * np.random.default_rng(0).normal(size=(3, 3)))
+    H0 /= np.linalg.svd(H0, compute_uv=False)[1]
+    dec = decompose_sphere_homography(H0)
+    np.testing.assert_allclose(dec.R.T @ dec.R, np.eye(3), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dec.R + np.outer(dec.t, dec.n), H0, rtol=0, atol=1e-12)  # the SVD method keeps the small t
+
+
 def test_direct_calls_validate_their_arguments():
     sc = random_scene(np.random.default_rng(71), 0.8)
     cam = UnifiedCamera(sc.K, 0.8, 1024, 768)

@@ -197,6 +197,7 @@ def decompose_sphere_homography(H0, Xs_star_plane=None, Xs_star_off=None, Xs_off
     H0 = np.asarray(H0, float)
     _, Rs, ts, ns = cv2.decomposeHomographyMat(H0, np.eye(3))
     sols = [Decomposition(np.asarray(R, float), np.asarray(t, float).ravel(), np.asarray(n, float).ravel()) for R, t, n in zip(Rs, ts, ns)]
+    rotation = [Decomposition(project_to_so3(H0), np.zeros(3), np.zeros(3))]
     if len(sols) > 1:
         sols = accurate_decompositions(H0, sols)
         check_decompositions(H0, sols)
@@ -205,9 +206,13 @@ def decompose_sphere_homography(H0, Xs_star_plane=None, Xs_star_off=None, Xs_off
         # small translation; the SVD method keeps it, and an exact rotation gets R = polar(H0).
         sols = svd_decompositions(H0)
         if sols is None:
-            sols = [Decomposition(project_to_so3(H0), np.zeros(3), np.zeros(3))]
+            sols = rotation
         else:
             check_decompositions(H0, sols)
+            if Xs_star_plane is not None and len(Xs_star_plane) and not any(
+                np.all(np.asarray(Xs_star_plane) @ c.n > 0) for c in sols
+            ):
+                sols = rotation  # the small translation's plane is noise: plan the rotation, polar(H0)
     hint = np.asarray(normal_hint, float)
     hint = hint / np.linalg.norm(hint)
     if max(np.linalg.norm(s.t) for s in sols) < 1e-12:
