@@ -31,7 +31,12 @@ import numpy as np
 
 from vs_env._checks import as_points
 from vs_env.cameras import FOV_EPS, Camera, UnifiedCamera
-from vs_env.geometry.decomposition import Decomposition, accurate_decompositions, check_decompositions
+from vs_env.geometry.decomposition import (
+    Decomposition,
+    accurate_decompositions,
+    check_decompositions,
+    svd_decompositions,
+)
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
 from vs_env.geometry.se3 import project_to_so3
 from vs_env.planning.collineation import GeneralPath, TranslationPath
@@ -192,9 +197,22 @@ def decompose_sphere_homography(H0, Xs_star_plane=None, Xs_star_off=None, Xs_off
     H0 = np.asarray(H0, float)
     _, Rs, ts, ns = cv2.decomposeHomographyMat(H0, np.eye(3))
     sols = [Decomposition(np.asarray(R, float), np.asarray(t, float).ravel(), np.asarray(n, float).ravel()) for R, t, n in zip(Rs, ts, ns)]
+    rotation = [Decomposition(project_to_so3(H0), np.zeros(3), np.zeros(3))]
     if len(sols) > 1:
         sols = accurate_decompositions(H0, sols)
         check_decompositions(H0, sols)
+    else:
+        # OpenCV's rotation branch returns R = H0 (not orthonormal on noisy images) and drops a
+        # small translation; the SVD method keeps it, and an exact rotation gets R = polar(H0).
+        sols = svd_decompositions(H0)
+        if sols is None:
+            sols = rotation
+        else:
+            check_decompositions(H0, sols)
+            if Xs_star_plane is not None and len(Xs_star_plane) and not any(
+                np.all(np.asarray(Xs_star_plane) @ c.n > 0) for c in sols
+            ):
+                sols = rotation  # the small translation's plane is noise: plan the rotation, polar(H0)
     hint = np.asarray(normal_hint, float)
     hint = hint / np.linalg.norm(hint)
     if max(np.linalg.norm(s.t) for s in sols) < 1e-12:
