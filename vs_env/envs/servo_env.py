@@ -104,6 +104,8 @@ class VisualServoEnv(gym.Env):
         self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, self.robot, cfg.scenario, cfg.min_depth,
                                        cfg.max_tries, self.is_unified, board_side=cfg.plan_failure == "fallback")
         self._K = _readonly(self.camera.K)
+        self._wMo_is_identity = free
+        self._robot_truth = bool(self.robot.truth())  # the arm's joints; nothing for the free camera
         self._eye4 = np.eye(4)
         self._progress = cfg.reward == "progress"
         self._omni_renderer = None
@@ -178,6 +180,7 @@ class VisualServoEnv(gym.Env):
         self._desired_row = ep.sd.reshape(-1).tolist()
         # The plain-float path: pinhole, no lines, no noise, no rendering.
         self._fast_pinhole = not self.sensor.rendered and ep.noise_px == 0.0 and not self.is_unified and self.M == 0
+        self._fast_points = self.sensor.fast_points
         self._cdMo, self._d_star = _readonly(ep.cdMo), float(ep.d_star)
         self.robot.start(ep.robot_state, self.wMo @ inverse_pose(ep.cMo))
         self._k, self._termination = 0, None
@@ -225,7 +228,7 @@ class VisualServoEnv(gym.Env):
         self._k += 1
         wMc = self.robot.wMc
         i = self._k if self._k < self._n_plan else self._n_plan
-        fast = self.sensor.fast_points(wMc) if self._fast_pinhole else None
+        fast = self._fast_points(wMc) if self._fast_pinhole else None
         if fast is not None:
             uv, depths, nearest = fast
             dd_ref, dd_des = max_sq_distances(uv, self._ref_rows[i], self._desired_row)
@@ -280,9 +283,10 @@ class VisualServoEnv(gym.Env):
         cMw = self._eye4.copy()
         cMw[:3, :3] = R.T
         cMw[:3, 3] = -(wMc[:3, 3] @ R)
-        gt = {"wMc": wMc.copy(), "cMo": cMw @ self.wMo if self.config.robot != "free" else cMw, "K": self._K.copy(),
+        gt = {"wMc": wMc.copy(), "cMo": cMw if self._wMo_is_identity else cMw @ self.wMo, "K": self._K.copy(),
               "depths": self._depths.copy(), "cdMo": self._cdMo.copy(), "d_star": self._d_star}
-        gt.update(self.robot.truth())
+        if self._robot_truth:
+            gt.update(self.robot.truth())
         return gt
 
     # -- read-only views for tests and tools (float64, no copy) --------------------------------
