@@ -5,7 +5,10 @@
   and the renderer's own limit;
 * controller latency (act() for 8 points);
 * catadioptric planner (100 points, 20 conics, 1,000 instants);
-* benchmark episodes/s: the process-pool backend vs the serial one.
+* benchmark episodes/s: the process-pool backend vs the serial one;
+* the native vector env (B = 1,024) against the single env, batched resets, SB3 PPO on
+  ``make_sb3_vec_env`` against ``SubprocVecEnv``, memory at B = 4,096 (:mod:`benchmarks.perf_vector`);
+* the batched planner against ``plan_image_path`` per env (:mod:`benchmarks.perf_planner_batch`).
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ def run_all(quick: bool = False, panda_venv: bool = False) -> dict:
     res["controllers"] = _optional("benchmarks.perf_controllers", "run")
     res["catadioptric_planner"] = _optional("benchmarks.perf_catadioptric", "run")
     res["benchmark"] = bench_throughput(episodes=10 if quick else 20)
+    res["vector_env"] = _optional("benchmarks.perf_vector", "perf_vector", quick=quick)
+    res["batched_planner"] = _optional("benchmarks.perf_planner_batch", "run", batch=256 if quick else 1024)
     return res
 
 
