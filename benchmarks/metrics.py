@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from vs_env.geometry.se3 import inverse_pose
 
-__all__ = ["EpisodeRecorder", "episode_metrics", "METRICS", "planned_camera_centres"]
+__all__ = ["EpisodeRecorder", "episode_metrics", "METRICS", "COUNTS", "planned_camera_centres"]
 
 #: Metric columns of episodes.csv, in order (plus the identity columns of the runner).
 METRICS = (
@@ -134,7 +134,21 @@ def _polyline_length(P) -> float:
     return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum()) if len(P) > 1 else 0.0
 
 
+#: Metrics that are counts; the other numeric metrics are NaN when the episode never stepped.
+COUNTS = ("visibility_loss_steps", "joint_limit_hits", "steps")
+
+
 def episode_metrics(rec: EpisodeRecorder) -> dict:
+    """The METRICS of a recorded episode.
+
+    An episode that never stepped (the agent raised on its first action) measured
+    nothing: its errors, lengths, ratios and effort are NaN, not the zeros of the
+    initial state (which a table would read as perfect tracking).
+    """
+    if rec.steps == 0:
+        out = {k: math.nan for k in METRICS}
+        out.update({k: 0 for k in COUNTS}, success=False, termination=rec.termination or "time_limit")
+        return out
     err = np.asarray(rec.err)
     success = rec.termination == "success"
     # Convergence: the first step from which the error stays within tolerance.

@@ -1,13 +1,26 @@
 """Benchmark suites: fixed, versioned lists of scenarios.
 
-A suite is an env id, env kwargs and a list of scenarios (reset options). The
-episode list is fixed by the suite's definition and version; episode ``i``
-uses scenario ``i % len(scenarios)`` and the env seed
+A suite is an env id, env kwargs, a list of scenarios (reset options) and a
+size. The episode list is fixed by the suite's definition and version; episode
+``i`` uses scenario ``i % len(scenarios)`` and the env seed
 
     seed_i = SeedSequence([seed, crc32(suite name), suite version, i]).generate_state(1)[0]
 
 so that every agent faces exactly the same episodes, on any backend, in any
-order. Changing a suite's scenarios means bumping its ``version``.
+order; repeats of a scenario differ by their seed (the env draws the rotation
+axis, the desired pose and the noise from it). Cycling through the scenarios
+makes the first N episodes a balanced subset, so ``--episodes N`` (at most the
+suite's size) gives a smaller run of the same design.
+
+Changing a suite means a new ``version``; every version stays available by
+name: ``get_suite("default")`` is the newest, ``get_suite("default@v1")`` the
+first, so old results can be reproduced.
+
+Version 2 is sized for statistics (issue 11): 200+ episodes on the free camera,
+50+ on the arm and the omnidirectional camera, and the rendered suite sized by
+what an episode costs (about 10 minutes per controller on one core, never fewer
+than 20). With 200 episodes a Wilson 95% interval on a success rate near 50% is
+about +-7 points; with the v1 sizes (4-24) it was +-20 to +-40.
 """
 
 from __future__ import annotations
@@ -17,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Suite", "Episode", "SUITES", "get_suite", "episode_seed"]
+__all__ = ["Suite", "Episode", "SUITES", "SUITE_VERSIONS", "get_suite", "episode_seed"]
 
 ROLL = (0.0, 0.0, 1.0)
 
@@ -50,10 +63,18 @@ class Suite:
     def n_default(self) -> int:
         return self.default_episodes or len(self.scenarios)
 
+    @property
+    def key(self) -> str:
+        return f"{self.name}@v{self.version}"
+
     def episodes(self, n: int | None = None, seed: int = 0) -> list[Episode]:
+        """The first ``n`` episodes (default: all of them); more than the suite holds is refused."""
         n = self.n_default if n is None else int(n)
         if n < 1:
             raise ValueError(f"--episodes must be >= 1, got {n}")
+        if n > self.n_default:
+            raise ValueError(f"suite {self.key} has {self.n_default} episodes; --episodes must be at most that "
+                             "(a larger suite is a new suite version, not more seeds of this one)")
         out = []
         for i in range(n):
             label, opts = self.scenarios[i % len(self.scenarios)]
@@ -100,33 +121,79 @@ _DEFAULT = (
 #: Every suite gives agents 10 s (2.5 plan durations): plain IBVS has no plan to finish with,
 #: and its exponential tail must not be cut off by a time limit tuned to the planner.
 _BASE = {"time_limit": 10.0}  # seconds (gym.make would consume max_episode_steps itself)
+#: Rendered episodes of suite v2 (see the module docstring; measured cost in docs/results/benchmark.md).
+RENDERED_EPISODES = 40
 
-SUITES: dict[str, Suite] = {
-    s.name: s
-    for s in (
-        Suite("default", 1, "vs_env/FreeCamera-v0", "a mixed set: rolls, large general motions, calibration and noise",
-              _DEFAULT, default_episodes=20),
-        Suite("roll", 1, "vs_env/FreeCamera-v0", "rotations about the optical axis, 30-180°", _ROLLS),
-        Suite("large", 1, "vs_env/FreeCamera-v0", "60-170° rotations plus translation", _LARGE),
-        Suite("calibration", 1, "vs_env/FreeCamera-v0", "large motions with K-hat errors 0/30/50/90% and d-hat* x0.5, x2", _CALIB),
-        # Success needs every measured feature within tolerance for the settle time: with 2 px noise
-        # per coordinate that is only meaningful at 10 px; compare final and tracking errors here.
-        Suite("noise", 1, "vs_env/FreeCamera-v0", "0.5-2 px Gaussian feature noise (success within 10 px)", _NOISE,
-              env_kwargs={"success_tol_px": 10.0}),
-        Suite("nonplanar", 1, "vs_env/FreeCamera-v0", "the nonplanar9 target, 3 points as the virtual plane",
-              tuple(_large(d) for d in (40, 60, 80, 100)), env_kwargs={"target": "nonplanar9"}),
-        Suite("omni", 1, "vs_env/OmniEyeInHand-v0", "the unified (catadioptric) camera, very large motions",
-              tuple(_large(d, 0.05) for d in (90, 120, 150, 170))),
-        Suite("rendered", 1, "vs_env/FreeCamera-v0", "features detected in rendered 320x240 images",
-              (_roll(90), _large(60), _large(100)), env_kwargs={"features": "rendered", "width": 320, "height": 240}),
-        Suite("arm", 1, "vs_env/EyeInHand-v0", "the xArm6 eye-in-hand: rolls and general motions",
-              (_roll(90), _roll(160), _large(60), _large(100))),
-    )
-}
+_V1 = (
+    Suite("default", 1, "vs_env/FreeCamera-v0", "a mixed set: rolls, large general motions, calibration and noise",
+          _DEFAULT, default_episodes=20),
+    Suite("roll", 1, "vs_env/FreeCamera-v0", "rotations about the optical axis, 30-180°", _ROLLS),
+    Suite("large", 1, "vs_env/FreeCamera-v0", "60-170° rotations plus translation", _LARGE),
+    Suite("calibration", 1, "vs_env/FreeCamera-v0", "large motions with K-hat errors 0/30/50/90% and d-hat* x0.5, x2", _CALIB),
+    # Success needs every measured feature within tolerance for the settle time: with 2 px noise
+    # per coordinate that is only meaningful at 10 px; compare final and tracking errors here.
+    Suite("noise", 1, "vs_env/FreeCamera-v0", "0.5-2 px Gaussian feature noise (success within 10 px)", _NOISE,
+          env_kwargs={"success_tol_px": 10.0}),
+    Suite("nonplanar", 1, "vs_env/FreeCamera-v0", "the nonplanar9 target, 3 points as the virtual plane",
+          tuple(_large(d) for d in (40, 60, 80, 100)), env_kwargs={"target": "nonplanar9"}),
+    Suite("omni", 1, "vs_env/OmniEyeInHand-v0", "the unified (catadioptric) camera, very large motions",
+          tuple(_large(d, 0.05) for d in (90, 120, 150, 170))),
+    Suite("rendered", 1, "vs_env/FreeCamera-v0", "features detected in rendered 320x240 images",
+          (_roll(90), _large(60), _large(100)), env_kwargs={"features": "rendered", "width": 320, "height": 240}),
+    Suite("arm", 1, "vs_env/EyeInHand-v0", "the xArm6 eye-in-hand: rolls and general motions",
+          (_roll(90), _roll(160), _large(60), _large(100))),
+)
+
+# Version 2: the same kinds of scenario on finer grids, each repeated with new seeds up to the
+# suite's size (a multiple of the grid, so every scenario has the same weight).
+_ROLLS_V2 = tuple(_roll(d) for d in (30, 60, 90, 120, 150, 160, 170, 175, 178, 180))
+_LARGE_V2 = tuple(_large(d, t) for d in (60, 75, 90, 105, 120, 135, 150, 160, 165, 170) for t in (0.05, 0.1))
+_NOISE_V2 = tuple(
+    (f"{lab}, noise {s:g} px", {**opts, "noise_px": s})
+    for s in (0.25, 0.5, 1.0, 2.0)
+    for lab, opts in (_roll(90), _roll(160), _large(60), _large(100), _large(140))
+)
+_V2 = (
+    Suite("default", 2, "vs_env/FreeCamera-v0", "a mixed set: rolls, large general motions, calibration and noise",
+          _DEFAULT, default_episodes=200),
+    Suite("roll", 2, "vs_env/FreeCamera-v0", "rotations about the optical axis, 30-180°", _ROLLS_V2,
+          default_episodes=200),
+    Suite("large", 2, "vs_env/FreeCamera-v0", "60-170° rotations plus 5 or 10 cm of translation", _LARGE_V2,
+          default_episodes=200),
+    Suite("calibration", 2, "vs_env/FreeCamera-v0", "large motions with K-hat errors 0/30/50/90% and d-hat* x0.5, x2",
+          _CALIB, default_episodes=216),
+    Suite("noise", 2, "vs_env/FreeCamera-v0", "0.25-2 px Gaussian feature noise (success within 10 px)", _NOISE_V2,
+          env_kwargs={"success_tol_px": 10.0}, default_episodes=200),
+    Suite("nonplanar", 2, "vs_env/FreeCamera-v0", "the nonplanar9 target, 3 points as the virtual plane",
+          tuple(_large(d, t) for d in (20, 40, 60, 80, 100) for t in (0.05, 0.1)),
+          env_kwargs={"target": "nonplanar9"}, default_episodes=200),
+    Suite("omni", 2, "vs_env/OmniEyeInHand-v0", "the unified (catadioptric) camera, very large motions",
+          tuple(_large(d, 0.05) for d in (60, 90, 120, 150, 170)), default_episodes=50),
+    Suite("rendered", 2, "vs_env/FreeCamera-v0", "features detected in rendered 320x240 images",
+          (_roll(90), _roll(160), _large(60), _large(100)),
+          env_kwargs={"features": "rendered", "width": 320, "height": 240}, default_episodes=RENDERED_EPISODES),
+    Suite("arm", 2, "vs_env/EyeInHand-v0", "the xArm6 eye-in-hand: rolls and general motions",
+          (_roll(90), _roll(120), _roll(160), _large(60), _large(100)), default_episodes=50),
+)
+
+#: Every version of every suite, by "name@vN".
+SUITE_VERSIONS: dict[str, Suite] = {s.key: s for s in _V1 + _V2}
+#: The newest version of each suite, by name.
+SUITES: dict[str, Suite] = {}
+for _s in sorted(_V1 + _V2, key=lambda s: s.version):
+    SUITES[_s.name] = _s
 
 
 def get_suite(name: str) -> Suite:
-    try:
+    """A suite by name (its newest version) or by ``name@vN``; ValueError names the choices."""
+    if name in SUITES:
         return SUITES[name]
-    except KeyError:
-        raise ValueError(f"unknown suite {name!r}; valid choices: {', '.join(SUITES)}") from None
+    if name in SUITE_VERSIONS:
+        return SUITE_VERSIONS[name]
+    if "@" in name:
+        base = name.split("@")[0]
+        have = [k for k in SUITE_VERSIONS if k.startswith(base + "@")]
+        if have:
+            raise ValueError(f"suite {base!r} has no version {name.split('@', 1)[1]!r}; valid: {', '.join(have)}")
+    raise ValueError(f"unknown suite {name!r}; valid choices: {', '.join(SUITES)} (newest version), "
+                     "or NAME@vN for an older one")
