@@ -1,8 +1,10 @@
-"""Command-line entry points: ``vs-bench`` (the main job), ``vs-perf`` and ``vs-train``.
+"""Command-line entry points: ``vs-bench`` (the main job), ``vs-bench compare``, ``vs-perf`` and ``vs-train``.
 
 Bad usage (an unknown suite, controller or backend, an unreadable policy file,
-an unwritable output folder) ends with a one-line error naming the valid
-choices, exit status 2, and no traceback.
+an unwritable output folder, a damaged earlier run) ends with a one-line error
+naming the valid choices, exit status 2, and no traceback; every input is
+checked before anything is written. Ctrl-C ends with one line saying how to
+resume (exit status 130).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import os
 import sys
 import time
 
-__all__ = ["bench_main", "perf_main", "train_main"]
+__all__ = ["bench_main", "compare_main", "compare_folders", "perf_main", "train_main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,6 +40,22 @@ def _writable_dir(path: str) -> str:
     return path
 
 
+def _check_writable(path: str) -> str:
+    """Check that ``path`` is (or can be created as) a writable folder, creating nothing."""
+    p = os.path.abspath(path)
+    probe = p
+    while not os.path.exists(probe):
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not os.path.isdir(probe):
+        raise ValueError(f"cannot write to output folder {path!r}: {probe!r} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write to output folder {path!r}: permission denied on {probe!r}")
+    return path
+
+
 def _controller_params(items) -> dict:
     """``--set NAME:key=value`` (repeatable) -> {NAME: {key: typed value}}."""
     from controllers import CONTROLLERS, parse_parameters
@@ -57,21 +75,32 @@ def _controller_params(items) -> dict:
 
 
 def bench_main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["compare"]:
+        return compare_main(argv[1:])
     from benchmarks.runner import BACKENDS
     from benchmarks.suites import SUITES
 
-    ap = _Parser(prog="vs-bench", description="Benchmark servo agents on a fixed, seeded suite of episodes.")
-    ap.add_argument("--suite", default="default", help=f"one of: {', '.join(SUITES)} (default: default)")
+    ap = _Parser(prog="vs-bench", description="Benchmark servo agents on a fixed, seeded suite of episodes. "
+                 "`vs-bench compare A B --out DIR...` compares two agents of finished runs.")
+    ap.add_argument("--suite", default="default",
+                    help=f"one of: {', '.join(SUITES)} (newest version; default: default), or NAME@vN for an older "
+                         "version, e.g. default@v1 to reproduce results made with it")
     ap.add_argument("--controllers", default="all",
                     help="comma-separated controller names and/or SB3 policy .zip paths (default: all registered + shipped policies)")
-    ap.add_argument("--set", action="append", metavar="CONTROLLER:key=value", help="a controller parameter (repeatable)")
-    ap.add_argument("--env", default=None, help="env id overriding the suite's (same observation space)")
-    ap.add_argument("--episodes", type=int, default=None, help="number of episodes (default: the suite's)")
+    ap.add_argument("--set", action="append", metavar="CONTROLLER:key=value",
+                    help="a parameter of a controller of this run (repeatable)")
+    ap.add_argument("--env", default=None, help="a vs_env id overriding the suite's (same observation space)")
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="run the suite's first N episodes (a balanced subset); N may not exceed the suite's size "
+                         "(default: all of them)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend", default="process", help=f"one of: {', '.join(BACKENDS)} (default: process)")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     ap.add_argument("--address", default=None, help="Ray cluster address to join (backend ray)")
-    ap.add_argument("--out", default="out/bench", help="output folder (default: out/bench)")
+    ap.add_argument("--out", default="out/bench", help="output folder; rerunning into it resumes (default: out/bench)")
+    ap.add_argument("--repair", action="store_true",
+                    help="resume from a damaged episodes.csv: keep its valid rows (the original is kept aside), re-run the rest")
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
@@ -79,37 +108,109 @@ def bench_main(argv=None):
         return _bench(a)
     except ValueError as exc:
         _fail("vs-bench", str(exc).splitlines()[0])
+    except KeyboardInterrupt:
+        print(f"vs-bench: interrupted; the finished episodes are saved in {os.path.join(a.out, 'episodes.csv')}: "
+              "run the same command again to resume", file=sys.stderr)
+        raise SystemExit(130) from None
 
 
 def _bench(a):
-    import gymnasium as gym
-
     import vs_env
-    from benchmarks.report import markdown_table, write_figures, write_summary
-    from benchmarks.runner import BACKENDS, resolve_controllers, run_benchmark
+    from benchmarks.report import write_figures, write_summary
+    from benchmarks.runner import BACKENDS, check_specs, record_trajectories, resolve_controllers, run_benchmark
     from benchmarks.suites import get_suite
 
     suite = get_suite(a.suite)
     if a.backend not in BACKENDS:
         raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}")
-    if a.env is not None and a.env not in gym.registry:
-        raise ValueError(f"unknown env {a.env!r}; valid choices: {', '.join(vs_env.ENV_IDS)}")
+    if a.env is not None and a.env not in vs_env.ENV_IDS:
+        raise ValueError(f"unknown env {a.env!r}: vs-bench runs vs_env ids only; valid choices: {', '.join(vs_env.ENV_IDS)}")
     if a.workers is not None and a.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {a.workers}")
-    if a.episodes is not None and a.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
-    specs = resolve_controllers(a.controllers.split(","), _controller_params(a.set))
-    out = _writable_dir(a.out)
+    suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes before anything runs
+    params = _controller_params(a.set)
+    specs = resolve_controllers(a.controllers.split(","), params)
+    names = [s.name for s in specs]
+    stray = [n for n in params if n not in names]
+    if stray:
+        raise ValueError(f"--set names {stray[0]!r}, which is not in this run (controllers: {', '.join(names)})")
+    check_specs(specs)
+    _check_writable(a.out)
     env_id = a.env or suite.env_id
     t0 = time.perf_counter()
-    rows = run_benchmark(suite, specs, out, a.episodes, a.seed, a.backend, a.workers, env_id, a.address, progress=not a.quiet)
+    try:
+        rows = run_benchmark(suite, specs, a.out, a.episodes, a.seed, a.backend, a.workers, env_id, a.address,
+                             progress=not a.quiet, repair=a.repair)
+    except OSError as exc:
+        raise ValueError(f"cannot write to output folder {a.out!r}: {exc.strerror or exc}") from None
     wall = time.perf_counter() - t0
-    doc = write_summary(out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
+    n_eps = len(suite.episodes(a.episodes, a.seed))
+    doc = write_summary(a.out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
+    written = ["summary.json", "summary.md", "episodes.csv"]
     if not a.no_figures:
-        write_figures(out, rows, doc["controllers"])
-    print(markdown_table(doc["controllers"], suite.name, env_id, a.seed))
-    print(f"\n{len(rows)} episodes in {wall:.1f} s; results in {out}/ (summary.json, summary.md, episodes.csv, *.png)")
+        from benchmarks.report import representative_episodes
+
+        t1 = time.perf_counter()
+        trajs = record_trajectories(specs, representative_episodes(rows), suite, n_eps, a.seed, env_id)
+        paths = write_figures(a.out, rows, doc["controllers"], trajs, f"suite {suite.key} on {env_id}")
+        written += [os.path.basename(p) for p in paths]
+        wall_fig = time.perf_counter() - t1
+    from benchmarks.report import summary_markdown
+
+    print(summary_markdown(doc["controllers"], rows, suite.key, env_id, a.seed))
+    figs = "" if a.no_figures else f", figures {wall_fig:.1f} s"
+    print(f"\n{len(rows)} episodes in {wall:.1f} s{figs}; results in {a.out}/ ({', '.join(written)})")
     return 0
+
+
+def compare_main(argv=None):
+    ap = _Parser(prog="vs-bench compare",
+                 description="Paired comparison of two agents on the episodes both ran, per suite: McNemar's exact "
+                             "test on success, Wilcoxon signed-rank tests on final and tracking errors, a verdict at 95%.")
+    ap.add_argument("a", help="controller A")
+    ap.add_argument("b", help="controller B")
+    ap.add_argument("--out", nargs="+", default=["out/bench"], metavar="DIR",
+                    help="finished vs-bench output folders, one per suite (default: out/bench)")
+    a = ap.parse_args(argv)
+    try:
+        print(compare_folders(a.a, a.b, a.out))
+    except ValueError as exc:
+        _fail("vs-bench compare", str(exc).splitlines()[0])
+    return 0
+
+
+def compare_folders(a: str, b: str, folders) -> str:
+    """Markdown: one row per folder (suite) comparing controllers ``a`` and ``b`` of its run."""
+    from benchmarks.report import compare_runs
+    from benchmarks.runner import load_rows
+    from benchmarks.suites import get_suite
+
+    lines = [f"A = `{a}`, B = `{b}`: McNemar's exact test on success (b = A succeeded where B failed, c = the reverse), "
+             "Wilcoxon signed-rank on the errors of the episodes both completed (median of A - B), verdict at 95%.", "",
+             "| suite | episodes | successes A / B | McNemar b / c, p | final error A - B (px), p | "
+             "max tracking A - B (px), p | verdict |", "|---|---|---|---|---|---|---|"]
+    for d in folders:
+        cfg_path, csv_path = os.path.join(d, "run.json"), os.path.join(d, "episodes.csv")
+        if not (os.path.isfile(cfg_path) and os.path.isfile(csv_path)):
+            raise ValueError(f"{d!r} is not a vs-bench output folder (needs run.json and episodes.csv)")
+        with open(cfg_path) as f:
+            cfg = json.load(f)
+        suite = get_suite(f"{cfg['suite']}@v{cfg['suite_version']}")
+        names = [c["name"] for c in cfg["controllers"]]
+        for n in (a, b):
+            if n not in names:
+                raise ValueError(f"controller {n!r} is not in the run in {d!r} ({', '.join(names)})")
+        rows, _ = load_rows(csv_path, suite.episodes(cfg["episodes"], cfg["seed"]), names)
+        c = compare_runs(rows, a, b)
+        s, fe, tr = c["success"], c["final_error_px"], c["max_tracking_error_px"]
+
+        def diff(t):
+            return f"{t['median_difference']:.3g}, {t['p_value']:.2g} (n={t['n']})" if t["n"] else "-"
+
+        verdict = {"A better": f"**{a} better**", "B better": f"**{b} better**"}.get(c["verdict"], c["verdict"])
+        lines.append(f"| `{suite.key}` | {c['episodes']} | {c['successes_a']} / {c['successes_b']} | "
+                     f"{s['b']} / {s['c']}, {s['p_value']:.2g} | {diff(fe)} | {diff(tr)} | {verdict} |")
+    return "\n".join(lines)
 
 
 def perf_main(argv=None):

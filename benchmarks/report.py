@@ -1,8 +1,15 @@
-"""Summaries (JSON, Markdown) and figures (PNG) of a benchmark run."""
+"""Summaries (JSON, Markdown) and figures (PNG) of a benchmark run, with their uncertainty.
+
+Every success rate carries a Wilson 95% interval and every median a bootstrap
+95% interval (:mod:`benchmarks.stats`). Episodes whose metrics were never
+measured (``controller_error``, ``scenario_error``) count as failures in the
+success rate and are left out of every metric's statistics. ``summary.md`` adds
+success split by plan feasibility (when the env reports it) and paired
+comparisons of every agent against a reference agent (``planned-ibvs``).
+"""
 
 from __future__ import annotations
 
-import glob
 import json
 import math
 import os
@@ -12,22 +19,30 @@ import subprocess
 import numpy as np
 
 from benchmarks.metrics import METRICS
+from benchmarks.stats import compare_paired, median_interval, wilson_interval
 
-__all__ = ["summarise", "write_summary", "markdown_table", "write_figures", "versions"]
+__all__ = ["summarise", "write_summary", "markdown_table", "write_figures", "versions", "compare_runs",
+           "comparison_table", "feasibility_table", "representative_episodes", "controller_colour", "REFERENCE"]
 
-#: Metrics summarised as {median, mean, max} (the non-numeric ones are left out).
+#: Metrics summarised as {median, median_ci, mean, max, n} (the non-numeric ones are left out).
 NUMERIC = tuple(m for m in METRICS if m not in ("success", "termination")) + ("wall_s",)
 #: Columns of the Markdown table: (metric, statistic, header).
 TABLE = (
-    ("final_error_px", "median", "final error (px, median)"),
-    ("max_tracking_error_px", "median", "max tracking error (px, median)"),
+    ("final_error_px", "median", "final error (px, median [95% CI])"),
+    ("max_tracking_error_px", "median", "max tracking error (px, median [95% CI])"),
     ("max_retreat_m", "max", "max retreat (m)"),
     ("path_length_ratio", "median", "path / planned (median)"),
     ("convergence_time_s", "median", "convergence (s, median)"),
 )
+#: Terminations whose metrics were never measured (the runner's FAILED_RUNS).
+NOT_MEASURED = ("controller_error", "scenario_error")
+#: The agent every other one is compared with in summary.md.
+REFERENCE = "planned-ibvs"
 
 
 def _float(v) -> float:
+    if isinstance(v, (bool, np.bool_)):
+        return 1.0 if v else 0.0
     if isinstance(v, (int, float)):
         return float(v)
     s = str(v).strip().lower()
@@ -39,28 +54,88 @@ def _float(v) -> float:
         return math.nan
 
 
+def _is_true(v) -> bool:
+    return v is True or str(v).strip().lower() == "true"
+
+
+def _measured(r) -> bool:
+    return r["termination"] not in NOT_MEASURED
+
+
 def _stats(values) -> dict:
     a = np.array([_float(v) for v in values], float)
     a = a[np.isfinite(a)]
     if a.size == 0:
-        return {"median": None, "mean": None, "max": None}
-    return {"median": float(np.median(a)), "mean": float(np.mean(a)), "max": float(np.max(a))}
+        return {"n": 0, "median": None, "median_ci": None, "mean": None, "max": None}
+    lo, hi = median_interval(a)
+    ci = None if math.isnan(lo) else [lo, hi]
+    return {"n": int(a.size), "median": float(np.median(a)), "median_ci": ci, "mean": float(np.mean(a)),
+            "max": float(np.max(a))}
+
+
+def _rate(successes: int, n: int) -> dict:
+    lo, hi = wilson_interval(successes, n)
+    return {"episodes": n, "successes": successes, "success_rate": successes / n if n else None,
+            "success_ci": None if n == 0 else [lo, hi]}
+
+
+def plan_feasible(r) -> bool | None:
+    """Whether the episode's plan was feasible (None: the env did not report it).
+
+    Feasible = planned under K-hat (``plan_ok``), inside the image, within the
+    speed limits at its nominal duration (both ratios <= 1) and, on the arm,
+    within the joint limits.
+    """
+    if r.get("plan_ok", "") in ("", None):
+        return None
+    ok = _is_true(r["plan_ok"]) and r.get("plan_in_image", "") != "false" and r.get("plan_joints_ok", "") != "false"
+    for k in ("plan_max_v_ratio", "plan_max_w_ratio"):
+        v = _float(r.get(k, "nan"))
+        ok = ok and not (math.isfinite(v) and v > 1.0)
+    return bool(ok)
 
 
 def summarise(rows: list[dict]) -> dict:
-    """Per controller: episodes, success_rate, termination counts and each metric's median/mean/max."""
+    """Per controller: episodes, success rate with its Wilson interval, terminations, never-measured
+    episodes, each metric's {n, median, median_ci, mean, max} and success by plan feasibility."""
     out: dict = {}
     for name in dict.fromkeys(r["controller"] for r in rows):
         rs = [r for r in rows if r["controller"] == name]
-        succ = [_float(r["success"]) for r in rs]
-        entry = {"episodes": len(rs), "success_rate": float(np.mean(succ)) if rs else 0.0}
+        k = sum(_is_true(r["success"]) for r in rs)
+        entry = _rate(k, len(rs))
         terms: dict = {}
         for r in rs:
             terms[r["termination"]] = terms.get(r["termination"], 0) + 1
         entry["terminations"] = dict(sorted(terms.items()))
+        entry["not_measured"] = sum(not _measured(r) for r in rs)
+        ms = [r for r in rs if _measured(r)]
         for m in NUMERIC:
-            entry[m] = _stats(r[m] for r in rs)
+            entry[m] = _stats(r.get(m, "nan") for r in ms)
+        split = {"feasible": [], "infeasible": [], "unknown": []}
+        for r in rs:
+            f = plan_feasible(r)
+            split["unknown" if f is None else "feasible" if f else "infeasible"].append(_is_true(r["success"]))
+        entry["by_plan"] = {key: _rate(sum(v), len(v)) for key, v in split.items()}
         out[name] = entry
+    return out
+
+
+def compare_runs(rows: list[dict], a: str, b: str) -> dict:
+    """Paired tests of controller ``a`` against ``b`` over the episodes both ran (see benchmarks.stats)."""
+    ra = {int(r["episode"]): r for r in rows if r["controller"] == a}
+    rb = {int(r["episode"]): r for r in rows if r["controller"] == b}
+    common = sorted(set(ra) & set(rb))
+    if not common:
+        raise ValueError(f"controllers {a!r} and {b!r} share no episode in these rows")
+
+    def col(rs, m):
+        return np.array([_float(rs[i][m]) if _measured(rs[i]) else math.nan for i in common], float)
+
+    sa = np.array([_is_true(ra[i]["success"]) for i in common], bool)
+    sb = np.array([_is_true(rb[i]["success"]) for i in common], bool)
+    out = compare_paired(sa, sb, col(ra, "final_error_px"), col(rb, "final_error_px"),
+                         col(ra, "max_tracking_error_px"), col(rb, "max_tracking_error_px"))
+    out.update(a=a, b=b, episodes=len(common), successes_a=int(sa.sum()), successes_b=int(sb.sum()))
     return out
 
 
@@ -83,14 +158,37 @@ def versions() -> dict:
     return v
 
 
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _rate_cell(e: dict) -> str:
+    if not e["episodes"]:
+        return "-"
+    lo, hi = e["success_ci"]
+    return f"{_pct(e['success_rate'])} [{_pct(lo)}, {_pct(hi)}]"
+
+
+def _g(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
 def markdown_table(summary: dict, suite: str, env_id: str, seed: int) -> str:
-    head = ["controller", "episodes", "success"] + [h for _, _, h in TABLE]
-    lines = [f"Suite `{suite}` on `{env_id}`, seed {seed}.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    head = ["controller", "episodes", "success [95% CI]"] + [h for _, _, h in TABLE] + ["not measured"]
+    lines = [f"Suite `{suite}` on `{env_id}`, seed {seed}. Success rates with Wilson 95% intervals, medians with "
+             "bootstrap 95% intervals; episodes an agent could not run (`controller_error`) count as failures "
+             "and are left out of the medians.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, e in summary.items():
-        cells = [f"`{name}`", str(e["episodes"]), f"{100 * e['success_rate']:.0f}%"]
+        cells = [f"`{name}`", str(e["episodes"]), _rate_cell(e)]
         for m, stat, _ in TABLE:
             v = e[m][stat]
-            cells.append("-" if v is None else f"{v:.3g}")
+            if stat == "median" and m in ("final_error_px", "max_tracking_error_px") and e[m]["median_ci"]:
+                lo, hi = e[m]["median_ci"]
+                cells.append(f"{_g(v)} [{_g(lo)}, {_g(hi)}]")
+            else:
+                cells.append(_g(v))
+        cells.append(str(e["not_measured"]))
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Terminations: " + "; ".join(
@@ -99,136 +197,109 @@ def markdown_table(summary: dict, suite: str, env_id: str, seed: int) -> str:
     return "\n".join(lines)
 
 
+def feasibility_table(summary: dict) -> str:
+    """Success split by feasible / infeasible plans (see :func:`plan_feasible`)."""
+    if all(e["by_plan"]["unknown"]["episodes"] == e["episodes"] for e in summary.values()):
+        return "Plan feasibility: not reported by this env version (no `plan_ok` in the reset info)."
+    lines = ["Success by plan feasibility (feasible: planned under K-hat, inside the image, within v_max/w_max at "
+             "the nominal duration and, on the arm, within the joint limits):", "",
+             "| controller | feasible plans: success [95% CI] | infeasible plans: success [95% CI] |",
+             "|---|---|---|"]
+    for name, e in summary.items():
+        f, i = e["by_plan"]["feasible"], e["by_plan"]["infeasible"]
+        lines.append(f"| `{name}` | {f['successes']}/{f['episodes']} {_rate_cell(f)} | "
+                     f"{i['successes']}/{i['episodes']} {_rate_cell(i)} |")
+    return "\n".join(lines)
+
+
+def comparison_table(rows: list[dict], names, reference: str = REFERENCE) -> str:
+    """Paired comparisons of every controller against ``reference`` (McNemar, Wilcoxon, verdict)."""
+    names = list(names)
+    if reference not in names:
+        reference = names[0]
+    others = [n for n in names if n != reference]
+    if not others:
+        return ""
+    lines = [f"Paired comparisons against `{reference}` on the same episodes (A = the row's controller, "
+             f"B = `{reference}`): McNemar's exact test on success (b = A succeeded where B failed, c = the "
+             "reverse), Wilcoxon signed-rank tests on the errors of the episodes both completed "
+             "(median of A - B), verdict at 95% (success first, then final error).", "",
+             "| A | episodes | successes A / B | McNemar b / c, p | final error A - B (px), p | "
+             "max tracking A - B (px), p | verdict |", "|---|---|---|---|---|---|---|"]
+    for n in others:
+        c = compare_runs(rows, n, reference)
+        s, f, t = c["success"], c["final_error_px"], c["max_tracking_error_px"]
+        lines.append(
+            f"| `{n}` | {c['episodes']} | {c['successes_a']} / {c['successes_b']} | {s['b']} / {s['c']}, {s['p_value']:.2g} | "
+            f"{_g(f['median_difference'] if f['n'] else None)}, {f['p_value']:.2g} (n={f['n']}) | "
+            f"{_g(t['median_difference'] if t['n'] else None)}, {t['p_value']:.2g} (n={t['n']}) | "
+            f"{_verdict_text(c['verdict'], n, reference)} |")
+    return "\n".join(lines)
+
+
+def _verdict_text(v: str, a: str, b: str) -> str:
+    return {"A better": f"**{a} better**", "B better": f"**{b} better**"}.get(v, v)
+
+
+def summary_markdown(summary: dict, rows: list[dict], suite: str, env_id: str, seed: int) -> str:
+    parts = [markdown_table(summary, suite, env_id, seed), "", feasibility_table(summary)]
+    cmp = comparison_table(rows, list(summary))
+    if cmp:
+        parts += ["", cmp]
+    return "\n".join(parts)
+
+
 def write_summary(out_dir: str, rows: list[dict], suite: str, env_id: str, seed: int, extra: dict | None = None) -> dict:
     summary = summarise(rows)
     doc = {"suite": suite, "env_id": env_id, "seed": seed, "versions": versions(), "controllers": summary}
+    names = list(summary)
+    ref = REFERENCE if REFERENCE in names else (names[0] if names else None)
+    if ref is not None:
+        doc["comparisons"] = {n: compare_runs(rows, n, ref) for n in names if n != ref}
     if extra:
         doc.update(extra)
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
         json.dump(doc, f, indent=2)
-    md = markdown_table(summary, suite, env_id, seed)
+    label = f"{suite}@v{doc['suite_version']}" if "suite_version" in doc else suite
     with open(os.path.join(out_dir, "summary.md"), "w") as f:
-        f.write(md + "\n")
+        f.write(summary_markdown(summary, rows, label, env_id, seed) + "\n")
     return doc
 
 
 # -- figures -------------------------------------------------------------------------------
 
 
-def _load_trajectories(out_dir: str) -> dict:
-    trajs: dict = {}
-    for p in sorted(glob.glob(os.path.join(out_dir, "trajectories", "*.npz"))):
-        stem = os.path.basename(p)[:-4]
-        name, _, idx = stem.rpartition("_")
-        with np.load(p) as z:
-            trajs.setdefault(name, {})[int(idx)] = {k: z[k] for k in z.files}
-    return trajs
+def controller_colour(name: str):
+    """One colour per controller name, the same in every run and every figure."""
+    from benchmarks.figures.benchmark import controller_colour as c
+
+    return c(name)
 
 
-def write_figures(out_dir: str, rows: list[dict], summary: dict) -> list[str]:
-    import matplotlib
+def representative_episodes(rows: list[dict]) -> dict:
+    """{controller: [median episode, worst episode]} by final error over the measured episodes.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    paths = []
-    names = list(summary)
-    colours = {n: plt.cm.tab10(i % 10) for i, n in enumerate(names)}
-
-    # 1. Success rate per controller.
-    fig, ax = plt.subplots(figsize=(max(4, 1.1 * len(names)), 3.2))
-    ax.bar(names, [100 * summary[n]["success_rate"] for n in names], color=[colours[n] for n in names])
-    ax.set_ylabel("success (%)")
-    ax.set_ylim(0, 105)
-    ax.set_title("Success rate")
-    plt.setp(ax.get_xticklabels(), rotation=20, ha="right")
-    fig.tight_layout()
-    paths.append(_save(fig, out_dir, "success_rate.png"))
-
-    trajs = _load_trajectories(out_dir)
-    if not trajs:
-        return paths
-    eps = sorted({i for t in trajs.values() for i in t})
-
-    # 2. Error curves: max feature error to the desired image, per episode kept.
-    fig, axes = plt.subplots(1, len(eps), figsize=(4.2 * len(eps), 3.2), squeeze=False)
-    for j, i in enumerate(eps):
-        ax = axes[0, j]
-        for n in names:
-            tr = trajs.get(n, {}).get(i)
-            if tr is None:
-                continue
-            t = np.arange(len(tr["error_px"])) * float(tr["dt"])
-            ax.semilogy(t, np.maximum(tr["error_px"], 1e-3), color=colours[n], label=n)
-        ax.set_title(_label(rows, i))
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("max feature error (px)")
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    paths.append(_save(fig, out_dir, "error_curves.png"))
-
-    # 3. Image trajectories, planned against followed (the seed's Fig. 9), first episode kept.
-    i0 = eps[0]
-    shown = [n for n in names if i0 in trajs.get(n, {})]
-    ncols = min(4, len(shown))
-    nrows = -(-len(shown) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 3.2 * nrows), squeeze=False)
-    for ax in axes.ravel()[len(shown):]:
-        ax.set_visible(False)
-    for j, n in enumerate(shown):
-        tr = trajs[n][i0]
-        ax = axes.ravel()[j]
-        ref = tr["reference"].reshape(len(tr["reference"]), -1, 2)
-        cur = tr["features"].reshape(len(tr["features"]), -1, 2)
-        for p in range(ref.shape[1]):
-            ax.plot(ref[:, p, 0], ref[:, p, 1], "--", color="0.5", lw=1)
-            ax.plot(cur[:, p, 0], cur[:, p, 1], color=colours[n], lw=1.2)
-        d = tr["desired"].reshape(-1, 2)
-        ax.plot(cur[0, :, 0], cur[0, :, 1], "o", mfc="none", color="k", ms=5)
-        ax.plot(d[:, 0], d[:, 1], "x", color="k", ms=6)
-        ax.invert_yaxis()
-        ax.set_aspect("equal")
-        ax.set_title(f"{n}\n{_label(rows, i0)}", fontsize=8)
-    fig.suptitle("image trajectories: planned (dashed) vs followed; o start, x desired", fontsize=8)
-    fig.tight_layout()
-    paths.append(_save(fig, out_dir, "image_trajectories.png"))
-
-    # 4. 3D camera paths in the desired camera frame.
-    fig = plt.figure(figsize=(4.5 * len(eps), 4))
-    for j, i in enumerate(eps):
-        ax = fig.add_subplot(1, len(eps), j + 1, projection="3d")
-        planned = None
-        for n in names:
-            tr = trajs.get(n, {}).get(i)
-            if tr is None:
-                continue
-            c = tr["centres"]
-            ax.plot(c[:, 0], c[:, 1], c[:, 2], color=colours[n], label=n)
-            planned = tr["planned_centres"]
-        if planned is not None:
-            ax.plot(planned[:, 0], planned[:, 1], planned[:, 2], "k--", lw=1, label="planned")
-        ax.scatter([0], [0], [0], color="k", marker="x")
-        ax.set_title(_label(rows, i), fontsize=8)
-        ax.set_xlabel("x* (m)")
-        ax.set_ylabel("y* (m)")
-        ax.set_zlabel("z* (m)")
-    fig.axes[0].legend(fontsize=6)
-    fig.tight_layout()
-    paths.append(_save(fig, out_dir, "camera_paths.png"))
-    return paths
+    The median episode is the one at the lower median of the final errors, the
+    worst the one with the largest (ties: the lower index). A controller with no
+    measured episode shows its first one (and the figure says why it failed).
+    """
+    out = {}
+    for name in dict.fromkeys(r["controller"] for r in rows):
+        rs = [r for r in rows if r["controller"] == name]
+        ms = sorted(((_float(r["final_error_px"]), int(r["episode"])) for r in rs
+                     if _measured(r) and math.isfinite(_float(r["final_error_px"]))))
+        if not ms:
+            out[name] = [int(rs[0]["episode"])]
+            continue
+        median = ms[(len(ms) - 1) // 2][1]
+        worst = max(ms, key=lambda t: (t[0], -t[1]))[1]
+        out[name] = [median] if worst == median else [median, worst]
+    return out
 
 
-def _label(rows, i) -> str:
-    for r in rows:
-        if int(r["episode"]) == i:
-            return f"episode {i}: {r['label']}"
-    return f"episode {i}"
+def write_figures(out_dir: str, rows: list[dict], summary: dict, trajectories: dict | None = None,
+                  title: str = "") -> list[str]:
+    """The run's PNG figures (see :mod:`benchmarks.figures.benchmark`); returns their paths."""
+    from benchmarks.figures.benchmark import write_all
 
-
-def _save(fig, out_dir, name) -> str:
-    import matplotlib.pyplot as plt
-
-    p = os.path.join(out_dir, name)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return write_all(out_dir, rows, summary, trajectories or {}, representative_episodes(rows), title)

@@ -20,7 +20,7 @@ SMALL = Suite(
     "test-small", 1, "vs_env/FreeCamera-v0", "test",
     (("roll 120°", {"rotation_deg": 120.0, "axis": (0, 0, 1), "translation": 0.0}),
      ("general 60°", {"rotation_deg": 60.0, "translation": 0.05})),
-    env_kwargs={"time_limit": 1.5, "plan_duration": 1.0},
+    env_kwargs={"time_limit": 1.5, "plan_duration": 1.0}, default_episodes=4,
 )
 CONTROLLERS = ["planned-ibvs", "ibvs"]
 
@@ -115,14 +115,16 @@ def test_summary_on_hand_built_episodes():
             r.setdefault(k, "1.0")
     s = summarise(rows)
     assert s["a"]["episodes"] == 3 and s["a"]["success_rate"] == pytest.approx(2 / 3)
-    assert s["a"]["final_error_px"] == {"median": 0.5, "mean": pytest.approx(100.2), "max": 300.0}
+    fe = s["a"]["final_error_px"]
+    assert (fe["n"], fe["median"], fe["mean"], fe["max"]) == (3, 0.5, pytest.approx(100.2), 300.0)
+    assert fe["median_ci"][0] <= 0.5 <= fe["median_ci"][1]
     assert s["a"]["max_retreat_m"]["median"] == 1.0
     assert s["a"]["terminations"] == {"feature_lost": 1, "success": 2}
     # NaN metrics (no valid scenario) are left out of the statistics, never averaged in.
-    assert s["b"]["final_error_px"] == {"median": None, "mean": None, "max": None}
-    assert s["b"]["success_rate"] == 0.0
+    assert s["b"]["final_error_px"] == {"n": 0, "median": None, "median_ci": None, "mean": None, "max": None}
+    assert s["b"]["success_rate"] == 0.0 and s["b"]["not_measured"] == 1
     md = markdown_table(s, "x", "env", 0)
-    assert "| `a` | 3 | 67% | 0.5 |" in md
+    assert "| `a` | 3 | 67% [21%, 94%] | 0.5 [" in md  # Wilson interval of 2/3
 
 
 def test_planned_camera_centres_are_the_geodesic_end_points():
@@ -180,7 +182,7 @@ def test_cli_end_to_end_writes_every_output(tmp_path):
     c = doc["controllers"]["planned-ibvs"]
     assert c["episodes"] == 2 and 0.0 <= c["success_rate"] <= 1.0
     for k in ("final_error_px", "max_tracking_error_px"):
-        assert set(c[k]) == {"median", "mean", "max"}
+        assert set(c[k]) == {"n", "median", "median_ci", "mean", "max"}
     rows = read_rows(out / "episodes.csv")
     assert len(rows) == 2
     # The summary agrees with the rows it was made from.
@@ -190,3 +192,5 @@ def test_cli_end_to_end_writes_every_output(tmp_path):
         assert (out / png).stat().st_size > 1000
     assert "planned-ibvs" in (out / "summary.md").read_text()
     assert "| `planned-ibvs` | 2 |" in p.stdout
+    lo, hi = c["success_ci"]
+    assert 0.0 <= lo <= c["success_rate"] <= hi <= 1.0
