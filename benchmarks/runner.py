@@ -138,7 +138,13 @@ def check_specs(specs: list[ControllerSpec]) -> None:
     for s in specs:
         if s.kind == "policy" and s.path in shipped:
             continue
-        s.make()
+        try:
+            s.make()
+        except ValueError as exc:
+            msg = " ".join(str(exc).split())
+            if s.kind == "policy" and os.path.basename(s.path) not in msg:
+                msg = f"policy {s.path!r} rejected: {msg}"
+            raise ValueError(msg) from None
 
 
 # -- one task ------------------------------------------------------------------------------
@@ -324,7 +330,7 @@ def load_rows(path: str, eps: list[Episode], names, repair: bool = False) -> tup
         if header is not None and len(header) == len(COLUMNS) and header[0] in names:
             problems.append((1, "the header line is missing"))
             start = 0
-        elif header is not None and header[:1] == ["controller"]:
+        elif header is not None and header[:1] == ["controller"] and all(re.fullmatch(r"[a-z_]+", h) for h in header):
             missing = [c for c in COLUMNS if c not in header]
             extra = [c for c in header if c not in COLUMNS]
             raise DamagedResults(

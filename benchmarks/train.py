@@ -187,7 +187,22 @@ def _check(a):
     check_decision_every(a.decision_every)
     if not 0.0 < a.gamma <= 1.0:
         raise ValueError(f"--gamma must be in (0, 1], got {a.gamma}")
-    return arch, {"reward": a.reward, **kw}
+    env_kwargs = {"reward": a.reward, **kw}
+    _check_env_kwargs(a.env, env_kwargs, a.env_kwargs)
+    return arch, env_kwargs
+
+
+def _check_env_kwargs(env_id: str, env_kwargs: dict, given: str) -> None:
+    """Build the env once here: a bad keyword fails in one line, not in every SubprocVecEnv worker."""
+    import gymnasium as gym
+
+    try:
+        env = gym.make(env_id, **env_kwargs)
+    except (TypeError, ValueError) as exc:
+        # gymnasium appends the creator's kwargs to a TypeError; the user's own JSON says it better.
+        msg = " ".join(str(exc).split()).split(" was raised from the environment creator")[0]
+        raise ValueError(f"--env-kwargs {given} rejected by {env_id}: {msg}") from None
+    env.close()
 
 
 def main(argv=None) -> int:

@@ -194,3 +194,102 @@ def test_cli_end_to_end_writes_every_output(tmp_path):
     assert "| `planned-ibvs` | 2 |" in p.stdout
     lo, hi = c["success_ci"]
     assert 0.0 <= lo <= c["success_rate"] <= hi <= 1.0
+
+
+# -- input checked before anything runs or is written (issue 13) ---------------------------
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--env", "CartPole-v1"], "vs-bench runs vs_env ids only"),
+        (["--controllers", "ibvs", "--set", "pbvs:gain=2"], "--set names 'pbvs', which is not in this run"),
+        (["--suite", "roll", "--episodes", "100000"], "suite roll@v2 has 200 episodes; --episodes must be at most"),
+        (["--suite", "roll@v7"], "suite 'roll' has no version 'v7'; valid: roll@v1, roll@v2"),
+    ],
+)
+def test_cli_refuses_before_creating_anything(args, needle, tmp_path):
+    out = tmp_path / "o"
+    p = _cli(*args, "--out", str(out))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], p.stderr
+    assert not out.exists()
+
+
+def test_a_rejected_policy_zip_leaves_no_folder(tmp_path):
+    import zipfile
+
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("data", "not a policy")
+    out = tmp_path / "o"
+    p = _cli("--controllers", str(bad), "--out", str(out))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert len([ln for ln in p.stderr.splitlines() if ln.strip()]) == 1 and "bad.zip" in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_no_figures_writes_and_announces_no_png(tmp_path):
+    out = tmp_path / "o"
+    p = _cli("--suite", "roll@v1", "--episodes", "1", "--controllers", "ibvs", "--backend", "serial", "--quiet",
+             "--no-figures", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "png" not in p.stdout and not list(out.glob("*.png"))
+    assert {"summary.json", "summary.md", "episodes.csv"} <= {q.name for q in out.iterdir()}
+
+
+def test_suites_v1_stay_reproducible_by_name_and_v2_are_sized_for_statistics():
+    from benchmarks.suites import SUITE_VERSIONS
+
+    v1 = get_suite("default@v1")
+    assert (v1.version, v1.n_default) == (1, 20) and get_suite("default").version == 2
+    # v1's episodes are exactly the published ones: same labels and seeds as before v2 existed.
+    assert [e.seed for e in v1.episodes()] == [episode_seed("default", 1, i, 0) for i in range(20)]
+    for key, s in SUITE_VERSIONS.items():
+        if s.version != 2:
+            continue
+        need = 20 if s.name == "rendered" else 200 if s.env_id == "vs_env/FreeCamera-v0" else 50
+        assert s.n_default >= need, key
+        assert s.n_default % len(s.scenarios) == 0, f"{key}: every scenario gets the same weight"
+        eps = s.episodes()
+        assert len({e.seed for e in eps}) == len(eps)
+
+
+@pytest.mark.parametrize("backend", ["serial", "process"])
+def test_ctrl_c_prints_one_line_and_the_run_resumes(backend, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "--suite", "roll",
+           "--controllers", "planned-ibvs,ibvs", "--backend", backend, "--workers", "2", "--quiet", "--no-figures",
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    csv_path = out / "episodes.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) > 1:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "run the same command again to resume" in lines[0], err
+    # What was saved is a valid file of complete rows.
+    from benchmarks.runner import load_rows
+
+    rows, notes = load_rows(str(csv_path), get_suite("roll").episodes(), CONTROLLERS)
+    assert rows and not notes and len(rows) < 400
+
+
+def test_vs_train_checks_env_kwargs_before_starting_workers(tmp_path):
+    p = subprocess.run([sys.executable, "-c", "from benchmarks.train import main; main()", "--env-kwargs",
+                        '{"bogus": 1}', "--n-envs", "2", "--steps", "10", "--out", str(tmp_path / "t")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--env-kwargs" in lines[0] and "bogus" in lines[0], p.stderr
+    assert not (tmp_path / "t").exists()
