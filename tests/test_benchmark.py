@@ -293,3 +293,66 @@ def test_vs_train_checks_env_kwargs_before_starting_workers(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "--env-kwargs" in lines[0] and "bogus" in lines[0], p.stderr
     assert not (tmp_path / "t").exists()
+
+
+def _hand_rows(name, results):
+    """Rows of one controller from [(termination, final error, max tracking error)] per episode."""
+    rows = []
+    for i, (term, fe, tr) in enumerate(results):
+        r = {k: "1.0" for k in COLUMNS}
+        r.update(controller=name, episode=str(i), label=f"ep {i}", termination=term,
+                 success="true" if term == "success" else "false", final_error_px=str(fe),
+                 max_tracking_error_px=str(tr), error="", plan_ok="")
+        rows.append(r)
+    return rows
+
+
+def test_paired_comparison_from_rows_pairs_by_episode_and_skips_unmeasured_errors():
+    from benchmarks.report import compare_runs
+
+    # A succeeds on 10 episodes where B failed (B errored on 4 of them); both succeed on 10 more.
+    a = _hand_rows("A", [("success", 0.2, 0.5)] * 20)
+    b = _hand_rows("B", [("feature_lost", 250.0, 90.0)] * 6 + [("controller_error", 0.0, 0.0)] * 4
+                   + [("success", 0.3, 0.6)] * 10)
+    c = compare_runs(a + b[::-1], "A", "B")  # row order does not matter: pairs are by episode
+    assert c["episodes"] == 20 and (c["successes_a"], c["successes_b"]) == (20, 10)
+    assert (c["success"]["b"], c["success"]["c"]) == (10, 0) and c["verdict"] == "A better"
+    # The 4 controller_error rows carry no measured error: 16 pairs, not 20, in the error tests.
+    assert c["final_error_px"]["n"] == 16 and c["final_error_px"]["verdict"] == "A better"
+    assert compare_runs(a + b, "B", "A")["verdict"] == "B better"
+    with pytest.raises(ValueError, match="share no episode"):
+        compare_runs(a, "A", "B")
+
+
+def test_summary_md_gives_feasibility_split_and_verdicts_against_planned_ibvs():
+    from benchmarks.report import summary_markdown
+
+    ref = _hand_rows("planned-ibvs", [("success", 0.2, 0.5)] * 8)
+    other = _hand_rows("ibvs", [("success", 0.9, 80.0)] * 2 + [("time_limit", 40.0, 150.0)] * 6)
+    for r in ref + other:
+        i = int(r["episode"])
+        r.update(plan_ok="true" if i < 6 else "false", plan_in_image="true", plan_max_v_ratio="0.5",
+                 plan_max_w_ratio="1.5" if i == 0 else "0.5", plan_joints_ok="")
+    rows = ref + other
+    s = summarise(rows)
+    # Episode 0 asks 1.5 x w_max: infeasible; episodes 6, 7 failed to plan: infeasible.
+    assert s["planned-ibvs"]["by_plan"]["feasible"]["episodes"] == 5
+    assert s["ibvs"]["by_plan"]["infeasible"]["successes"] == 1
+    md = summary_markdown(s, rows, "x@v2", "env", 0)
+    assert "| `ibvs` | 4/5 " not in md and "| `ibvs` | 1/5 20% [" in md
+    assert "| `ibvs` | 8 | 2 / 8 | 0 / 6, 0.031 |" in md and "**planned-ibvs better**" in md
+
+
+def test_representative_episodes_are_the_median_and_the_worst():
+    from benchmarks.report import representative_episodes
+
+    rows = _hand_rows("a", [("success", e, 1.0) for e in (0.3, 0.1, 9.0, 0.2, 0.4)]) + \
+        _hand_rows("b", [("controller_error", "nan", "nan")] * 2)
+    assert representative_episodes(rows) == {"a": [0, 2], "b": [0]}
+
+
+def test_controller_colours_are_fixed_by_name():
+    from benchmarks.report import controller_colour
+
+    assert controller_colour("planned-ibvs") == controller_colour("planned-ibvs") != controller_colour("ibvs")
+    assert controller_colour("my-policy") == controller_colour("my-policy")
