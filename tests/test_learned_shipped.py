@@ -26,7 +26,7 @@ SHIPPED = shipped_policies()
 
 def _run(name, tmp_path, env_id="vs_env/FreeCamera-v0", episodes=N_EPISODES):
     spec = ControllerSpec(name, "policy", {}, SHIPPED[name])
-    return run_benchmark(get_suite("default"), [spec], str(tmp_path / name), episodes, seed=0, backend="serial",
+    return run_benchmark(get_suite("default@v1"), [spec], str(tmp_path / name), episodes, seed=0, backend="serial",
                          env_id=env_id, progress=False)
 
 
