@@ -206,7 +206,7 @@ def _run_episode(env, agent, name: str, ep: Episode, keep: bool = False):
     traj = rec.trajectory()
     if traj is not None:
         u = env.unwrapped
-        traj.update(error=error, termination=row["termination"], success=row["success"],
+        traj.update(error=error, termination=row["termination"], success=row["success"], success_tol_px=rec.tol,
                     image_size=np.array([u.camera.width, u.camera.height]))
     return row, traj
 

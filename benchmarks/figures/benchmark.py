@@ -120,6 +120,16 @@ def _episode_text(labels, name, i, traj) -> tuple[str, bool]:
     return f"ep {i}: {lab}" + (f"\n{why}" if why else ""), failed
 
 
+def _title(ax, name, summary, labels, picks):
+    """Controller name and success count; red, with FAILED, when even its median episode failed."""
+    e = summary[name]
+    p = picks.get(name, [])
+    r = labels.get((name, p[0])) if p else None
+    failed = r is None or r["termination"] != "success"
+    ax.set_title(f"{name}: success {e['successes']}/{e['episodes']}" + ("\nFAILED on its median episode" if failed else ""),
+                 color=FAILED if failed else "k")
+
+
 def _kinds(picks, name):
     p = picks.get(name, [])
     return list(zip(("median", "worst"), p)) if len(p) == 2 else [("median = worst", p[0])] if p else []
@@ -135,25 +145,25 @@ def _error_curves(out_dir, summary, trajs, picks, labels, title) -> str:
         ax.set_visible(False)
     for ax, n in zip(axes.ravel(), names):
         c = controller_colour(n)
-        any_failed = False
         for (kind, i), ls in zip(_kinds(picks, n), ("-", "--")):
             tr = trajs.get(n, {}).get(i)
             text, failed = _episode_text(labels, n, i, tr)
-            any_failed |= failed
             if tr is None or "error_px" not in tr:
                 ax.text(0.5, 0.5 if ls == "-" else 0.3, f"{kind}: no steps\n{text}", transform=ax.transAxes,
                         ha="center", va="center", color=FAILED, fontsize=8, wrap=True)
                 continue
             t = np.arange(len(tr["error_px"])) * float(tr["dt"])
             ax.semilogy(t, np.maximum(tr["error_px"], 1e-3), ls, color=c, lw=1.5, label=f"{kind}, {text}")
-        ax.axhline(1.0, color="0.4", lw=0.8, ls=":", label="1 px")
-        ax.set_title(n, color=FAILED if any_failed else "k")
+        tol = next((float(t["success_tol_px"]) for t in trajs.get(n, {}).values() if "success_tol_px" in t), None)
+        if tol is not None:
+            ax.axhline(tol, color="0.4", lw=0.8, ls=":", label=f"success tolerance {tol:g} px")
+        _title(ax, n, summary, labels, picks)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("max feature error to s* (px)")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(loc="upper right", fontsize=7)
+        ax.legend(loc="best", fontsize=7)
     fig.suptitle(f"Error curves, {title}: median and worst episode (by final error) of each controller")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     return _save(fig, out_dir, "error_curves.png")
 
 
@@ -197,7 +207,7 @@ def _image_trajectories(out_dir, summary, trajs, picks, labels, title) -> str:
             ax.set_ylabel("v (px)")
     fig.suptitle(f"Image trajectories, {title}\nplanned reference (dashed grey) vs followed; o start, x desired",
                  fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.2 / len(names)))
     return _save(fig, out_dir, "image_trajectories.png")
 
 
@@ -209,11 +219,10 @@ def _camera_paths(out_dir, summary, trajs, picks, labels, title) -> str:
     fig = plt.figure(figsize=(5.0 * ncols, 4.6 * nrows))
     for j, n in enumerate(names):
         ax = fig.add_subplot(nrows, ncols, j + 1, projection="3d")
-        pts, any_failed = [np.zeros((1, 3))], False
+        pts = [np.zeros((1, 3))]
         for (kind, i), ls in zip(_kinds(picks, n), ("-", "--")):
             tr = trajs.get(n, {}).get(i)
             text, failed = _episode_text(labels, n, i, tr)
-            any_failed |= failed
             if tr is None or "centres" not in tr:
                 continue
             c, pl = tr["centres"], tr["planned_centres"]
@@ -229,12 +238,12 @@ def _camera_paths(out_dir, summary, trajs, picks, labels, title) -> str:
         ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_zlim(centre[2] - half, centre[2] + half)
         ax.set_box_aspect((1, 1, 1))
-        ax.set_title(n + (" (a shown episode failed)" if any_failed else ""), color=FAILED if any_failed else "k")
+        _title(ax, n, summary, labels, picks)
         ax.set_xlabel("x* (m)")
         ax.set_ylabel("y* (m)")
         ax.set_zlabel("z* (m)")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper left", fontsize=7)
     fig.suptitle(f"Camera centres in the desired camera frame, {title}: median (solid) and worst (dashed) episode")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
     return _save(fig, out_dir, "camera_paths.png")
