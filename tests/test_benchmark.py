@@ -356,3 +356,22 @@ def test_controller_colours_are_fixed_by_name():
 
     assert controller_colour("planned-ibvs") == controller_colour("planned-ibvs") != controller_colour("ibvs")
     assert controller_colour("my-policy") == controller_colour("my-policy")
+
+
+def test_vs_bench_compare_reads_finished_runs(tmp_path):
+    from benchmarks.report import compare_runs
+
+    out = tmp_path / "r"
+    p = _cli("--suite", "roll@v1", "--episodes", "3", "--controllers", "planned-ibvs,ibvs", "--backend", "serial",
+             "--quiet", "--no-figures", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "Paired comparisons against `planned-ibvs`" in (out / "summary.md").read_text()
+    q = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",
+                        "ibvs", "planned-ibvs", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert q.returncode == 0, q.stderr
+    c = compare_runs(read_rows(out / "episodes.csv"), "ibvs", "planned-ibvs")
+    row = next(ln for ln in q.stdout.splitlines() if ln.startswith("| `roll@v1`"))
+    assert f"| 3 | {c['successes_a']} / {c['successes_b']} | {c['success']['b']} / {c['success']['c']}," in row
+    bad = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",
+                          "ibvs", "pbvs", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "'pbvs' is not in the run" in bad.stderr and "Traceback" not in bad.stderr
