@@ -236,3 +236,21 @@ def test_summary_leaves_never_measured_episodes_out_of_medians_but_counts_them_a
     assert s["episodes"] == 4 and s["successes"] == 2 and s["success_rate"] == 0.5
     assert s["final_error_px"]["n"] == 3 and s["final_error_px"]["median"] == 0.6
     assert s["not_measured"] == 1
+
+
+def test_a_checkpoint_interrupted_mid_write_leaves_the_previous_complete_file(run_dir, monkeypatch):
+    import benchmarks.runner as runner
+
+    path = run_dir / "episodes.csv"
+    before = path.read_text()
+    rows = read_rows(path)
+
+    def interrupted(fd):
+        raise KeyboardInterrupt  # Ctrl-C (or a crash) after the new rows were written, before the rename
+
+    monkeypatch.setattr(runner.os, "fsync", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        runner._write_atomic(str(path), runner._csv_text(rows[:2]))
+    monkeypatch.undo()
+    assert path.read_text() == before
+    assert len(load_rows(str(path), SMALL.episodes(None, 1), CONTROLLERS)[0]) == 6
