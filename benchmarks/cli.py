@@ -181,7 +181,7 @@ def compare_main(argv=None):
 
 def compare_folders(a: str, b: str, folders) -> str:
     """Markdown: one row per folder (suite) comparing controllers ``a`` and ``b`` of its run."""
-    from benchmarks.report import compare_runs
+    from benchmarks.report import compare_runs, verdict_text
     from benchmarks.runner import load_rows
     from benchmarks.suites import get_suite
 
@@ -207,7 +207,7 @@ def compare_folders(a: str, b: str, folders) -> str:
         def diff(t):
             return f"{t['median_difference']:.3g}, {t['p_value']:.2g} (n={t['n']})" if t["n"] else "-"
 
-        verdict = {"A better": f"**{a} better**", "B better": f"**{b} better**"}.get(c["verdict"], c["verdict"])
+        verdict = verdict_text(c, a, b)
         lines.append(f"| `{suite.key}` | {c['episodes']} | {c['successes_a']} / {c['successes_b']} | "
                      f"{s['b']} / {s['c']}, {s['p_value']:.2g} | {diff(fe)} | {diff(tr)} | {verdict} |")
     return "\n".join(lines)

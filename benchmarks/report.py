@@ -22,7 +22,7 @@ from benchmarks.metrics import METRICS
 from benchmarks.stats import compare_paired, median_interval, wilson_interval
 
 __all__ = ["summarise", "write_summary", "markdown_table", "write_figures", "versions", "compare_runs",
-           "comparison_table", "feasibility_table", "representative_episodes", "controller_colour", "REFERENCE"]
+           "comparison_table", "feasibility_table", "verdict_text", "representative_episodes", "controller_colour", "REFERENCE"]
 
 #: Metrics summarised as {median, median_ci, mean, max, n} (the non-numeric ones are left out).
 NUMERIC = tuple(m for m in METRICS if m not in ("success", "termination")) + ("wall_s",)
@@ -233,12 +233,16 @@ def comparison_table(rows: list[dict], names, reference: str = REFERENCE) -> str
             f"| `{n}` | {c['episodes']} | {c['successes_a']} / {c['successes_b']} | {s['b']} / {s['c']}, {s['p_value']:.2g} | "
             f"{_g(f['median_difference'] if f['n'] else None)}, {f['p_value']:.2g} (n={f['n']}) | "
             f"{_g(t['median_difference'] if t['n'] else None)}, {t['p_value']:.2g} (n={t['n']}) | "
-            f"{_verdict_text(c['verdict'], n, reference)} |")
+            f"{verdict_text(c, n, reference)} |")
     return "\n".join(lines)
 
 
-def _verdict_text(v: str, a: str, b: str) -> str:
-    return {"A better": f"**{a} better**", "B better": f"**{b} better**"}.get(v, v)
+def verdict_text(c: dict, a: str, b: str) -> str:
+    """The headline verdict in words, with the endpoint that decided it."""
+    v = c["verdict"]
+    if v == "A better" or v == "B better":
+        return f"**{a if v == 'A better' else b} better** ({c['decided_by']})"
+    return v
 
 
 def summary_markdown(summary: dict, rows: list[dict], suite: str, env_id: str, seed: int) -> str:

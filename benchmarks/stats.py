@@ -17,8 +17,10 @@
 
 A verdict is "A better", "B better" or "no detectable difference" at the 5% level
 (two-sided). The headline verdict is McNemar's on success; when that detects no
-difference, the final-error test decides (lower is better). Tracking error is
-reported on its own and does not enter the headline.
+difference, the final-error test decides (lower is better), and ``decided_by``
+says which one did: a detectable difference is not necessarily a large one (the
+median paired difference is reported next to it). Tracking error is reported on
+its own and does not enter the headline.
 """
 
 from __future__ import annotations
@@ -118,8 +120,11 @@ def compare_paired(success_a, success_b, final_a, final_b, tracking_a, tracking_
     s = mcnemar_exact(success_a, success_b)
     f = paired_error_test(final_a, final_b)
     t = paired_error_test(tracking_a, tracking_b)
-    verdict = s["verdict"] if s["verdict"] != NO_DIFFERENCE else f["verdict"]
-    return {"success": s, "final_error_px": f, "max_tracking_error_px": t, "verdict": verdict}
+    if s["verdict"] != NO_DIFFERENCE:
+        verdict, by = s["verdict"], "success"
+    else:
+        verdict, by = f["verdict"], (None if f["verdict"] == NO_DIFFERENCE else "final error")
+    return {"success": s, "final_error_px": f, "max_tracking_error_px": t, "verdict": verdict, "decided_by": by}
 
 
 def _paired_bools(a, b):

@@ -340,7 +340,7 @@ def test_summary_md_gives_feasibility_split_and_verdicts_against_planned_ibvs():
     assert s["ibvs"]["by_plan"]["infeasible"]["successes"] == 1
     md = summary_markdown(s, rows, "x@v2", "env", 0)
     assert "| `ibvs` | 4/5 " not in md and "| `ibvs` | 1/5 20% [" in md
-    assert "| `ibvs` | 8 | 2 / 8 | 0 / 6, 0.031 |" in md and "**planned-ibvs better**" in md
+    assert "| `ibvs` | 8 | 2 / 8 | 0 / 6, 0.031 |" in md and "**planned-ibvs better** (success)" in md
 
 
 def test_representative_episodes_are_the_median_and_the_worst():

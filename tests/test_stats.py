@@ -99,13 +99,15 @@ def test_headline_verdict_is_success_first_then_final_error():
     fa = fa - np.linspace(0.01, 0.2, n)  # A's final errors smaller on every episode
     same = compare_paired(ok, ok, fa, fb, fb, fb)
     assert same["success"]["verdict"] == NO_DIFFERENCE and same["verdict"] == A_BETTER
+    assert same["decided_by"] == "final error"
     # B succeeds on 8 episodes A fails: the success test decides, whatever the final errors say.
     sa = ok.copy()
     sa[:8] = False
     r = compare_paired(sa, ok, fa, fb, fb, fb)
     assert r["success"]["verdict"] == B_BETTER and r["final_error_px"]["verdict"] == A_BETTER
-    assert r["verdict"] == B_BETTER
-    assert compare_paired(ok, ok, fb, fb, fb, fb)["verdict"] == NO_DIFFERENCE
+    assert r["verdict"] == B_BETTER and r["decided_by"] == "success"
+    none = compare_paired(ok, ok, fb, fb, fb, fb)
+    assert none["verdict"] == NO_DIFFERENCE and none["decided_by"] is None
 
 
 def test_median_interval_is_deterministic_and_matches_the_order_statistic_interval():
