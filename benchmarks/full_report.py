@@ -45,7 +45,12 @@ def main(argv=None):
              "(`benchmarks/stats.py`). Episodes an agent could not run (`controller_error`) count as failures and "
              "are left out of the medians. Each suite ends with paired comparisons against `planned-ibvs` on the "
              "same episodes: McNemar's exact test on success, Wilcoxon signed-rank tests on the errors of the "
-             "episodes both completed, and a verdict at 95% (success first, then final error).", ""]
+             "episodes both completed, and a verdict at 95% (success first, then final error; the deciding "
+             "endpoint is named).", ""]
+    if any(s.version < SUITES[s.name].version for s in suites):
+        parts += ["Sections marked `@v1` are first-version suites (4-24 episodes), kept so that older results can "
+                  "be reproduced; their wide intervals show how little they can separate. The newest versions are "
+                  + ", ".join(f"`{s.key}` ({s.n_default} episodes)" for s in SUITES.values()) + ".", ""]
     for suite in suites:
         out = os.path.join(a.out, "suites", suite.key)
         t0 = time.perf_counter()
