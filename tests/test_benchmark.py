@@ -3,7 +3,6 @@
 import csv
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -20,7 +19,7 @@ SMALL = Suite(
     "test-small", 1, "vs_env/FreeCamera-v0", "test",
     (("roll 120°", {"rotation_deg": 120.0, "axis": (0, 0, 1), "translation": 0.0}),
      ("general 60°", {"rotation_deg": 60.0, "translation": 0.05})),
-    env_kwargs={"time_limit": 1.5, "plan_duration": 1.0},
+    env_kwargs={"time_limit": 1.5, "plan_duration": 1.0}, default_episodes=4,
 )
 CONTROLLERS = ["planned-ibvs", "ibvs"]
 
@@ -115,14 +114,16 @@ def test_summary_on_hand_built_episodes():
             r.setdefault(k, "1.0")
     s = summarise(rows)
     assert s["a"]["episodes"] == 3 and s["a"]["success_rate"] == pytest.approx(2 / 3)
-    assert s["a"]["final_error_px"] == {"median": 0.5, "mean": pytest.approx(100.2), "max": 300.0}
+    fe = s["a"]["final_error_px"]
+    assert (fe["n"], fe["median"], fe["mean"], fe["max"]) == (3, 0.5, pytest.approx(100.2), 300.0)
+    assert fe["median_ci"][0] <= 0.5 <= fe["median_ci"][1]
     assert s["a"]["max_retreat_m"]["median"] == 1.0
     assert s["a"]["terminations"] == {"feature_lost": 1, "success": 2}
     # NaN metrics (no valid scenario) are left out of the statistics, never averaged in.
-    assert s["b"]["final_error_px"] == {"median": None, "mean": None, "max": None}
-    assert s["b"]["success_rate"] == 0.0
+    assert s["b"]["final_error_px"] == {"n": 0, "median": None, "median_ci": None, "mean": None, "max": None}
+    assert s["b"]["success_rate"] == 0.0 and s["b"]["not_measured"] == 1
     md = markdown_table(s, "x", "env", 0)
-    assert "| `a` | 3 | 67% | 0.5 |" in md
+    assert "| `a` | 3 | 67% [21%, 94%] | 0.5 [" in md  # Wilson interval of 2/3
 
 
 def test_planned_camera_centres_are_the_geodesic_end_points():
@@ -180,7 +181,7 @@ def test_cli_end_to_end_writes_every_output(tmp_path):
     c = doc["controllers"]["planned-ibvs"]
     assert c["episodes"] == 2 and 0.0 <= c["success_rate"] <= 1.0
     for k in ("final_error_px", "max_tracking_error_px"):
-        assert set(c[k]) == {"median", "mean", "max"}
+        assert set(c[k]) == {"n", "median", "median_ci", "mean", "max"}
     rows = read_rows(out / "episodes.csv")
     assert len(rows) == 2
     # The summary agrees with the rows it was made from.
@@ -190,3 +191,186 @@ def test_cli_end_to_end_writes_every_output(tmp_path):
         assert (out / png).stat().st_size > 1000
     assert "planned-ibvs" in (out / "summary.md").read_text()
     assert "| `planned-ibvs` | 2 |" in p.stdout
+    lo, hi = c["success_ci"]
+    assert 0.0 <= lo <= c["success_rate"] <= hi <= 1.0
+
+
+# -- input checked before anything runs or is written (issue 13) ---------------------------
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--env", "CartPole-v1"], "vs-bench runs vs_env ids only"),
+        (["--controllers", "ibvs", "--set", "pbvs:gain=2"], "--set names 'pbvs', which is not in this run"),
+        (["--suite", "roll", "--episodes", "100000"], "suite roll@v2 has 200 episodes; --episodes must be at most"),
+        (["--suite", "roll@v7"], "suite 'roll' has no version 'v7'; valid: roll@v1, roll@v2"),
+    ],
+)
+def test_cli_refuses_before_creating_anything(args, needle, tmp_path):
+    out = tmp_path / "o"
+    p = _cli(*args, "--out", str(out))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], p.stderr
+    assert not out.exists()
+
+
+def test_a_rejected_policy_zip_leaves_no_folder(tmp_path):
+    import zipfile
+
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("data", "not a policy")
+    out = tmp_path / "o"
+    p = _cli("--controllers", str(bad), "--out", str(out))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert len([ln for ln in p.stderr.splitlines() if ln.strip()]) == 1 and "bad.zip" in p.stderr, p.stderr
+    assert not out.exists()
+
+
+def test_no_figures_writes_and_announces_no_png(tmp_path):
+    out = tmp_path / "o"
+    p = _cli("--suite", "roll@v1", "--episodes", "1", "--controllers", "ibvs", "--backend", "serial", "--quiet",
+             "--no-figures", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "png" not in p.stdout and not list(out.glob("*.png"))
+    assert {"summary.json", "summary.md", "episodes.csv"} <= {q.name for q in out.iterdir()}
+
+
+def test_suites_v1_stay_reproducible_by_name_and_v2_are_sized_for_statistics():
+    from benchmarks.suites import SUITE_VERSIONS
+
+    v1 = get_suite("default@v1")
+    assert (v1.version, v1.n_default) == (1, 20) and get_suite("default").version == 2
+    # v1's episodes are exactly the published ones: same labels and seeds as before v2 existed.
+    assert [e.seed for e in v1.episodes()] == [episode_seed("default", 1, i, 0) for i in range(20)]
+    for key, s in SUITE_VERSIONS.items():
+        if s.version != 2:
+            continue
+        need = 20 if s.name == "rendered" else 200 if s.env_id == "vs_env/FreeCamera-v0" else 50
+        assert s.n_default >= need, key
+        assert s.n_default % len(s.scenarios) == 0, f"{key}: every scenario gets the same weight"
+        eps = s.episodes()
+        assert len({e.seed for e in eps}) == len(eps)
+
+
+@pytest.mark.parametrize("backend", ["serial", "process"])
+def test_ctrl_c_prints_one_line_and_the_run_resumes(backend, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "--suite", "roll",
+           "--controllers", "planned-ibvs,ibvs", "--backend", backend, "--workers", "2", "--quiet", "--no-figures",
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    csv_path = out / "episodes.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) > 1:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "run the same command again to resume" in lines[0], err
+    # What was saved is a valid file of complete rows.
+    from benchmarks.runner import load_rows
+
+    rows, notes = load_rows(str(csv_path), get_suite("roll").episodes(), CONTROLLERS)
+    assert rows and not notes and len(rows) < 400
+
+
+def test_vs_train_checks_env_kwargs_before_starting_workers(tmp_path):
+    p = subprocess.run([sys.executable, "-c", "from benchmarks.train import main; main()", "--env-kwargs",
+                        '{"bogus": 1}', "--n-envs", "2", "--steps", "10", "--out", str(tmp_path / "t")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--env-kwargs" in lines[0] and "bogus" in lines[0], p.stderr
+    assert not (tmp_path / "t").exists()
+
+
+def _hand_rows(name, results):
+    """Rows of one controller from [(termination, final error, max tracking error)] per episode."""
+    rows = []
+    for i, (term, fe, tr) in enumerate(results):
+        r = {k: "1.0" for k in COLUMNS}
+        r.update(controller=name, episode=str(i), label=f"ep {i}", termination=term,
+                 success="true" if term == "success" else "false", final_error_px=str(fe),
+                 max_tracking_error_px=str(tr), error="", plan_ok="")
+        rows.append(r)
+    return rows
+
+
+def test_paired_comparison_from_rows_pairs_by_episode_and_skips_unmeasured_errors():
+    from benchmarks.report import compare_runs
+
+    # A succeeds on 10 episodes where B failed (B errored on 4 of them); both succeed on 10 more.
+    a = _hand_rows("A", [("success", 0.2, 0.5)] * 20)
+    b = _hand_rows("B", [("feature_lost", 250.0, 90.0)] * 6 + [("controller_error", 0.0, 0.0)] * 4
+                   + [("success", 0.3, 0.6)] * 10)
+    c = compare_runs(a + b[::-1], "A", "B")  # row order does not matter: pairs are by episode
+    assert c["episodes"] == 20 and (c["successes_a"], c["successes_b"]) == (20, 10)
+    assert (c["success"]["b"], c["success"]["c"]) == (10, 0) and c["verdict"] == "A better"
+    # The 4 controller_error rows carry no measured error: 16 pairs, not 20, in the error tests.
+    assert c["final_error_px"]["n"] == 16 and c["final_error_px"]["verdict"] == "A better"
+    assert compare_runs(a + b, "B", "A")["verdict"] == "B better"
+    with pytest.raises(ValueError, match="share no episode"):
+        compare_runs(a, "A", "B")
+
+
+def test_summary_md_gives_feasibility_split_and_verdicts_against_planned_ibvs():
+    from benchmarks.report import summary_markdown
+
+    ref = _hand_rows("planned-ibvs", [("success", 0.2, 0.5)] * 8)
+    other = _hand_rows("ibvs", [("success", 0.9, 80.0)] * 2 + [("time_limit", 40.0, 150.0)] * 6)
+    for r in ref + other:
+        i = int(r["episode"])
+        r.update(plan_ok="true" if i < 6 else "false", plan_in_image="true", plan_max_v_ratio="0.5",
+                 plan_max_w_ratio="1.5" if i == 0 else "0.5", plan_joints_ok="")
+    rows = ref + other
+    s = summarise(rows)
+    # Episode 0 asks 1.5 x w_max: infeasible; episodes 6, 7 failed to plan: infeasible.
+    assert s["planned-ibvs"]["by_plan"]["feasible"]["episodes"] == 5
+    assert s["ibvs"]["by_plan"]["infeasible"]["successes"] == 1
+    md = summary_markdown(s, rows, "x@v2", "env", 0)
+    assert "| `ibvs` | 4/5 " not in md and "| `ibvs` | 1/5 20% [" in md
+    assert "| `ibvs` | 8 | 2 / 8 | 0 / 6, 0.031 |" in md and "**planned-ibvs better** (success)" in md
+
+
+def test_representative_episodes_are_the_median_and_the_worst():
+    from benchmarks.report import representative_episodes
+
+    rows = _hand_rows("a", [("success", e, 1.0) for e in (0.3, 0.1, 9.0, 0.2, 0.4)]) + \
+        _hand_rows("b", [("controller_error", "nan", "nan")] * 2)
+    assert representative_episodes(rows) == {"a": [0, 2], "b": [0]}
+
+
+def test_controller_colours_are_fixed_by_name():
+    from benchmarks.report import controller_colour
+
+    assert controller_colour("planned-ibvs") == controller_colour("planned-ibvs") != controller_colour("ibvs")
+    assert controller_colour("my-policy") == controller_colour("my-policy")
+
+
+def test_vs_bench_compare_reads_finished_runs(tmp_path):
+    from benchmarks.report import compare_runs
+
+    out = tmp_path / "r"
+    p = _cli("--suite", "roll@v1", "--episodes", "3", "--controllers", "planned-ibvs,ibvs", "--backend", "serial",
+             "--quiet", "--no-figures", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "Paired comparisons against `planned-ibvs`" in (out / "summary.md").read_text()
+    q = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",
+                        "ibvs", "planned-ibvs", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert q.returncode == 0, q.stderr
+    c = compare_runs(read_rows(out / "episodes.csv"), "ibvs", "planned-ibvs")
+    row = next(ln for ln in q.stdout.splitlines() if ln.startswith("| `roll@v1`"))
+    assert f"| 3 | {c['successes_a']} / {c['successes_b']} | {c['success']['b']} / {c['success']['c']}," in row
+    bad = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",
+                          "ibvs", "pbvs", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "'pbvs' is not in the run" in bad.stderr and "Traceback" not in bad.stderr
