@@ -42,7 +42,7 @@ from benchmarks.suites import Episode, Suite
 __all__ = ["ControllerSpec", "resolve_controllers", "check_specs", "run_benchmark", "run_task", "record_trajectories",
            "load_rows", "read_rows", "DamagedResults", "BACKENDS", "COLUMNS", "PLAN_COLUMNS", "FAILED_RUNS"]
 
-BACKENDS = ("serial", "process", "ray")
+BACKENDS = ("serial", "process", "ray", "vector")
 ID_COLUMNS = ("controller", "episode", "label", "seed")
 #: The reset info's plan feasibility (``info["plan_ok"]``, ``info["plan_feasibility"]``); empty/NaN when
 #: the env does not report it.
@@ -471,6 +471,12 @@ def run_benchmark(
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid choices: {', '.join(BACKENDS)}")
+    if backend == "vector":
+        import vs_env
+
+        if (env_id or suite.env_id) not in vs_env.VECTOR_ENV_IDS:
+            raise ValueError(f"--backend vector needs an env with a native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)}); "
+                             f"suite {suite.name!r} runs {env_id or suite.env_id}: use --backend process")
     log = log or (lambda msg: print(msg, file=sys.stderr))
     env_id = env_id or suite.env_id
     eps = suite.episodes(episodes, seed)
@@ -502,7 +508,7 @@ def run_benchmark(
     n_workers = workers or os.cpu_count() or 1
     for spec in specs:
         todo = [e for e in eps if (spec.name, e.index) not in done]
-        for chunk in _chunks(todo, 2 * n_workers if backend != "serial" else 1):
+        for chunk in _chunks(todo, 1 if backend in ("serial", "vector") else 2 * n_workers):
             tasks.append((spec, chunk, env_id, suite.env_kwargs))
     n_total = sum(len(t[1]) for t in tasks)
 
@@ -568,6 +574,13 @@ def _dispatch(tasks, backend, n_workers, ray_address, consume):
     if backend == "serial" or (backend == "process" and n_workers == 1):
         for t in tasks:
             consume(run_task(*t))
+        return
+    if backend == "vector":
+        # One vector env per task, its episodes as sub-envs (benchmarks/vector_backend.py).
+        from benchmarks.vector_backend import run_task_vector
+
+        for t in tasks:
+            consume(run_task_vector(*t))
         return
     if backend == "process":
         import multiprocessing as mp

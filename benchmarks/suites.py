@@ -145,7 +145,8 @@ _V1 = (
 )
 
 # Version 2: the same kinds of scenario on finer grids, each repeated with new seeds up to the
-# suite's size (a multiple of the grid, so every scenario has the same weight).
+# suite's size (a multiple of the grid, so every scenario has the same weight), on the -v1 ids: scenarios
+# drawn from the true geometry alone, so that no agent's model (K-hat, the planner) chooses them.
 _ROLLS_V2 = tuple(_roll(d) for d in (30, 60, 90, 120, 150, 160, 170, 175, 178, 180))
 _LARGE_V2 = tuple(_large(d, t) for d in (60, 75, 90, 105, 120, 135, 150, 160, 165, 170) for t in (0.05, 0.1))
 _NOISE_V2 = tuple(
@@ -154,26 +155,32 @@ _NOISE_V2 = tuple(
     for lab, opts in (_roll(90), _roll(160), _large(60), _large(100), _large(140))
 )
 _V2 = (
-    Suite("default", 2, "vs_env/FreeCamera-v0", "a mixed set: rolls, large general motions, calibration and noise",
+    Suite("default", 2, "vs_env/FreeCamera-v1", "a mixed set: rolls, large general motions, calibration and noise",
           _DEFAULT, default_episodes=200),
-    Suite("roll", 2, "vs_env/FreeCamera-v0", "rotations about the optical axis, 30-180°", _ROLLS_V2,
+    Suite("roll", 2, "vs_env/FreeCamera-v1", "rotations about the optical axis, 30-180°", _ROLLS_V2,
           default_episodes=200),
-    Suite("large", 2, "vs_env/FreeCamera-v0", "60-170° rotations plus 5 or 10 cm of translation", _LARGE_V2,
+    Suite("large", 2, "vs_env/FreeCamera-v1", "60-170° rotations plus 5 or 10 cm of translation", _LARGE_V2,
           default_episodes=200),
-    Suite("calibration", 2, "vs_env/FreeCamera-v0", "large motions with K-hat errors 0/30/50/90% and d-hat* x0.5, x2",
+    Suite("calibration", 2, "vs_env/FreeCamera-v1", "large motions with K-hat errors 0/30/50/90% and d-hat* x0.5, x2",
           _CALIB, default_episodes=216),
-    Suite("noise", 2, "vs_env/FreeCamera-v0", "0.25-2 px Gaussian feature noise (success within 10 px)", _NOISE_V2,
+    Suite("noise", 2, "vs_env/FreeCamera-v1", "0.25-2 px Gaussian feature noise (success within 10 px)", _NOISE_V2,
           env_kwargs={"success_tol_px": 10.0}, default_episodes=200),
-    Suite("nonplanar", 2, "vs_env/FreeCamera-v0", "the nonplanar9 target, 3 points as the virtual plane",
+    Suite("nonplanar", 2, "vs_env/FreeCamera-v1", "the nonplanar9 target, 3 points as the virtual plane",
           tuple(_large(d, t) for d in (20, 40, 60, 80, 100) for t in (0.05, 0.1)),
           env_kwargs={"target": "nonplanar9"}, default_episodes=200),
-    Suite("omni", 2, "vs_env/OmniEyeInHand-v0", "the unified (catadioptric) camera, very large motions",
+    Suite("omni", 2, "vs_env/OmniEyeInHand-v1", "the unified (catadioptric) camera, very large motions",
           tuple(_large(d, 0.05) for d in (60, 90, 120, 150, 170)), default_episodes=50),
-    Suite("rendered", 2, "vs_env/FreeCamera-v0", "features detected in rendered 320x240 images",
+    Suite("rendered", 2, "vs_env/FreeCamera-v1", "features detected in rendered 320x240 images",
           (_roll(90), _roll(160), _large(60), _large(100)),
           env_kwargs={"features": "rendered", "width": 320, "height": 240}, default_episodes=RENDERED_EPISODES),
-    Suite("arm", 2, "vs_env/EyeInHand-v0", "the xArm6 eye-in-hand: rolls and general motions",
+    Suite("arm", 2, "vs_env/EyeInHand-v1", "the xArm6 eye-in-hand: rolls and general motions",
           (_roll(90), _roll(120), _roll(160), _large(60), _large(100)), default_episodes=50),
+    # Rendered omnidirectional images (cube map through the unified model, detection on the sphere): the
+    # detected discs sit within 0.2 px (median; 0.5 px max) of the unified projection, so the 1 px
+    # success tolerance of the analytic suites holds.
+    Suite("omni-rendered", 2, "vs_env/OmniEyeInHand-v1", "the unified camera with features detected in rendered images",
+          tuple(_large(d, 0.05) for d in (60, 90, 120, 150)),
+          env_kwargs={"features": "rendered", "target": "lines4", "width": 320, "height": 240}, default_episodes=20),
 )
 
 #: Every version of every suite, by "name@vN".

@@ -48,9 +48,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="vs-train", description="Train a stable-baselines3 policy on a vs_env id.")
-    ap.add_argument("--env", default="vs_env/FreeCamera-v0", help="env id (default: vs_env/FreeCamera-v0)")
+    ap.add_argument("--env", default="vs_env/FreeCamera-v1", help="env id (default: vs_env/FreeCamera-v1)")
     ap.add_argument("--algo", default="ppo", help="ppo | sac (default: ppo)")
-    ap.add_argument("--reward", default="tracking", help="tracking | goal (default: tracking)")
+    ap.add_argument("--reward", default=None,
+                    help="tracking | goal | progress (default: the env id's own: progress for -v1, tracking for -v0)")
     ap.add_argument("--steps", type=int, default=200_000,
                     help="total environment steps (default: 200000); the policy decides every --decision-every of them")
     ap.add_argument("--n-envs", type=int, default=2, help="parallel envs; > 1 uses SubprocVecEnv (default: 2)")
@@ -155,8 +156,8 @@ def _check(a):
     a.algo = a.algo.lower()
     if a.algo not in ALGOS:
         raise ValueError(f"unknown algo {a.algo!r}; valid choices: {', '.join(ALGOS)}")
-    if a.reward not in ("tracking", "goal"):
-        raise ValueError(f"unknown reward {a.reward!r}; valid choices: tracking, goal")
+    if a.reward not in (None, "tracking", "goal", "progress"):
+        raise ValueError(f"unknown reward {a.reward!r}; valid choices: tracking, goal, progress")
     for name in ("steps", "n_envs", "eval_episodes", "n_steps"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
@@ -189,7 +190,7 @@ def _check(a):
     check_decision_every(a.decision_every)
     if not 0.0 < a.gamma <= 1.0:
         raise ValueError(f"--gamma must be in (0, 1], got {a.gamma}")
-    env_kwargs = {"reward": a.reward, **kw}
+    env_kwargs = {**({"reward": a.reward} if a.reward else {}), **kw}
     _check_env_kwargs(a.env, env_kwargs, a.env_kwargs)
     return arch, env_kwargs
 

@@ -32,7 +32,7 @@ def _row(tree, i):
     return {k: (_row(v, i) if isinstance(v, dict) else v[i]) for k, v in tree.items() if not k.startswith("_")}
 
 
-def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict) -> list:
+def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict, keep: bool = False) -> list:
     """Like :func:`benchmarks.runner.run_task`, on the native vector env (``(row, trajectory)`` per episode)."""
     import vs_env
 
@@ -43,11 +43,11 @@ def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict) -> list:
     for start in range(0, len(episodes), CHUNK):
         chunk = episodes[start: start + CHUNK]
         try:
-            out.extend(_run_chunk(spec, chunk, env_id, env_kwargs))
+            out.extend(_run_chunk(spec, chunk, env_id, env_kwargs, keep))
         except _BatchControllerError:
             from benchmarks.runner import run_task
 
-            out.extend(run_task(spec, chunk, env_id, env_kwargs))
+            out.extend(run_task(spec, chunk, env_id, env_kwargs, keep))
     return out
 
 
@@ -55,19 +55,23 @@ class _BatchControllerError(Exception):
     pass
 
 
-def _run_chunk(spec, chunk, env_id, env_kwargs) -> list:
+def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
     import gymnasium as gym
 
-    from benchmarks.runner import TRAJECTORY_EPISODES
+    from benchmarks.runner import _plan_columns
 
     t0 = time.perf_counter()
     n = len(chunk)
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled", **env_kwargs)
     obs, info = venv.reset(seed=[ep.seed for ep in chunk], options={"episodes": [dict(ep.options) for ep in chunk]})
     view = SimpleNamespace(unwrapped=SimpleNamespace(config=venv.config, robot=None))
-    recs = [EpisodeRecorder(view, _row(obs, j), _row(info, j), ep.index < TRAJECTORY_EPISODES) for j, ep in enumerate(chunk)]
+    infos0 = [_row(info, j) for j in range(n)]
+    recs = [EpisodeRecorder(view, _row(obs, j), infos0[j], keep) for j in range(n)]
     agent = spec.make()
-    agent.reset(obs, info)
+    try:
+        agent.reset(obs, info)
+    except ValueError as exc:
+        raise _BatchControllerError(str(exc)) from None
     ended = np.zeros(n, bool)
     while not ended.all():
         try:
@@ -80,10 +84,16 @@ def _run_chunk(spec, chunk, env_id, env_kwargs) -> list:
         ended |= terminated | truncated
     wall = (time.perf_counter() - t0) / n
     rows = []
-    for ep, rec in zip(chunk, recs):
+    W, H = venv.camera.width, venv.camera.height
+    for ep, rec, info0 in zip(chunk, recs, infos0):
         row = {"controller": spec.name, "episode": ep.index, "label": ep.label, "seed": ep.seed}
+        row.update(_plan_columns(info0))
         row.update(episode_metrics(rec))
-        row["wall_s"] = wall
-        rows.append((row, rec.trajectory()))
+        row["error"], row["wall_s"] = "", wall
+        traj = rec.trajectory()
+        if traj is not None:
+            traj.update(error="", termination=row["termination"], success=row["success"], success_tol_px=rec.tol,
+                        image_size=np.array([W, H]))
+        rows.append((row, traj))
     venv.close()
     return rows

@@ -59,6 +59,33 @@ def test_ray_backend_gives_identical_rows(serial_run, tmp_path):
     assert _rows_without_wall(tmp_path / "episodes.csv") == _rows_without_wall(serial_run / "episodes.csv")
 
 
+def test_vector_backend_gives_the_serial_outcomes_and_metrics_to_rounding(tmp_path):
+    """--backend vector: same successes, terminations and step counts; floats within 1e-6 relative (or 1e-9)."""
+    suite = Suite("test-vector", 1, "vs_env/FreeCamera-v1", "test", SMALL.scenarios, env_kwargs=dict(SMALL.env_kwargs),
+                  default_episodes=6)
+    specs = resolve_controllers(CONTROLLERS + ["pbvs"])
+    a = run_benchmark(suite, specs, str(tmp_path / "serial"), episodes=6, seed=5, backend="serial", progress=False)
+    b = run_benchmark(suite, specs, str(tmp_path / "vector"), episodes=6, seed=5, backend="vector", progress=False)
+    assert len(a) == len(b) == 18
+    for ra, rb in zip(a, b):
+        for key, va in ra.items():
+            vb = rb[key]
+            if key == "wall_s":
+                continue
+            try:
+                fa, fb = float(va), float(vb)
+            except ValueError:  # text columns: controller, label, termination, flags, error
+                assert va == vb, (ra["controller"], ra["episode"], key)
+                continue
+            if key in ("steps", "episode", "seed", "visibility_loss_steps", "joint_limit_hits") or math.isnan(fa):
+                assert va == vb, (ra["controller"], ra["episode"], key)
+            else:
+                assert fb == pytest.approx(fa, rel=1e-6, abs=1e-9), (ra["controller"], ra["episode"], key)
+    with pytest.raises(ValueError, match="native vector env"):
+        run_benchmark(SMALL.__class__("arm-x", 1, "vs_env/EyeInHand-v1", "t", SMALL.scenarios), specs, str(tmp_path / "x"),
+                      episodes=1, backend="vector", progress=False)
+
+
 def test_interrupted_run_resumes(serial_run, tmp_path):
     # Simulate an interruption: the run wrote its config and the first rows only.
     full = (serial_run / "episodes.csv").read_text().splitlines()
@@ -146,7 +173,7 @@ def _cli(*args, cwd=None):
     [
         (["--suite", "nope"], "valid choices: default"),
         (["--controllers", "ibvs,magic"], "valid choices: ibvs"),
-        (["--backend", "gpu"], "valid choices: serial, process, ray"),
+        (["--backend", "gpu"], "valid choices: serial, process, ray, vector"),
         (["--controllers", "/nonexistent/policy.zip"], "cannot read policy file"),
         (["--env", "vs_env/Nope-v0"], "valid choices: vs_env/"),
         (["--episodes", "0"], "--episodes must be >= 1"),
@@ -176,7 +203,7 @@ def test_cli_end_to_end_writes_every_output(tmp_path):
              "--quiet", "--out", str(out))
     assert p.returncode == 0, p.stderr
     doc = json.loads((out / "summary.json").read_text())
-    assert doc["suite"] == "roll" and doc["env_id"] == "vs_env/FreeCamera-v0" and doc["seed"] == 0
+    assert doc["suite"] == "roll" and doc["env_id"] == "vs_env/FreeCamera-v1" and doc["seed"] == 0
     assert set(doc["versions"]) >= {"numpy", "pybullet", "gymnasium", "git_commit"}
     c = doc["controllers"]["planned-ibvs"]
     assert c["episodes"] == 2 and 0.0 <= c["success_rate"] <= 1.0
@@ -248,7 +275,9 @@ def test_suites_v1_stay_reproducible_by_name_and_v2_are_sized_for_statistics():
     for key, s in SUITE_VERSIONS.items():
         if s.version != 2:
             continue
-        need = 20 if s.name == "rendered" else 200 if s.env_id == "vs_env/FreeCamera-v0" else 50
+        need = 20 if "rendered" in s.name else 200 if "FreeCamera" in s.env_id else 50
+        # Suites v2 draw their scenarios from the true geometry alone (the -v1 ids: no redraw under K-hat).
+        assert s.env_id.endswith("-v1"), key
         assert s.n_default >= need, key
         assert s.n_default % len(s.scenarios) == 0, f"{key}: every scenario gets the same weight"
         eps = s.episodes()
