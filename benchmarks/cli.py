@@ -95,7 +95,9 @@ def bench_main(argv=None):
                     help="run the suite's first N episodes (a balanced subset); N may not exceed the suite's size "
                          "(default: all of them)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--backend", default="process", help=f"one of: {', '.join(BACKENDS)} (default: process)")
+    ap.add_argument("--backend", default="auto",
+                    help=f"one of: {', '.join(BACKENDS)}, or auto: vector where the env has a native vector env, "
+                         "else process (default: auto)")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     ap.add_argument("--address", default=None, help="Ray cluster address to join (backend ray)")
     ap.add_argument("--out", default="out/bench", help="output folder; rerunning into it resumes (default: out/bench)")
@@ -121,6 +123,8 @@ def _bench(a):
     from benchmarks.suites import get_suite
 
     suite = get_suite(a.suite)
+    if a.backend == "auto":
+        a.backend = "vector" if (a.env or suite.env_id) in vs_env.VECTOR_ENV_IDS else "process"
     if a.backend not in BACKENDS:
         raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}")
     if a.env is not None and a.env not in vs_env.ENV_IDS:
@@ -240,8 +244,10 @@ def perf_main(argv=None):
 
 
 def train_main(argv=None):
-    try:
-        from benchmarks.train import main as train
-    except ImportError:
-        _fail("vs-train", "learning is not available in this build (benchmarks/train.py is missing)")
+    from benchmarks.train import main as train
+
     return train(argv)
+
+
+if __name__ == "__main__":  # python -m benchmarks.cli ... runs vs-bench
+    raise SystemExit(bench_main())
