@@ -72,16 +72,46 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
         agent.reset(obs, info)
     except ValueError as exc:
         raise _BatchControllerError(str(exc)) from None
+    # The per-step records of every sub-env, as arrays (one row per step), then each episode's lists:
+    # the same numbers the EpisodeRecorder appends step by step, without a Python loop over sub-envs.
     ended = np.zeros(n, bool)
+    err, trk, zmin, centres, vis_ok, live_steps = [], [], [], [], [], []
+    effort = np.zeros(n)
+    last_term = np.full(n, None, dtype=object)
+    cdMo = np.stack([r.cdMo for r in recs])
+    dt = recs[0].dt
     while not ended.all():
         try:
             actions = agent.act(obs)
         except ValueError as exc:
             raise _BatchControllerError(str(exc)) from None
         obs, _, terminated, truncated, info = venv.step(actions)
-        for j in np.flatnonzero(~ended):
+        live = ~ended
+        gt = info["ground_truth"]
+        err.append(info["error_px"].astype(float))
+        trk.append(info["tracking_error_px"].astype(float))
+        zmin.append(np.min(gt["depths"], axis=1))
+        centres.append((cdMo @ np.linalg.inv(gt["cMo"]))[:, :3, 3])
+        vis_ok.append(np.min(obs["visible"], axis=1) >= 1.0)
+        a64 = np.asarray(actions, float)
+        effort += np.where(live, np.einsum("bi,bi->b", a64, a64) * dt, 0.0)
+        last_term[live] = info["termination"][live]
+        live_steps.append(live)
+        for j in np.flatnonzero(live & np.array([r.keep for r in recs])):
             recs[j].step(actions[j], _row(obs, j), _row(info, j))
         ended |= terminated | truncated
+    L = np.array(live_steps)
+    E, Tk, Zm, C, V = (np.array(x) for x in (err, trk, zmin, centres, vis_ok))
+    for j, rec in enumerate(recs):
+        if rec.keep:
+            continue
+        k = np.flatnonzero(L[:, j])
+        rec.err += E[k, j].tolist()
+        rec.trk += Tk[k, j].tolist()
+        rec.zmin += Zm[k, j].tolist()
+        rec.centres += list(C[k, j])
+        rec.vis_loss = int((~V[k, j]).sum())
+        rec.effort, rec.steps, rec.termination = float(effort[j]), len(k), last_term[j]
     wall = (time.perf_counter() - t0) / n
     rows = []
     W, H = venv.camera.width, venv.camera.height
