@@ -171,6 +171,12 @@ def _run_task_star(args):
     return run_task(*args)
 
 
+def _run_task_vector_star(args):
+    from benchmarks.vector_backend import run_task_vector
+
+    return run_task_vector(*args)
+
+
 def _run_episode(env, agent, name: str, ep: Episode, keep: bool = False):
     t0 = time.perf_counter()
     row = {"controller": name, "episode": ep.index, "label": ep.label, "seed": ep.seed}
@@ -575,20 +581,22 @@ def _dispatch(tasks, backend, n_workers, ray_address, consume):
         for t in tasks:
             consume(run_task(*t))
         return
-    if backend == "vector":
-        # One vector env per task, its episodes as sub-envs (benchmarks/vector_backend.py).
+    if backend == "vector" and (n_workers == 1 or len(tasks) == 1):
+        # One vector env per task (a controller's episodes as sub-envs: benchmarks/vector_backend.py).
         from benchmarks.vector_backend import run_task_vector
 
         for t in tasks:
             consume(run_task_vector(*t))
         return
-    if backend == "process":
+    if backend in ("process", "vector"):
         import multiprocessing as mp
 
         # spawn: a fresh interpreter per worker, no PyBullet client or torch thread pool inherited.
+        # The vector backend runs one controller's vector env per worker.
+        work = _run_task_vector_star if backend == "vector" else _run_task_star
         pool = mp.get_context("spawn").Pool(min(n_workers, len(tasks)), initializer=_ignore_sigint)
         try:
-            for res in pool.imap_unordered(_run_task_star, tasks):
+            for res in pool.imap_unordered(work, tasks):
                 consume(res)
             pool.close()
         except BaseException:
