@@ -121,8 +121,8 @@ _DEFAULT = (
 #: Every suite gives agents 10 s (2.5 plan durations): plain IBVS has no plan to finish with,
 #: and its exponential tail must not be cut off by a time limit tuned to the planner.
 _BASE = {"time_limit": 10.0}  # seconds (gym.make would consume max_episode_steps itself)
-#: Rendered episodes of suite v2 (see the module docstring; measured cost in docs/results/benchmark.md).
-RENDERED_EPISODES = 40
+#: Rendered episodes of suite v2: about 10 minutes per controller at the 2.5-6 s an episode costs (measured on one core).
+RENDERED_EPISODES = 120
 
 _V1 = (
     Suite("default", 1, "vs_env/FreeCamera-v0", "a mixed set: rolls, large general motions, calibration and noise",
