@@ -123,10 +123,8 @@ def _bench(a):
     from benchmarks.suites import get_suite
 
     suite = get_suite(a.suite)
-    if a.backend == "auto":
-        a.backend = "vector" if (a.env or suite.env_id) in vs_env.VECTOR_ENV_IDS else "process"
-    if a.backend not in BACKENDS:
-        raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}")
+    if a.backend not in BACKENDS + ("auto",):
+        raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}, auto")
     if a.env is not None and a.env not in vs_env.ENV_IDS:
         raise ValueError(f"unknown env {a.env!r}: vs-bench runs vs_env ids only; valid choices: {', '.join(vs_env.ENV_IDS)}")
     if a.workers is not None and a.workers < 1:

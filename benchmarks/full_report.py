@@ -27,7 +27,7 @@ def main(argv=None):
     ap.add_argument("--out", default="docs/results")
     ap.add_argument("--suites", default=",".join(SUITES), help="suite names (newest version) or NAME@vN")
     ap.add_argument("--controllers", default="all")
-    ap.add_argument("--backend", default="process")
+    ap.add_argument("--backend", default="auto", help="auto (default: the vector env where there is one), serial, process, ray, vector")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-figures", action="store_true")

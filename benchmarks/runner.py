@@ -475,8 +475,12 @@ def run_benchmark(
     and its rows) before anything is written. ``log`` receives the repair notes
     (default: stderr).
     """
+    if backend == "auto":  # the vector env where the suite's env has one, else the process pool
+        import vs_env
+
+        backend = "vector" if (env_id or suite.env_id) in vs_env.VECTOR_ENV_IDS else "process"
     if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid choices: {', '.join(BACKENDS)}")
+        raise ValueError(f"unknown backend {backend!r}; valid choices: {', '.join(BACKENDS)}, auto")
     if backend == "vector":
         import vs_env
 
