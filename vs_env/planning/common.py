@@ -100,27 +100,28 @@ def plane_model_distances(transfer, x_star, x, step_px: float = 1e-3) -> np.ndar
     x_star = np.asarray(x_star, float)
     x = np.asarray(x, float)
     with np.errstate(all="ignore"):
-        e = transfer(x_star) - x
-        J = np.empty((len(x), 2, 2))
-        for k in range(2):
-            dx = np.zeros(2)
-            dx[k] = step_px
-            J[:, :, k] = (transfer(x_star + dx) - transfer(x_star - dx)) / (2.0 * step_px)
+        e, J = _transfer_error(transfer, x_star, x, step_px)
         M = np.eye(2) + J @ np.swapaxes(J, 1, 2)
         d2 = np.einsum("ni,ni->n", e, np.linalg.solve(M, e[..., None])[..., 0])
     d = np.sqrt(np.maximum(d2, 0.0))
     return np.where(np.isfinite(d), d, np.inf)
 
 
+def _transfer_error(transfer, x_star, x, step_px):
+    """The transfer error ``e_i = transfer(x*_i) - x_i`` (N, 2) and its Jacobian in x* (N, 2, 2), by central differences."""
+    e = transfer(x_star) - x
+    J = np.empty((len(x), 2, 2))
+    for k in range(2):
+        dx = np.zeros(2)
+        dx[k] = step_px
+        J[:, :, k] = (transfer(x_star + dx) - transfer(x_star - dx)) / (2.0 * step_px)
+    return e, J
+
+
 def _sampson_residuals(transfer, x_star, x, step_px: float = 1e-3) -> np.ndarray:
     """(2N,) whitened residuals ``L_i^-1 e_i`` with ``L_i L_i^T = I + J_i J_i^T``: their squares sum to d_i^2."""
     with np.errstate(all="ignore"):
-        e = transfer(x_star) - x
-        J = np.empty((len(x), 2, 2))
-        for k in range(2):
-            dx = np.zeros(2)
-            dx[k] = step_px
-            J[:, :, k] = (transfer(x_star + dx) - transfer(x_star - dx)) / (2.0 * step_px)
+        e, J = _transfer_error(transfer, x_star, x, step_px)
         L = np.linalg.cholesky(np.eye(2) + J @ np.swapaxes(J, 1, 2))
         r = np.linalg.solve(L, e[..., None])[..., 0]
     return np.where(np.isfinite(r), r, 1e6 * PLANE_MODEL_PX).ravel()
