@@ -180,3 +180,22 @@ def episode_metrics(rec: EpisodeRecorder) -> dict:
         "control_effort": float(rec.effort),
         "steps": int(rec.steps),
     }
+
+
+def plan_columns(info: dict) -> dict:
+    """The reset info's plan feasibility, read with .get: an env that does not report it gives empty/NaN."""
+    pf = info.get("plan_feasibility") or {}
+
+    def flag(v):
+        return "" if v is None else bool(v)
+
+    def ratio(v):
+        return math.nan if v is None else float(v)
+
+    return {
+        "plan_ok": flag(info.get("plan_ok")),
+        "plan_in_image": flag(pf.get("in_image")),
+        "plan_max_v_ratio": ratio(pf.get("max_v_ratio")),
+        "plan_max_w_ratio": ratio(pf.get("max_w_ratio")),
+        "plan_joints_ok": flag(pf.get("joints_ok")),
+    }

@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from benchmarks.metrics import COUNTS, METRICS, EpisodeRecorder, episode_metrics
+from benchmarks.metrics import plan_columns, COUNTS, METRICS, EpisodeRecorder, episode_metrics
 from benchmarks.suites import Episode, Suite
 
 __all__ = ["ControllerSpec", "resolve_controllers", "check_specs", "run_benchmark", "run_task", "record_trajectories",
@@ -174,7 +174,7 @@ def _run_task_star(args):
 def _run_task_vector_star(args):
     from benchmarks.vector_backend import run_task_vector
 
-    return run_task_vector(*args)
+    return run_task_vector(*args, fallback=run_task)
 
 
 def _run_episode(env, agent, name: str, ep: Episode, keep: bool = False):
@@ -185,10 +185,10 @@ def _run_episode(env, agent, name: str, ep: Episode, keep: bool = False):
     except ValueError as exc:
         # An impossible scenario is the same for every controller: record it, never drop it.
         row.update(_empty_metrics("scenario_error"))
-        row.update(_plan_columns({}), error=_one_line(exc), wall_s=time.perf_counter() - t0)
+        row.update(plan_columns({}), error=_one_line(exc), wall_s=time.perf_counter() - t0)
         return row, ({"error": str(exc), "termination": "scenario_error"} if keep else None)
     rec = EpisodeRecorder(env, obs, info, keep)
-    row.update(_plan_columns(info))
+    row.update(plan_columns(info))
     error = ""
     try:
         agent.reset(obs, info)
@@ -220,25 +220,6 @@ def _run_episode(env, agent, name: str, ep: Episode, keep: bool = False):
 def _one_line(exc) -> str:
     """One line of text per error: a row of episodes.csv is always one physical line."""
     return " ".join(str(exc).split()) or type(exc).__name__
-
-
-def _plan_columns(info: dict) -> dict:
-    """The reset info's plan feasibility, read with .get: an env that does not report it gives empty/NaN."""
-    pf = info.get("plan_feasibility") or {}
-
-    def flag(v):
-        return "" if v is None else bool(v)
-
-    def ratio(v):
-        return math.nan if v is None else float(v)
-
-    return {
-        "plan_ok": flag(info.get("plan_ok")),
-        "plan_in_image": flag(pf.get("in_image")),
-        "plan_max_v_ratio": ratio(pf.get("max_v_ratio")),
-        "plan_max_w_ratio": ratio(pf.get("max_w_ratio")),
-        "plan_joints_ok": flag(pf.get("joints_ok")),
-    }
 
 
 def _empty_metrics(termination: str) -> dict:
@@ -590,7 +571,7 @@ def _dispatch(tasks, backend, n_workers, ray_address, consume):
         from benchmarks.vector_backend import run_task_vector
 
         for t in tasks:
-            consume(run_task_vector(*t))
+            consume(run_task_vector(*t, fallback=run_task))
         return
     if backend in ("process", "vector"):
         import multiprocessing as mp

@@ -9,7 +9,7 @@ and float metrics equal to rounding (tested to 1e-6 relative).
 
 A controller that raises ``ValueError`` inside a batch (PBVS on a degenerate image, say) cannot
 say which sub-env it failed on without ending the batch: that chunk is then run by the serial
-backend, whose rows are the reference anyway. Only ids with a native vector env are accepted.
+backend (``fallback``, the runner's ``run_task``), whose rows are the reference anyway. Only ids with a native vector env are accepted.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from benchmarks.metrics import EpisodeRecorder, episode_metrics
+from benchmarks.metrics import EpisodeRecorder, episode_metrics, plan_columns
 
 __all__ = ["run_task_vector", "CHUNK"]
 
@@ -32,7 +32,7 @@ def _row(tree, i):
     return {k: (_row(v, i) if isinstance(v, dict) else v[i]) for k, v in tree.items() if not k.startswith("_")}
 
 
-def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict, keep: bool = False) -> list:
+def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict, keep: bool = False, fallback=None) -> list:
     """Like :func:`benchmarks.runner.run_task`, on the native vector env (``(row, trajectory)`` per episode)."""
     import vs_env
 
@@ -45,9 +45,9 @@ def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict, keep: bool = 
         try:
             out.extend(_run_chunk(spec, chunk, env_id, env_kwargs, keep))
         except _BatchControllerError:
-            from benchmarks.runner import run_task
-
-            out.extend(run_task(spec, chunk, env_id, env_kwargs, keep))
+            if fallback is None:
+                raise ValueError(f"{spec.name} raised inside a batch; run it with --backend process") from None
+            out.extend(fallback(spec, chunk, env_id, env_kwargs, keep))
     return out
 
 
@@ -57,8 +57,6 @@ class _BatchControllerError(Exception):
 
 def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
     import gymnasium as gym
-
-    from benchmarks.runner import _plan_columns
 
     t0 = time.perf_counter()
     n = len(chunk)
@@ -117,7 +115,7 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
     W, H = venv.camera.width, venv.camera.height
     for ep, rec, info0 in zip(chunk, recs, infos0):
         row = {"controller": spec.name, "episode": ep.index, "label": ep.label, "seed": ep.seed}
-        row.update(_plan_columns(info0))
+        row.update(plan_columns(info0))
         row.update(episode_metrics(rec))
         row["error"], row["wall_s"] = "", wall
         traj = rec.trajectory()

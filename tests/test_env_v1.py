@@ -194,3 +194,29 @@ def test_reset_options_out_of_range_raise_naming_the_cause(options, message):
 def test_bad_env_settings_raise_value_error(kwargs, message):
     with pytest.raises(ValueError, match=message):
         gym.make("vs_env/FreeCamera-v1", **kwargs)
+
+
+def test_reference_limits_keep_the_reference_in_the_image_and_within_the_speed_limits():
+    """reference_limits=True: on scenes whose plain plan leaves the image or asks more than v_max, the env's
+    reference stays 20 px inside (checked on the tables) and its camera speeds within the limits (the
+    feasibility data, itself checked against the interaction-matrix route above); the ends are unchanged."""
+    opts = {"rotation_deg": 170.0, "translation": 0.1}
+    plain = gym.make("vs_env/FreeCamera-v1").unwrapped
+    limited = gym.make("vs_env/FreeCamera-v1", reference_limits=True).unwrapped
+    fixed = 0
+    for seed in range(8):
+        _, info0 = plain.reset(seed=seed, options=opts)
+        obs, info = limited.reset(seed=seed, options=opts)
+        f0, f = info0["plan_feasibility"], info["plan_feasibility"]
+        P = limited.reference.points
+        assert np.all(P >= 20) and np.all(P[..., 0] <= 640 - 21) and np.all(P[..., 1] <= 480 - 21)
+        # The feasibility speeds are forward differences over dt, good to 1% of the instantaneous twist
+        # (test_plan_feasibility_speeds_agree_with_the_interaction_matrix_route); the time-scaling is exact.
+        assert f["in_image"] and f["max_v_ratio"] <= 1.01 and f["max_w_ratio"] <= 1.01
+        np.testing.assert_allclose(P[0], plain.reference.points[0], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(P[-1], plain.reference.points[-1], rtol=0, atol=1e-6)
+        assert info["plan_duration"] >= 4.0 and limited.max_episode_steps >= round(1.5 * info["plan_duration"] / 0.01)
+        fixed += (not f0["in_image"]) or f0["max_v_ratio"] > 1
+    assert fixed >= 4  # the property is tested on plans that needed it
+    with pytest.raises(ValueError, match="reference_limits"):
+        gym.make("vs_env/FreeCamera-v1", reference_limits=True, target="lines4")

@@ -33,6 +33,11 @@ allow_feature_loss : a lost feature keeps its last value (``visible`` = 0) inste
 scenario : :class:`~vs_env.envs.scenarios.ScenarioConfig` or a dict of its fields.  max_tries : draws (200).
 plan_failure : "redraw" (-v0: a scenario the planner refuses under K-hat is replaced by the next draw) |
     "fallback" (-v1: the episode starts anyway, with the held-desired reference and ``info["plan_ok"] = False``).
+reference_limits : plan the reference with :func:`~vs_env.planning.constraints.plan_within_limits` (default
+    False): every planned point stays ``VISIBILITY_MARGIN_PX`` inside the image (a retreat along the optical axis)
+    and the plan's camera twist within ``v_max``/``w_max`` (time-scaling: the episode's ``plan_duration``, in the
+    reset info, may then exceed the setting, and without ``time_limit``/``max_episode_steps`` the episode lasts 1.5
+    times it). Pinhole camera, point targets.
 render_mode : None | "rgb_array".
 """
 
@@ -97,6 +102,7 @@ class EnvConfig:
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     max_tries: int = 200
     plan_failure: str = "redraw"
+    reference_limits: bool = False
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
@@ -142,6 +148,9 @@ class EnvConfig:
                 "target='nonplanar9' plans with the 3-point virtual plane (a fundamental matrix), which the "
                 "catadioptric planner does not offer; with camera='unified' use square4, plane8 or lines4"
             )
+        if self.reference_limits and (self.camera != "pinhole" or self.target == "lines4"):
+            raise ValueError("reference_limits=True plans with plan_within_limits, which takes a pinhole camera and "
+                             "point targets (square4, plane8, nonplanar9)")
         depth = self.depth_error
         if not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth > 0):
             raise ValueError(f"depth_error is the factor d-hat*/d* and must be positive, got {depth!r}")

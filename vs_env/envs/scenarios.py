@@ -171,6 +171,7 @@ class Episode:
     plan_error: str | None
     d_star: float
     d_star_hat: float
+    plan_duration: float = 4.0
     feasibility: dict | None = None
 
 

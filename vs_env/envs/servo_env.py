@@ -44,6 +44,7 @@ from vs_env.envs.task import TERMINATIONS, Task, max_sq_distances
 from vs_env.geometry.se3 import inverse_pose, make_pose
 from vs_env.perception.sensors import make_sensor
 from vs_env.planning import PlanningError, plan_image_path
+from vs_env.planning.constraints import PlanConstraints, plan_within_limits
 from vs_env.sim.robots import Arm, FreeCamera
 from vs_env.sim.targets import BOARD_THICKNESS, CAMERA_RADIUS, build_table, build_target_body, make_target
 
@@ -148,30 +149,42 @@ class VisualServoEnv(gym.Env):
         lines = {}
         if self.M:
             lines = {"initial_conics": l0, "desired_conics": ld} if self.is_unified else {"initial_lines": l0, "desired_lines": ld}
-        path, plan_error = None, None
-        try:
-            path = plan_image_path(s0, sd, assumed, on_plane=self.target.on_plane, motion=req.motion,
-                                   timing=self.config.timing, **lines)
-        except (PlanningError, ValueError) as exc:
-            if self.config.plan_failure == "redraw":
-                return None, f"no valid plan: {exc}"
-            plan_error = str(exc)
         # The true desired plane distance d*, and d-hat*.
         d_star = self.target.plane_distance(draw.cdMo) if self.target.on_plane.sum() >= 3 else float(draw.cdMo[2, 3])
+        cfg, path, plan_error, T = self.config, None, None, self.config.plan_duration
+        try:
+            if cfg.reference_limits:
+                limits = PlanConstraints(image_margin_px=VISIBILITY_MARGIN_PX, v_max=cfg.v_max, w_max=cfg.w_max, duration=T)
+                path = plan_within_limits(s0, sd, assumed, self.target.on_plane, req.motion, cfg.timing, constraints=limits,
+                                          d_star_hat=req.depth_factor * d_star)
+                T = float(path.duration)
+            else:
+                path = plan_image_path(s0, sd, assumed, on_plane=self.target.on_plane, motion=req.motion,
+                                       timing=cfg.timing, **lines)
+        except (PlanningError, ValueError) as exc:
+            if cfg.plan_failure == "redraw":
+                return None, f"no valid plan: {exc}"
+            path, plan_error = None, str(exc)
         return Episode(draw.cdMo, draw.cMo, draw.robot_state, req.noise_px, assumed, req.depth_factor, req.motion,
-                       s0, sd, l0, ld, path, plan_error, d_star, req.depth_factor * d_star), None
+                       s0, sd, l0, ld, path, plan_error, d_star, req.depth_factor * d_star, plan_duration=T), None
 
     def _start(self, ep: Episode) -> None:
         cfg = self.config
+        # A time-scaled reference (reference_limits) lasts longer than the setting: its own number of steps.
+        T = ep.plan_duration
+        steps = cfg.plan_steps if T == cfg.plan_duration else int(math.ceil(T / cfg.dt - 1e-9))
         if ep.path is not None:
-            ref = Reference.from_path(ep.path, cfg.plan_steps, cfg.dt, cfg.plan_duration, ep.d_star_hat, self.is_unified, self.M > 0)
+            ref = Reference.from_path(ep.path, steps, cfg.dt, T, ep.d_star_hat, self.is_unified, self.M > 0)
         else:
-            ref = Reference.hold(ep.sd, ep.ld, cfg.plan_steps, cfg.dt, cfg.plan_duration, ep.d_star_hat, self.is_unified)
+            ref = Reference.hold(ep.sd, ep.ld, steps, cfg.dt, T, ep.d_star_hat, self.is_unified)
         wMc_star = self.wMo @ inverse_pose(ep.cdMo)
         if ep.feasibility is None:
-            ep.feasibility = plan_feasibility(ref, ep.path, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, cfg.plan_duration,
+            ep.feasibility = plan_feasibility(ref, ep.path, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, T,
                                               ep.d_star_hat, cfg.v_max, cfg.w_max, self.robot, wMc_star)
         self._episode, self._ref = ep, ref
+        if cfg.reference_limits and cfg.max_episode_steps is None and cfg.time_limit is None:
+            # A time-scaled plan gets the default 1.5 plan durations too.
+            self.max_episode_steps = max(cfg.episode_steps, int(round(1.5 * T / cfg.dt)))
         self._n_plan = ref.n_steps
         self._template = self.layout.template(ref, ep.sd, ep.ld)
         # (n+1, 2, N, 2): the reference and the desired image, for the per-step errors in one pass.
@@ -200,7 +213,7 @@ class VisualServoEnv(gym.Env):
             "d_star_hat": float(ep.d_star_hat),
             "action_scale": self.action_scale.copy(),
             "dt": self.dt,
-            "plan_duration": self.plan_duration,
+            "plan_duration": ep.plan_duration,
             "n_points": self.N,
             "on_plane": self.target.on_plane.copy(),
             "motion": ep.motion,

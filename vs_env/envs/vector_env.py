@@ -88,6 +88,9 @@ class VisualServoVectorEnv(VectorEnv):
             if value != only:
                 raise ValueError(f"the vector env batches {key}={only!r} only, got {value!r}; use the single env "
                                  "(gymnasium.make_vec with vectorization_mode='sync' or 'async') for it")
+        if cfg.reference_limits:
+            raise ValueError("the vector env does not batch reference_limits=True (time-scaled plans differ in length); "
+                             "use vectorization_mode='sync' or 'async'")
         if cfg.target == "nonplanar9":
             raise ValueError("the vector env does not batch the 3-point virtual plane of target='nonplanar9'; "
                              "use vectorization_mode='sync' or 'async'")
