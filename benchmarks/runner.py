@@ -456,18 +456,14 @@ def run_benchmark(
     and its rows) before anything is written. ``log`` receives the repair notes
     (default: stderr).
     """
-    if backend == "auto":  # the vector env where the suite's env has one, else the process pool
-        import vs_env
-
-        backend = "vector" if (env_id or suite.env_id) in vs_env.VECTOR_ENV_IDS else "process"
-    if backend not in BACKENDS:
+    if backend not in BACKENDS + ("auto",):
         raise ValueError(f"unknown backend {backend!r}; valid choices: {', '.join(BACKENDS)}, auto")
-    if backend == "vector":
-        import vs_env
-
-        if (env_id or suite.env_id) not in vs_env.VECTOR_ENV_IDS:
-            raise ValueError(f"--backend vector needs an env with a native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)}); "
-                             f"suite {suite.name!r} runs {env_id or suite.env_id}: use --backend process")
+    if backend in ("auto", "vector"):
+        why = _vector_unsupported(env_id or suite.env_id, suite.env_kwargs)
+        if backend == "vector" and why:
+            raise ValueError(f"--backend vector: {why}; use --backend process")
+        # auto: the vector env where it batches the suite's env and settings, else the process pool.
+        backend = "process" if why else "vector"
     log = log or (lambda msg: print(msg, file=sys.stderr))
     env_id = env_id or suite.env_id
     eps = suite.episodes(episodes, seed)
@@ -551,6 +547,19 @@ def _free_name(path: str) -> str:
     while os.path.exists(f"{path}-{i}"):
         i += 1
     return f"{path}-{i}"
+
+
+def _vector_unsupported(env_id: str, env_kwargs: dict) -> str | None:
+    """Why the native vector env cannot run this env id with these settings, or None."""
+    import gymnasium as gym
+
+    import vs_env
+    from vs_env.envs.config import EnvConfig
+    from vs_env.envs.vector_env import VisualServoVectorEnv
+
+    if env_id not in vs_env.VECTOR_ENV_IDS:
+        return f"{env_id} has no native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)} have)"
+    return VisualServoVectorEnv.unsupported(EnvConfig.from_kwargs(**{**gym.spec(env_id).kwargs, **env_kwargs}))
 
 
 def _ignore_sigint():

@@ -74,6 +74,22 @@ class VisualServoVectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
+    @staticmethod
+    def unsupported(cfg: EnvConfig) -> str | None:
+        """Why the vector env cannot batch these settings, or None."""
+        refused = {"robot": (cfg.robot, "free"), "camera": (cfg.camera, "pinhole"), "features": (cfg.features, "analytic")}
+        for key, (value, only) in refused.items():
+            if value != only:
+                return (f"the vector env batches {key}={only!r} only, got {value!r}; use the single env "
+                        "(gymnasium.make_vec with vectorization_mode='sync' or 'async') for it")
+        if cfg.reference_limits:
+            return ("the vector env does not batch reference_limits=True (time-scaled plans differ in length); "
+                    "use vectorization_mode='sync' or 'async'")
+        if cfg.target == "nonplanar9":
+            return ("the vector env does not batch the 3-point virtual plane of target='nonplanar9'; "
+                    "use vectorization_mode='sync' or 'async'")
+        return None
+
     def __init__(self, num_envs: int, autoreset_mode: str = "next_step", render_mode=None, ground_truth: bool = True,
                  **kwargs):
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
@@ -83,17 +99,9 @@ class VisualServoVectorEnv(VectorEnv):
         if render_mode is not None:
             raise ValueError("the vector env does not render; use the single env (render_mode='rgb_array') for pictures")
         self.config = cfg = EnvConfig.from_kwargs(**kwargs)
-        refused = {"robot": (cfg.robot, "free"), "camera": (cfg.camera, "pinhole"), "features": (cfg.features, "analytic")}
-        for key, (value, only) in refused.items():
-            if value != only:
-                raise ValueError(f"the vector env batches {key}={only!r} only, got {value!r}; use the single env "
-                                 "(gymnasium.make_vec with vectorization_mode='sync' or 'async') for it")
-        if cfg.reference_limits:
-            raise ValueError("the vector env does not batch reference_limits=True (time-scaled plans differ in length); "
-                             "use vectorization_mode='sync' or 'async'")
-        if cfg.target == "nonplanar9":
-            raise ValueError("the vector env does not batch the 3-point virtual plane of target='nonplanar9'; "
-                             "use vectorization_mode='sync' or 'async'")
+        why = self.unsupported(cfg)
+        if why:
+            raise ValueError(why)
         self.num_envs = B = int(num_envs)
         #: Whether step infos carry ``ground_truth`` (metrics need it; training does not, and it costs a fifth of a step).
         self.with_ground_truth = bool(ground_truth)
