@@ -62,8 +62,9 @@ def test_progress_reward_success_beats_every_quitter_on_every_default_episode(de
             if term == "success":
                 successes[name] += 1
                 assert ret > quit_best, (name, ep.label)
-    # The agents do succeed on most episodes, so the property is tested where it matters.
-    assert successes["planned-ibvs"] >= 18 and successes["ibvs"] >= 8, successes
+    # The agents do succeed on many of the 200 episodes (182 and 92 measured), so the property is tested where it matters.
+    assert len(default_suite.episodes()) >= 200
+    assert successes["planned-ibvs"] >= 170 and successes["ibvs"] >= 80, successes
 
 
 def test_v0_tracking_reward_pays_for_quitting(default_suite):
