@@ -22,23 +22,11 @@ from vs_env.cameras import PinholeCamera
 from vs_env.planning import PlanningError, plan_image_path
 from vs_env.planning.batch import plan_image_paths_batch
 
-try:  # the scene generators are moving into the package
-    from vs_env.planning.scenes import random_K, random_scene
-except ImportError:
-    from benchmarks.scenes import random_K, random_scene
+from vs_env.planning.scenes import batch_images, random_K, random_scene
 
 
 def _scenes(rng, batch, n_plane, n_off, K=None):
     return [random_scene(rng, n_plane=n_plane, n_off=n_off, K=random_K(rng) if K is None else K) for _ in range(batch)]
-
-
-def _images(scenes, rng=None, noise_px=0.0):
-    x0 = np.stack([s.initial for s in scenes])
-    xs = np.stack([s.desired for s in scenes])
-    if noise_px:
-        x0 = x0 + rng.normal(0.0, noise_px, x0.shape)
-        xs = xs + rng.normal(0.0, noise_px, xs.shape)
-    return x0, xs
 
 
 def fallback_share(batch: int = 512, seed: int = 1) -> dict:
@@ -53,7 +41,7 @@ def fallback_share(batch: int = 512, seed: int = 1) -> dict:
         rng = np.random.default_rng(seed)
         K = random_K(rng)
         scenes = _scenes(rng, batch, f["n_plane"], f["n_off"], K)
-        x0, xs = _images(scenes, rng, f["noise"])
+        x0, xs = batch_images(scenes, f["noise"], rng)
         K_hat = np.broadcast_to(K, (batch, 3, 3)).copy()
         if f["wrong_K"]:
             K_hat[:, [0, 1, 0, 1], [0, 1, 2, 2]] *= 1.0 + f["wrong_K"] * rng.uniform(-1, 1, (batch, 4))
@@ -70,7 +58,7 @@ def run(batch: int = 1024, n_points: int = 4, n_instants: int = 401, n_scalar: i
     rng = np.random.default_rng(seed)
     K = random_K(rng, skew=False)
     scenes = _scenes(rng, batch, n_points, 0, K)
-    x0, xs = _images(scenes)
+    x0, xs = batch_images(scenes)
     on = scenes[0].on_plane
     t = np.linspace(0.0, 1.0, n_instants)
     cam = PinholeCamera(K)

@@ -9,7 +9,7 @@ without spoiling the other rows.
 import numpy as np
 import pytest
 
-from vs_env.planning.scenes import Scene, random_K, random_rotation, random_scene
+from vs_env.planning.scenes import Scene, batch_images, random_K, random_rotation, random_scene
 
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import PlanningError, plan_image_path
@@ -45,15 +45,6 @@ def translation_scene(rng, n_plane=6, n_off=3):
     Xo = np.c_[rng.uniform(-0.3, 0.3, (n_off, 2)), rng.uniform(0.6, 1.5, n_off)]
     on = np.r_[np.ones(n_plane, bool), np.zeros(n_off, bool)]
     return Scene(K, np.vstack([Xp, Xo]), on, np.eye(3), rng.uniform(-0.3, 0.3, 3), n_star, 1.0)
-
-
-def images(scenes, noise_px=0.0, rng=None):
-    x0 = np.stack([s.initial for s in scenes])
-    xs = np.stack([s.desired for s in scenes])
-    if noise_px:
-        x0 = x0 + rng.normal(0.0, noise_px, x0.shape)
-        xs = xs + rng.normal(0.0, noise_px, xs.shape)
-    return x0, xs
 
 
 def assert_rows_equal_scalar(x0, xs, K_hat, on_plane, motion, timing, t=T_GRID, lines=None, **kw):
@@ -104,7 +95,7 @@ def test_general_motion_equals_scalar(timing, layout):
     n_plane, n_off = layout
     rng = np.random.default_rng(100 + 10 * n_plane + n_off)
     scenes = [random_scene(rng, n_plane=n_plane, n_off=n_off, K=random_K(rng)) for _ in range(24)]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     K_hat = np.stack([s.K if b % 3 else miscalibrated(s.K, rng, 0.3) for b, s in enumerate(scenes)])
     bp, _ = assert_rows_equal_scalar(x0, xs, K_hat, scenes[0].on_plane, "general", timing)
     assert bp.ok.sum() >= 16
@@ -116,7 +107,7 @@ def test_general_motion_on_noisy_images_equals_scalar(timing):
     rng = np.random.default_rng(7)
     K = random_K(rng)
     scenes = [random_scene(rng, K=K) for _ in range(24)]
-    x0, xs = images(scenes, 0.5, rng)
+    x0, xs = batch_images(scenes, 0.5, rng)
     assert_rows_equal_scalar(x0, xs, K, scenes[0].on_plane, "general", timing)
 
 
@@ -126,7 +117,7 @@ def test_rotation_equals_scalar(timing):
     rng = np.random.default_rng(11)
     angles = [0.0, 1e-7, 20.0, 90.0, 150.0, 178.5, 179.5, 45.0]
     scenes = [rotation_scene(rng, a) for a in angles]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     gen = random_scene(rng, n_plane=6, n_off=0, angle_range=(40, 60))
     x0[-1], xs[-1] = gen.initial, gen.desired  # a translation: not a pure rotation
     K_hat = np.stack([miscalibrated(s.K, rng, 0.3) for s in scenes])
@@ -140,7 +131,7 @@ def test_translation_equals_scalar(timing, layout):
     """Prop. 2, with off-plane points; a rotated row is refused as the scalar planner does."""
     rng = np.random.default_rng(21 + layout[0] + layout[1])
     scenes = [translation_scene(rng, *layout) for _ in range(12)]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     rot = random_scene(rng, n_plane=layout[0], n_off=layout[1], angle_range=(30, 40))
     x0[0], xs[0] = rot.initial, rot.desired
     K_hat = np.stack([miscalibrated(s.K, rng, 0.5) for s in scenes])
@@ -162,7 +153,7 @@ def test_lines_equal_scalar(motion):
     i, j = np.array([0, 1, 2, 3]), np.array([1, 2, 3, 0])
     l0 = np.stack([3.0 * _plane_lines(s, 0.0, i, j) for s in scenes])
     ls = np.stack([-_plane_lines(s, 1.0, i, j) for s in scenes])
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     K = np.stack([s.K for s in scenes])
     assert_rows_equal_scalar(x0, xs, K, scenes[0].on_plane, motion, "min_acceleration", lines=(l0, ls))
 
@@ -174,7 +165,7 @@ def test_lines_only_equal_scalar():
     i, j = np.array([0, 1, 2, 3]), np.array([1, 2, 3, 0])
     l0 = np.stack([_plane_lines(s, 0.0, i, j) for s in scenes])
     ls = np.stack([_plane_lines(s, 1.0, i, j) for s in scenes])
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     on = np.zeros(6, bool)
     assert_rows_equal_scalar(x0, xs, np.stack([s.K for s in scenes]), on, "general", "min_energy", lines=(l0, ls))
 
@@ -183,7 +174,7 @@ def test_per_row_instants():
     """Instants (B, T), one grid per row, equal the scalar path on each row's grid."""
     rng = np.random.default_rng(51)
     scenes = [random_scene(rng) for _ in range(5)]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     K = np.stack([s.K for s in scenes])
     t = np.sort(rng.uniform(0, 1, (5, 17)), axis=1)
     bp = plan_image_paths_batch(x0, xs, K, scenes[0].on_plane)
@@ -200,7 +191,7 @@ def test_per_row_instants():
 def test_refused_rows_match_the_scalar_refusals():
     rng = np.random.default_rng(61)
     scenes = [random_scene(rng, n_off=3, K=random_K(rng)) for _ in range(10)]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     x0[1, 2, 0] = np.nan  # not measured
     xs[2, 4] = xs[2, 0]  # two plane points coincide
     x0[3, :6] = np.c_[np.linspace(100, 500, 6), np.linspace(100, 300, 6)]  # collinear plane points
@@ -224,7 +215,7 @@ def test_degenerate_four_points_are_left_to_the_scalar_planner():
     """Three of four plane points collinear: near the DLT's rank threshold the scalar planner decides."""
     rng = np.random.default_rng(71)
     scenes = [random_scene(rng, n_plane=4, n_off=0) for _ in range(4)]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     three = np.array([[100.0, 100], [200, 150], [300, 200], [150, 400]])
     xs[0], x0[0] = three, three + [[5, 0], [0, 3], [2, 2], [1, 1]]
     bp, n_refused = assert_rows_equal_scalar(x0, xs, np.stack([s.K for s in scenes]), None, "general", "min_energy")
@@ -237,7 +228,7 @@ def test_degenerate_four_points_are_left_to_the_scalar_planner():
 def test_bad_input_raises_value_error():
     rng = np.random.default_rng(81)
     scenes = [random_scene(rng) for _ in range(3)]
-    x0, xs = images(scenes)
+    x0, xs = batch_images(scenes)
     K = scenes[0].K
     on = scenes[0].on_plane
     cases = [
@@ -273,7 +264,7 @@ def test_bad_input_raises_value_error():
 def test_deterministic():
     rng = np.random.default_rng(91)
     scenes = [random_scene(rng) for _ in range(6)]
-    x0, xs = images(scenes, 0.3, rng)
+    x0, xs = batch_images(scenes, 0.3, rng)
     K = np.stack([s.K for s in scenes])
     a = plan_image_paths_batch(x0, xs, K, scenes[0].on_plane).evaluate(T_GRID)
     b = plan_image_paths_batch(x0, xs, K, scenes[0].on_plane).evaluate(T_GRID)
@@ -290,7 +281,7 @@ def test_unbounded_agreement_keeps_the_rows_in_the_batch():
     """
     rng = np.random.default_rng(101)
     scenes = [random_scene(rng, K=random_K(rng)) for _ in range(40)]
-    x0, xs = images(scenes, 0.5, rng)
+    x0, xs = batch_images(scenes, 0.5, rng)
     K_hat = np.stack([miscalibrated(s.K, rng, 0.3) for s in scenes])
     strict = plan_image_paths_batch(x0, xs, K_hat, scenes[0].on_plane)
     loose = plan_image_paths_batch(x0, xs, K_hat, scenes[0].on_plane, agreement_px=np.inf)
@@ -313,7 +304,7 @@ def test_a_row_does_not_depend_on_its_batch():
     """Row b planned among others, alone, or after a refused row: bit-identical."""
     rng = np.random.default_rng(111)
     scenes = [random_scene(rng, K=random_K(rng)) for _ in range(6)]
-    x0, xs = images(scenes, 0.3, rng)
+    x0, xs = batch_images(scenes, 0.3, rng)
     K = np.stack([s.K for s in scenes])
     on = scenes[0].on_plane
     full = plan_image_paths_batch(x0, xs, K, on).evaluate(T_GRID)

@@ -56,14 +56,21 @@ class Reference:
     def n_steps(self) -> int:
         return len(self.phase) - 1
 
+    @staticmethod
+    def instants(plan_steps: int, dt: float, plan_duration: float):
+        """The plan's phases ``t_k/T`` clipped to 1 (k = 0..plan_steps), and which instants are at or past T
+        (where the reference velocity is 0: the camera is asked to stop)."""
+        k = np.arange(plan_steps + 1) * dt
+        return np.minimum(k / plan_duration, 1.0), k >= plan_duration - 1e-12
+
     @classmethod
     def from_path(cls, path, plan_steps: int, dt: float, plan_duration: float, d_star_hat: float,
                   unified: bool, with_lines: bool) -> "Reference":
         T = plan_duration
-        t = np.minimum(np.arange(plan_steps + 1) * dt / T, 1.0)
+        t, stopped = cls.instants(plan_steps, dt, T)
         points = path.points(t)
         velocities = path.point_velocities(t) / T
-        velocities[np.arange(plan_steps + 1) * dt >= T - 1e-12] = 0.0
+        velocities[stopped] = 0.0
         depths = d_star_hat * path.depth_ratios(t)
         distances = d_star_hat * path.distance_ratios(t) if unified else None
         lines = (path.conics(t) if unified else path.lines(t)) if with_lines else None
@@ -74,7 +81,7 @@ class Reference:
              unified: bool) -> "Reference":
         """The fallback: s*(t) = s*(1), ds*/dt = 0, depths (and distances) d-hat*."""
         n = plan_steps + 1
-        t = np.minimum(np.arange(n) * dt / plan_duration, 1.0)
+        t, _ = cls.instants(plan_steps, dt, plan_duration)
         N = len(s_star)
         points = np.broadcast_to(np.asarray(s_star, float), (n, N, 2)).copy()
         depths = np.full((n, N), float(d_star_hat))

@@ -58,10 +58,11 @@ from vs_env.envs.scenarios import ScenarioSampler
 from vs_env.envs.vector_episodes import EpisodeBatch
 from vs_env.envs.task import Task, distance_sum
 from vs_env.geometry.se3 import inverse_pose
+from vs_env.geometry.projective import normalise_lines
 from vs_env.perception.sensors import FRONT_EPS, AnalyticSensor
 from vs_env.sim.kinematics import compose_poses, rotate_rows, se3_exp_batch
 from vs_env.sim.robots import FreeCamera
-from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, CAMERA_RADIUS, FEATURE_HEIGHT, make_target
+from vs_env.sim.targets import camera_housing_hits_board_batch, make_target
 
 __all__ = ["VisualServoVectorEnv"]
 
@@ -271,7 +272,7 @@ class VisualServoVectorEnv(VectorEnv):
         lines_ok = np.ones(B, bool)
         if self.M:
             L = rotate_rows((self.target.line_ends[None] - t[:, None, None, :]).reshape(B, -1, 3), R).reshape(B, self.M, 2, 3)
-            lines = _normalise_lines(np.cross(L[:, :, 0], L[:, :, 1]) @ self.camera.K_inv)
+            lines = normalise_lines(np.cross(L[:, :, 0], L[:, :, 1]) @ self.camera.K_inv)
             self._lines = np.where(live[:, None, None], lines, self._lines)
             E = L.reshape(B, -1, 3)
             Ze = E[..., 2]
@@ -281,10 +282,9 @@ class VisualServoVectorEnv(VectorEnv):
         ref = np.take(self.episodes.ref.reshape(-1, self.N, 2), self._row0 + i, axis=0)
         tracking = np.sqrt(_max_sq_distance(self._s, ref))
         error = np.sqrt(_max_sq_distance(self._s, self.episodes.sd))
-        cfg, r = self.config, CAMERA_RADIUS
+        cfg = self.config
         # The camera housing against the board (the free camera's target frame is the world frame).
-        hits = ((np.abs(t[:, 0]) < BOARD_HALF + r) & (np.abs(t[:, 1]) < BOARD_HALF + r)
-                & (t[:, 2] > -BOARD_THICKNESS - r) & (t[:, 2] < FEATURE_HEIGHT + r)) & live
+        hits = camera_housing_hits_board_batch(t) & live
         close = live & ~hits & (Z.min(axis=1) < cfg.min_depth)
         lost = live & ~hits & ~close & ~(all_in & lines_ok) & (not cfg.allow_feature_loss)
         ok = live & ~(hits | close | lost)
@@ -347,10 +347,3 @@ def _max_sq_distance(s: np.ndarray, g: np.ndarray) -> np.ndarray:
     """``max_i |s_i - g_i|^2`` over the points of (B, N, 2) arrays."""
     du, dv = s[..., 0] - g[..., 0], s[..., 1] - g[..., 1]
     return np.maximum.reduce(du * du + dv * dv, axis=1)
-
-
-def _normalise_lines(l: np.ndarray) -> np.ndarray:
-    from vs_env.cameras import normalise_lines
-
-    shape = l.shape
-    return normalise_lines(l.reshape(-1, 3)).reshape(shape)

@@ -110,10 +110,10 @@ class EpisodeBatch:
         bp = plan_image_paths_batch(S0, SD, K_hat, on_plane=self.target.on_plane, motion=motion, timing=cfg.timing,
                                     agreement_px=float("inf"), **lines)
         T = cfg.plan_duration
-        t = np.minimum(np.arange(cfg.plan_steps + 1) * cfg.dt / T, 1.0)
+        t, stopped = Reference.instants(cfg.plan_steps, cfg.dt, T)
         pts, vel, rho = bp.evaluate(t)
         vel /= T
-        vel[:, np.arange(cfg.plan_steps + 1) * cfg.dt >= T - 1e-12] = 0.0
+        vel[:, stopped] = 0.0
         d_hat = np.array([d["d_star_hat"] for d in drafts])
         ref = Reference(t, pts, vel, d_hat[:, None, None] * rho, None, bp.lines(t) if self.M else None)
         feas = batch_feasibility(ref, bp, K_hat, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, d_hat, cfg.v_max, cfg.w_max)

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from vs_env.geometry import inverse_pose, transform, twist_exp
 
-__all__ = ["Scene", "random_scene", "random_K", "random_rotation", "q_of", "finite_difference_interaction_matrix"]
+__all__ = ["Scene", "batch_images", "random_scene", "random_K", "random_rotation", "q_of", "finite_difference_interaction_matrix"]
 
 
 def q_of(t, timing):
@@ -119,3 +119,13 @@ def finite_difference_interaction_matrix(cam, P, h=1e-6):
         Xm = transform(inverse_pose(twist_exp(twist, -h)), P)
         cols.append((cam.project(Xp) - cam.project(Xm)).reshape(-1) / (2 * h))
     return np.stack(cols, axis=1)
+
+
+def batch_images(scenes, noise_px: float = 0.0, rng=None):
+    """(B, N, 2) initial and desired images of a list of scenes, with Gaussian pixel noise from ``rng``."""
+    x0 = np.stack([s.initial for s in scenes])
+    xs = np.stack([s.desired for s in scenes])
+    if noise_px:
+        x0 = x0 + rng.normal(0.0, noise_px, x0.shape)
+        xs = xs + rng.normal(0.0, noise_px, xs.shape)
+    return x0, xs

@@ -94,6 +94,13 @@ def camera_housing_hits_board(c_o, radius: float = CAMERA_RADIUS) -> bool:
     return abs(x) < BOARD_HALF + r and abs(y) < BOARD_HALF + r and -BOARD_THICKNESS - r < z < FEATURE_HEIGHT + r
 
 
+def camera_housing_hits_board_batch(c_o: np.ndarray, radius: float = CAMERA_RADIUS) -> np.ndarray:
+    """:func:`camera_housing_hits_board` of (B, 3) camera centres in the object frame: (B,) bool."""
+    r = radius
+    return ((np.abs(c_o[:, 0]) < BOARD_HALF + r) & (np.abs(c_o[:, 1]) < BOARD_HALF + r)
+            & (c_o[:, 2] > -BOARD_THICKNESS - r) & (c_o[:, 2] < FEATURE_HEIGHT + r))
+
+
 def make_target(name: str) -> Target:
     check_choice(name, TARGETS, "target")
     h = FEATURE_HEIGHT
