@@ -36,7 +36,7 @@ import numpy as np
 
 __all__ = ["main", "make_env", "evaluate_policy_file", "EVAL_COLUMNS"]
 
-EVAL_COLUMNS = ("steps", "wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
+EVAL_COLUMNS = ("steps", "wall_s", "train_wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
                 "mean_tracking_error_px_median", "max_tracking_error_px_median")
 ALGOS = ("ppo", "sac")
 
@@ -55,6 +55,17 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=200_000,
                     help="total environment steps (default: 200000); the policy decides every --decision-every of them")
     ap.add_argument("--n-envs", type=int, default=2, help="parallel envs; > 1 uses SubprocVecEnv (default: 2)")
+    ap.add_argument("--vector", type=int, default=0, metavar="N",
+                    help="train on N sub-envs of the native vector env in this process (VectorPolicyEnv) "
+                         "instead of --n-envs single envs (free-camera ids)")
+    ap.add_argument("--action", default=None,
+                    help="twist | error-scaled: a policy acting alone outputs the normalised twist, or a twist scaled "
+                         "by the goal error (default: error-scaled; a residual policy composes on planned-ibvs)")
+    ap.add_argument("--preprocessing", default=None,
+                    help="image-relative-v1 | image-relative-v2 (default: v2, which adds the goal direction and size)")
+    ap.add_argument("--batch-size", type=int, default=256, help="minibatch size (default: 256)")
+    ap.add_argument("--gradient-steps", type=int, default=1,
+                    help="SAC: gradient steps per vector step (default: 1)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/train", help="output folder (default: out/train)")
     ap.add_argument("--residual", nargs="?", const="gain", default=None, metavar="MODE",
@@ -72,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-std-init", type=float, default=None,
                     help="initial log std of the Gaussian (default: -1 residual, -0.5 otherwise)")
     ap.add_argument("--time-budget", type=float, default=None,
-                    help="stop after this many minutes of wall time (the steps reached are recorded)")
+                    help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the default suite (0: only at the end)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="default-suite episodes per evaluation (default: 20)")
     ap.add_argument("--env-kwargs", default="{}", help="JSON dict of extra env kwargs")
@@ -81,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound: float, randomize: dict | None,
-             decision_every: int = 1):
+             decision_every: int = 1, preprocessing: str = "image-relative-v1", action: str = "twist"):
     """The training env: gymnasium.make(env_id) [-> ScenarioRandomizer] -> ServoPolicyEnv."""
     import gymnasium as gym
 
@@ -92,7 +103,8 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
     env = gym.make(env_id, **env_kwargs)
     if randomize is not None:
         env = ScenarioRandomizer(env, **randomize)
-    return ServoPolicyEnv(env, residual=residual, residual_bound=residual_bound, decision_every=decision_every)
+    return ServoPolicyEnv(env, residual=residual, residual_bound=residual_bound, decision_every=decision_every,
+                          preprocessing=preprocessing, action=action)
 
 
 class _EnvFactory:
@@ -111,8 +123,9 @@ def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "po
     from benchmarks.suites import get_suite
 
     suite = get_suite("default")
+    # The suite's own id (-v1 for the v2 suites), as vs-bench runs it.
     rows = run_benchmark(suite, [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes, seed=0,
-                         backend="serial", env_id="vs_env/FreeCamera-v0", progress=False)
+                         backend="serial", progress=False)
     f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     succ = np.array([r["success"] == "true" for r in rows])
     return {
@@ -158,7 +171,7 @@ def _check(a):
         raise ValueError(f"unknown algo {a.algo!r}; valid choices: {', '.join(ALGOS)}")
     if a.reward not in (None, "tracking", "goal", "progress"):
         raise ValueError(f"unknown reward {a.reward!r}; valid choices: tracking, goal, progress")
-    for name in ("steps", "n_envs", "eval_episodes", "n_steps"):
+    for name in ("steps", "n_envs", "eval_episodes", "n_steps", "batch_size", "gradient_steps"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     if a.time_budget is not None and not (math.isfinite(a.time_budget) and a.time_budget > 0):
@@ -188,6 +201,22 @@ def _check(a):
         a.residual_bound = 0.3 if a.residual == "additive" else 2.0
     check_bound(a.residual_bound)
     check_decision_every(a.decision_every)
+    from controllers.error_scaled import check_action
+    from controllers.policy_input import LATEST, check_preprocessing
+
+    a.preprocessing = check_preprocessing(a.preprocessing or LATEST)
+    if a.action is None:
+        a.action = "twist" if a.residual else "error-scaled"
+    check_action(a.action)
+    if a.residual and a.action != "twist":
+        raise ValueError("--action error-scaled is for policies acting alone; a residual composes on planned-ibvs")
+    if a.vector < 0:
+        raise ValueError(f"--vector must be >= 0 sub-envs, got {a.vector}")
+    if a.vector:
+        import vs_env
+
+        if a.env not in vs_env.VECTOR_ENV_IDS:
+            raise ValueError(f"--vector needs an id with a native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)}), got {a.env!r}")
     if not 0.0 < a.gamma <= 1.0:
         raise ValueError(f"--gamma must be in (0, 1], got {a.gamma}")
     env_kwargs = {**({"reward": a.reward} if a.reward else {}), **kw}
@@ -227,28 +256,34 @@ def _train(a, argv) -> int:
     from tqdm import tqdm
 
     from controllers.learned import write_policy_meta
-    from controllers.policy_input import PREPROCESSING
-
     # Two shared cores: one torch thread, the envs in their own processes.
     torch.set_num_threads(1)
     os.makedirs(a.out, exist_ok=True)
     randomize = None if a.no_randomize else {"max_rotation_deg": a.max_rotation}
-    factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every)
-                 for _ in range(a.n_envs)]
-    vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
+    if a.vector:
+        from controllers.vector_training import VectorPolicyEnv
+
+        vec = VectorPolicyEnv(a.env, a.vector, env_kwargs, a.residual, a.residual_bound, a.decision_every,
+                              preprocessing=a.preprocessing, action=a.action, randomize=randomize)
+        a.n_envs = a.vector
+    else:
+        factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every,
+                                 a.preprocessing, a.action) for _ in range(a.n_envs)]
+        vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
     vec.seed(a.seed)
     log_std = a.log_std_init if a.log_std_init is not None else (-1.0 if a.residual else -0.5)
     if a.algo == "ppo":
-        model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=min(256, a.n_steps * a.n_envs),
+        model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=min(a.batch_size, a.n_steps * a.n_envs),
                     n_epochs=5, gamma=a.gamma,
                     gae_lambda=0.95, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed,
                     device="cpu", verbose=0)
     else:
-        model = SAC("MlpPolicy", vec, learning_rate=a.lr, buffer_size=200_000, learning_starts=1000, batch_size=256,
+        model = SAC("MlpPolicy", vec, learning_rate=a.lr, buffer_size=500_000, learning_starts=1000, batch_size=a.batch_size,
+                    gradient_steps=a.gradient_steps,
                     gamma=a.gamma, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed, device="cpu",
                     verbose=0)
     meta = {
-        "algo": a.algo.upper(), "preprocessing": PREPROCESSING, "residual": a.residual,
+        "algo": a.algo.upper(), "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
         "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
         "seed": a.seed, "net_arch": arch,
     }
@@ -264,7 +299,8 @@ def _train(a, argv) -> int:
         model.save(ck)
         write_policy_meta(ck, {**meta, "steps": steps})
         res = evaluate_policy_file(ck, os.path.join(a.out, "eval", f"step_{steps:09d}"), a.eval_episodes)
-        row = {"steps": steps, "wall_s": round(time.perf_counter() - t_start, 2), **res}
+        wall = t0 - t_start  # when the evaluation started: the curve's time axis leaves this evaluation out
+        row = {"steps": steps, "wall_s": round(wall, 2), "train_wall_s": round(wall - eval_wall[0], 2), **res}
         history.append(row)
         new = not os.path.exists(eval_csv)
         with open(eval_csv, "a", newline="") as f:
@@ -298,8 +334,8 @@ def _train(a, argv) -> int:
                     self.next_eval += a.eval_every
             if self.env_steps >= a.steps:
                 return False
-            if a.time_budget is not None and time.perf_counter() - t_start > 60.0 * a.time_budget:
-                return False  # the wall-time budget is spent: stop with the steps reached
+            if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
+                return False  # the training wall-time budget (evaluations excluded) is spent: stop with the steps reached
             return True
 
         def _on_training_end(self):
@@ -334,6 +370,10 @@ def _train(a, argv) -> int:
         "steps": env_steps,
         "decisions": int(model.num_timesteps),
         "n_envs": a.n_envs,
+        "vector": bool(a.vector),
+        "preprocessing": a.preprocessing,
+        "action": a.action,
+        "time_budget_min": a.time_budget,
         "wall_time_s": round(train_wall, 1),
         "eval_wall_time_s": round(eval_wall[0], 1),
         "cpu_count": os.cpu_count(),

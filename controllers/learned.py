@@ -6,11 +6,11 @@ like any controller (``reset``/``act``/``predict``, batches), so
 same episodes. The zip carries its own description in an extra member
 ``vs_env_policy.json`` (SB3 ignores it when loading):
 
-    {"algo": "PPO" | "SAC", "preprocessing": "image-relative-v1" | "none",
+    {"algo": "PPO" | "SAC", "preprocessing": "image-relative-v1" | "image-relative-v2" | "none",
      "residual": null | "gain" | "additive", "residual_bound": float, "decision_every": int,
-     "base_params": {...}, ...}
+     "action": "twist" | "error-scaled", "base_params": {...}, ...}
 
-* ``preprocessing = "image-relative-v1"``: the policy input is
+* ``preprocessing = "image-relative-v1"`` or ``"-v2"``: the policy input is
   :func:`controllers.policy_input.policy_vector`, the very function the
   training env :class:`~controllers.training_env.ServoPolicyEnv` uses;
 * ``"none"`` (a plain SB3 zip without the member): the raw Dict observation is
@@ -19,6 +19,8 @@ same episodes. The zip carries its own description in an extra member
   schedule of its feedback and feed-forward parts (``"gain"``) or a bounded
   twist added to its action (``"additive"``); see
   :func:`~controllers.residual.compose_action`;
+* ``action = "error-scaled"`` (policies acting alone): the output is scaled by the current
+  goal error at every step (:mod:`controllers.error_scaled`); ``"twist"`` (default) uses it as is;
 * ``decision_every``: the policy is queried every that many steps of an
   episode and its output held in between (the base law runs at every step),
   as in training.
@@ -37,7 +39,8 @@ import zipfile
 import numpy as np
 
 from controllers.base import Agent
-from controllers.policy_input import PREPROCESSING, policy_vector
+from controllers.error_scaled import check_action, scale_action
+from controllers.policy_input import PREPROCESSING, PREPROCESSINGS, policy_vector
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.training_env import check_decision_every
 
@@ -91,8 +94,8 @@ def read_policy_meta(path: str) -> dict:
     if algo not in ALGOS:
         raise ValueError(f"policy {path!r} has algo {meta.get('algo')!r}; supported: {', '.join(ALGOS)}")
     prep = meta.get("preprocessing", "none")
-    if prep not in (PREPROCESSING, "none"):
-        raise ValueError(f"policy {path!r} uses preprocessing {prep!r}; this build knows {PREPROCESSING!r} and 'none'")
+    if prep not in (*PREPROCESSINGS, "none"):
+        raise ValueError(f"policy {path!r} uses preprocessing {prep!r}; this build knows {', '.join(PREPROCESSINGS)} and 'none'")
     residual = meta.get("residual") or None
     meta = {**meta, "algo": algo, "preprocessing": prep, "residual": None if residual is None else check_mode(residual)}
     if meta["residual"]:
@@ -100,6 +103,9 @@ def read_policy_meta(path: str) -> dict:
             raise ValueError(f"policy {path!r}: a residual policy needs preprocessing {PREPROCESSING!r}")
         meta["residual_bound"] = check_bound(meta.get("residual_bound", float("nan")))
     meta["decision_every"] = check_decision_every(meta.get("decision_every", 1))
+    meta["action"] = check_action(meta.get("action", "twist"))
+    if meta["action"] != "twist" and (meta["residual"] or prep == "none"):
+        raise ValueError(f"policy {path!r}: action {meta['action']!r} needs a policy acting alone on a vs_env preprocessing")
     return meta
 
 
@@ -150,7 +156,8 @@ class LearnedAgent(Agent):
         tw = self._parts.twists(ctx, obs) if self._parts is not None else (None, None)
         if ctx.steps % self.meta["decision_every"] == 0 or "r" not in ctx.memory:
             extra = None if self._parts is None else base_inputs(*tw, ctx.action_scale)
-            vec = policy_vector(obs, ctx.camera.width, ctx.camera.height, ctx.memory["plan_duration"], extra)
+            vec = policy_vector(obs, ctx.camera.width, ctx.camera.height, ctx.memory["plan_duration"], extra,
+                                self.meta["preprocessing"])
             want = getattr(self.model.observation_space, "shape", None)
             if want is not None and tuple(vec.shape) != tuple(want):
                 n = len(np.asarray(obs["features"]).reshape(-1)) // 2
@@ -159,7 +166,10 @@ class LearnedAgent(Agent):
                     f"(input {tuple(want)}, here {tuple(vec.shape)} for {n} points): use it on a target like its training one"
                 )
             ctx.memory["r"] = np.asarray(self.model.predict(vec, deterministic=True)[0], np.float64).reshape(-1)
-        return compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
+        a = compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
+        if self.meta["action"] == "error-scaled":  # the gain follows the current goal error, as in training
+            a = scale_action(a, obs["features"], obs["desired"])
+        return a
 
     def _context_from_info(self, info: dict):
         ctx = super()._context_from_info(info)

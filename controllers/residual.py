@@ -93,7 +93,8 @@ def compose_action(residual, bound: float, mode: str | None = None, T_ff=None, T
       The residual ``(k - 1) T_fb`` vanishes with the tracking error, so the goal
       stays the fixed point whatever the policy outputs.
     """
-    r = np.clip(np.asarray(residual, dtype=np.float64).reshape(-1), -1.0, 1.0)
+    r = np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
+    r = r.reshape(-1) if r.ndim < 2 else r  # one output (k,), or a batch (B, k) with (B, 6) twists
     if mode is None:
         return r.astype(np.float32)
     scale = np.asarray(action_scale, dtype=np.float64)
@@ -101,11 +102,11 @@ def compose_action(residual, bound: float, mode: str | None = None, T_ff=None, T
         base = saturate((T_ff + T_fb) / scale)
         return np.clip(base + bound * r, -1.0, 1.0).astype(np.float32)
     k = np.exp2(bound * r)
-    T = T_ff + np.concatenate([k[0] * T_fb[:3], k[1] * T_fb[3:]])
+    T = T_ff + np.concatenate([k[..., :1] * T_fb[..., :3], k[..., 1:2] * T_fb[..., 3:]], axis=-1)
     return saturate(T / scale).astype(np.float32)
 
 
 def base_inputs(T_ff, T_fb, action_scale) -> np.ndarray:
     """The residual policy's extra input: both planned-ibvs parts as normalised twists (12,)."""
     scale = np.asarray(action_scale, dtype=np.float64)
-    return np.clip(np.concatenate([T_ff / scale, T_fb / scale]), -CLIP, CLIP)
+    return np.clip(np.concatenate([T_ff / scale, T_fb / scale], axis=-1), -CLIP, CLIP)  # (12,) or a batch (B, 12)

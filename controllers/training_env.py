@@ -12,7 +12,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controllers.policy_input import policy_space, policy_vector
+from controllers.error_scaled import check_action, scale_action
+from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 
 __all__ = ["ServoPolicyEnv", "check_decision_every"]
@@ -44,6 +45,9 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         measurable effect and a 10 times shorter horizon.
     base_params : dict, optional
         Keyword parameters of the planned-ibvs base (default gains).
+    preprocessing : "image-relative-v1" (default) | "image-relative-v2", see :mod:`controllers.policy_input`.
+    action : "twist" (default) | "error-scaled" (policies acting alone, see
+        :mod:`controllers.error_scaled`: the gain follows the current goal error at every env step).
 
     The reset and step infos are passed through untouched (they hold the
     ground truth for metrics); the policy input is built from the observation
@@ -51,23 +55,31 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, residual: str | None = None, residual_bound: float = 2.0,
-                 decision_every: int = 1, base_params: dict | None = None):
+                 decision_every: int = 1, base_params: dict | None = None, preprocessing: str = PREPROCESSING,
+                 action: str = "twist"):
         gym.utils.RecordConstructorArgs.__init__(self, residual=residual, residual_bound=residual_bound,
-                                                 decision_every=decision_every, base_params=base_params)
+                                                 decision_every=decision_every, base_params=base_params,
+                                                 preprocessing=preprocessing, action=action)
         gym.Wrapper.__init__(self, env)
         self.residual = None if residual is None else check_mode(residual)
         self.residual_bound = check_bound(residual_bound)
         self.decision_every = check_decision_every(decision_every)
         self.base_params = dict(base_params or {})
+        self.preprocessing = check_preprocessing(preprocessing)
+        self.action = check_action(action)
+        if self.action != "twist" and self.residual is not None:
+            raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
         n_points = env.observation_space["features"].shape[0] // 2
-        self.observation_space = policy_space(n_points, self.residual is not None)
+        self.observation_space = policy_space(n_points, self.residual is not None, self.preprocessing)
         self.action_space = spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32)
         self._parts = PlannerParts(self.base_params) if self.residual is not None else None
         self._ctx = None
         self._geom = None
         self._twists = (None, None)
+        self._obs = None
 
     def _update_twists(self, obs) -> None:
+        self._obs = obs
         # Once per env observation, as LearnedAgent.act does.
         if self._parts is not None:
             one = {k: np.asarray(v, dtype=np.float64) for k, v in obs.items()}
@@ -76,7 +88,7 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def _vector(self, obs) -> np.ndarray:
         self._update_twists(obs)
         extra = None if self._parts is None else base_inputs(*self._twists, self._ctx.action_scale)
-        return policy_vector(obs, *self._geom, extra=extra)
+        return policy_vector(obs, *self._geom, extra=extra, preprocessing=self.preprocessing)
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -91,6 +103,8 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         total = 0.0
         for j in range(self.decision_every):
             a = compose_action(action, self.residual_bound, self.residual, *self._twists, action_scale=scale)
+            if self.action == "error-scaled":
+                a = scale_action(a, self._obs["features"], self._obs["desired"])
             obs, reward, terminated, truncated, info = self.env.step(a)
             total += float(reward)
             if terminated or truncated or j == self.decision_every - 1:

@@ -48,12 +48,12 @@ def test_vs_train_writes_a_policy_that_loads_with_its_record(trained):
     assert meta["decisions"] >= 256  # at least two rollouts of 2 x 64 decisions, so two PPO updates
     assert {"stable_baselines3", "torch", "gymnasium", "numpy", "pybullet"} <= set(meta["versions"])
     rows = (out / "eval.csv").read_text().splitlines()
-    assert rows[0].startswith("steps,wall_s,episodes,success_rate")
+    assert rows[0].startswith("steps,wall_s,train_wall_s,episodes,success_rate")
     steps = [int(r.split(",")[0]) for r in rows[1:]]
     assert steps[0] == 0 and 1500 <= steps[1] < 1520 and steps[2] == meta["steps"] and len(steps) == 3
     assert (out / "learning_curve.png").stat().st_size > 0
     agent = LearnedAgent(out / "policy.zip")
-    assert agent.meta["residual"] == "gain" and agent.meta["preprocessing"] == "image-relative-v1"
+    assert agent.meta["residual"] == "gain" and agent.meta["preprocessing"] == "image-relative-v2"
     env = gym.make(FREE)
     obs, info = env.reset(seed=1)
     agent.reset(obs, info)

@@ -1,0 +1,257 @@
+"""The learner's env on the native vector env: B sub-envs as one stable-baselines3 ``VecEnv``.
+
+:class:`VectorPolicyEnv` is :class:`controllers.training_env.ServoPolicyEnv` over
+:class:`~vs_env.envs.randomizer.ScenarioRandomizer`, for B free cameras stepped as one numpy
+batch (:class:`~vs_env.envs.vector_env.VisualServoVectorEnv`):
+
+* **the same input and actions**: :func:`controllers.policy_input.policy_matrix` (row b is
+  :func:`policy_vector` of sub-env b), the residual on the batched planned-ibvs parts, the
+  error-scaled action;
+* **the same decisions**: a decision is held for ``decision_every`` env steps, their rewards
+  summed; a sub-env whose episode ends within a decision stops there (the vector env runs
+  with ``autoreset_mode="disabled"``, so an ended sub-env is not stepped again), and
+  ``infos[b]["env_steps"]`` says how many steps it took;
+* **the same scenarios**: each sub-env draws its episodes' reset options from its own
+  generator, seeded ``seed + b`` like the randomizer of a single env reset with ``seed + b``
+  (a drawn scenario the sampler cannot realise is replaced by the next draw, as there).
+
+So sub-env b's first episode is the single training env's ``reset(seed=seed + b)`` episode
+(tested: inputs to float32 rounding, rewards to 1e-9). SB3 conventions: ended episodes
+restart within the step, ``infos[b]["terminal_observation"]`` holds the ending input,
+``infos[b]["TimeLimit.truncated"]`` marks a time-out, and ``infos[b]["is_success"]``,
+``"termination"``, ``"error_px"`` and ``"tracking_error_px"`` are the ending step's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from controllers.contexts import ContextStack
+from controllers.error_scaled import check_action, scale_action
+from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
+from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
+from controllers.training_env import check_decision_every
+
+__all__ = ["VectorPolicyEnv"]
+
+_STEP_KEYS = ("termination", "is_success", "error_px", "tracking_error_px")
+
+
+class VectorPolicyEnv(VecEnv):
+    """B training envs on the native vector env (see the module docstring).
+
+    Parameters
+    ----------
+    env_id : a vs_env id with a native vector env (``vs_env.VECTOR_ENV_IDS``).
+    num_envs : B.
+    env_kwargs : dict, the env's keyword arguments.
+    residual, residual_bound, decision_every, base_params, preprocessing, action :
+        as :class:`controllers.training_env.ServoPolicyEnv`.
+    randomize : dict of :func:`~vs_env.envs.randomizer.randomizer_config` settings, or None
+        (the env's own sampler, as ``--no-randomize``).
+    """
+
+    def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None, residual: str | None = None,
+                 residual_bound: float = 2.0, decision_every: int = 1, base_params: dict | None = None,
+                 preprocessing: str = PREPROCESSING, action: str = "twist", randomize: dict | None = None):
+        import gymnasium as gym
+
+        import vs_env
+        from vs_env.envs.randomizer import randomizer_config
+
+        if env_id not in vs_env.VECTOR_ENV_IDS:
+            raise ValueError(f"{env_id!r} has no native vector env; valid: {', '.join(vs_env.VECTOR_ENV_IDS)}")
+        self.residual = None if residual is None else check_mode(residual)
+        self.residual_bound = check_bound(residual_bound)
+        self.decision_every = check_decision_every(decision_every)
+        self.preprocessing = check_preprocessing(preprocessing)
+        self.action = check_action(action)
+        if self.action != "twist" and self.residual is not None:
+            raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
+        self.randomize = None if randomize is None else randomizer_config(**randomize)
+        self.venv = gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode="vector_entry_point",
+                                 autoreset_mode="disabled", ground_truth=False, **dict(env_kwargs or {}))
+        B = self.venv.num_envs
+        n_points = self.venv.single_observation_space["features"].shape[0] // 2
+        self.render_mode = None
+        super().__init__(B, policy_space(n_points, self.residual is not None, self.preprocessing),
+                         spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32))
+        self._parts = PlannerParts(base_params) if self.residual is not None else None
+        self._stack = None
+        self._W, self._H, self._T = np.zeros(B), np.zeros(B), np.zeros(B)
+        self._rngs = [np.random.default_rng() for _ in range(B)]
+        self._obs = None
+        self._twists = (None, None)
+        self._actions = None
+        self.reset_infos = [{} for _ in range(B)]
+
+    # -- scenarios and resets ----------------------------------------------------------------
+
+    def _draw_options(self, b: int) -> dict:
+        from vs_env.envs.randomizer import draw_training_options
+
+        return {} if self.randomize is None else draw_training_options(self._rngs[b], self.randomize)
+
+    def _restart(self, rows, seeds=None) -> dict:
+        """New episodes for ``rows`` (their scenarios drawn), then their contexts; returns the reset info."""
+        from vs_env.envs.randomizer import RETRIES
+
+        B = self.num_envs
+        mask = np.zeros(B, bool)
+        mask[rows] = True
+        episodes = [{} for _ in range(B)]
+        for b in rows:
+            episodes[b] = self._draw_options(b)
+        seed = None if seeds is None else [int(x) for x in seeds]
+        try:
+            obs, info = self.venv.reset(seed=seed, options={"episodes": episodes, "reset_mask": mask})
+        except ValueError:
+            if self.randomize is None:
+                raise
+            # A drawn scenario the sampler cannot realise: restart row by row, redrawing each failure
+            # (as ScenarioRandomizer does). The first reset must start every sub-env: their own samplers do.
+            if seed is not None:
+                self.venv.reset(seed=seed)
+            for b in rows:
+                one = np.zeros(B, bool)
+                one[b] = True
+                for attempt in range(RETRIES + 1):
+                    opts = [{} for _ in range(B)]
+                    opts[b] = self._draw_options(b) if attempt else episodes[b]
+                    if attempt == RETRIES:
+                        opts[b] = {}
+                    try:
+                        obs, info = self.venv.reset(options={"episodes": opts, "reset_mask": one})
+                        break
+                    except ValueError:
+                        if attempt == RETRIES:
+                            raise
+                self._take_infos(info, one)
+            return self._obs_from(obs)
+        self._take_infos(info, mask)
+        return self._obs_from(obs)
+
+    def _obs_from(self, obs):
+        self._obs = obs
+        return obs
+
+    def _take_infos(self, info, mask) -> None:
+        from vs_env.envs.vector_episodes import RESET_KEYS
+
+        for b in np.flatnonzero(mask):
+            one = {k: info[k][b] for k in RESET_KEYS if k in info}
+            self.reset_infos[b] = one
+            cam = one["assumed_camera"]
+            self._W[b], self._H[b], self._T[b] = cam.width, cam.height, float(one.get("plan_duration", 4.0))
+            if self._parts is not None:
+                ctx = self._parts.context(one)
+                if self._stack is None or len(self._stack) != self.num_envs:
+                    self._stack = ContextStack([ctx] * self.num_envs)
+                self._stack.set(b, ctx)
+
+    def _update_twists(self) -> None:
+        if self._parts is not None:
+            obs = {k: np.asarray(v, dtype=np.float64) for k, v in self._obs.items()}
+            T_fb = self._parts.feedback.twists(self._stack, obs)
+            self._twists = (self._parts.full.twists(self._stack, obs) - T_fb, T_fb)
+
+    def _inputs(self, obs, rows=None) -> np.ndarray:
+        """The policy input of the current observation (rows: a subset, default all)."""
+        sel = slice(None) if rows is None else rows
+        one = {k: np.asarray(v)[sel] for k, v in obs.items()}
+        extra = None
+        if self._parts is not None:
+            T_ff, T_fb = self._twists
+            extra = base_inputs(T_ff[sel], T_fb[sel], self._stack.action_scale[sel])
+        return policy_matrix(one, self._W[sel], self._H[sel], self._T[sel], extra, self.preprocessing)
+
+    def reset(self):
+        B = self.num_envs
+        seeds = getattr(self, "_seeds", [None] * B)
+        if seeds[0] is not None:
+            self._rngs = [np.random.default_rng(int(s)) for s in seeds]
+        self._reset_seeds()
+        self._restart(np.arange(B), None if seeds[0] is None else seeds)
+        self._update_twists()
+        return self._inputs(self._obs)
+
+    # -- decisions ---------------------------------------------------------------------------
+
+    def _env_actions(self, r) -> np.ndarray:
+        """The env action of every sub-env from the held outputs ``r`` (B, k), at the current observation."""
+        if self._parts is None:
+            a = compose_action(r, self.residual_bound)  # clipped to [-1, 1] and float32, as ServoPolicyEnv
+            if self.action == "error-scaled":
+                a = scale_action(a, self._obs["features"], self._obs["desired"])
+            return a
+        T_ff, T_fb = self._twists
+        return compose_action(r, self.residual_bound, self.residual, T_ff, T_fb, action_scale=self._stack.action_scale)
+
+    def step_async(self, actions) -> None:
+        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        if not np.all(np.isfinite(a)):
+            raise ValueError("policy outputs hold NaN or inf")
+        self._actions = a
+
+    def step_wait(self):
+        B = self.num_envs
+        total = np.zeros(B)
+        steps = np.zeros(B, np.int64)
+        done = np.zeros(B, bool)
+        terminated = np.zeros(B, bool)
+        ending = {}
+        for j in range(self.decision_every):
+            obs, reward, term, trunc, info = self.venv.step(self._env_actions(self._actions))
+            live = ~done
+            total += np.where(live, reward, 0.0)
+            steps += live
+            ended = live & (term | trunc)
+            if ended.any():
+                for b in np.flatnonzero(ended):
+                    ending[b] = ({k: info[k][b] for k in _STEP_KEYS}, bool(trunc[b] and not term[b]))
+                terminated |= ended & term
+                done |= ended
+            self._obs = obs
+            if done.all():
+                break
+            self._update_twists()
+        self._update_twists()
+        infos = [{"env_steps": int(steps[b])} for b in range(B)]
+        if done.any():
+            rows = np.flatnonzero(done)
+            final = self._inputs(self._obs, rows)
+            for k, b in enumerate(rows):
+                step_info, time_limit = ending[b]
+                infos[b].update(step_info)
+                infos[b]["terminal_observation"] = final[k]
+                infos[b]["TimeLimit.truncated"] = time_limit
+            self._restart(rows)
+            self._update_twists()
+        return self._inputs(self._obs), total.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # -- SB3's attribute protocol: one object serves every index -----------------------------
+
+    def _indices(self, indices):
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        raise ValueError(f"the sub-envs of a native vector env share their settings; cannot set {attr_name!r} per index")
+
+    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        method = getattr(self.venv, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._indices(indices)]

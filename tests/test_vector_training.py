@@ -1,0 +1,204 @@
+"""Training on the native vector env: VectorPolicyEnv against the single training env, and the error-scaled action.
+
+Oracles: the single training env (:class:`ServoPolicyEnv` over :class:`ScenarioRandomizer`,
+reset with ``seed + b``) for every sub-env's first episode; :func:`policy_vector` for every row
+of :func:`policy_matrix`; a second VectorPolicyEnv with the same seed (determinism); SB3's PPO
+and SAC, which must accept the VecEnv; the LearnedAgent on the raw env, which must act as the
+policy did in training.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import vs_env  # noqa: F401
+from controllers.error_scaled import ERROR_SCALE_PX, error_gain, scale_action
+from controllers.learned import LearnedAgent
+from controllers.policy_input import E_FLOOR, LATEST, goal_rms_px, policy_matrix, policy_space, policy_vector
+from controllers.training_env import ServoPolicyEnv
+from controllers.vector_training import VectorPolicyEnv
+from vs_env.envs.randomizer import ScenarioRandomizer
+
+V1 = "vs_env/FreeCamera-v1"
+RANDOMIZE = {"max_rotation_deg": 150.0}
+# Float32 observations: the vector env's agree with the single env's to 1e-4 px (vs_env.envs.vector_env);
+# the inputs divide pixels by TRACK_SCALE S = 12.8 px at the finest, and the goal direction by e_rms.
+INPUT_ATOL = 1e-4 / 12.8
+
+
+def _single(b_seed, **kw):
+    env = ServoPolicyEnv(ScenarioRandomizer(gym.make(V1), **RANDOMIZE), **kw)
+    return env, env.reset(seed=b_seed)[0]
+
+
+@pytest.mark.parametrize("kw", [
+    dict(decision_every=10, preprocessing=LATEST, action="error-scaled"),
+    dict(decision_every=10, residual="gain", residual_bound=2.0),
+    dict(decision_every=3, preprocessing="image-relative-v1"),
+], ids=["error-scaled-v2", "residual-gain", "twist-v1"])
+def test_every_sub_envs_first_episode_is_the_single_training_envs(kw):
+    B, seed = 4, 11
+    venv = VectorPolicyEnv(V1, B, randomize=RANDOMIZE, **kw)
+    venv.seed(seed)
+    X = venv.reset()
+    singles = [_single(seed + b, **kw) for b in range(B)]
+    for b, (_, x) in enumerate(singles):
+        assert X[b].shape == x.shape and X[b].dtype == np.float32
+        np.testing.assert_allclose(X[b], x, rtol=0, atol=INPUT_ATOL)
+    rng = np.random.default_rng(0)
+    live = np.ones(B, bool)
+    compared = 0
+    for _ in range(25):
+        r = rng.uniform(-0.4, 0.4, (B, venv.action_space.shape[0])).astype(np.float32)
+        venv.step_async(r)
+        X, rew, done, infos = venv.step_wait()
+        for b in np.flatnonzero(live):
+            env, _ = singles[b]
+            x, reward, term, trunc, info = env.step(r[b])
+            assert infos[b]["env_steps"] == info["env_steps"]
+            assert bool(done[b]) == (term or trunc)
+            # Rewards are px differences times 0.1 summed over a decision: float32 rounding of ~300 px features.
+            assert rew[b] == pytest.approx(reward, rel=0, abs=1e-4)
+            got = infos[b]["terminal_observation"] if done[b] else X[b]
+            np.testing.assert_allclose(got, x, rtol=0, atol=INPUT_ATOL)
+            if done[b]:
+                assert infos[b]["termination"] == info["termination"]
+                assert infos[b]["TimeLimit.truncated"] == (trunc and not term)
+                live[b] = False
+            compared += 1
+        if not live.any():
+            break
+    assert compared >= 25  # at least a few decisions per sub-env were compared
+    venv.close()
+
+
+def test_same_seed_same_training_stream_and_ended_episodes_restart():
+    def stream():
+        venv = VectorPolicyEnv(V1, 8, decision_every=10, preprocessing=LATEST, action="error-scaled", randomize=RANDOMIZE,
+                               env_kwargs={"max_episode_steps": 60})
+        venv.seed(3)
+        out = [venv.reset()]
+        rng = np.random.default_rng(1)
+        ends = 0
+        for _ in range(14):  # 60-step episodes, 10 steps a decision: every sub-env restarts at least twice
+            venv.step_async(rng.uniform(-1, 1, (8, 6)))
+            X, rew, done, infos = venv.step_wait()
+            out += [X, rew, done]
+            ends += int(done.sum())
+            for b in np.flatnonzero(done):
+                assert venv.reset_infos[b]["d_star_hat"] > 0  # the new episode's assumed values
+        venv.close()
+        return out, ends
+
+    a, ends = stream()
+    b, _ = stream()
+    assert ends >= 16
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_policy_matrix_rows_are_policy_vector():
+    venv = gym.make_vec(V1, num_envs=5, vectorization_mode="vector_entry_point")
+    obs, info = venv.reset(seed=2, options={"rotation_deg": 90.0, "calibration_error": 0.3})
+    W = np.array([c.width for c in info["assumed_camera"]])
+    H = np.array([c.height for c in info["assumed_camera"]])
+    T = np.asarray(info["plan_duration"], float)
+    extra = np.random.default_rng(0).normal(size=(5, 12))
+    for prep in ("image-relative-v1", LATEST):
+        for ex in (None, extra):
+            M = policy_matrix(obs, W, H, T, ex, prep)
+            assert M.shape[1] == policy_space(4, ex is not None, prep).shape[0]
+            for b in range(5):
+                one = {k: v[b] for k, v in obs.items()}
+                np.testing.assert_array_equal(M[b], policy_vector(one, W[b], H[b], T[b], None if ex is None else ex[b], prep))
+                assert policy_space(4, ex is not None, prep).contains(M[b])
+    venv.close()
+
+
+def test_goal_direction_block_is_scale_free_and_the_error_scaled_action_vanishes_at_the_goal():
+    rng = np.random.default_rng(5)
+    des = rng.uniform(100, 500, (3, 8))
+    e = rng.normal(size=(3, 8))
+    obs = lambda s: {"features": s, "reference": s, "reference_velocity": 0 * s, "desired": des,  # noqa: E731
+                     "reference_depth": np.full((3, 4), 0.5), "phase": np.ones((3, 1)), "visible": np.ones((3, 4))}
+    n = 8  # the goal direction block of the v2 layout: after the 10N + 1 entries of v1
+    far = policy_matrix(obs(des + 100.0 * e), 640, 480, 4.0, None, LATEST)[:, 41:41 + n]
+    near = policy_matrix(obs(des + 0.5 * e), 640, 480, 4.0, None, LATEST)[:, 41:41 + n]
+    np.testing.assert_allclose(far, near, rtol=0, atol=4 * np.finfo(np.float32).eps * np.abs(far).max())
+    # e_rms from its definition; the gain is e_rms / ERROR_SCALE_PX below the scale, 1 above.
+    s = des + 0.5 * e
+    rms = np.sqrt(((s - des) ** 2).reshape(3, 4, 2).sum(axis=2).mean(axis=1))
+    np.testing.assert_allclose(goal_rms_px(s, des), rms, rtol=1e-14)
+    np.testing.assert_allclose(error_gain(s, des), rms / ERROR_SCALE_PX, rtol=1e-14)
+    assert np.all(error_gain(des + 100.0 * e, des) == 1.0)
+    r = np.ones((3, 6))
+    np.testing.assert_array_equal(scale_action(r, des, des), np.zeros((3, 6), np.float32))
+    assert np.all(np.isfinite(policy_matrix(obs(des.copy()), 640, 480, 4.0, None, LATEST)))  # e_rms = 0 -> E_FLOOR
+    assert E_FLOOR < 1e-2
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="native vector env"):
+        VectorPolicyEnv("vs_env/Xarm6-v1", 2)
+    with pytest.raises(ValueError, match="acting alone"):
+        VectorPolicyEnv(V1, 2, residual="gain", action="error-scaled")
+    with pytest.raises(ValueError, match="preprocessing"):
+        VectorPolicyEnv(V1, 2, preprocessing="image-relative-v9")
+    with pytest.raises(ValueError, match="probability"):
+        VectorPolicyEnv(V1, 2, randomize={"p_roll": 2.0})
+    venv = VectorPolicyEnv(V1, 2, action="error-scaled", preprocessing=LATEST)
+    venv.reset()
+    with pytest.raises(ValueError, match="NaN"):
+        venv.step_async(np.full((2, 6), np.nan))
+    venv.close()
+
+
+@pytest.fixture(scope="module")
+def vector_trained(tmp_path_factory):
+    from benchmarks.train import main
+
+    out = tmp_path_factory.mktemp("vtrain")
+    argv = ["--algo", "ppo", "--vector", "8", "--n-steps", "16", "--steps", "3000", "--seed", "1",
+            "--eval-episodes", "2", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    return out
+
+
+def test_vs_train_vector_writes_an_error_scaled_policy_that_acts_as_in_training(vector_trained):
+    import json
+
+    meta = json.loads((vector_trained / "train_meta.json").read_text())
+    assert meta["vector"] and meta["n_envs"] == 8 and meta["action"] == "error-scaled" and meta["preprocessing"] == LATEST
+    assert 3000 <= meta["steps"] < 3000 + 8 * 10
+    agent = LearnedAgent(vector_trained / "policy.zip")
+    assert agent.meta["action"] == "error-scaled" and agent.meta["decision_every"] == 10
+    opts = {"rotation_deg": 60.0, "translation": 0.05}
+    wrapped = ServoPolicyEnv(gym.make(V1), decision_every=10, preprocessing=LATEST, action="error-scaled")
+    vec, _ = wrapped.reset(seed=4, options=opts)
+    raw = gym.make(V1)
+    obs, info = raw.reset(seed=4, options=opts)
+    agent.reset(obs, info)
+    for _ in range(20):
+        r, _ = agent.model.predict(vec, deterministic=True)
+        vec, _, term_w, trunc_w, info_w = wrapped.step(r)
+        for _ in range(info_w["env_steps"]):
+            obs, _, term, trunc, info = raw.step(agent.act(obs))
+        np.testing.assert_array_equal(wrapped.unwrapped.current_features, raw.unwrapped.current_features)
+        assert (term_w, trunc_w) == (term, trunc)
+        if term or trunc:
+            break
+    wrapped.close()
+    raw.close()
+
+
+def test_sac_learns_on_the_vector_env_without_errors(tmp_path):
+    from stable_baselines3 import SAC
+
+    venv = VectorPolicyEnv(V1, 4, decision_every=10, preprocessing=LATEST, action="error-scaled", randomize=RANDOMIZE)
+    model = SAC("MlpPolicy", venv, learning_starts=50, batch_size=32, seed=0, device="cpu", gradient_steps=2)
+    model.learn(200)
+    assert model.num_timesteps >= 200 and model.replay_buffer.size() > 0
+    assert np.all(np.isfinite(model.replay_buffer.observations[: model.replay_buffer.size()]))
+    venv.close()
