@@ -9,6 +9,11 @@
   report is bit-identical when it is regenerated from the same episodes.
   Percentile rather than BCa: BCa's jackknife acceleration is undefined (NaN) on the
   ties a median of capped or repeated values often has.
+* Learning runs are summarised over their seeds as rliable recommends (Agarwal et al. 2021,
+  "Deep RL at the edge of the statistical precipice"): the interquartile mean (IQM,
+  ``scipy.stats.trim_mean(x, 0.25)`` of the pooled per-run, per-suite scores) with a
+  percentile-bootstrap 95% interval that resamples runs (seeds) within each suite (rliable's
+  stratified bootstrap).
 * Two agents run the same episodes, so they are compared pairwise:
   success with McNemar's exact test (the discordant pairs b = "A succeeded, B
   failed" and c = "A failed, B succeeded" are Binomial(b + c, 1/2) under H0, tested
@@ -30,7 +35,7 @@ import math
 import numpy as np
 from scipy import stats
 
-__all__ = ["wilson_interval", "median_interval", "mcnemar_exact", "paired_error_test", "compare_paired",
+__all__ = ["wilson_interval", "median_interval", "iqm", "iqm_interval", "mcnemar_exact", "paired_error_test", "compare_paired",
            "ALPHA", "N_RESAMPLES", "BOOTSTRAP_SEED", "A_BETTER", "B_BETTER", "NO_DIFFERENCE"]
 
 #: Two-sided significance level of every test and 1 - the confidence level of every interval.
@@ -75,6 +80,39 @@ def median_interval(values, confidence: float = 1 - ALPHA, seed: int = BOOTSTRAP
     res = stats.bootstrap((a,), np.median, confidence_level=confidence, n_resamples=N_RESAMPLES,
                           method="percentile", vectorized=True, rng=np.random.default_rng(seed))
     return (float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+def iqm(scores) -> float:
+    """The interquartile mean of all entries: the mean of the middle half (``trim_mean(x, 0.25)``)."""
+    a = np.asarray(scores, float).reshape(-1)
+    if a.size == 0 or not np.all(np.isfinite(a)):
+        raise ValueError("the IQM needs at least one score, all finite")
+    return float(stats.trim_mean(a, 0.25))
+
+
+def iqm_interval(scores, confidence: float = 1 - ALPHA, seed: int = BOOTSTRAP_SEED,
+                 n_resamples: int = N_RESAMPLES) -> tuple[float, float]:
+    """Stratified percentile-bootstrap interval of :func:`iqm` over a (runs, suites) score matrix.
+
+    Each resample draws, independently for every suite (column), as many runs (rows) with
+    replacement as there are, and takes the IQM of the pooled draws (rliable's
+    ``StratifiedBootstrap``). One run gives (nan, nan): a single seed says nothing about the spread
+    over seeds.
+    """
+    a = np.asarray(scores, float)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.size == 0 or not np.all(np.isfinite(a)):
+        raise ValueError(f"scores must be a finite (runs, suites) matrix, got shape {np.shape(scores)}")
+    n, m = a.shape
+    if n < 2:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(int(n_resamples), n, m))  # run drawn for each (resample, slot, suite)
+    draws = np.take_along_axis(np.broadcast_to(a, (int(n_resamples), n, m)), idx, axis=1)
+    boot = stats.trim_mean(draws.reshape(int(n_resamples), -1), 0.25, axis=1)
+    lo, hi = np.quantile(boot, [(1 - confidence) / 2, (1 + confidence) / 2])
+    return (float(lo), float(hi))
 
 
 def mcnemar_exact(success_a, success_b) -> dict:

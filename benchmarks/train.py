@@ -38,7 +38,7 @@ __all__ = ["main", "make_env", "evaluate_policy_file", "EVAL_COLUMNS"]
 
 EVAL_COLUMNS = ("steps", "wall_s", "train_wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
                 "mean_tracking_error_px_median", "max_tracking_error_px_median")
-ALGOS = ("ppo", "sac")
+ALGOS = ("ppo", "sac", "bc")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -49,7 +49,14 @@ class _Parser(argparse.ArgumentParser):
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="vs-train", description="Train a stable-baselines3 policy on a vs_env id.")
     ap.add_argument("--env", default="vs_env/FreeCamera-v1", help="env id (default: vs_env/FreeCamera-v1)")
-    ap.add_argument("--algo", default="ppo", help="ppo | sac (default: ppo)")
+    ap.add_argument("--algo", default="ppo",
+                    help="ppo | sac | bc (behaviour cloning of planned-ibvs then DAgger rounds; needs --vector) (default: ppo)")
+    ap.add_argument("--dagger-rounds", type=int, default=6, help="bc: DAgger rounds after the cloning round (default: 6)")
+    ap.add_argument("--bc-decisions", type=int, default=300,
+                    help="bc: vector steps (decisions of every sub-env) collected per round (default: 300)")
+    ap.add_argument("--bc-epochs", type=int, default=10, help="bc: passes over the aggregated data per round (default: 10)")
+    ap.add_argument("--init", default=None, metavar="POLICY",
+                    help="ppo: start from this PPO policy zip (e.g. a bc policy) instead of random weights")
     ap.add_argument("--reward", default=None,
                     help="tracking | goal | progress (default: the env id's own: progress for -v1, tracking for -v0)")
     ap.add_argument("--steps", type=int, default=200_000,
@@ -171,7 +178,7 @@ def _check(a):
         raise ValueError(f"unknown algo {a.algo!r}; valid choices: {', '.join(ALGOS)}")
     if a.reward not in (None, "tracking", "goal", "progress"):
         raise ValueError(f"unknown reward {a.reward!r}; valid choices: tracking, goal, progress")
-    for name in ("steps", "n_envs", "eval_episodes", "n_steps", "batch_size", "gradient_steps"):
+    for name in ("steps", "n_envs", "eval_episodes", "n_steps", "batch_size", "gradient_steps", "bc_decisions", "bc_epochs"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     if a.time_budget is not None and not (math.isfinite(a.time_budget) and a.time_budget > 0):
@@ -210,6 +217,17 @@ def _check(a):
     check_action(a.action)
     if a.residual and a.action != "twist":
         raise ValueError("--action error-scaled is for policies acting alone; a residual composes on planned-ibvs")
+    if a.dagger_rounds < 0:
+        raise ValueError(f"--dagger-rounds must be >= 0, got {a.dagger_rounds}")
+    if a.algo == "bc" and not a.vector:
+        raise ValueError("--algo bc runs on the native vector env: give --vector N")
+    if a.algo == "bc" and a.residual:
+        raise ValueError("--algo bc clones planned-ibvs itself; a residual's clone is its zero output")
+    if a.init is not None:
+        if a.algo != "ppo":
+            raise ValueError("--init starts PPO from a policy zip; it is for --algo ppo")
+        if not os.path.isfile(a.init):
+            raise ValueError(f"--init {a.init!r}: no such file")
     if a.vector < 0:
         raise ValueError(f"--vector must be >= 0 sub-envs, got {a.vector}")
     if a.vector:
@@ -264,7 +282,7 @@ def _train(a, argv) -> int:
         from controllers.vector_training import VectorPolicyEnv
 
         vec = VectorPolicyEnv(a.env, a.vector, env_kwargs, a.residual, a.residual_bound, a.decision_every,
-                              preprocessing=a.preprocessing, action=a.action, randomize=randomize)
+                              preprocessing=a.preprocessing, action=a.action, randomize=randomize, expert=a.algo == "bc")
         a.n_envs = a.vector
     else:
         factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every,
@@ -272,7 +290,13 @@ def _train(a, argv) -> int:
         vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
     vec.seed(a.seed)
     log_std = a.log_std_init if a.log_std_init is not None else (-1.0 if a.residual else -0.5)
-    if a.algo == "ppo":
+    if a.init is not None:
+        try:
+            model = PPO.load(a.init, env=vec, device="cpu", seed=a.seed, learning_rate=a.lr, n_steps=a.n_steps,
+                             batch_size=min(a.batch_size, a.n_steps * a.n_envs), gamma=a.gamma)
+        except Exception as exc:  # SB3 raises assorted errors for a foreign zip or another observation layout
+            raise ValueError(f"--init {a.init!r}: cannot continue it on this env: {exc}") from None
+    elif a.algo in ("ppo", "bc"):  # bc fits the same actor-critic network, so PPO can fine-tune its output
         model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=min(a.batch_size, a.n_steps * a.n_envs),
                     n_epochs=5, gamma=a.gamma,
                     gae_lambda=0.95, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed,
@@ -283,7 +307,7 @@ def _train(a, argv) -> int:
                     gamma=a.gamma, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed, device="cpu",
                     verbose=0)
     meta = {
-        "algo": a.algo.upper(), "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
+        "algo": "PPO" if a.algo == "bc" else a.algo.upper(), "trained_by": a.algo, "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
         "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
         "seed": a.seed, "net_arch": arch,
     }
@@ -345,10 +369,13 @@ def _train(a, argv) -> int:
         os.remove(eval_csv)
     if a.eval_every:
         evaluate(0)
-    progress = Progress()
-    # Decisions never outnumber env steps: the callback stops at --steps env steps.
-    model.learn(total_timesteps=a.steps, callback=progress)
-    env_steps = progress.env_steps
+    if a.algo == "bc":
+        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall)
+    else:
+        progress = Progress()
+        # Decisions never outnumber env steps: the callback stops at --steps env steps.
+        model.learn(total_timesteps=a.steps, callback=progress, reset_num_timesteps=a.init is None)
+        env_steps = progress.env_steps
     train_wall = time.perf_counter() - t_start
     vec.close()
     policy = os.path.join(a.out, "policy.zip")
@@ -359,6 +386,8 @@ def _train(a, argv) -> int:
         "command": "vs-train " + " ".join(shlex.quote(x) for x in argv),
         "seed": a.seed,
         "algo": a.algo.upper(),
+        "init": a.init,
+        "dagger": None if a.algo != "bc" else {"rounds": a.dagger_rounds, "decisions": a.bc_decisions, "epochs": a.bc_epochs},
         "env_id": a.env,
         "env_kwargs": env_kwargs,
         "residual": a.residual,
@@ -390,6 +419,23 @@ def _train(a, argv) -> int:
           f"default suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
           f"final error median {final['final_error_px_median']:.3g} px")
     return 0
+
+
+def _imitate(a, model, vec, evaluate, t_start, eval_wall) -> int:
+    """--algo bc: behaviour cloning of planned-ibvs and DAgger rounds (:func:`controllers.imitation.dagger`)."""
+    from controllers.imitation import dagger
+
+    def on_round(rec):
+        row = evaluate(rec["env_steps"])
+        print(f"bc round {rec['round']}: {rec['samples']} samples, loss {rec['loss']:.4g}, "
+              f"default success {row['success_rate']:.0%}", file=sys.stderr)
+
+    def stop():
+        return a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget
+
+    hist = dagger(model, vec, a.dagger_rounds, a.bc_decisions, epochs=a.bc_epochs, batch_size=a.batch_size, lr=a.lr,
+                  seed=a.seed, on_round=on_round, stop=stop)
+    return hist[-1]["env_steps"]
 
 
 def _plot(history, path, title):

@@ -51,11 +51,14 @@ class VectorPolicyEnv(VecEnv):
         as :class:`controllers.training_env.ServoPolicyEnv`.
     randomize : dict of :func:`~vs_env.envs.randomizer.randomizer_config` settings, or None
         (the env's own sampler, as ``--no-randomize``).
+    expert : bool, default False
+        Keep planned-ibvs's twists at every observation, for :meth:`expert_outputs` (imitation).
     """
 
     def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None, residual: str | None = None,
                  residual_bound: float = 2.0, decision_every: int = 1, base_params: dict | None = None,
-                 preprocessing: str = PREPROCESSING, action: str = "twist", randomize: dict | None = None):
+                 preprocessing: str = PREPROCESSING, action: str = "twist", randomize: dict | None = None,
+                 expert: bool = False):
         import gymnasium as gym
 
         import vs_env
@@ -78,7 +81,7 @@ class VectorPolicyEnv(VecEnv):
         self.render_mode = None
         super().__init__(B, policy_space(n_points, self.residual is not None, self.preprocessing),
                          spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32))
-        self._parts = PlannerParts(base_params) if self.residual is not None else None
+        self._parts = PlannerParts(base_params) if (self.residual is not None or expert) else None
         self._stack = None
         self._W, self._H, self._T = np.zeros(B), np.zeros(B), np.zeros(B)
         self._rngs = [np.random.default_rng() for _ in range(B)]
@@ -162,7 +165,7 @@ class VectorPolicyEnv(VecEnv):
         sel = slice(None) if rows is None else rows
         one = {k: np.asarray(v)[sel] for k, v in obs.items()}
         extra = None
-        if self._parts is not None:
+        if self.residual is not None:
             T_ff, T_fb = self._twists
             extra = base_inputs(T_ff[sel], T_fb[sel], self._stack.action_scale[sel])
         return policy_matrix(one, self._W[sel], self._H[sel], self._T[sel], extra, self.preprocessing)
@@ -181,13 +184,35 @@ class VectorPolicyEnv(VecEnv):
 
     def _env_actions(self, r) -> np.ndarray:
         """The env action of every sub-env from the held outputs ``r`` (B, k), at the current observation."""
-        if self._parts is None:
+        if self.residual is None:
             a = compose_action(r, self.residual_bound)  # clipped to [-1, 1] and float32, as ServoPolicyEnv
             if self.action == "error-scaled":
                 a = scale_action(a, self._obs["features"], self._obs["desired"])
             return a
         T_ff, T_fb = self._twists
         return compose_action(r, self.residual_bound, self.residual, T_ff, T_fb, action_scale=self._stack.action_scale)
+
+    def expert_outputs(self) -> np.ndarray:
+        """The policy outputs (B, k) that make this env act as planned-ibvs at the current observation.
+
+        planned-ibvs's action is ``a* = saturate(T / action_scale)`` (:mod:`controllers.planned_ibvs`).
+        A residual's zero output is planned-ibvs; a twist policy's output is ``a*`` itself; an
+        error-scaled one's is ``clip(a* / g, -1, 1)`` (:mod:`controllers.error_scaled`; clipped where
+        planned-ibvs moves faster than the error scale allows, e.g. early in a plan that leaves the goal).
+        """
+        from controllers.base import saturate
+        from controllers.error_scaled import error_gain
+
+        if self._parts is None:
+            raise ValueError("expert_outputs needs VectorPolicyEnv(..., expert=True)")
+        if self.residual is not None:
+            return np.zeros((self.num_envs, self.action_space.shape[0]), np.float32)
+        T_ff, T_fb = self._twists
+        a = saturate((T_ff + T_fb) / self._stack.action_scale)
+        if self.action == "error-scaled":
+            g = error_gain(self._obs["features"], self._obs["desired"])
+            a = np.clip(a / np.maximum(g, 1e-12)[:, None], -1.0, 1.0)
+        return a.astype(np.float32)
 
     def step_async(self, actions) -> None:
         a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)

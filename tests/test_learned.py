@@ -69,7 +69,8 @@ def test_the_agent_acts_exactly_as_the_policy_did_in_the_training_wrapper(traine
     k = agent.meta["decision_every"]
     assert k == 10
     opts = {"rotation_deg": 120.0, "translation": 0.05, "calibration_error": 0.2}
-    wrapped = ServoPolicyEnv(gym.make(FREE), residual="gain", residual_bound=agent.residual_bound, decision_every=k)
+    wrapped = ServoPolicyEnv(gym.make(FREE), residual="gain", residual_bound=agent.residual_bound, decision_every=k,
+                             preprocessing=agent.meta["preprocessing"])
     vec, _ = wrapped.reset(seed=5, options=opts)
     raw = gym.make(FREE)
     obs, info = raw.reset(seed=5, options=opts)
@@ -258,7 +259,8 @@ def test_plain_sb3_zip_on_the_dict_observation_loads(tmp_path):
     path = tmp_path / "plain.zip"
     model.save(path)
     agent = LearnedAgent(path)
-    assert agent.meta == {"algo": "PPO", "preprocessing": "none", "residual": None, "decision_every": 1}
+    assert agent.meta == {"algo": "PPO", "preprocessing": "none", "residual": None, "decision_every": 1,
+                          "action": "twist"}
     obs, info = env.reset(seed=0)
     agent.reset(obs, info)
     a = agent.act(obs)

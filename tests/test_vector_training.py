@@ -202,3 +202,67 @@ def test_sac_learns_on_the_vector_env_without_errors(tmp_path):
     assert model.num_timesteps >= 200 and model.replay_buffer.size() > 0
     assert np.all(np.isfinite(model.replay_buffer.observations[: model.replay_buffer.size()]))
     venv.close()
+
+
+def test_expert_outputs_drive_the_env_as_planned_ibvs_does():
+    """Oracle: the planned-ibvs agent on the single env, same scenario, same seed."""
+    from controllers import make_controller
+
+    opts = {"rotation_deg": 100.0, "translation": 0.1, "calibration_error": 0.3}
+    for action, atol in (("twist", 0.0), ("error-scaled", 1e-3)):
+        venv = VectorPolicyEnv(V1, 2, decision_every=1, preprocessing=LATEST, action=action, expert=True)
+        venv.seed(7)
+        venv.reset()
+        # the same scenario in both sub-envs, from reset options
+        venv._rngs = [None, None]
+        venv.venv.reset(seed=[7, 8], options=opts)
+        obs, info = venv.venv.reset(seed=[7, 8], options=opts)
+        venv._take_infos(info, np.ones(2, bool))
+        venv._obs = obs
+        venv._update_twists()
+        single = gym.make(V1)
+        o, inf = single.reset(seed=7, options=opts)
+        agent = make_controller("planned-ibvs")
+        agent.reset(o, inf)
+        for _ in range(150):
+            venv.step_async(venv.expert_outputs())
+            _, _, done, _ = venv.step_wait()
+            o, _, term, trunc, _ = single.step(agent.act(o))
+            # The float32 round trip a* -> a*/g -> g(a*/g) moves the twist by ~1e-7: the paths part by ~1e-4 px.
+            np.testing.assert_allclose(venv._obs["features"][0], o["features"], rtol=0, atol=atol)
+            assert not done[0] and not (term or trunc)
+        venv.close()
+        single.close()
+
+
+def test_dagger_fits_planned_ibvs_labels_and_aggregates_the_learners_states():
+    from stable_baselines3 import PPO
+
+    from controllers.imitation import dagger
+
+    def make():
+        venv = VectorPolicyEnv(V1, 16, decision_every=10, preprocessing=LATEST, action="error-scaled",
+                               randomize=RANDOMIZE, expert=True)
+        venv.seed(0)
+        return venv, PPO("MlpPolicy", venv, n_steps=16, seed=0, device="cpu", policy_kwargs={"net_arch": [64, 64]})
+
+    seen = []
+
+    venv, model = make()
+    original = venv.expert_outputs
+
+    def labelled():
+        y = original()
+        seen.append((venv._inputs(venv._obs), y))
+        return y
+
+    venv.expert_outputs = labelled
+    _, untrained = make()
+    hist = dagger(model, venv, rounds=1, decisions=30, epochs=40, batch_size=128, lr=1e-3, seed=0)
+    assert [h["samples"] for h in hist] == [16 * 30, 2 * 16 * 30]
+    X = np.concatenate([x for x, _ in seen])
+    Y = np.concatenate([y for _, y in seen])
+    # Oracle: the same network untrained, on the same (input, planned-ibvs label) pairs.
+    err = lambda m: float(np.mean((m.predict(X, deterministic=True)[0] - Y) ** 2))  # noqa: E731
+    assert np.isfinite(hist[-1]["loss"]) and err(model) < 0.5 * err(untrained)
+    venv.close()
