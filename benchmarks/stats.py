@@ -35,7 +35,7 @@ import math
 import numpy as np
 from scipy import stats
 
-__all__ = ["wilson_interval", "median_interval", "iqm", "iqm_interval", "mcnemar_exact", "paired_error_test", "compare_paired",
+__all__ = ["wilson_interval", "median_interval", "iqm", "iqm_interval", "paired_difference_interval", "mcnemar_exact", "paired_error_test", "compare_paired",
            "ALPHA", "N_RESAMPLES", "BOOTSTRAP_SEED", "A_BETTER", "B_BETTER", "NO_DIFFERENCE"]
 
 #: Two-sided significance level of every test and 1 - the confidence level of every interval.
@@ -113,6 +113,27 @@ def iqm_interval(scores, confidence: float = 1 - ALPHA, seed: int = BOOTSTRAP_SE
     boot = stats.trim_mean(draws.reshape(int(n_resamples), -1), 0.25, axis=1)
     lo, hi = np.quantile(boot, [(1 - confidence) / 2, (1 + confidence) / 2])
     return (float(lo), float(hi))
+
+
+def paired_difference_interval(success_a, success_b, confidence: float = 1 - ALPHA,
+                               seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """Percentile-bootstrap interval of ``p_A - p_B`` on paired successes (episodes resampled as pairs).
+
+    ``scipy.stats.bootstrap(..., paired=True)``: each resample draws episodes with replacement and
+    keeps both agents' outcomes of each drawn episode together, so the interval reflects the
+    pairing (it is much narrower than two independent intervals when the agents agree on most
+    episodes). No discordant pair gives (d, d) with d the observed difference.
+    """
+    a, b = _paired_bools(success_a, success_b)
+    if a.size < 2:
+        return (math.nan, math.nan)
+    d = float(a.mean() - b.mean())
+    if np.array_equal(a, b):
+        return (d, d)
+    res = stats.bootstrap((a.astype(float), b.astype(float)), lambda x, y, axis=-1: x.mean(axis=axis) - y.mean(axis=axis),
+                          paired=True, confidence_level=confidence, n_resamples=N_RESAMPLES, method="percentile",
+                          vectorized=True, rng=np.random.default_rng(seed))
+    return (float(res.confidence_interval.low), float(res.confidence_interval.high))
 
 
 def mcnemar_exact(success_a, success_b) -> dict:

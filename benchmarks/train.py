@@ -71,6 +71,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--preprocessing", default=None,
                     help="image-relative-v1 | image-relative-v2 (default: v2, which adds the goal direction and size)")
     ap.add_argument("--batch-size", type=int, default=256, help="minibatch size (default: 256)")
+    ap.add_argument("--shaping", default="none",
+                    help="none | log: add k (phi(s') - phi(s)), phi = -ln(goal error + 0.1 px), to each decision's reward")
+    ap.add_argument("--shaping-scale", type=float, default=1.0, help="k of --shaping log (default: 1)")
     ap.add_argument("--gradient-steps", type=int, default=1,
                     help="SAC: gradient steps per vector step (default: 1)")
     ap.add_argument("--seed", type=int, default=0)
@@ -99,7 +102,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound: float, randomize: dict | None,
-             decision_every: int = 1, preprocessing: str = "image-relative-v1", action: str = "twist"):
+             decision_every: int = 1, preprocessing: str = "image-relative-v1", action: str = "twist",
+             shaping: str = "none", shaping_scale: float = 1.0):
     """The training env: gymnasium.make(env_id) [-> ScenarioRandomizer] -> ServoPolicyEnv."""
     import gymnasium as gym
 
@@ -111,7 +115,7 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
     if randomize is not None:
         env = ScenarioRandomizer(env, **randomize)
     return ServoPolicyEnv(env, residual=residual, residual_bound=residual_bound, decision_every=decision_every,
-                          preprocessing=preprocessing, action=action)
+                          preprocessing=preprocessing, action=action, shaping=shaping, shaping_scale=shaping_scale)
 
 
 class _EnvFactory:
@@ -212,6 +216,11 @@ def _check(a):
     from controllers.policy_input import LATEST, check_preprocessing
 
     a.preprocessing = check_preprocessing(a.preprocessing or LATEST)
+    from controllers.error_scaled import check_shaping
+
+    check_shaping(a.shaping)
+    if not (math.isfinite(a.shaping_scale) and a.shaping_scale > 0):
+        raise ValueError(f"--shaping-scale must be a positive number, got {a.shaping_scale}")
     if a.action is None:
         a.action = "twist" if a.residual else "error-scaled"
     check_action(a.action)
@@ -282,11 +291,12 @@ def _train(a, argv) -> int:
         from controllers.vector_training import VectorPolicyEnv
 
         vec = VectorPolicyEnv(a.env, a.vector, env_kwargs, a.residual, a.residual_bound, a.decision_every,
-                              preprocessing=a.preprocessing, action=a.action, randomize=randomize, expert=a.algo == "bc")
+                              preprocessing=a.preprocessing, action=a.action, randomize=randomize, expert=a.algo == "bc",
+                              shaping=a.shaping, shaping_scale=a.shaping_scale)
         a.n_envs = a.vector
     else:
         factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every,
-                                 a.preprocessing, a.action) for _ in range(a.n_envs)]
+                                 a.preprocessing, a.action, a.shaping, a.shaping_scale) for _ in range(a.n_envs)]
         vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
     vec.seed(a.seed)
     log_std = a.log_std_init if a.log_std_init is not None else (-1.0 if a.residual else -0.5)
@@ -403,6 +413,8 @@ def _train(a, argv) -> int:
         "preprocessing": a.preprocessing,
         "action": a.action,
         "time_budget_min": a.time_budget,
+        "shaping": a.shaping,
+        "shaping_scale": a.shaping_scale,
         "wall_time_s": round(train_wall, 1),
         "eval_wall_time_s": round(eval_wall[0], 1),
         "cpu_count": os.cpu_count(),

@@ -26,12 +26,40 @@ import numpy as np
 
 from controllers.policy_input import goal_rms_px
 
-__all__ = ["ACTIONS", "ERROR_SCALE_PX", "check_action", "error_gain", "scale_action"]
+__all__ = ["ACTIONS", "ERROR_SCALE_PX", "SHAPINGS", "LOG_EPS_PX", "check_action", "check_shaping", "error_gain",
+           "scale_action", "log_potential"]
 
 #: The action parametrisations of a policy acting alone.
 ACTIONS = ("twist", "error-scaled")
 #: The goal error (RMS px) from which the full action range is available.
 ERROR_SCALE_PX = 50.0
+
+
+#: Learner-side shaping added to the env's reward: none, or the log potential below.
+SHAPINGS = ("none", "log")
+#: Offset of the log potential (px): bounds it at the goal, far below the 1 px tolerance.
+LOG_EPS_PX = 0.1
+
+
+def check_shaping(name) -> str:
+    if name not in SHAPINGS:
+        raise ValueError(f"unknown shaping {name!r}; valid choices: {', '.join(SHAPINGS)}")
+    return name
+
+
+def log_potential(features, desired) -> np.ndarray:
+    """``phi = -ln(e + LOG_EPS_PX)`` with ``e = mean_i |s_i - s*_i|`` (px), the goal error of the -v1 reward.
+
+    The learner's shaping ``--shaping log`` adds ``k (phi(s') - phi(s))`` per decision to the env's
+    reward: halving the error earns ``k ln 2`` at 200 px and at 2 px alike, where the env's
+    ``"progress"`` reward (linear in px) pays a hundred times less for the last pixels. It telescopes
+    like ``"progress"`` (an episode adds ``k ln((e_0 + eps) / (e_end + eps))``), so quitting still
+    never beats reaching the goal.
+    """
+    d = np.asarray(features, dtype=np.float64) - np.asarray(desired, dtype=np.float64)
+    n = d.shape[-1] // 2
+    e = np.sqrt(d[..., 0::2] ** 2 + d[..., 1::2] ** 2).sum(axis=-1) / n
+    return -np.log(e + LOG_EPS_PX)
 
 
 def check_action(name) -> str:

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controllers.error_scaled import check_action, scale_action
+from controllers.error_scaled import check_action, check_shaping, log_potential, scale_action
 from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 
@@ -48,6 +48,8 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     preprocessing : "image-relative-v1" (default) | "image-relative-v2", see :mod:`controllers.policy_input`.
     action : "twist" (default) | "error-scaled" (policies acting alone, see
         :mod:`controllers.error_scaled`: the gain follows the current goal error at every env step).
+    shaping, shaping_scale : "none" (default) | "log" and its k: ``k (phi(s') - phi(s))`` added to
+        each decision's reward (:func:`controllers.error_scaled.log_potential`).
 
     The reset and step infos are passed through untouched (they hold the
     ground truth for metrics); the policy input is built from the observation
@@ -56,10 +58,11 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, residual: str | None = None, residual_bound: float = 2.0,
                  decision_every: int = 1, base_params: dict | None = None, preprocessing: str = PREPROCESSING,
-                 action: str = "twist"):
+                 action: str = "twist", shaping: str = "none", shaping_scale: float = 1.0):
         gym.utils.RecordConstructorArgs.__init__(self, residual=residual, residual_bound=residual_bound,
                                                  decision_every=decision_every, base_params=base_params,
-                                                 preprocessing=preprocessing, action=action)
+                                                 preprocessing=preprocessing, action=action, shaping=shaping,
+                                                 shaping_scale=shaping_scale)
         gym.Wrapper.__init__(self, env)
         self.residual = None if residual is None else check_mode(residual)
         self.residual_bound = check_bound(residual_bound)
@@ -67,6 +70,10 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.base_params = dict(base_params or {})
         self.preprocessing = check_preprocessing(preprocessing)
         self.action = check_action(action)
+        self.shaping = check_shaping(shaping)
+        self.shaping_scale = float(shaping_scale)
+        if not (np.isfinite(self.shaping_scale) and self.shaping_scale > 0):
+            raise ValueError(f"shaping_scale must be a positive number, got {shaping_scale!r}")
         if self.action != "twist" and self.residual is not None:
             raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
         n_points = env.observation_space["features"].shape[0] // 2
@@ -101,6 +108,7 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action):
         scale = None if self._ctx is None else self._ctx.action_scale
         total = 0.0
+        phi0 = None if self.shaping == "none" else log_potential(self._obs["features"], self._obs["desired"])
         for j in range(self.decision_every):
             a = compose_action(action, self.residual_bound, self.residual, *self._twists, action_scale=scale)
             if self.action == "error-scaled":
@@ -110,5 +118,7 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if terminated or truncated or j == self.decision_every - 1:
                 break
             self._update_twists(obs)
+        if phi0 is not None:
+            total += self.shaping_scale * (float(log_potential(obs["features"], obs["desired"])) - float(phi0))
         info = {**info, "env_steps": j + 1}  # env steps this decision took (the episode may end early)
         return self._vector(obs), total, terminated, truncated, info

@@ -29,7 +29,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from controllers.contexts import ContextStack
-from controllers.error_scaled import check_action, scale_action
+from controllers.error_scaled import check_action, check_shaping, log_potential, scale_action
 from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.training_env import check_decision_every
@@ -53,12 +53,14 @@ class VectorPolicyEnv(VecEnv):
         (the env's own sampler, as ``--no-randomize``).
     expert : bool, default False
         Keep planned-ibvs's twists at every observation, for :meth:`expert_outputs` (imitation).
+    shaping, shaping_scale : "none" (default) | "log", and its k: the learner's shaping
+        ``k (phi(s') - phi(s))`` added to each decision's reward (:func:`controllers.error_scaled.log_potential`).
     """
 
     def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None, residual: str | None = None,
                  residual_bound: float = 2.0, decision_every: int = 1, base_params: dict | None = None,
                  preprocessing: str = PREPROCESSING, action: str = "twist", randomize: dict | None = None,
-                 expert: bool = False):
+                 expert: bool = False, shaping: str = "none", shaping_scale: float = 1.0):
         import gymnasium as gym
 
         import vs_env
@@ -74,6 +76,10 @@ class VectorPolicyEnv(VecEnv):
         if self.action != "twist" and self.residual is not None:
             raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
         self.randomize = None if randomize is None else randomizer_config(**randomize)
+        self.shaping = check_shaping(shaping)
+        self.shaping_scale = float(shaping_scale)
+        if not (np.isfinite(self.shaping_scale) and self.shaping_scale > 0):
+            raise ValueError(f"shaping_scale must be a positive number, got {shaping_scale!r}")
         self.venv = gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode="vector_entry_point",
                                  autoreset_mode="disabled", ground_truth=False, **dict(env_kwargs or {}))
         B = self.venv.num_envs
@@ -214,6 +220,11 @@ class VectorPolicyEnv(VecEnv):
             a = np.clip(a / np.maximum(g, 1e-12)[:, None], -1.0, 1.0)
         return a.astype(np.float32)
 
+    def _potential(self):
+        if self.shaping == "none":
+            return None
+        return log_potential(self._obs["features"], self._obs["desired"])
+
     def step_async(self, actions) -> None:
         a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
         if not np.all(np.isfinite(a)):
@@ -227,6 +238,7 @@ class VectorPolicyEnv(VecEnv):
         done = np.zeros(B, bool)
         terminated = np.zeros(B, bool)
         ending = {}
+        phi0 = self._potential()
         for j in range(self.decision_every):
             obs, reward, term, trunc, info = self.venv.step(self._env_actions(self._actions))
             live = ~done
@@ -243,6 +255,8 @@ class VectorPolicyEnv(VecEnv):
                 break
             self._update_twists()
         self._update_twists()
+        if phi0 is not None:  # the ending observation of a finished sub-env is still in self._obs here
+            total += self.shaping_scale * (self._potential() - phi0)
         infos = [{"env_steps": int(steps[b])} for b in range(B)]
         if done.any():
             rows = np.flatnonzero(done)

@@ -125,3 +125,59 @@ def test_median_interval_is_deterministic_and_matches_the_order_statistic_interv
     assert median_interval(np.append(x, np.nan)) == median_interval(x)
     assert all(math.isnan(v) for v in median_interval([1.0]))
     assert median_interval([2.0, 2.0, 2.0]) == (2.0, 2.0)
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    from benchmarks.stats import iqm
+
+    # Oracle: rliable's definition written out, the mean of the 2nd and 3rd quarters of the sorted scores.
+    x = np.array([0.9, 0.1, 0.5, 0.3, 0.7, 0.2, 0.8, 0.4])
+    assert iqm(x) == pytest.approx(np.mean(np.sort(x)[2:6]), rel=1e-15)
+    assert iqm(np.array([[0.2, 0.4], [0.6, 0.8]])) == pytest.approx(0.5, rel=1e-15)
+    with pytest.raises(ValueError, match="finite"):
+        iqm([0.1, np.nan])
+
+
+def test_iqm_interval_matches_the_exact_bootstrap_distribution():
+    """Oracle: all 3^3 equally likely resamples of 3 runs (one suite), enumerated."""
+    import itertools
+
+    from scipy import stats as st
+
+    from benchmarks.stats import iqm_interval
+
+    runs = np.array([0.1, 0.5, 0.9])
+    exact = np.array([st.trim_mean(runs[list(i)], 0.25) for i in itertools.product(range(3), repeat=3)])
+    lo, hi = iqm_interval(runs[:, None], n_resamples=20000)
+    # The exact distribution is discrete (27 atoms): its quantiles are the inverse of its CDF.
+    assert lo == pytest.approx(np.quantile(exact, 0.025, method="inverted_cdf"), abs=1e-12)
+    assert hi == pytest.approx(np.quantile(exact, 0.975, method="inverted_cdf"), abs=1e-12)
+    # A finer check on 5 runs (3125 atoms): the Monte-Carlo quantiles within a fraction of the atom spacing.
+    runs5 = np.array([0.0, 0.2, 0.3, 0.6, 1.0])
+    exact5 = np.array([st.trim_mean(runs5[list(i)], 0.25) for i in itertools.product(range(5), repeat=5)])
+    lo5, hi5 = iqm_interval(runs5[:, None], n_resamples=20000)
+    assert lo5 == pytest.approx(np.quantile(exact5, 0.025, method="inverted_cdf"), abs=0.04)
+    assert hi5 == pytest.approx(np.quantile(exact5, 0.975, method="inverted_cdf"), abs=0.04)
+    assert all(np.isnan(iqm_interval([[0.3, 0.4]])))  # one seed: no interval
+    with pytest.raises(ValueError, match="finite"):
+        iqm_interval([[0.1], [np.inf]])
+
+
+def test_paired_difference_interval_agrees_with_the_wald_interval_on_many_episodes():
+    from benchmarks.stats import paired_difference_interval
+
+    # Oracle: the Wald interval of a paired difference, d +- z sqrt(b + c - (b - c)^2 / n) / n, close to the
+    # bootstrap's when n is large; and the pairing: a shared outcome narrows the interval.
+    rng = np.random.default_rng(0)
+    n = 400
+    a = rng.uniform(size=n) < 0.55
+    b = a.copy()
+    flip = rng.uniform(size=n) < 0.2
+    b[flip] = ~b[flip]
+    lo, hi = paired_difference_interval(a, b)
+    nb, nc = np.sum(a & ~b), np.sum(~a & b)
+    d, se = (nb - nc) / n, np.sqrt(nb + nc - (nb - nc) ** 2 / n) / n
+    assert lo == pytest.approx(d - 1.96 * se, abs=0.25 * se) and hi == pytest.approx(d + 1.96 * se, abs=0.25 * se)
+    assert paired_difference_interval(a, a) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="booleans"):
+        paired_difference_interval(a.astype(int), b)

@@ -37,7 +37,8 @@ def _single(b_seed, **kw):
     dict(decision_every=10, preprocessing=LATEST, action="error-scaled"),
     dict(decision_every=10, residual="gain", residual_bound=2.0),
     dict(decision_every=3, preprocessing="image-relative-v1"),
-], ids=["error-scaled-v2", "residual-gain", "twist-v1"])
+    dict(decision_every=10, preprocessing=LATEST, action="error-scaled", shaping="log", shaping_scale=2.0),
+], ids=["error-scaled-v2", "residual-gain", "twist-v1", "log-shaping"])
 def test_every_sub_envs_first_episode_is_the_single_training_envs(kw):
     B, seed = 4, 11
     venv = VectorPolicyEnv(V1, B, randomize=RANDOMIZE, **kw)
@@ -266,3 +267,32 @@ def test_dagger_fits_planned_ibvs_labels_and_aggregates_the_learners_states():
     err = lambda m: float(np.mean((m.predict(X, deterministic=True)[0] - Y) ** 2))  # noqa: E731
     assert np.isfinite(hist[-1]["loss"]) and err(model) < 0.5 * err(untrained)
     venv.close()
+
+
+def test_log_shaping_telescopes_to_the_log_error_ratio_of_the_episode():
+    """Oracle: the env's own rewards (shaping off) and the goal errors it reports at both ends of the episode."""
+    from controllers.error_scaled import LOG_EPS_PX
+
+    opts = {"rotation_deg": 60.0, "translation": 0.05}
+    plain = ServoPolicyEnv(gym.make(V1), decision_every=10, preprocessing=LATEST, action="error-scaled")
+    shaped = ServoPolicyEnv(gym.make(V1), decision_every=10, preprocessing=LATEST, action="error-scaled",
+                            shaping="log", shaping_scale=1.5)
+    plain.reset(seed=3, options=opts)
+    shaped.reset(seed=3, options=opts)
+    mean_err = lambda env: float(np.mean(np.linalg.norm(  # noqa: E731
+        np.float64(env._obs["features"]).reshape(-1, 2) - np.float64(env._obs["desired"]).reshape(-1, 2), axis=1)))
+    e0 = mean_err(shaped)
+    diff = 0.0
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        r = rng.uniform(-0.5, 0.5, 6).astype(np.float32)
+        _, rp, tp, up, _ = plain.step(r)
+        _, rs, ts, us, _ = shaped.step(r)
+        diff += rs - rp
+        assert (tp, up) == (ts, us)
+        if tp or up:
+            break
+    expected = 1.5 * np.log((e0 + LOG_EPS_PX) / (mean_err(shaped) + LOG_EPS_PX))
+    assert diff == pytest.approx(expected, rel=1e-9, abs=1e-9)
+    with pytest.raises(ValueError, match="shaping"):
+        ServoPolicyEnv(gym.make(V1), shaping="exp")

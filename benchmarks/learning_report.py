@@ -1,0 +1,170 @@
+"""Every learning run evaluated on the unchanged suites, summarised over seeds: ``docs/results/learning.md``.
+
+    python -m benchmarks.learning_report [--runs docs/results/learning] [--episodes N] [--backend process]
+
+A run is a folder ``<algo>_s<seed>`` holding what ``vs-train`` wrote (``policy.zip``,
+``train_meta.json``, ``eval.csv``). Each run's final policy runs the v2 ``default`` and
+``large`` suites (all their episodes unless ``--episodes``), beside planned-ibvs on the same
+episodes; the residual runs also run ``calibration`` (216 episodes), compared with
+planned-ibvs episode by episode.
+
+Written to ``RUNS/summary.json`` and ``RUNS/summary.md``:
+
+* every seed's success (Wilson 95% interval) on each suite, its env steps and wall time;
+* per algorithm, the interquartile mean over (seeds x suites) of the success rates with its
+  stratified-bootstrap 95% interval (:func:`benchmarks.stats.iqm_interval`, as rliable);
+* per residual run on ``calibration``: the paired success difference against planned-ibvs
+  with its bootstrap interval (:func:`benchmarks.stats.paired_difference_interval`) and
+  McNemar's exact test (:func:`benchmarks.stats.compare_paired`).
+
+Episodes are cached under ``RUNS/bench/`` (the runner resumes), so a re-run only computes
+what is new.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+
+import numpy as np
+
+__all__ = ["main", "discover_runs", "summarise"]
+
+SUITES = ("default", "large")
+RUN_NAME = re.compile(r"^(?P<algo>[a-z0-9-]+)_s(?P<seed>\d+)$")
+
+
+def discover_runs(root: str) -> dict:
+    """{algo: {seed: run folder}} of the folders ``<algo>_s<seed>`` under ``root`` that hold a policy."""
+    out = {}
+    for name in sorted(os.listdir(root)):
+        m = RUN_NAME.match(name)
+        path = os.path.join(root, name)
+        if m and os.path.isfile(os.path.join(path, "policy.zip")):
+            out.setdefault(m["algo"], {})[int(m["seed"])] = path
+    return out
+
+
+def _rows(suite_name, spec, out_dir, episodes, backend):
+    from benchmarks.runner import run_benchmark
+    from benchmarks.suites import get_suite
+
+    suite = get_suite(suite_name)
+    return run_benchmark(suite, [spec], out_dir, episodes, seed=0, backend=backend, progress=False)
+
+
+def _episode_arrays(rows):
+    succ = np.array([r["success"] == "true" for r in rows])
+    f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
+    return succ, f("final_error_px"), f("max_tracking_error_px")
+
+
+def summarise(results: dict) -> dict:
+    """Per-algorithm IQM and interval from ``results[algo][seed][suite] = success rate``."""
+    from benchmarks.stats import iqm, iqm_interval
+
+    out = {}
+    for algo, seeds in results.items():
+        order = sorted(seeds)
+        M = np.array([[seeds[s][k] for k in SUITES] for s in order])
+        lo, hi = iqm_interval(M)
+        out[algo] = {"seeds": order, "scores": M.tolist(), "iqm": iqm(M), "iqm_ci": [lo, hi],
+                     "best_seed": int(order[int(np.argmax(M[:, 0]))])}
+    return out
+
+
+def main(argv=None) -> int:
+    from benchmarks.runner import ControllerSpec
+    from benchmarks.stats import compare_paired, paired_difference_interval, wilson_interval
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", default="docs/results/learning")
+    ap.add_argument("--episodes", type=int, default=None, help="episodes per suite (default: the suite's size)")
+    ap.add_argument("--backend", default="process", help="runner backend (default: process)")
+    a = ap.parse_args(argv)
+    runs = discover_runs(a.runs)
+    if not runs:
+        raise SystemExit(f"no runs (<algo>_s<seed>/policy.zip) under {a.runs}")
+    bench = os.path.join(a.runs, "bench")
+    base = ControllerSpec("planned-ibvs")
+    record = {"episodes": a.episodes, "runs": {}, "planned-ibvs": {}}
+    for suite in SUITES + ("calibration",):
+        rows = _rows(suite, base, os.path.join(bench, "planned-ibvs", suite), a.episodes, a.backend)
+        s, _, _ = _episode_arrays(rows)
+        record["planned-ibvs"][suite] = {"n": int(s.size), "successes": int(s.sum()), "ci": wilson_interval(int(s.sum()), s.size)}
+    base_calib = _episode_arrays(_rows("calibration", base, os.path.join(bench, "planned-ibvs", "calibration"),
+                                       a.episodes, a.backend))
+    results = {}
+    for algo, seeds in runs.items():
+        for seed, path in sorted(seeds.items()):
+            run = os.path.basename(path)
+            with open(os.path.join(path, "train_meta.json")) as f:
+                meta = json.load(f)
+            spec = ControllerSpec(run, "policy", {}, os.path.abspath(os.path.join(path, "policy.zip")))
+            entry = {"algo": algo, "seed": seed, "command": meta["command"], "steps": meta["steps"],
+                     "wall_time_s": meta["wall_time_s"], "suites": {}}
+            for suite in SUITES + (("calibration",) if meta.get("residual") else ()):
+                s, fe, te = _episode_arrays(_rows(suite, spec, os.path.join(bench, run, suite), a.episodes, a.backend))
+                entry["suites"][suite] = {"n": int(s.size), "successes": int(s.sum()),
+                                          "ci": wilson_interval(int(s.sum()), s.size),
+                                          "final_error_px_median": float(np.nanmedian(fe)),
+                                          "max_tracking_error_px_median": float(np.nanmedian(te))}
+                if suite == "calibration":
+                    bs, bf, bt = base_calib
+                    entry["versus_planned_ibvs"] = {
+                        "difference": float(s.mean() - bs.mean()),
+                        "difference_ci": paired_difference_interval(s, bs),
+                        **compare_paired(s, bs, fe, bf, te, bt)}
+            record["runs"][run] = entry
+            results.setdefault(algo, {})[seed] = {k: entry["suites"][k]["successes"] / entry["suites"][k]["n"]
+                                                  for k in SUITES}
+    record["summary"] = summarise(results)
+    with open(os.path.join(a.runs, "summary.json"), "w") as f:
+        json.dump(record, f, indent=2)
+    md = _markdown(record)
+    with open(os.path.join(a.runs, "summary.md"), "w") as f:
+        f.write(md)
+    print(md)
+    return 0
+
+
+def _markdown(rec) -> str:
+    pct = lambda x: f"{100 * x:.0f}%"  # noqa: E731
+    lines = ["# Learning runs on the unchanged v2 suites", "",
+             "Generated by `python -m benchmarks.learning_report`; every seed, final policies, "
+             "success with its Wilson 95% interval.", "",
+             "| run | env steps | wall (min) | " + " | ".join(f"`{s}` success" for s in SUITES) + " |",
+             "|---|---|---|" + "---|" * len(SUITES)]
+    pib = rec["planned-ibvs"]
+    lines.append("| planned-ibvs (reference) | - | - | " + " | ".join(
+        f"{pib[s]['successes']}/{pib[s]['n']} [{pct(pib[s]['ci'][0])}, {pct(pib[s]['ci'][1])}]" for s in SUITES) + " |")
+    for run, e in rec["runs"].items():
+        cells = [f"{e['suites'][s]['successes']}/{e['suites'][s]['n']} [{pct(e['suites'][s]['ci'][0])}, "
+                 f"{pct(e['suites'][s]['ci'][1])}]" for s in SUITES]
+        lines.append(f"| {run} | {e['steps']:,} | {e['wall_time_s'] / 60:.1f} | " + " | ".join(cells) + " |")
+    lines += ["", "Per algorithm: interquartile mean of the success rates over (seeds x suites), "
+              "stratified-bootstrap 95% interval over seeds.", "",
+              "| algorithm | seeds | IQM | 95% interval | best seed (on `default`) |", "|---|---|---|---|---|"]
+    for algo, s in rec["summary"].items():
+        ci = s["iqm_ci"]
+        ci_txt = "n/a (one seed)" if ci[0] != ci[0] else f"[{pct(ci[0])}, {pct(ci[1])}]"
+        lines.append(f"| {algo} | {len(s['seeds'])} | {pct(s['iqm'])} | {ci_txt} | {s['best_seed']} |")
+    calib = [(run, e) for run, e in rec["runs"].items() if "versus_planned_ibvs" in e]
+    if calib:
+        lines += ["", "Residual against planned-ibvs on `calibration` (paired, same episodes):", "",
+                  "| run | successes | planned-ibvs | difference [95% CI] | McNemar b/c, p | verdict |",
+                  "|---|---|---|---|---|---|"]
+        p = pib["calibration"]
+        for run, e in calib:
+            v, c = e["versus_planned_ibvs"], e["suites"]["calibration"]
+            lo, hi = v["difference_ci"]
+            lines.append(f"| {run} | {c['successes']}/{c['n']} | {p['successes']}/{p['n']} | "
+                         f"{100 * v['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] points | "
+                         f"{v['success']['b']}/{v['success']['c']}, {v['success']['p_value']:.2g} | {v['verdict']} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
