@@ -316,6 +316,8 @@ def _train(a, argv) -> int:
                     gradient_steps=a.gradient_steps,
                     gamma=a.gamma, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed, device="cpu",
                     verbose=0)
+    if a.init is not None:
+        arch = list(getattr(model.policy, "net_arch", arch))  # the loaded network's layers, not --net-arch's
     meta = {
         "algo": "PPO" if a.algo == "bc" else a.algo.upper(), "trained_by": a.algo, "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
         "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
