@@ -296,3 +296,31 @@ def test_log_shaping_telescopes_to_the_log_error_ratio_of_the_episode():
     assert diff == pytest.approx(expected, rel=1e-9, abs=1e-9)
     with pytest.raises(ValueError, match="shaping"):
         ServoPolicyEnv(gym.make(V1), shaping="exp")
+
+
+def test_learning_report_scores_every_seed_as_the_runner_does(vector_trained, tmp_path):
+    """Oracle: the benchmark runner on the same policy and episodes, called directly."""
+    import json
+    import shutil
+
+    from benchmarks import learning_report
+    from benchmarks.runner import ControllerSpec, run_benchmark
+    from benchmarks.stats import iqm
+    from benchmarks.suites import get_suite
+
+    for seed in (0, 1):
+        shutil.copytree(vector_trained, tmp_path / f"ppo_s{seed}", ignore=shutil.ignore_patterns("eval", "checkpoints"))
+    assert learning_report.main(["--runs", str(tmp_path), "--episodes", "2", "--backend", "serial"]) == 0
+    rec = json.loads((tmp_path / "summary.json").read_text())
+    rates = []
+    for suite in learning_report.SUITES:
+        spec = ControllerSpec("direct", "policy", {}, str(vector_trained / "policy.zip"))
+        rows = run_benchmark(get_suite(suite), [spec], str(tmp_path / "direct" / suite), 2, seed=0, backend="serial",
+                             progress=False)
+        rates.append(sum(r["success"] == "true" for r in rows) / 2)
+        for run in ("ppo_s0", "ppo_s1"):
+            assert rec["runs"][run]["suites"][suite]["successes"] == 2 * rates[-1]
+    s = rec["summary"]["ppo"]
+    assert s["seeds"] == [0, 1] and s["scores"] == [rates, rates]
+    assert s["iqm"] == pytest.approx(iqm([rates, rates]), abs=1e-15)
+    assert "| ppo_s0 |" in (tmp_path / "summary.md").read_text()
