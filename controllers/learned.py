@@ -49,7 +49,7 @@ __all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy
 META_MEMBER = "vs_env_policy.json"
 POLICY_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies")
 #: Benchmark name -> file in POLICY_DIR.
-SHIPPED = {"ppo": "ppo.zip", "residual-ppo": "residual_ppo.zip"}
+SHIPPED = {"ppo": "ppo.zip", "sac": "sac.zip", "residual-ppo": "residual_ppo.zip", "bc-dagger": "bc_dagger.zip"}
 ALGOS = ("PPO", "SAC")
 
 

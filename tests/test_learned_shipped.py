@@ -1,7 +1,7 @@
 """The shipped pretrained policies: they load, act deterministically, reach their documented figures, transfer to the arm.
 
-The figures are the README's ("Learned policies"), measured by the benchmark's
-own runner on the ``default`` suite's first ``N_EPISODES`` episodes (free camera,
+The figures are docs/learning.md's ("The shipped policies"), measured by the benchmark's
+own runner on the v2 ``default`` suite's first ``N_EPISODES`` episodes (FreeCamera-v1,
 serial backend, seed 0); the assertions keep a margin of one episode.
 """
 
@@ -20,22 +20,30 @@ from controllers.learned import LearnedAgent, shipped_policies
 
 N_EPISODES = 10
 #: name -> (documented successes out of N_EPISODES, documented median final error in px).
-DOCUMENTED = {"residual-ppo": (10, 0.192), "ppo": (0, 274.0)}
+DOCUMENTED = {"ppo": (1, 5.71), "sac": (0, 12.6), "residual-ppo": (10, 0.221), "bc-dagger": (5, 1.25)}
 SHIPPED = shipped_policies()
 
 
-def _run(name, tmp_path, env_id="vs_env/FreeCamera-v0", episodes=N_EPISODES):
+def _run(name, tmp_path, env_id=None, episodes=N_EPISODES):
     spec = ControllerSpec(name, "policy", {}, SHIPPED[name])
-    return run_benchmark(get_suite("default@v1"), [spec], str(tmp_path / name), episodes, seed=0, backend="serial",
+    return run_benchmark(get_suite("default"), [spec], str(tmp_path / name), episodes, seed=0, backend="serial",
                          env_id=env_id, progress=False)
 
 
-def test_both_policies_are_shipped_small_and_in_the_default_benchmark():
-    assert set(SHIPPED) == {"ppo", "residual-ppo"}
-    for path in SHIPPED.values():
+def test_every_policy_is_shipped_small_with_its_record_and_in_the_default_benchmark():
+    import json
+
+    from controllers.learned import POLICY_DIR, SHIPPED as FILES
+
+    assert set(SHIPPED) == {"ppo", "sac", "residual-ppo", "bc-dagger"}
+    for name, path in SHIPPED.items():
         assert os.path.getsize(path) < 2_000_000
+        record = os.path.join(POLICY_DIR, FILES[name].replace(".zip", ".train_meta.json"))
+        meta = json.load(open(record))
+        assert meta["env_id"] == "vs_env/FreeCamera-v1" and meta["steps"] > 0 and meta["command"].startswith("vs-train")
+        assert LearnedAgent(path).meta["preprocessing"] == "image-relative-v2"
     names = [s.name for s in resolve_controllers(["all"])]
-    assert "ppo" in names and "residual-ppo" in names and "planned-ibvs" in names
+    assert set(SHIPPED) | {"planned-ibvs"} <= set(names)
 
 
 @pytest.mark.parametrize("name", sorted(DOCUMENTED))
@@ -51,7 +59,7 @@ def test_shipped_policy_reaches_its_documented_figures(name, tmp_path):
 
 def test_shipped_policy_acts_deterministically(tmp_path):
     """Two agents on the same seeded episode: identical actions at every step."""
-    env_a, env_b = gym.make("vs_env/FreeCamera-v0"), gym.make("vs_env/FreeCamera-v0")
+    env_a, env_b = gym.make("vs_env/FreeCamera-v1"), gym.make("vs_env/FreeCamera-v1")
     a, b = LearnedAgent(SHIPPED["residual-ppo"]), LearnedAgent(SHIPPED["residual-ppo"])
     opts = {"rotation_deg": 100.0, "translation": 0.1, "calibration_error": 0.3}
     (oa, ia), (ob, ib) = env_a.reset(seed=9, options=opts), env_b.reset(seed=9, options=opts)
@@ -69,12 +77,12 @@ def test_shipped_policy_acts_deterministically(tmp_path):
 
 
 def test_free_camera_policy_transfers_to_the_arm(tmp_path):
-    """Same observation space on EyeInHand-v0; the residual policy servos the xArm6 on the first default episodes."""
-    free, arm = gym.make("vs_env/FreeCamera-v0"), gym.make("vs_env/EyeInHand-v0")
+    """Same observation space on EyeInHand-v1; the residual policy servos the xArm6 on the first default episodes."""
+    free, arm = gym.make("vs_env/FreeCamera-v1"), gym.make("vs_env/EyeInHand-v1")
     assert free.observation_space == arm.observation_space
     free.close()
     arm.close()
-    rows = _run("residual-ppo", tmp_path, env_id="vs_env/EyeInHand-v0", episodes=2)
+    rows = _run("residual-ppo", tmp_path, env_id="vs_env/EyeInHand-v1", episodes=2)
     assert [r["termination"] for r in rows] == ["success", "success"]
     assert all(float(r["final_error_px"]) < 1.0 for r in rows)
 
