@@ -293,7 +293,10 @@ def test_ctrl_c_prints_one_line_and_the_run_resumes(backend, tmp_path):
     cmd = [sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "--suite", "roll",
            "--controllers", "planned-ibvs,ibvs", "--backend", backend, "--workers", "2", "--quiet", "--no-figures",
            "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A shell's background job (nohup, `cmd &`) starts with SIGINT ignored, and children inherit that;
+    # the run under test must see Ctrl-C as a terminal would deliver it.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     csv_path = out / "episodes.csv"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
