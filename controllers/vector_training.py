@@ -26,20 +26,20 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from controllers.contexts import ContextStack
 from controllers.error_scaled import check_action, check_shaping, log_potential, scale_action
 from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.training_env import check_decision_every
+from vs_env.envs.sb3_vec_env import NativeVecEnv
 
 __all__ = ["VectorPolicyEnv"]
 
 _STEP_KEYS = ("termination", "is_success", "error_px", "tracking_error_px")
 
 
-class VectorPolicyEnv(VecEnv):
+class VectorPolicyEnv(NativeVecEnv):
     """B training envs on the native vector env (see the module docstring).
 
     Parameters
@@ -273,24 +273,5 @@ class VectorPolicyEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    # -- SB3's attribute protocol: one object serves every index -----------------------------
-
-    def _indices(self, indices):
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        raise ValueError(f"the sub-envs of a native vector env share their settings; cannot set {attr_name!r} per index")
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        method = getattr(self.venv, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._indices(indices)]
+    def _attr_owner(self):
+        return self  # the training env's own settings (residual, action, ...), not the raw vector env's

@@ -12,15 +12,10 @@ planned-ibvs on the same episodes when ``RUNS/summary.json`` holds it.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 
+from benchmarks.figures.learning_curve import _read
 from benchmarks.learning_report import discover_runs
-
-
-def _read(path):
-    with open(path, newline="") as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
 def main(argv=None):

@@ -17,12 +17,44 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-__all__ = ["SB3VectorEnv", "make_sb3_vec_env"]
+__all__ = ["SB3VectorEnv", "NativeVecEnv", "make_sb3_vec_env"]
 
 _STEP_KEYS = ("termination", "is_success", "error_px", "tracking_error_px")
 
 
-class SB3VectorEnv(VecEnv):
+class NativeVecEnv(VecEnv):
+    """SB3's attribute protocol for a ``VecEnv`` whose sub-envs are one object (``venv``, a native vector env).
+
+    ``get_attr`` reads :meth:`_attr_owner` (the vector env; a wrapper may answer itself), the
+    same value for every index; ``set_attr`` is refused, since the sub-envs share their settings.
+    """
+
+    def _attr_owner(self):
+        return self.venv
+
+    def _indices(self, indices):
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def get_attr(self, attr_name, indices=None):
+        value = getattr(self._attr_owner(), attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        raise ValueError(f"the sub-envs of a native vector env share their settings; cannot set {attr_name!r} per index")
+
+    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        method = getattr(self.venv, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._indices(indices)]
+
+
+class SB3VectorEnv(NativeVecEnv):
     """stable-baselines3's ``VecEnv`` interface on a :class:`~vs_env.envs.vector_env.VisualServoVectorEnv`."""
 
     def __init__(self, venv):
@@ -69,29 +101,6 @@ class SB3VectorEnv(VecEnv):
 
     def close(self) -> None:
         self.venv.close()
-
-    # -- the attribute protocol: one env object serves every index -----------------------------
-
-    def _indices(self, indices):
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
-
-    def get_attr(self, attr_name, indices=None):
-        value = getattr(self.venv, attr_name)
-        return [value for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        raise ValueError(f"the sub-envs of a native vector env share their settings; cannot set {attr_name!r} per index")
-
-    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        method = getattr(self.venv, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._indices(indices)]
 
 
 def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **env_kwargs) -> SB3VectorEnv:
