@@ -90,13 +90,11 @@ def main(argv=None) -> int:
     bench = os.path.join(a.runs, "bench")
     base = ControllerSpec("planned-ibvs")
     record = {"episodes": a.episodes, "runs": {}, "planned-ibvs": {}}
+    base_eps = {}  # planned-ibvs's episodes of every suite: the reference row and every paired comparison
     for suite in SUITES + ("calibration",):
-        rows = _rows(suite, base, os.path.join(bench, "planned-ibvs", suite), a.episodes, a.backend)
-        s, _, _ = _episode_arrays(rows)
+        base_eps[suite] = s, _, _ = _episode_arrays(
+            _rows(suite, base, os.path.join(bench, "planned-ibvs", suite), a.episodes, a.backend))
         record["planned-ibvs"][suite] = {"n": int(s.size), "successes": int(s.sum()), "ci": wilson_interval(int(s.sum()), s.size)}
-    base_eps = {suite: _episode_arrays(_rows(suite, base, os.path.join(bench, "planned-ibvs", suite), a.episodes, a.backend))
-                for suite in SUITES + ("calibration",)}
-    base_calib = base_eps["calibration"]
     results = {}
     for algo, seeds in runs.items():
         for seed, path in sorted(seeds.items()):
@@ -115,16 +113,12 @@ def main(argv=None) -> int:
                                           "max_tracking_error_px_median": float(np.nanmedian(te))}
                 bs, bf, bt = base_eps[suite]
                 paired = compare_paired(s, bs, fe, bf, te, bt)
+                difference = {"difference": float(s.mean() - bs.mean()), "difference_ci": paired_difference_interval(s, bs)}
                 entry["suites"][suite]["versus_planned_ibvs"] = {
-                    "difference": float(s.mean() - bs.mean()), "difference_ci": paired_difference_interval(s, bs),
-                    "mcnemar_b": paired["success"]["b"], "mcnemar_c": paired["success"]["c"],
+                    **difference, "mcnemar_b": paired["success"]["b"], "mcnemar_c": paired["success"]["c"],
                     "p_value": paired["success"]["p_value"], "verdict": paired["verdict"]}
-                if suite == "calibration":
-                    bs, bf, bt = base_calib
-                    entry["versus_planned_ibvs"] = {
-                        "difference": float(s.mean() - bs.mean()),
-                        "difference_ci": paired_difference_interval(s, bs),
-                        **compare_paired(s, bs, fe, bf, te, bt)}
+                if suite == "calibration":  # the residual's headline comparison, with every paired test
+                    entry["versus_planned_ibvs"] = {**difference, **paired}
             record["runs"][run] = entry
             results.setdefault(algo, {})[seed] = {k: entry["suites"][k]["successes"] / entry["suites"][k]["n"]
                                                   for k in SUITES}

@@ -27,7 +27,7 @@ import numpy as np
 from controllers.policy_input import goal_rms_px
 
 __all__ = ["ACTIONS", "ERROR_SCALE_PX", "SHAPINGS", "LOG_EPS_PX", "check_action", "check_shaping", "error_gain",
-           "scale_action", "log_potential"]
+           "scale_action", "log_potential", "check_shaping_scale", "check_action_for"]
 
 #: The action parametrisations of a policy acting alone.
 ACTIONS = ("twist", "error-scaled")
@@ -47,6 +47,20 @@ def check_shaping(name) -> str:
     return name
 
 
+def check_shaping_scale(k) -> float:
+    k = float(k)
+    if not (np.isfinite(k) and k > 0):
+        raise ValueError(f"shaping_scale must be a positive number, got {k!r}")
+    return k
+
+
+def check_action_for(action, residual) -> str:
+    """``action`` checked, and refused for a residual policy (which composes on planned-ibvs instead)."""
+    if check_action(action) != "twist" and residual is not None:
+        raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
+    return action
+
+
 def log_potential(features, desired) -> np.ndarray:
     """``phi = -ln(e + LOG_EPS_PX)`` with ``e = mean_i |s_i - s*_i|`` (px), the goal error of the -v1 reward.
 
@@ -56,10 +70,10 @@ def log_potential(features, desired) -> np.ndarray:
     like ``"progress"`` (an episode adds ``k ln((e_0 + eps) / (e_end + eps))``), so quitting still
     never beats reaching the goal.
     """
-    d = np.asarray(features, dtype=np.float64) - np.asarray(desired, dtype=np.float64)
-    n = d.shape[-1] // 2
-    e = np.sqrt(d[..., 0::2] ** 2 + d[..., 1::2] ** 2).sum(axis=-1) / n
-    return -np.log(e + LOG_EPS_PX)
+    from vs_env.envs.task import distance_sum  # the -v1 reward's own goal error, batch rows equal to single ones
+
+    n = np.shape(features)[-1] // 2
+    return -np.log(distance_sum(features, desired, n) / n + LOG_EPS_PX)
 
 
 def check_action(name) -> str:

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controllers.error_scaled import check_action, check_shaping, log_potential, scale_action
+from controllers.error_scaled import check_action_for, check_shaping, check_shaping_scale, log_potential, scale_action
 from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 
@@ -69,13 +69,9 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.decision_every = check_decision_every(decision_every)
         self.base_params = dict(base_params or {})
         self.preprocessing = check_preprocessing(preprocessing)
-        self.action = check_action(action)
+        self.action = check_action_for(action, self.residual)
         self.shaping = check_shaping(shaping)
-        self.shaping_scale = float(shaping_scale)
-        if not (np.isfinite(self.shaping_scale) and self.shaping_scale > 0):
-            raise ValueError(f"shaping_scale must be a positive number, got {shaping_scale!r}")
-        if self.action != "twist" and self.residual is not None:
-            raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
+        self.shaping_scale = check_shaping_scale(shaping_scale)
         n_points = env.observation_space["features"].shape[0] // 2
         self.observation_space = policy_space(n_points, self.residual is not None, self.preprocessing)
         self.action_space = spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32)

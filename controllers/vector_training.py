@@ -28,7 +28,7 @@ import numpy as np
 from gymnasium import spaces
 
 from controllers.contexts import ContextStack
-from controllers.error_scaled import check_action, check_shaping, log_potential, scale_action
+from controllers.error_scaled import check_action_for, check_shaping, check_shaping_scale, log_potential, scale_action
 from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
 from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.training_env import check_decision_every
@@ -72,14 +72,10 @@ class VectorPolicyEnv(NativeVecEnv):
         self.residual_bound = check_bound(residual_bound)
         self.decision_every = check_decision_every(decision_every)
         self.preprocessing = check_preprocessing(preprocessing)
-        self.action = check_action(action)
-        if self.action != "twist" and self.residual is not None:
-            raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
+        self.action = check_action_for(action, self.residual)
         self.randomize = None if randomize is None else randomizer_config(**randomize)
         self.shaping = check_shaping(shaping)
-        self.shaping_scale = float(shaping_scale)
-        if not (np.isfinite(self.shaping_scale) and self.shaping_scale > 0):
-            raise ValueError(f"shaping_scale must be a positive number, got {shaping_scale!r}")
+        self.shaping_scale = check_shaping_scale(shaping_scale)
         self.venv = gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode="vector_entry_point",
                                  autoreset_mode="disabled", ground_truth=False, **dict(env_kwargs or {}))
         B = self.venv.num_envs
