@@ -49,8 +49,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vs_env._checks import check_choice
+from vs_env._checks import as_bool, as_float, as_int, as_matrix, check_choice
 from vs_env.cameras import PinholeCamera, UnifiedCamera, fov_intrinsics
+from vs_env.envs.options import calibration_error_vector
 from vs_env.envs.scenarios import ScenarioConfig
 from vs_env.planning.timing import TIMING_LAWS
 from vs_env.sim.robots import ROBOTS
@@ -121,26 +122,43 @@ class EnvConfig:
         return cfg
 
     def _validate(self) -> None:
-        check_choice(self.robot, ROBOTS, "robot")
-        check_choice(self.camera, ("pinhole", "unified"), "camera")
-        check_choice(self.target, TARGETS, "target")
-        check_choice(self.features, ("analytic", "rendered"), "features")
-        check_choice(self.control, ("kinematic", "dynamic"), "control")
-        check_choice(self.reward, REWARDS, "reward")
-        check_choice(self.motion, ("general", "rotation", "translation"), "motion")
-        check_choice(self.timing, tuple(TIMING_LAWS), "timing")
-        check_choice(self.plan_failure, PLAN_FAILURES, "plan_failure")
-        for name in ("dt", "plan_duration", "v_max", "w_max", "min_depth", "success_tol_px"):
-            _check_number(name, getattr(self, name), positive=True)
+        """Parse every field with the typed layer (:mod:`vs_env._checks`), store it in its one type, refuse conflicts."""
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        for name, choices in (("robot", ROBOTS), ("camera", ("pinhole", "unified")), ("target", TARGETS),
+                              ("features", ("analytic", "rendered")), ("control", ("kinematic", "dynamic")),
+                              ("reward", REWARDS), ("motion", ("general", "rotation", "translation")),
+                              ("timing", tuple(TIMING_LAWS)), ("plan_failure", PLAN_FAILURES)):
+            check_choice(getattr(self, name), choices, name)
+        for name in ("width", "height"):
+            put(name, as_int(getattr(self, name), name, lo=1))
+        if self.K is not None:
+            put("K", as_matrix(self.K, (3, 3), "K"))
+        if self.fov_deg is not None:
+            put("fov_deg", as_float(self.fov_deg, "fov_deg", lo=0.0, hi=180.0, lo_open=True, hi_open=True))
+        put("xi", as_float(self.xi, "xi", lo=0.0, hi=1.0))
+        for name in ("dt", "plan_duration", "v_max", "w_max", "min_depth", "success_tol_px", "depth_error"):
+            put(name, as_float(getattr(self, name), name, lo=0.0, lo_open=True))
         for name in ("noise_px", "settle_time", "reward_scale", "success_bonus", "failure_penalty"):
-            _check_number(name, getattr(self, name), positive=False)
+            put(name, as_float(getattr(self, name), name, lo=0.0))
+        for name in ("allow_feature_loss", "reference_limits"):
+            put(name, as_bool(getattr(self, name), name))
+        put("max_tries", as_int(self.max_tries, "max_tries", lo=1))
+        put("calibration_error", calibration_error_vector(self.calibration_error, "calibration_error"))
+        if self.max_episode_steps is not None:
+            put("max_episode_steps", as_int(self.max_episode_steps, "max_episode_steps", lo=1))
         if self.time_limit is not None:
-            _check_number("time_limit", self.time_limit, positive=True, what="a positive number of seconds")
-        if self.max_episode_steps is not None and not (isinstance(self.max_episode_steps, (int, np.integer))
-                                                       and self.max_episode_steps >= 1):
-            raise ValueError(f"max_episode_steps must be an integer >= 1, got {self.max_episode_steps!r}")
-        if not (isinstance(self.max_tries, (int, np.integer)) and self.max_tries >= 1):
-            raise ValueError(f"max_tries must be an integer >= 1, got {self.max_tries!r}")
+            put("time_limit", as_float(self.time_limit, "time_limit", lo=0.0, lo_open=True))
+        if self.time_limit is not None and self.max_episode_steps is not None:
+            raise ValueError(f"time_limit ({self.time_limit} s) and max_episode_steps ({self.max_episode_steps}) both set "
+                             "the episode's length; give one of them")
+        if self.plan_duration < 2 * self.dt:
+            raise ValueError(f"dt = {self.dt} s must be at most half of plan_duration = {self.plan_duration} s: the "
+                             "reference needs at least two steps to be tracked")
+        seconds = self.time_limit if self.time_limit is not None else 1.5 * self.plan_duration
+        if self.max_episode_steps is None and round(seconds / self.dt) < 1:
+            raise ValueError(f"the episode ({seconds} s) must last at least one step of dt = {self.dt} s")
         if self.robot == "free" and self.control == "dynamic":
             raise ValueError("control='dynamic' needs an arm; the free-flying camera is kinematic")
         if self.camera == "unified" and self.target == "nonplanar9":
@@ -151,9 +169,6 @@ class EnvConfig:
         if self.reference_limits and (self.camera != "pinhole" or self.target == "lines4"):
             raise ValueError("reference_limits=True plans with plan_within_limits, which takes a pinhole camera and "
                              "point targets (square4, plane8, nonplanar9)")
-        depth = self.depth_error
-        if not (isinstance(depth, (int, float)) and math.isfinite(depth) and depth > 0):
-            raise ValueError(f"depth_error is the factor d-hat*/d* and must be positive, got {depth!r}")
 
     # -- derived ---------------------------------------------------------------------------
 
@@ -196,7 +211,7 @@ def make_camera(cfg: EnvConfig):
     ``f = (H/2)(cos(fov/2) + xi)/sin(fov/2)`` for the unified one (a ray at angle a
     images at radius ``f sin a/(cos a + xi)``).
     """
-    width, height = int(cfg.width), int(cfg.height)
+    width, height = cfg.width, cfg.height
     K = cfg.K
     if K is None:
         fov = DEFAULT_FOV_DEG[cfg.camera] if cfg.fov_deg is None else float(cfg.fov_deg)
@@ -209,10 +224,3 @@ def make_camera(cfg: EnvConfig):
         return UnifiedCamera(K, cfg.xi, width, height)
     return PinholeCamera(K, width, height)
 
-
-def _check_number(name, value, positive: bool, what: str | None = None) -> None:
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > 0 if positive else value >= 0)
-    if not ok:
-        what = what or ("a positive finite number" if positive else "a non-negative finite number")
-        raise ValueError(f"{name} must be {what}, got {value!r}")

@@ -10,18 +10,19 @@ the image), ``motion`` and ``target`` (must be the env's).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from vs_env._checks import as_matrix
+from vs_env._checks import as_float, as_matrix, as_vector, check_choice
 
-__all__ = ["ResetRequest", "parse_options", "calibrated_K", "rigid_pose", "check_rotation_option",
+__all__ = ["ResetRequest", "parse_options", "calibrated_K", "calibration_error_vector", "rigid_pose", "check_rotation_option",
            "check_translation_option", "OPTION_KEYS", "MAX_TRANSLATION"]
 
 #: Largest initial translation a reset option may ask for (m): beyond it the target shrinks to a few pixels.
 MAX_TRANSLATION = 1.0
+#: Largest relative calibration error (+1,000%): beyond it K-hat is a different camera, not a miscalibrated one.
+MAX_CALIBRATION_ERROR = 10.0
 OPTION_KEYS = frozenset(
     {"cdMo", "cMo", "rotation_deg", "axis", "translation", "calibration_error", "depth_error", "noise_px", "motion", "target"}
 )
@@ -76,52 +77,50 @@ class ResetRequest:
 def parse_options(opts: dict | None, *, target_name: str, motion: str, noise_px: float, calibration_error,
                   depth_error: float, max_noise_px: float) -> ResetRequest:
     """Validate the reset options against the env's defaults (``ValueError`` naming the bad one)."""
-    opts = dict(opts or {})
+    if opts is None:
+        opts = {}
+    if not isinstance(opts, dict):
+        raise ValueError(f"reset options must be a dict (or None), got {type(opts).__name__} {opts!r:.60}")
+    opts = dict(opts)
     unknown = set(opts) - OPTION_KEYS
     if unknown:
-        raise ValueError(f"unknown reset options {sorted(unknown)}; valid: {sorted(OPTION_KEYS)}")
+        raise ValueError(f"unknown reset options {sorted(unknown, key=str)}; valid: {sorted(OPTION_KEYS)}")
     if "target" in opts and opts["target"] != target_name:
         raise ValueError(
             f"options['target'] = {opts['target']!r} differs from the env's target {target_name!r}; "
             "the observation space depends on the target: make another env with target=..."
         )
-    motion = opts.get("motion", motion)
-    if motion not in ("general", "rotation", "translation"):
-        raise ValueError(f"unknown motion {motion!r}; valid choices: general, rotation, translation")
-    if motion == "rotation" and np.any(np.asarray(opts.get("translation", 0.0), float) != 0):
+    motion = check_choice(opts.get("motion", motion), ("general", "rotation", "translation"), "options['motion']")
+    if "translation" in opts and opts["translation"] is not None:
+        check_translation_option(opts["translation"])
+    if "rotation_deg" in opts and opts["rotation_deg"] is not None:
+        check_rotation_option(opts["rotation_deg"])
+    if motion == "rotation" and opts.get("translation") is not None and np.any(np.asarray(opts["translation"], float) != 0):
         raise ValueError("motion='rotation' plans a pure rotation: the translation option must be 0 (or absent)")
-    if motion == "translation" and np.any(np.asarray(opts.get("rotation_deg", 0.0), float) != 0):
+    if motion == "translation" and opts.get("rotation_deg") is not None and np.any(np.asarray(opts["rotation_deg"], float) != 0):
         raise ValueError("motion='translation' plans a pure translation: rotation_deg must be 0 (or absent)")
-    noise = float(opts.get("noise_px", noise_px))
-    if not (math.isfinite(noise) and 0.0 <= noise <= max_noise_px):
-        raise ValueError(f"noise_px must be a finite number in [0, {max_noise_px:g}] px (a quarter of the image), got {noise}")
-    err = _calibration_error(opts.get("calibration_error", calibration_error))
-    depth_factor = float(opts.get("depth_error", depth_error))
-    if not (math.isfinite(depth_factor) and depth_factor > 0):
-        raise ValueError(f"depth_error is the factor d-hat*/d* and must be positive, got {depth_factor}")
+    noise = as_float(opts.get("noise_px", noise_px), "options['noise_px']", lo=0.0, hi=max_noise_px)
+    err = calibration_error_vector(opts.get("calibration_error", calibration_error), "options['calibration_error']")
+    depth_factor = as_float(opts.get("depth_error", depth_error), "options['depth_error'] (the factor d-hat*/d*)",
+                            lo=0.0, lo_open=True)
     req = ResetRequest(motion, noise, err, depth_factor)
     for key in ("cdMo", "cMo"):
         if key in opts:
             setattr(req, key, rigid_pose(opts[key], f"options['{key}']"))
-    if opts.get("rotation_deg") is not None:
-        check_rotation_option(opts["rotation_deg"])
-        req.rotation_deg = opts["rotation_deg"]
-    if opts.get("translation") is not None:
-        check_translation_option(opts["translation"])
-        req.translation = opts["translation"]
-    req.axis = opts.get("axis")
+    req.rotation_deg, req.translation = opts.get("rotation_deg"), opts.get("translation")
+    if opts.get("axis") is not None:
+        axis = as_vector(opts["axis"], "options['axis']", (3,))
+        if not np.any(axis):
+            raise ValueError("options['axis'] must be a non-zero 3-vector (in the desired camera frame), got [0, 0, 0]")
+        req.axis = opts["axis"]
     return req
 
 
-def _calibration_error(err) -> np.ndarray:
-    e = np.asarray(err, float)
-    if e.ndim == 0:
-        e = np.full(4, float(e))
-    if e.shape != (4,) or not np.all(np.isfinite(e)):
-        raise ValueError(f"calibration_error must be a finite scalar or a 4-vector (fx, fy, cx, cy), got {err!r}")
-    if np.any(e <= -1):
-        raise ValueError(f"calibration_error must be > -1 (relative error), got {err!r}")
-    return e
+def calibration_error_vector(err, name: str = "calibration_error") -> np.ndarray:
+    """Relative errors of (fx, fy, cx, cy): a scalar (all four) or a 4-vector, each in (-1, MAX_CALIBRATION_ERROR]."""
+    e = as_vector(err, name + " (relative errors of fx, fy, cx, cy)", (0, 4), lo=-1.0, lo_open=True,
+                  hi=MAX_CALIBRATION_ERROR)
+    return np.full(4, float(e)) if e.ndim == 0 else e
 
 
 def calibrated_K(K: np.ndarray, err: np.ndarray) -> np.ndarray:
