@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-__all__ = ["twist_exp_fast", "se3_exp_batch", "rotate_rows", "compose_poses", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls"]
+__all__ = ["twist_exp_fast", "se3_exp_batch", "rotate_rows", "compose_poses", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls",
+           "rotation_error_batch", "dls_batch", "dls_apply", "se3_exp_rows"]
 
 
 def twist_exp_fast(v, w, dt: float) -> np.ndarray:
@@ -99,33 +100,20 @@ def matrix_to_quat(R) -> tuple:
 
 
 def rotation_error(R_target, R) -> np.ndarray:
-    """Rotation vector of ``R_target R^T`` (world frame): the angular error driving IK."""
-    E = R_target @ R.T
-    c = np.clip(0.5 * (np.trace(E) - 1.0), -1.0, 1.0)
-    th = math.acos(c)
-    axis = np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-    s = math.sin(th)
-    if s < 1e-9:
-        if c > 0:
-            return 0.5 * axis
-        # th ~ pi: axis from the symmetric part
-        M = 0.5 * (E + np.eye(3))
-        k = int(np.argmax(np.diag(M)))
-        u = M[:, k] / math.sqrt(max(M[k, k], 1e-300))
-        return th * u
-    return (th / (2.0 * s)) * axis
+    """Rotation vector of ``R_target R^T`` (world frame): the angular error driving IK
+    (:func:`rotation_error_batch` of one pair)."""
+    return rotation_error_batch(np.asarray(R_target, float)[None], np.asarray(R, float)[None])[0]
 
 
 def dls(J: np.ndarray, twist: np.ndarray, damping: float):
-    """Damped least squares ``qdot = J^T (J J^T + lambda^2 I)^-1 T`` by SVD.
+    """Damped least squares ``qdot = J^T (J J^T + lambda^2 I)^-1 T`` by SVD (:func:`dls_batch` of one J).
 
     Returns ``(qdot, sigma_min)``; sigma_min is the smallest singular value of
     J (the distance to a singularity). With ``sigma >> lambda`` the solution is
     the exact pseudo-inverse one (relative deviation ``lambda^2/sigma^2``).
     """
-    U, S, Vt = np.linalg.svd(J, full_matrices=False)
-    qdot = Vt.T @ ((S / (S * S + damping * damping)) * (U.T @ twist))
-    return qdot, float(S[-1])
+    qdot, S, _ = dls_batch(np.asarray(J, float)[None], np.asarray(twist, float)[None], damping)
+    return qdot[0], float(S[0, -1])
 
 
 # -- stacks, for the vector env ------------------------------------------------------------------
@@ -167,3 +155,55 @@ def compose_poses(A: np.ndarray, E: np.ndarray) -> np.ndarray:
     out = A[:, :, 0:1] * E[:, None, 0] + A[:, :, 1:2] * E[:, None, 1] + A[:, :, 2:3] * E[:, None, 2]
     out += A[:, :, 3:4] * E[:, None, 3]
     return out
+
+
+def rotation_error_batch(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(B, 3) rotation vectors of ``R_target[b] R[b]^T``: the log map, with its two special branches
+    (``sin th < 1e-9``: near the identity the vector is ``vee(E - E^T)/2``; near pi the axis comes from
+    the symmetric part ``(E + I)/2``)."""
+    E = R_target @ np.swapaxes(R, 1, 2)
+    c = np.clip(0.5 * ((E[:, 0, 0] + E[:, 1, 1]) + E[:, 2, 2] - 1.0), -1.0, 1.0)
+    th = np.arccos(c)
+    axis = np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], 1)
+    s = np.sin(th)
+    tiny = s < 1e-9
+    out = (th / (2.0 * np.where(tiny, 1.0, s)))[:, None] * axis
+    if tiny.any():
+        out[tiny & (c > 0)] = 0.5 * axis[tiny & (c > 0)]
+        for b in np.flatnonzero(tiny & (c <= 0)):  # th ~ pi: rare, one at a time
+            M = 0.5 * (E[b] + np.eye(3))
+            k = int(np.argmax(np.diag(M)))
+            out[b] = th[b] * M[:, k] / math.sqrt(max(M[k, k], 1e-300))
+    return out
+
+
+def dls_apply(U: np.ndarray, gain: np.ndarray, Vt: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(B, n) ``V diag(gain) U^T T`` for (B, 6) right-hand sides: the damped inverse of an SVD applied."""
+    return (np.swapaxes(Vt, 1, 2) @ (gain[..., None] * (np.swapaxes(U, 1, 2) @ T[..., None])))[..., 0]
+
+
+def dls_batch(J: np.ndarray, T: np.ndarray, damping):
+    """Damped least squares of a stack: ``qdot[b] = J^T (J J^T + lambda^2 I)^-1 T[b]`` through the SVD
+    ``J = U S V^T``: ``qdot = V diag(S / (S^2 + lambda^2)) U^T T`` (docs/math.md, "Arm kinematics in numpy").
+
+    ``J`` (B, 6, n), ``T`` (B, 6), ``damping`` a float or (B,). Returns ``(qdot (B, n), S (B, k),
+    (U, gain, Vt))``; ``S[:, -1]`` is sigma_min, the distance to a singularity.
+    """
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    lam = np.asarray(damping, float)
+    lam2 = lam * lam if lam.ndim == 0 else (lam * lam)[:, None]
+    gain = S / (S * S + lam2)
+    return dls_apply(U, gain, Vt, T), S, (U, gain, Vt)
+
+
+#: Below this many rows :func:`se3_exp_rows` runs :func:`twist_exp_fast` per row (plain floats, a few us each)
+#: rather than :func:`se3_exp_batch` (about 40 array operations whatever the batch size).
+SE3_EXP_ROWS_SCALAR = 8
+
+
+def se3_exp_rows(twist: np.ndarray, dt: float) -> np.ndarray:
+    """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6), by whichever of :func:`twist_exp_fast` (per row)
+    and :func:`se3_exp_batch` (the same formula, stacked) is cheaper at this B; they agree to rounding."""
+    if len(twist) < SE3_EXP_ROWS_SCALAR:
+        return np.array([twist_exp_fast(t[:3], t[3:], dt) for t in twist])
+    return se3_exp_batch(twist, dt)

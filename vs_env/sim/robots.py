@@ -25,12 +25,12 @@ A joint leaving its URDF position range is clamped and ends the episode
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from vs_env.geometry.se3 import inverse_pose, make_pose
-from vs_env.sim.kinematics import dls, pose_from_pybullet, rotation_error, twist_exp_fast
+from vs_env.sim.arm_specs import ARMS, ArmSpec
+from vs_env.sim import arm_dls, arm_ik
+from vs_env.sim.kinematics import pose_from_pybullet, twist_exp_fast
 
 __all__ = ["Robot", "FreeCamera", "Arm", "ArmSpec", "ARMS", "ROBOTS"]
 
@@ -105,43 +105,6 @@ class FreeCamera(Robot):
         return None
 
 
-@dataclass(frozen=True)
-class ArmSpec:
-    """Where the camera sits on an arm of pybullet_data.
-
-    ``eMc`` is the camera pose in the URDF frame of ``ee_link`` (OpenCV axes,
-    optical axis along the flange's z). It is offset from the flange: off the
-    last joint's axis, so a roll about the optical axis moves the wrist, and
-    never exactly on a joint (TinyRenderer hangs with the eye on a joint).
-    """
-
-    urdf: str
-    ee_link: str
-    arm_joints: tuple  # names of the joints the controller drives
-    home: tuple  # joint angles the IK starts from (elbow up, flange down)
-    camera_offset: tuple  # eMc translation (m)
-    fixed_joint_values: tuple = ()  # (name, value) of other movable joints (fingers)
-
-
-ARMS = {
-    "xarm6": ArmSpec(
-        urdf="xarm/xarm6_robot.urdf",
-        ee_link="link6",
-        arm_joints=("joint1", "joint2", "joint3", "joint4", "joint5", "joint6"),
-        home=(0.0, -0.3, -1.2, 0.0, 1.5, 0.0),
-        camera_offset=(0.0, 0.05, 0.02),
-    ),
-    "panda": ArmSpec(
-        urdf="franka_panda/panda.urdf",
-        ee_link="panda_hand",
-        arm_joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
-        home=(0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785),
-        camera_offset=(0.05, 0.0, 0.03),
-        fixed_joint_values=(("panda_finger_joint1", 0.02), ("panda_finger_joint2", 0.02)),
-    ),
-}
-
-
 class Arm(Robot):
     """An eye-in-hand arm of pybullet_data (xArm6 or Franka Panda), see the module docstring.
 
@@ -186,6 +149,7 @@ class Arm(Robot):
         self.q_lower, self.q_upper = np.array(lower), np.array(upper)
         self.qd_max, self.effort = np.array(vmax), np.array(effort)
         self.n = len(self.joints)
+        self.home = np.array(spec.home, float)
         self._fixed = {names[n]: v for n, v in spec.fixed_joint_values}
         for j, v in self._fixed.items():
             c.resetJointState(self.uid, j, v)
@@ -208,7 +172,6 @@ class Arm(Robot):
         for j, v in self._fixed.items():
             self._q_all[movable.index(j)] = v
         self._zeros = [0.0] * len(movable)
-        self._err = np.zeros(6)
         self.q = np.array(spec.home, float)
         self.set_joints(self.q)
 
@@ -217,18 +180,12 @@ class Arm(Robot):
     # -- what the env asks ---------------------------------------------------------------
 
     def reach(self, wMc_star, wMc0, margin):
-        """IK at the desired pose, then at the initial one seeded by it, both ``margin`` inside the limits."""
-        q_star = self.solve_ik(wMc_star, limit_margin=margin)
-        if q_star is None:
-            return {}, "the desired pose is out of the arm's reach (IK within joint limits)"
-        if self.collides():
-            return {}, "the arm collides at the desired pose"
-        q0 = self.solve_ik(wMc0, q_seed=q_star, limit_margin=margin)
-        if q0 is None:
-            return {}, "the initial pose is out of the arm's reach (IK within joint limits)"
-        if self.collides():
-            return {}, "the arm collides at the initial pose"
-        return {"q0": q0, "q_star": q_star}, None
+        """IK at the desired pose, then at the initial one seeded by it, both ``margin`` inside the limits and
+        clear of the table and target (:func:`vs_env.sim.arm_ik.reach`, PyBullet's contacts)."""
+        q_star, q0, why = arm_ik.reach(self, np.asarray(wMc_star, float)[None], np.asarray(wMc0, float)[None], margin)
+        if why[0]:
+            return {}, arm_ik.REACH_WHY[why[0]]
+        return {"q0": q0[0], "q_star": q_star[0]}, None
 
     def start(self, state, wMc0):
         self.set_joints(state["q0"])
@@ -243,14 +200,10 @@ class Arm(Robot):
         return {"q": self.q.copy()}
 
     def follows(self, wMc_path):
-        """IK along the path, each pose seeded by the previous answer; the arm is left where it was."""
-        q_before, q = self.q.copy(), self.q.copy()
-        ok = True
-        for wMc in wMc_path:
-            q = self.solve_ik(wMc, q_seed=q)
-            if q is None:
-                ok = False
-                break
+        """IK along the path, each pose seeded by the previous answer (:func:`vs_env.sim.arm_ik.follows`);
+        the arm is left where it was."""
+        q_before = self.q.copy()
+        ok = bool(arm_ik.follows(self, np.asarray(wMc_path, float)[None], q_before[None])[0])
         self.set_joints(q_before)
         return ok
 
@@ -279,48 +232,45 @@ class Arm(Robot):
         Jv, Jw = self._jacobian(self.uid, self.ee_index, self._local, qa, self._zeros, self._zeros)
         return np.array((Jv, Jw)).reshape(6, -1)[:, self._col_index]
 
+    # -- the batched protocol of vs_env.sim.arm_dls / arm_ik, on PyBullet's kinematics ------------------
+
+    def camera_pose(self, q) -> np.ndarray:
+        """(B, 4, 4) camera poses of joint angles (B, n); the PyBullet body is left at the last row."""
+        out = np.empty((len(q), 4, 4))
+        for i in range(len(q)):
+            self.set_joints(q[i])
+            out[i] = self._wMc
+        return out
+
+    def camera_jacobian(self, q) -> np.ndarray:
+        """(B, 6, n) world-frame camera Jacobians of joint angles (B, n) (``calculateJacobian``)."""
+        out = np.empty((len(q), 6, self.n))
+        for i in range(len(q)):
+            out[i] = self.jacobian(q[i])
+        return out
+
+    # -- the twist ---------------------------------------------------------------------
+
     def joint_velocities(self, twist_c):
-        """DLS joint velocities for a camera twist, with the velocity limits applied.
+        """DLS joint velocities for a camera twist, with the velocity limits applied
+        (:func:`vs_env.sim.arm_dls.joint_velocities` at the current joints).
 
         Returns ``(qdot, sigma_min, scale, factors)``: ``scale <= 1`` is the uniform factor the
-        velocity limits imposed on the twist, and ``factors`` the SVD ``(U, S, Vt)`` of J.
+        velocity limits imposed on the twist, and ``factors`` ``(U, gain, Vt)``, the damped inverse of J.
         """
         twist_c = np.asarray(twist_c, float)
-        R = self._wMc[:3, :3]
-        T_w = np.concatenate([R @ twist_c[:3], R @ twist_c[3:]])
-        U, S, Vt = np.linalg.svd(self.jacobian(), full_matrices=False)
-        gain = S / (S * S + self.damping * self.damping)
-        qdot = Vt.T @ (gain * (U.T @ T_w))
-        ratio = float(np.max(np.abs(qdot) / self.qd_max))
-        scale = 1.0 / ratio if ratio > 1.0 else 1.0
-        return qdot * scale, float(S[-1]), scale, (U, gain, Vt)
+        qdot, sigma_min, scale, (U, gain, Vt) = arm_dls.joint_velocities(
+            self._wMc[None], self.jacobian()[None], twist_c[None], self.damping, self.qd_max)
+        return qdot[0], float(sigma_min[0]), float(scale[0]), (U[0], gain[0], Vt[0])
 
     def apply_twist(self, twist, dt: float):
-        qdot, sigma_min, scale, (U, gain, Vt) = self.joint_velocities(twist)
+        if self.control == "kinematic":
+            _, _, reason = arm_dls.twist_step(self, self.q[None], self._wMc[None], np.asarray(twist, float)[None], dt,
+                                              self.damping, self.singular_threshold)
+            return arm_dls.REASON_NAMES[reason[0]]
+        qdot, sigma_min, _, _ = self.joint_velocities(twist)
         if sigma_min < self.singular_threshold:
             return "singularity"
-        if self.control == "kinematic":
-            tw = np.asarray(twist, float) * scale
-            wMc_target = self._wMc @ twist_exp_fast(tw[:3], tw[3:], dt)
-            q = self.q + qdot * dt
-            if not (np.any(q < self.q_lower) or np.any(q > self.q_upper)):
-                # One Newton step toward the exact pose of the constant twist, with this step's
-                # Jacobian: the explicit Euler error (first order in dt) becomes second order.
-                self.set_joints(q)
-                W = self._wMc
-                E = wMc_target[:3, :3] @ W[:3, :3].T
-                # The residual rotation is tiny (second order in dt): its rotation vector is vee(E - E^T)/2
-                # to 1e-12, no need for the full logarithm.
-                e = self._err
-                e[:3] = wMc_target[:3, 3] - W[:3, 3]
-                e[3], e[4], e[5] = 0.5 * (E[2, 1] - E[1, 2]), 0.5 * (E[0, 2] - E[2, 0]), 0.5 * (E[1, 0] - E[0, 1])
-                q = q + Vt.T @ (gain * (U.T @ e))
-            out = (q < self.q_lower) | (q > self.q_upper)
-            if out.any():
-                self.set_joints(np.clip(q, self.q_lower, self.q_upper))
-                return "joint_limit"
-            self.set_joints(q)
-            return None
         self._motor(self.uid, self.joints, self.sim.client.VELOCITY_CONTROL,
                     targetVelocities=qdot.tolist(), forces=self.effort.tolist())
         self.sim.step()
@@ -330,8 +280,19 @@ class Arm(Robot):
             return "joint_limit"
         return None
 
-    def collides(self) -> bool:
-        """Arm links (beyond the base) touching the table or the target."""
+    def collides(self, q=None):
+        """Arm links (beyond the base) touching the table or the target (PyBullet's contacts, deeper than
+        0.1 mm): a bool at the current joints, or (B,) bool of joint angles (B, n) (the arm is left at the
+        last row)."""
+        if q is None:
+            return self._touches()
+        out = np.empty(len(q), bool)
+        for i in range(len(q)):
+            self.set_joints(q[i])
+            out[i] = self._touches()
+        return out
+
+    def _touches(self) -> bool:
         sim = self.sim
         sim.detect_collisions()
         for other in ("table", "target"):
@@ -351,23 +312,6 @@ class Arm(Robot):
         below 1e-9 m / rad) inside the URDF joint ranges shrunk by
         ``limit_margin`` (rad). The arm is left at the answer (or at its last iterate).
         """
-        q = np.array(self.spec.home if q_seed is None else q_seed, float)
-        p_t, R_t = wMc_target[:3, 3], wMc_target[:3, :3]
-        for _ in range(max_iter):
-            self.set_joints(q)
-            e = np.concatenate([p_t - self._wMc[:3, 3], rotation_error(R_t, self._wMc[:3, :3])])
-            err = float(np.linalg.norm(e))
-            if err < tol:
-                break
-            step, _ = dls(self.jacobian(q), e, 1e-2 if err > 1e-3 else 1e-6)
-            nrm = np.linalg.norm(step)
-            if nrm > 0.5:
-                step *= 0.5 / nrm
-            q = q + step
-        self.set_joints(q)
-        e = np.concatenate([p_t - self._wMc[:3, 3], rotation_error(R_t, self._wMc[:3, :3])])
-        if np.linalg.norm(e[:3]) > 1e-9 or np.linalg.norm(e[3:]) > 1e-9:
-            return None
-        if np.any(q < self.q_lower + limit_margin) or np.any(q > self.q_upper - limit_margin):
-            return None
-        return q
+        seed = None if q_seed is None else np.asarray(q_seed, float)[None]
+        q, ok = arm_ik.solve_ik(self, np.asarray(wMc_target, float)[None], seed, limit_margin, max_iter, tol)
+        return q[0] if ok[0] else None
