@@ -1,0 +1,140 @@
+"""The arm's collision model in numpy, batched: link capsules against the table and the target board, and the
+camera housing against both.
+
+**What is checked** (``collides(q)``, (B,) bool, True when any of these holds):
+
+* every capsule of the links that joint 2 and beyond move (for the Panda also the hand and the fingers, held at
+  their spec opening) against the table, the plane ``z = 0`` (its top face; the table is wider than either
+  arm's reach): signed distance ``min(z_a, z_b) - r``;
+* the same capsules against the target board, the slab ``|x_o|, |y_o| <= BOARD_HALF``,
+  ``-BOARD_THICKNESS <= z_o <= 0`` of the object frame at ``wMo`` (its 1 mm features are decorations, as in
+  PyBullet): signed distance ``dist(segment, box) - r``, the exact segment-box distance;
+* the camera housing (a sphere of ``CAMERA_RADIUS`` at the camera centre) against the board,
+  :func:`vs_env.sim.targets.camera_housing_hits_board_batch` (the rule the envs already apply), and against the
+  table (``z_c < CAMERA_RADIUS``).
+
+A link touches when its signed distance is below ``-CONTACT_DEPTH`` (0.1 mm), the depth
+:meth:`vs_env.sim.robots.Arm.collides` asks of PyBullet's contacts. The base and the first link (which only
+turns about the vertical axis on the base) are not checked, as in PyBullet's check.
+
+**The capsules** are fitted to the URDF collision geometry: one per convex piece (an ``o``/``g`` group of
+the collision OBJ, which PyBullet turns into one convex hull each), enclosing all its vertices: the axis is
+the piece's principal axis (largest eigenvector of the vertex covariance) through its centroid, the radius
+the largest distance of a vertex from that axis, and the end points the shortest segment for which every
+vertex lies within the radius (``a = min_i t_i + s_i``, ``b = max_i t_i - s_i``, ``s_i = sqrt(r^2 - d_i^2)``
+for a vertex at axial ``t_i`` and radial ``d_i``). Enclosing makes the model conservative: it reports some
+contacts PyBullet's hulls do not have, never misses one of a hull's vertices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vs_env.sim.targets import BOARD_HALF, BOARD_THICKNESS, CAMERA_RADIUS, camera_housing_hits_board_batch
+
+__all__ = ["ArmCollision", "fit_capsule", "segment_box_distance", "CONTACT_DEPTH"]
+
+#: Penetration (m) beyond which a link touches: PyBullet contacts deeper than this count in robots.Arm.collides.
+CONTACT_DEPTH = 1e-4
+
+
+def fit_capsule(V: np.ndarray):
+    """The enclosing capsule ``(a (3,), b (3,), r)`` of vertices ``V`` (K, 3) (module docstring)."""
+    m = V.mean(axis=0)
+    X = V - m
+    w, vecs = np.linalg.eigh(X.T @ X)
+    u = vecs[:, -1]
+    t = X @ u
+    d2 = np.maximum(np.sum(X * X, axis=1) - t * t, 0.0)
+    r = float(np.sqrt(d2.max()))
+    s = np.sqrt(np.maximum(r * r - d2, 0.0))
+    ta, tb = float(np.min(t + s)), float(np.max(t - s))
+    if ta > tb:  # short and fat: a sphere at the middle, grown to hold every vertex
+        ta = tb = 0.5 * (ta + tb)
+        r = float(np.sqrt(np.max(d2 + (t - ta) ** 2)))
+    return m + ta * u, m + tb * u, r
+
+
+def segment_box_distance(a: np.ndarray, b: np.ndarray, lo, hi) -> np.ndarray:
+    """Distance (...,) from segments ``a -> b`` (..., 3) to the axis-aligned box ``[lo, hi]`` (0 when they meet).
+
+    ``f(t) = dist(a + t (b - a), box)^2`` is convex and piecewise quadratic in ``t``, with breaks where a
+    coordinate crosses a face plane; its minimum over ``[0, 1]`` is at a break, an end, or the stationary point
+    of the quadratic of the piece between two breaks: all of them are evaluated.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    d = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = np.concatenate([(lo - a) / d, (hi - a) / d], axis=-1)
+    cross = np.where(np.isfinite(cross), np.clip(cross, 0.0, 1.0), 0.0)
+    ends = np.zeros(a.shape[:-1] + (2,))
+    ends[..., 1] = 1.0
+    t = np.sort(np.concatenate([ends, cross], axis=-1), axis=-1)  # (..., 8)
+    mid = 0.5 * (t[..., 1:] + t[..., :-1])  # (..., 7)
+    x = a[..., None, :] + mid[..., None] * d[..., None, :]
+    below, above = x < lo, x > hi
+    bound = np.where(below, lo, hi)
+    active = below | above
+    c = np.where(active, a[..., None, :] - bound, 0.0)
+    dd = np.where(active, d[..., None, :], 0.0)
+    den = np.sum(dd * dd, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ts = np.where(den > 0, -np.sum(c * dd, axis=-1) / den, mid)
+    ts = np.clip(ts, t[..., :-1], t[..., 1:])
+    cand = np.concatenate([t, ts], axis=-1)  # (..., 15)
+    x = a[..., None, :] + cand[..., None] * d[..., None, :]
+    excess = np.maximum(lo - x, 0.0) + np.maximum(x - hi, 0.0)
+    return np.sqrt(np.min(np.sum(excess * excess, axis=-1), axis=-1))
+
+
+class ArmCollision:
+    """Capsules of an :class:`~vs_env.sim.arm_model.ArmModel` against the table and the board at ``wMo``."""
+
+    def __init__(self, arm, wMo=None, table_z: float = 0.0):
+        self.arm = arm
+        self.wMo = None if wMo is None else np.asarray(wMo, float)
+        self.table_z = float(table_z)
+        links, ks, A, B, R = [], [], [], [], []
+        for name, pieces in arm.urdf.collisions.items():
+            k, kMl = arm.link_frames.get(name, (-1, None))
+            if k < 1:
+                continue
+            for lMg, V in pieces:
+                M = kMl @ lMg
+                a, b, r = fit_capsule(V @ M[:3, :3].T + M[:3, 3])
+                links.append(name), ks.append(k), A.append(a), B.append(b), R.append(r)
+        self.links = links  # the link of each capsule
+        self.k = np.array(ks)  # the driven joint frame G_k each capsule rides on
+        self.a, self.b, self.radius = np.array(A), np.array(B), np.array(R)  # in G_k
+
+    def capsules(self, q):
+        """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n)."""
+        G = self.arm.joint_frames(q)[:, self.k]  # (B, L, 4, 4)
+        R, p = G[..., :3, :3], G[..., :3, 3]
+        return (R @ self.a[..., None])[..., 0] + p, (R @ self.b[..., None])[..., 0] + p
+
+    def signed_distances(self, q):
+        """(B, L, 2) signed distances of every capsule to the table (``[..., 0]``) and to the board (``[..., 1]``,
+        +inf without a board); negative means penetration."""
+        a, b = self.capsules(q)
+        out = np.full(a.shape[:2] + (2,), np.inf)
+        out[..., 0] = np.minimum(a[..., 2], b[..., 2]) - self.table_z - self.radius
+        if self.wMo is not None:
+            Ro, to = self.wMo[:3, :3], self.wMo[:3, 3]
+            ao, bo = (a - to) @ Ro, (b - to) @ Ro
+            h = BOARD_HALF
+            out[..., 1] = segment_box_distance(ao, bo, (-h, -h, -BOARD_THICKNESS), (h, h, 0.0)) - self.radius
+        return out
+
+    def housing_hits(self, wMc) -> np.ndarray:
+        """(B,) the camera housing against the board or the table (module docstring)."""
+        c = wMc[:, :3, 3]
+        hits = c[:, 2] - self.table_z < CAMERA_RADIUS
+        if self.wMo is not None:
+            hits |= camera_housing_hits_board_batch((c - self.wMo[:3, 3]) @ self.wMo[:3, :3])
+        return hits
+
+    def collides(self, q) -> np.ndarray:
+        """(B,) bool: any link or the housing in contact (module docstring)."""
+        links = np.min(self.signed_distances(q), axis=(1, 2)) < -CONTACT_DEPTH
+        return links | self.housing_hits(self.arm.camera_pose(q))
