@@ -36,6 +36,8 @@ __all__ = ["ArmCollision", "fit_capsule", "segment_box_distance", "CONTACT_DEPTH
 
 #: Penetration (m) beyond which a link touches: PyBullet contacts deeper than this count in robots.Arm.collides.
 CONTACT_DEPTH = 1e-4
+#: Board distances are exact within this band (m) of contact, lower bounds beyond (all ``collides`` needs).
+EXACT_BAND = 0.05
 
 
 def fit_capsule(V: np.ndarray):
@@ -111,11 +113,11 @@ class ArmCollision:
         """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n)."""
         G = self.arm.joint_frames(q)[:, self.k]  # (B, L, 4, 4)
         R, p = G[..., :3, :3], G[..., :3, 3]
-        return (R @ self.a[..., None])[..., 0] + p, (R @ self.b[..., None])[..., 0] + p
+        return np.sum(R * self.a[:, None, :], axis=-1) + p, np.sum(R * self.b[:, None, :], axis=-1) + p
 
     def signed_distances(self, q):
         """(B, L, 2) signed distances of every capsule to the table (``[..., 0]``) and to the board (``[..., 1]``,
-        +inf without a board); negative means penetration."""
+        +inf without a board; exact up to ``EXACT_BAND``, a lower bound beyond); negative means penetration."""
         a, b = self.capsules(q)
         out = np.full(a.shape[:2] + (2,), np.inf)
         out[..., 0] = np.minimum(a[..., 2], b[..., 2]) - self.table_z - self.radius
@@ -123,7 +125,15 @@ class ArmCollision:
             Ro, to = self.wMo[:3, :3], self.wMo[:3, 3]
             ao, bo = (a - to) @ Ro, (b - to) @ Ro
             h = BOARD_HALF
-            out[..., 1] = segment_box_distance(ao, bo, (-h, -h, -BOARD_THICKNESS), (h, h, 0.0)) - self.radius
+            lo, hi = np.array([-h, -h, -BOARD_THICKNESS]), np.array([h, h, 0.0])
+            # The gap between the segment's bounding box and the board is a lower bound of their distance:
+            # only capsules it puts within EXACT_BAND of contact need the exact one.
+            gap = np.maximum(np.maximum(lo - np.maximum(ao, bo), np.minimum(ao, bo) - hi), 0.0)
+            d = np.sqrt(np.sum(gap * gap, axis=-1)) - self.radius
+            near = d < EXACT_BAND
+            if near.any():
+                d[near] = segment_box_distance(ao[near], bo[near], lo, hi) - np.broadcast_to(self.radius, d.shape)[near]
+            out[..., 1] = d
         return out
 
     def housing_hits(self, wMc) -> np.ndarray:

@@ -162,7 +162,7 @@ class ArmModel:
     def kinematics(self, q):
         """``(wMc, J)``: the camera pose (B, 4, 4) and its world-frame Jacobian (B, 6, n) ``[J_v; J_w]``."""
         G = self.joint_frames(q)
-        wMc = G[:, -1] @ self._E
+        wMc = self._camera(G)
         z, d = G[:, :, :3, 2], wMc[:, None, :3, 3] - G[:, :, :3, 3]
         J = np.empty((len(G), 6, self.n))
         J[:, 0] = z[..., 1] * d[..., 2] - z[..., 2] * d[..., 1]
@@ -171,9 +171,13 @@ class ArmModel:
         J[:, 3:] = np.swapaxes(z, 1, 2)
         return wMc, J
 
+    def _camera(self, G) -> np.ndarray:
+        # One (4B, 4) x (4, 4) product: numpy's stacked matmul would make B small ones.
+        return (G[:, -1].reshape(-1, 4) @ self._E).reshape(-1, 4, 4)
+
     def camera_pose(self, q) -> np.ndarray:
         """wMc (B, 4, 4) of joint angles (B, n)."""
-        return self.joint_frames(q)[:, -1] @ self._E
+        return self._camera(self.joint_frames(q))
 
     def camera_jacobian(self, q) -> np.ndarray:
         """(B, 6, n) world-frame Jacobian ``[J_v; J_w]`` of the camera centre."""
