@@ -31,10 +31,15 @@ NONE, JOINT_LIMIT, SINGULARITY = 0, 1, 2
 _VEE_A, _VEE_B = np.array([2, 0, 1]), np.array([1, 2, 0])
 
 
-def _check(name, a, shape):
-    if a.shape != shape or not np.isfinite(a).all():
-        raise ValueError(f"{name}: expected finite values of shape {shape}, got shape {a.shape}")
-    return a
+def check_step_input(q, wMc, twist_c):
+    """ValueError unless ``wMc`` is (B, 4, 4) and ``twist_c`` (B, 6) finite, B = len(q)."""
+    B = len(q)
+    wMc, twist_c = np.asarray(wMc, float), np.asarray(twist_c, float)
+    if wMc.shape != (B, 4, 4) or not np.isfinite(wMc).all():
+        raise ValueError(f"wMc: expected finite poses of shape {(B, 4, 4)}, got shape {wMc.shape}")
+    if twist_c.shape != (B, 6) or not np.isfinite(twist_c).all():
+        raise ValueError(f"twist_c: expected finite twists of shape {(B, 6)}, got shape {twist_c.shape}")
+    return wMc, twist_c
 
 
 def joint_velocities(wMc, J, twist_c, damping: float, qd_max):
@@ -58,12 +63,9 @@ def twist_step(arm, q, wMc, twist_c, dt: float, damping: float, singular_thresho
 
     Returns ``(q_new (B, n), wMc_new (B, 4, 4), reason (B,) int8)``, ``REASON_NAMES[reason]`` the
     termination (``None``, ``"joint_limit"``, ``"singularity"``). ``J``: the Jacobian at ``q`` if the
-    caller has it. Rows in a singularity keep ``q`` and ``wMc``.
+    caller has it. Rows in a singularity keep ``q`` and ``wMc``. The inputs are trusted (the env's state and
+    clipped actions); :meth:`vs_env.sim.arm_model.ArmModel.twist_step` checks a caller's.
     """
-    B = len(q)
-    if wMc.shape != (B, 4, 4):
-        raise ValueError(f"wMc: expected shape {(B, 4, 4)}, got {wMc.shape}")
-    _check("twist_c", twist_c, (B, 6))
     if J is None:
         J = arm.camera_jacobian(q)
     qdot, sigma_min, scale, (U, gain, Vt) = joint_velocities(wMc, J, twist_c, damping, arm.qd_max)
@@ -78,7 +80,7 @@ def twist_step(arm, q, wMc, twist_c, dt: float, damping: float, singular_thresho
         # explicit Euler error (first order in dt) becomes second order.
         W = arm.camera_pose(q1[idx])
         Wt = wMc_target[idx]
-        E = Wt[:, :3, :3] @ np.swapaxes(W[:, :3, :3], 1, 2)
+        E = (Wt[0, :3, :3] @ W[0, :3, :3].T)[None] if len(W) == 1 else Wt[:, :3, :3] @ np.swapaxes(W[:, :3, :3], 1, 2)
         e = np.empty((len(W), 6))
         e[:, :3] = Wt[:, :3, 3] - W[:, :3, 3]
         e[:, 3:] = 0.5 * (E[:, _VEE_A, _VEE_B] - E[:, _VEE_B, _VEE_A])

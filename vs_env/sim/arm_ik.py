@@ -61,15 +61,16 @@ def solve_ik(arm, wMc_target, q_seed=None, margin: float = 0.0, max_iter: int = 
         q = np.array(q_seed, dtype=float)
         if q.shape != (B, arm.n) or not np.isfinite(q).all():
             raise ValueError(f"q_seed: expected finite joint angles of shape {(B, arm.n)}, got {q.shape}")
-    idx = np.arange(B)
+    idx = slice(None)  # every row, until some converge
     for _ in range(max_iter):
         e = pose_error(T[idx], arm.camera_pose(q[idx]))
         err = np.linalg.norm(e, axis=1)
         going = err >= tol
-        if not going.any():
-            break
         if not going.all():
-            idx, e, err = idx[going], e[going], err[going]
+            if not going.any():
+                break
+            idx = np.arange(B)[idx][going]
+            e, err = e[going], err[going]
         step = dls_batch(arm.camera_jacobian(q[idx]), e, np.where(err > 1e-3, 1e-2, 1e-6))[0]
         nrm = np.linalg.norm(step, axis=1)
         big = nrm > 0.5

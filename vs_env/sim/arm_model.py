@@ -198,7 +198,9 @@ class ArmModel:
         return arm_dls.joint_velocities(wMc, J, twist_c, damping, self.qd_max)
 
     def twist_step(self, q, wMc, twist_c, dt: float, damping: float = 1e-3, singular_threshold: float = 5e-3, J=None):
-        return arm_dls.twist_step(self, self._check_q(q), wMc, twist_c, dt, damping, singular_threshold, J)
+        q = self._check_q(q)
+        wMc, twist_c = arm_dls.check_step_input(q, wMc, twist_c)
+        return arm_dls.twist_step(self, q, wMc, twist_c, dt, damping, singular_threshold, J)
 
     def ik(self, wMc_target, q_seed=None, margin: float = 0.0, max_iter: int = 200, tol: float = 1e-10):
         return arm_ik.solve_ik(self, wMc_target, q_seed, margin, max_iter, tol)

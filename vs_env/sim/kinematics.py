@@ -157,14 +157,18 @@ def compose_poses(A: np.ndarray, E: np.ndarray) -> np.ndarray:
     return out
 
 
+# vee(E - E^T) = (E21 - E12, E02 - E20, E10 - E01)
+_VEE_A, _VEE_B = np.array([2, 0, 1]), np.array([1, 2, 0])
+
+
 def rotation_error_batch(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
     """(B, 3) rotation vectors of ``R_target[b] R[b]^T``: the log map, with its two special branches
     (``sin th < 1e-9``: near the identity the vector is ``vee(E - E^T)/2``; near pi the axis comes from
     the symmetric part ``(E + I)/2``)."""
-    E = R_target @ np.swapaxes(R, 1, 2)
-    c = np.clip(0.5 * ((E[:, 0, 0] + E[:, 1, 1]) + E[:, 2, 2] - 1.0), -1.0, 1.0)
+    E = (R_target[0] @ R[0].T)[None] if len(R) == 1 else R_target @ np.swapaxes(R, 1, 2)
+    c = np.minimum(np.maximum(0.5 * ((E[:, 0, 0] + E[:, 1, 1]) + E[:, 2, 2] - 1.0), -1.0), 1.0)
     th = np.arccos(c)
-    axis = np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], 1)
+    axis = E[:, _VEE_A, _VEE_B] - E[:, _VEE_B, _VEE_A]
     s = np.sin(th)
     tiny = s < 1e-9
     out = (th / (2.0 * np.where(tiny, 1.0, s)))[:, None] * axis
@@ -179,6 +183,8 @@ def rotation_error_batch(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 def dls_apply(U: np.ndarray, gain: np.ndarray, Vt: np.ndarray, T: np.ndarray) -> np.ndarray:
     """(B, n) ``V diag(gain) U^T T`` for (B, 6) right-hand sides: the damped inverse of an SVD applied."""
+    if len(U) == 1:  # the same products on the 2-D blocks: numpy's stacked matmul of transposed views is slower
+        return (Vt[0].T @ (gain[0] * (U[0].T @ T[0])))[None]
     return (np.swapaxes(Vt, 1, 2) @ (gain[..., None] * (np.swapaxes(U, 1, 2) @ T[..., None])))[..., 0]
 
 
@@ -190,8 +196,7 @@ def dls_batch(J: np.ndarray, T: np.ndarray, damping):
     (U, gain, Vt))``; ``S[:, -1]`` is sigma_min, the distance to a singularity.
     """
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
-    lam = np.asarray(damping, float)
-    lam2 = lam * lam if lam.ndim == 0 else (lam * lam)[:, None]
+    lam2 = damping * damping if isinstance(damping, float) else (np.asarray(damping, float) ** 2)[..., None]
     gain = S / (S * S + lam2)
     return dls_apply(U, gain, Vt, T), S, (U, gain, Vt)
 
@@ -204,6 +209,8 @@ SE3_EXP_ROWS_SCALAR = 8
 def se3_exp_rows(twist: np.ndarray, dt: float) -> np.ndarray:
     """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6), by whichever of :func:`twist_exp_fast` (per row)
     and :func:`se3_exp_batch` (the same formula, stacked) is cheaper at this B; they agree to rounding."""
+    if len(twist) == 1:
+        return twist_exp_fast(twist[0, :3], twist[0, 3:], dt)[None]
     if len(twist) < SE3_EXP_ROWS_SCALAR:
         return np.array([twist_exp_fast(t[:3], t[3:], dt) for t in twist])
     return se3_exp_batch(twist, dt)

@@ -236,6 +236,9 @@ class Arm(Robot):
 
     def camera_pose(self, q) -> np.ndarray:
         """(B, 4, 4) camera poses of joint angles (B, n); the PyBullet body is left at the last row."""
+        if len(q) == 1:
+            self.set_joints(q[0])
+            return self._wMc[None]
         out = np.empty((len(q), 4, 4))
         for i in range(len(q)):
             self.set_joints(q[i])
@@ -244,6 +247,8 @@ class Arm(Robot):
 
     def camera_jacobian(self, q) -> np.ndarray:
         """(B, 6, n) world-frame camera Jacobians of joint angles (B, n) (``calculateJacobian``)."""
+        if len(q) == 1:
+            return self.jacobian(q[0])[None]
         out = np.empty((len(q), 6, self.n))
         for i in range(len(q)):
             out[i] = self.jacobian(q[i])
