@@ -116,3 +116,20 @@ def test_constructed_contacts(scene):
         if arm.collides(q[None])[0]:
             break
     assert arm.collides(q[None])[0] and model.collides(q[None])[0]
+
+
+def test_reach_with_the_capsules_refuses_a_pose_in_contact(scene):
+    """ArmModel.reach applies its collision model: a desired pose with the camera on the board is refused as a
+    collision (IK alone reaches it), a pose high above the board is not."""
+    model, _ = scene
+    from vs_env.sim.arm_ik import REACH_WHY
+
+    down = np.diag([1.0, -1.0, -1.0, 1.0])  # optical axis straight down
+    above = WMO @ make_pose(down[:3, :3], (0.0, 0.0, 0.30))
+    on = WMO @ make_pose(down[:3, :3], (0.0, 0.0, 0.5 * CAMERA_RADIUS))
+    ws = np.array([above, on])
+    q, ok = model.ik(ws, margin=0.05)
+    assert ok.all()
+    q_star, q0, why = model.reach(ws, ws, 0.05)
+    assert REACH_WHY[why[0]] is None
+    assert REACH_WHY[why[1]] == "the arm collides at the desired pose"

@@ -21,6 +21,13 @@ then scales ``qdot`` uniformly so that no joint exceeds its URDF velocity limit
 A joint leaving its URDF position range is clamped and ends the episode
 (``joint_limit``); ``sigma_min(J) < singular_threshold`` ends it too
 (``singularity``).
+
+These rules, and the IK of the reset, are written once, batched, in
+:mod:`vs_env.sim.arm_dls` and :mod:`vs_env.sim.arm_ik`; :class:`Arm` runs them at
+B = 1 on PyBullet's forward kinematics and Jacobian (its ``camera_pose`` and
+``camera_jacobian``), the numpy :class:`~vs_env.sim.arm_model.ArmModel` on its own.
+PyBullet stays the arm's body: rendering, the external view, contacts and
+``control="dynamic"``.
 """
 
 from __future__ import annotations
