@@ -27,7 +27,8 @@ if [ $# -gt 0 ]; then CORES=("$@"); else CORES=(Prescott Nehalem Sandybridge Has
 # cameras, both planners, the simulator's kinematics and the controllers' laws. The env, learning
 # and benchmark tests run once, in the main suite.
 FILES=(tests/test_geometry.py tests/test_pinhole_camera.py tests/test_unified_camera.py tests/test_planner.py
-       tests/test_catadioptric_planner.py tests/test_planner_batch.py tests/test_sim.py tests/test_controllers.py)
+       tests/test_catadioptric_planner.py tests/test_planner_batch.py tests/test_sim.py tests/test_controllers.py
+       tests/test_arm_model.py tests/test_arm_collision.py)
 LOGDIR=$(mktemp -d "${TMPDIR:-/tmp}/vs-env-blas-kernels.XXXXXX")
 # A pytest result line, e.g. "176 passed in 20.1s" or "== 1 failed, 175 passed, 2 warnings in 20.1s ==".
 SUMMARY_RE='^(=+ )?[0-9]+ (passed|failed|errors?|skipped|xfailed|xpassed|deselected|warnings?)(, [0-9]+ [a-z]+)* in [0-9.]+s( \([0-9:]+\))?( =+)?$'

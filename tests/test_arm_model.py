@@ -321,3 +321,20 @@ def test_joints_ok_flags_a_path_toward_a_singularity(pair):
     assert np.isfinite(sigma).all()
     assert sigma[0, 0] >= 2 * arm.singular_threshold
     assert sigma[0].min() < 2 * arm.singular_threshold and not ok[0]
+
+
+def test_joint_velocities_equal_the_scalar_arm(pair):
+    """The DLS velocities, sigma_min and the velocity-limit scale: numpy kinematics against robots.Arm's."""
+    model, arm = pair
+    rng = np.random.default_rng(9)
+    Q = model.home + rng.uniform(-0.5, 0.5, (16, model.n))
+    tw = rng.normal(0.0, [0.1, 0.1, 0.1, 0.5, 0.5, 0.5], (16, 6))
+    tw[:4] *= 30.0  # beyond the velocity limits
+    qdot, sigma, scale, _ = model.joint_velocities(Q, model.camera_pose(Q), tw, arm.damping)
+    for i in range(16):
+        arm.set_joints(Q[i])
+        qd, s, sc, _ = arm.joint_velocities(tw[i])
+        np.testing.assert_allclose(qdot[i], qd, rtol=1e-12, atol=1e-12 * np.abs(qd).max())
+        assert abs(sigma[i] - s) <= 1e-12 and abs(scale[i] - sc) <= 1e-12
+    assert np.all(scale[:4] < 1.0) and np.all(np.abs(qdot[:4]) <= model.qd_max * (1 + 1e-12))
+    assert np.all(np.max(np.abs(qdot[:4]) / model.qd_max, axis=1) >= 1 - 1e-12)

@@ -7,7 +7,7 @@ Interface (every array batched: ``q`` is (B, n), poses (B, 4, 4), twists (B, 6))
     arm.camera_pose(q)                 # wMc (B, 4, 4): OpenCV camera axes, eMc on the flange link
     arm.camera_jacobian(q)             # (B, 6, n) world-frame [J_v; J_w] of the camera centre
     arm.kinematics(q)                  # (wMc, J) in one pass
-    arm.joint_velocities(wMc, J, twist_c, damping)         # -> qdot, sigma_min, scale, (U, gain, Vt)
+    arm.joint_velocities(q, wMc, twist_c, damping, J=None) # -> qdot, sigma_min, scale, (U, gain, Vt)
     arm.twist_step(q, wMc, twist_c, dt, damping, singular_threshold, J=None)
                                        # -> q_new, wMc_new, reason (B,) int8: REASON_NAMES[reason]
     arm.ik(wMc_target, q_seed=None, margin=0.0)            # -> q (B, n), ok (B,)
@@ -194,8 +194,12 @@ class ArmModel:
 
     # -- the rules (one place each: arm_dls, arm_ik, arm_collision) ------------------------
 
-    def joint_velocities(self, wMc, J, twist_c, damping: float):
-        return arm_dls.joint_velocities(wMc, J, twist_c, damping, self.qd_max)
+    def joint_velocities(self, q, wMc, twist_c, damping: float = 1e-3, J=None):
+        """DLS joint velocities within the velocity limits: ``(qdot, sigma_min, scale, (U, gain, Vt))``
+        (:func:`vs_env.sim.arm_dls.joint_velocities`); ``J`` the Jacobian at ``q`` if the caller has it."""
+        q = self._check_q(q)
+        wMc, twist_c = arm_dls.check_step_input(q, wMc, twist_c)
+        return arm_dls.joint_velocities(wMc, self.camera_jacobian(q) if J is None else J, twist_c, damping, self.qd_max)
 
     def twist_step(self, q, wMc, twist_c, dt: float, damping: float = 1e-3, singular_threshold: float = 5e-3, J=None):
         q = self._check_q(q)
