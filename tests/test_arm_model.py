@@ -207,6 +207,22 @@ def test_batched_twist_step_equals_the_scalar_arm_over_many_steps(pair):
     assert len(set(reason_b.tolist())) == 3  # rows ran out, hit a limit and a singularity
 
 
+def test_twist_step_hands_back_the_next_jacobian(pair):
+    """return_jacobian: the same step, plus J at the new joints (what the next step would compute)."""
+    model, arm = pair
+    rng = np.random.default_rng(10)
+    q = model.home + rng.uniform(-0.4, 0.4, (32, model.n))
+    q[0] = model.home
+    q[0, 2 if model.name == "xarm6" else 3] = STRETCHED[model.name] + (0.17 if model.name == "xarm6" else 0.05)
+    W, tw = model.camera_pose(q), rng.normal(0.0, 0.3, (32, 6))
+    a = model.twist_step(q, W, tw, 0.01, arm.damping, 0.05)
+    qn, Wn, r, Jn = model.twist_step(q, W, tw, 0.01, arm.damping, 0.05, return_jacobian=True)
+    for x, y in zip(a, (qn, Wn, r)):
+        np.testing.assert_array_equal(x, y)
+    assert (r == 2).any() and (r != 2).any()
+    np.testing.assert_array_equal(Jn, model.camera_jacobian(qn))
+
+
 def test_se3_exp_rows_agrees_with_both_exponentials():
     tw = np.random.default_rng(5).normal(0.0, 1.0, (20, 6))
     np.testing.assert_array_equal(se3_exp_rows(tw[:3], 0.01), np.array([twist_exp_fast(t[:3], t[3:], 0.01) for t in tw[:3]]))

@@ -58,12 +58,14 @@ def joint_velocities(wMc, J, twist_c, damping: float, qd_max):
     return qdot * scale[:, None], S[:, -1], scale, factors
 
 
-def twist_step(arm, q, wMc, twist_c, dt: float, damping: float, singular_threshold: float, J=None):
+def twist_step(arm, q, wMc, twist_c, dt: float, damping: float, singular_threshold: float, J=None,
+               return_jacobian: bool = False):
     """One kinematic control step of camera twists ``twist_c`` (B, 6) held for ``dt`` (module docstring).
 
     Returns ``(q_new (B, n), wMc_new (B, 4, 4), reason (B,) int8)``, ``REASON_NAMES[reason]`` the
     termination (``None``, ``"joint_limit"``, ``"singularity"``). ``J``: the Jacobian at ``q`` if the
-    caller has it. Rows in a singularity keep ``q`` and ``wMc``. The inputs are trusted (the env's state and
+    caller has it; ``return_jacobian``: also return the Jacobian at ``q_new`` (an ``arm.kinematics(q)`` that gives
+    ``(wMc, J)`` in one pass saves the next step's), as a fourth item. Rows in a singularity keep ``q`` and ``wMc``. The inputs are trusted (the env's state and
     clipped actions); :meth:`vs_env.sim.arm_model.ArmModel.twist_step` checks a caller's.
     """
     if J is None:
@@ -88,16 +90,24 @@ def twist_step(arm, q, wMc, twist_c, dt: float, damping: float, singular_thresho
     out = ~((q1 >= lo) & (q1 <= hi)).all(axis=1)
     reason = out.astype(np.int8)
     q_new = np.clip(q1, lo, hi) if out.any() else q1
+    # The pose at the new joints (and, on request, the next step's Jacobian from the same pass).
+    final = arm.kinematics if return_jacobian else arm.camera_pose
     if singular.any():
         reason[singular] = SINGULARITY
         q_new[singular] = q[singular]
-        wMc_new = wMc.copy()
+        wMc_new, J_new = wMc.copy(), J.copy()
         idx = _rows(~singular)
         if idx is not None:
-            wMc_new[idx] = arm.camera_pose(q_new[idx])
+            res = final(q_new[idx])
+            if return_jacobian:
+                wMc_new[idx], J_new[idx] = res
+            else:
+                wMc_new[idx] = res
+    elif return_jacobian:
+        wMc_new, J_new = final(q_new)
     else:
-        wMc_new = arm.camera_pose(q_new)
-    return q_new, wMc_new, reason
+        wMc_new = final(q_new)
+    return (q_new, wMc_new, reason, J_new) if return_jacobian else (q_new, wMc_new, reason)
 
 
 def _rows(mask):

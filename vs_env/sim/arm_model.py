@@ -8,8 +8,8 @@ Interface (every array batched: ``q`` is (B, n), poses (B, 4, 4), twists (B, 6))
     arm.camera_jacobian(q)             # (B, 6, n) world-frame [J_v; J_w] of the camera centre
     arm.kinematics(q)                  # (wMc, J) in one pass
     arm.joint_velocities(q, wMc, twist_c, damping, J=None) # -> qdot, sigma_min, scale, (U, gain, Vt)
-    arm.twist_step(q, wMc, twist_c, dt, damping, singular_threshold, J=None)
-                                       # -> q_new, wMc_new, reason (B,) int8: REASON_NAMES[reason]
+    arm.twist_step(q, wMc, twist_c, dt, damping, singular_threshold, J=None, return_jacobian=False)
+                                       # -> q_new, wMc_new, reason (B,) int8: REASON_NAMES[reason] [, J_new]
     arm.ik(wMc_target, q_seed=None, margin=0.0)            # -> q (B, n), ok (B,)
     arm.reach(wMc_star, wMc0, margin)  # -> q_star, q0, why (B,) int8: REACH_WHY[why]
     arm.follows(wMc_path, q_seed)      # wMc_path (B, P, 4, 4) -> ok (B,)
@@ -201,10 +201,12 @@ class ArmModel:
         wMc, twist_c = arm_dls.check_step_input(q, wMc, twist_c)
         return arm_dls.joint_velocities(wMc, self.camera_jacobian(q) if J is None else J, twist_c, damping, self.qd_max)
 
-    def twist_step(self, q, wMc, twist_c, dt: float, damping: float = 1e-3, singular_threshold: float = 5e-3, J=None):
+    def twist_step(self, q, wMc, twist_c, dt: float, damping: float = 1e-3, singular_threshold: float = 5e-3, J=None,
+                   return_jacobian: bool = False):
+        """:func:`vs_env.sim.arm_dls.twist_step`: ``(q_new, wMc_new, reason[, J_new])``."""
         q = self._check_q(q)
         wMc, twist_c = arm_dls.check_step_input(q, wMc, twist_c)
-        return arm_dls.twist_step(self, q, wMc, twist_c, dt, damping, singular_threshold, J)
+        return arm_dls.twist_step(self, q, wMc, twist_c, dt, damping, singular_threshold, J, return_jacobian)
 
     def ik(self, wMc_target, q_seed=None, margin: float = 0.0, max_iter: int = 200, tol: float = 1e-10):
         return arm_ik.solve_ik(self, wMc_target, q_seed, margin, max_iter, tol)
