@@ -19,9 +19,9 @@ turns about the vertical axis on the base) are not checked, as in PyBullet's che
 
 **The capsules** are fitted to the URDF collision geometry: one per convex piece (an ``o``/``g`` group of
 the collision OBJ, which PyBullet turns into one convex hull each), enclosing all its vertices: the axis is
-the piece's principal axis (largest eigenvector of the vertex covariance) through its centroid, the radius
-the largest distance of a vertex from that axis, and the end points the shortest segment for which every
-vertex lies within the radius (``a = min_i t_i + s_i``, ``b = max_i t_i - s_i``, ``s_i = sqrt(r^2 - d_i^2)``
+the axis through its centroid, of the three principal axes and 400 directions spread over the sphere, that
+gives the least capsule volume; the radius the largest distance of a vertex from that axis, and the end points
+the shortest segment for which every vertex lies within the radius (``a = min_i t_i + s_i``, ``b = max_i t_i - s_i``, ``s_i = sqrt(r^2 - d_i^2)``
 for a vertex at axial ``t_i`` and radial ``d_i``). Enclosing makes the model conservative: it reports some
 contacts PyBullet's hulls do not have, never misses one of a hull's vertices.
 """
@@ -36,25 +36,45 @@ __all__ = ["ArmCollision", "fit_capsule", "segment_box_distance", "CONTACT_DEPTH
 
 #: Penetration (m) beyond which a link touches: PyBullet contacts deeper than this count in robots.Arm.collides.
 CONTACT_DEPTH = 1e-4
+#: Candidate axes besides the principal ones when fitting a capsule (the least-volume one is kept).
+FIT_DIRECTIONS = 400
 #: Board distances are exact within this band (m) of contact, lower bounds beyond (all ``collides`` needs).
 EXACT_BAND = 0.05
 
 
+def _capsules_along(X, U):
+    """The enclosing capsules of centred vertices ``X`` (K, 3) with axes ``U`` (A, 3) through their centroid:
+    ``(ta, tb, r)`` (A,) each, end points at ``ta u`` and ``tb u``."""
+    t = X @ U.T  # (K, A)
+    d2 = np.maximum(np.sum(X * X, axis=1)[:, None] - t * t, 0.0)
+    r = np.sqrt(d2.max(axis=0))
+    s = np.sqrt(np.maximum(r * r - d2, 0.0))
+    ta, tb = np.min(t + s, axis=0), np.max(t - s, axis=0)
+    # Short and fat: a sphere at the middle, grown to hold every vertex.
+    fat = ta > tb
+    mid = 0.5 * (ta + tb)
+    r = np.where(fat, np.sqrt(np.max(d2 + (t - mid) ** 2, axis=0)), r)
+    return np.where(fat, mid, ta), np.where(fat, mid, tb), r
+
+
+def _directions(n: int = FIT_DIRECTIONS) -> np.ndarray:
+    """``n`` unit vectors spread over a half sphere (a Fibonacci lattice): the candidate capsule axes."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - k / n
+    a = np.pi * (1.0 + 5 ** 0.5) * k
+    rho = np.sqrt(1.0 - z * z)
+    return np.stack([rho * np.cos(a), rho * np.sin(a), z], 1)
+
+
 def fit_capsule(V: np.ndarray):
-    """The enclosing capsule ``(a (3,), b (3,), r)`` of vertices ``V`` (K, 3) (module docstring)."""
+    """The enclosing capsule ``(a (3,), b (3,), r)`` of vertices ``V`` (K, 3) (module docstring): of the
+    principal axis and ``FIT_DIRECTIONS`` other axes through the centroid, the one of least volume."""
     m = V.mean(axis=0)
     X = V - m
-    w, vecs = np.linalg.eigh(X.T @ X)
-    u = vecs[:, -1]
-    t = X @ u
-    d2 = np.maximum(np.sum(X * X, axis=1) - t * t, 0.0)
-    r = float(np.sqrt(d2.max()))
-    s = np.sqrt(np.maximum(r * r - d2, 0.0))
-    ta, tb = float(np.min(t + s)), float(np.max(t - s))
-    if ta > tb:  # short and fat: a sphere at the middle, grown to hold every vertex
-        ta = tb = 0.5 * (ta + tb)
-        r = float(np.sqrt(np.max(d2 + (t - ta) ** 2)))
-    return m + ta * u, m + tb * u, r
+    U = np.concatenate([np.linalg.eigh(X.T @ X)[1].T, _directions()])
+    ta, tb, r = _capsules_along(X, U)
+    i = int(np.argmin(r * r * ((tb - ta) + 4.0 * r / 3.0)))
+    return m + ta[i] * U[i], m + tb[i] * U[i], float(r[i])
 
 
 def segment_box_distance(a: np.ndarray, b: np.ndarray, lo, hi) -> np.ndarray:
@@ -89,6 +109,28 @@ def segment_box_distance(a: np.ndarray, b: np.ndarray, lo, hi) -> np.ndarray:
     return np.sqrt(np.min(np.sum(excess * excess, axis=-1), axis=-1))
 
 
+#: Capsules per arm name, fitted once per process: they ride on the joint frames G_k (k >= 1), which do not
+#: depend on where the base stands.
+_FITTED: dict = {}
+
+
+def _fit_arm(arm):
+    """``(links, k, a, b, r)``: the link, joint frame index and end points (in G_k) and radius of every capsule."""
+    links, ks, A, B, R = [], [], [], [], []
+    for name, pieces in arm.urdf.collisions.items():
+        k, kMl = arm.link_frames.get(name, (-1, None))
+        if k < 1:
+            continue
+        for lMg, V in pieces:
+            M = kMl @ lMg
+            a, b, r = fit_capsule(V @ M[:3, :3].T + M[:3, 3])
+            links.append(name), ks.append(k), A.append(a), B.append(b), R.append(r)
+    out = [np.array(x) for x in (ks, A, B, R)]
+    for x in out:
+        x.setflags(write=False)  # shared by every model of this arm
+    return (tuple(links), *out)
+
+
 class ArmCollision:
     """Capsules of an :class:`~vs_env.sim.arm_model.ArmModel` against the table and the board at ``wMo``."""
 
@@ -96,18 +138,9 @@ class ArmCollision:
         self.arm = arm
         self.wMo = None if wMo is None else np.asarray(wMo, float)
         self.table_z = float(table_z)
-        links, ks, A, B, R = [], [], [], [], []
-        for name, pieces in arm.urdf.collisions.items():
-            k, kMl = arm.link_frames.get(name, (-1, None))
-            if k < 1:
-                continue
-            for lMg, V in pieces:
-                M = kMl @ lMg
-                a, b, r = fit_capsule(V @ M[:3, :3].T + M[:3, 3])
-                links.append(name), ks.append(k), A.append(a), B.append(b), R.append(r)
-        self.links = links  # the link of each capsule
-        self.k = np.array(ks)  # the driven joint frame G_k each capsule rides on
-        self.a, self.b, self.radius = np.array(A), np.array(B), np.array(R)  # in G_k
+        if arm.name not in _FITTED:
+            _FITTED[arm.name] = _fit_arm(arm)
+        self.links, self.k, self.a, self.b, self.radius = _FITTED[arm.name]
 
     def capsules(self, q):
         """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n)."""
