@@ -354,3 +354,19 @@ def test_joint_velocities_equal_the_scalar_arm(pair):
         assert abs(sigma[i] - s) <= 1e-12 and abs(scale[i] - sc) <= 1e-12
     assert np.all(scale[:4] < 1.0) and np.all(np.abs(qdot[:4]) <= model.qd_max * (1 + 1e-12))
     assert np.all(np.max(np.abs(qdot[:4]) / model.qd_max, axis=1) >= 1 - 1e-12)
+
+
+def test_twist_step_rows_do_not_depend_on_the_batch(pair):
+    """Each row of a batched step is the B = 1 step to rounding, and the same call gives the same bits."""
+    model, arm = pair
+    rng = np.random.default_rng(11)
+    q = model.home + rng.uniform(-0.4, 0.4, (16, model.n))
+    W, tw = model.camera_pose(q), rng.normal(0.0, [0.1, 0.1, 0.1, 0.5, 0.5, 0.5], (16, 6))
+    qb, Wb, rb = model.twist_step(q, W, tw, 0.01)
+    q2, W2, r2 = model.twist_step(q, W, tw, 0.01)
+    np.testing.assert_array_equal(qb, q2), np.testing.assert_array_equal(Wb, W2), np.testing.assert_array_equal(rb, r2)
+    for i in range(16):
+        q1, W1, r1 = model.twist_step(q[i:i + 1], W[i:i + 1], tw[i:i + 1], 0.01)
+        assert r1[0] == rb[i]
+        np.testing.assert_allclose(q1[0], qb[i], rtol=0, atol=64 * EPS)
+        np.testing.assert_allclose(W1[0], Wb[i], rtol=0, atol=64 * EPS)
