@@ -71,7 +71,8 @@ def solve_ik(arm, wMc_target, q_seed=None, margin: float = 0.0, max_iter: int = 
                 break
             idx = np.arange(B)[idx][going]
             e, err = e[going], err[going]
-        step = dls_batch(arm.camera_jacobian(q[idx]), e, np.where(err > 1e-3, 1e-2, 1e-6))[0]
+        damping = np.where(err > 1e-3, 1e-2, 1e-6)
+        step = dls_batch(arm.camera_jacobian(q[idx]), e, float(damping[0]) if len(err) == 1 else damping)[0]
         nrm = np.linalg.norm(step, axis=1)
         big = nrm > 0.5
         if big.any():
