@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from vs_env._checks import as_points
+from vs_env.geometry.distortion import as_distortion, distort, distortion_jacobian, undistort
 from vs_env.geometry.projective import homogeneous, normalise_lines
 from vs_env.geometry.se3 import skew as _skew
 
@@ -142,15 +143,31 @@ class Camera:
             and np.array_equal(self.K, other.K)
             and (self.width, self.height) == (other.width, other.height)
             and getattr(self, "xi", None) == getattr(other, "xi", None)
+            and _same_distortion(getattr(self, "distortion", None), getattr(other, "distortion", None))
         )
 
     __hash__ = None
 
 
 class PinholeCamera(Camera):
-    """Perspective camera: ``x = K m`` with ``m = X / Z`` (docs/math.md §Conventions)."""
+    """Perspective camera: ``x = K m`` with ``m = X / Z`` (docs/math.md §Conventions).
+
+    ``distortion`` (optional) is OpenCV's ``(k1, k2, p1, p2, k3)``: then ``x = K d(m)`` with
+    d the radial-tangential model of :mod:`vs_env.geometry.distortion` (docs/math.md §Lens
+    distortion); :meth:`lift` undoes it. None or all zeros: no distortion (bit-identical results).
+    """
 
     xi = 0.0
+
+    def __init__(self, K, width: int = 640, height: int = 480, distortion=None):
+        super().__init__(K, width, height)
+        self.distortion = as_distortion(distortion)
+
+    def _pixels(self, m2: np.ndarray) -> np.ndarray:
+        """Pixels of (N, 2) undistorted normalised points: ``K d(m)``."""
+        if self.distortion is not None:
+            m2 = distort(m2, self.distortion)
+        return m2 @ self.K2.T + self.K[:2, 2]
 
     def project(self, P) -> np.ndarray:
         """(N, 3) points in the camera frame -> (N, 2) pixels.
@@ -164,7 +181,7 @@ class PinholeCamera(Camera):
             bad = np.flatnonzero(P[:, 2] <= 0.0).tolist()
             raise ValueError(f"points {bad} are at or behind the camera (Z <= 0); a pinhole camera cannot see them")
         with np.errstate(over="ignore", invalid="ignore"):
-            uv = (P[:, :2] / P[:, 2:3]) @ self.K2.T + self.K[:2, 2]
+            uv = self._pixels(P[:, :2] / P[:, 2:3])
         return _finite_image(uv)
 
     def project_masked(self, P) -> tuple[np.ndarray, np.ndarray]:
@@ -178,13 +195,21 @@ class PinholeCamera(Camera):
         Z = P[:, 2]
         in_front = Z > 1e-9
         Zc = np.where(in_front, Z, 1e-9)
-        uv = (P[:, :2] / Zc[:, None]) @ self.K2.T + self.K[:2, 2]
-        uv = np.clip(uv, -1e6, 1e6)
+        with np.errstate(over="ignore", invalid="ignore"):  # distortion of a huge m: clipped below
+            uv = self._pixels(P[:, :2] / Zc[:, None])
+        uv = np.clip(np.nan_to_num(uv, nan=1e6), -1e6, 1e6)
         return uv, in_front & self.in_image(uv)
 
     def lift(self, uv) -> np.ndarray:
-        """(N, 2) pixels -> (N, 3) normalised points ``[x, y, 1] = K^-1 [u, v, 1]``."""
-        return self.normalised(uv)
+        """(N, 2) pixels -> (N, 3) normalised points ``[x, y, 1] = K^-1 [u, v, 1]`` (then undistorted).
+
+        With distortion, ``(x, y) = d^-1(K^-1 x)`` by Newton's method
+        (:func:`vs_env.geometry.distortion.undistort`); ValueError beyond the model's fold.
+        """
+        m = self.normalised(uv)
+        if self.distortion is not None:
+            m[:, :2] = undistort(m[:, :2], self.distortion, "pixels")
+        return m
 
     def interaction_matrix(self, uv, Z) -> np.ndarray:
         """Pixel interaction matrix ``L_px = K_2x2 L(m, Z)``, shape (2N, 6).
@@ -202,10 +227,22 @@ class PinholeCamera(Camera):
         """
         m = self.lift(uv)
         Z = _depths(Z, len(m))
-        return _stack_rows(np.einsum("ij,njk->nik", self.K2, normalised_point_jacobian(m[:, 0], m[:, 1], Z)))
+        L = normalised_point_jacobian(m[:, 0], m[:, 1], Z)
+        if self.distortion is not None:  # the chain rule through d: K_2x2 (dd/dm) L(m, Z)
+            L = distortion_jacobian(m[:, :2], self.distortion) @ L
+        return _stack_rows(np.einsum("ij,njk->nik", self.K2, L))
 
     def with_intrinsics(self, K) -> "PinholeCamera":
-        return PinholeCamera(K, self.width, self.height)
+        """A copy with other intrinsics and the same distortion."""
+        return PinholeCamera(K, self.width, self.height, self.distortion)
+
+    def with_distortion(self, distortion) -> "PinholeCamera":
+        """A copy with other distortion coefficients (an assumed camera's estimate)."""
+        return PinholeCamera(self.K, self.width, self.height, distortion)
+
+    def __repr__(self) -> str:
+        r = super().__repr__()
+        return r if self.distortion is None else r[:-1] + f", distortion={self.distortion.tolist()})"
 
     def project_line(self, P1, P2) -> np.ndarray:
         """Image lines through the projections of 3D points P1[i], P2[i]: (M, 3), unit (a, b).
@@ -213,6 +250,8 @@ class PinholeCamera(Camera):
         The line is ``l ∝ K^-T (P1 x P2)``: the normal of the interpretation plane
         mapped to pixels (Hadj-Abdelkader et al., eqs. 7-8 with xi = 0).
         """
+        if self.distortion is not None:
+            raise ValueError("a distorted camera images 3D lines as curves; project_line needs distortion=None")
         P1 = as_points(P1, 3, "P1")
         P2 = as_points(P2, 3, "P2")
         if len(P1) != len(P2):
@@ -533,6 +572,10 @@ class UnifiedCamera(Camera):
                     f"or a point); with xi = {self.xi} the image of a 3D line is a proper conic"
                 )
         return C
+
+
+def _same_distortion(a, b) -> bool:
+    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
 
 
 def _unit_scale(P: np.ndarray) -> np.ndarray:
