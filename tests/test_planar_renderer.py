@@ -211,6 +211,9 @@ def test_tinyrenderer_cylinders_are_inflated():
 
 
 def test_unified_camera_matches_the_analytic_projection_and_the_cube_map():
+    """Unified camera (xi = 0.8, 120 degrees), sphere detection: decals land on cameras.project at
+    least as well as today's cube map of TinyRenderer faces (exact-geometry scene) does, and with
+    walls the two renderings agree to the cube map's own resampling error (about 0.3 px at 320x240)."""
     from vs_env.sim.omni_rendering import OmniRenderer
 
     target = make_target("plane8")
@@ -218,23 +221,35 @@ def test_unified_camera_matches_the_analytic_projection_and_the_cube_map():
     K = fov_intrinsics(120.0, W, H)
     K[0, 0] = K[1, 1] = 0.5 * H * (np.cos(half) + 0.8) / np.sin(half)
     camera = UnifiedCamera(K, 0.8, W, H)
-    renderer = PlanarSceneRenderer(camera, target, WMO, table=True)
+    walls = PlanarSceneRenderer(camera, target, WMO, table=True)
+    decals = PlanarSceneRenderer(camera, target, WMO, table=True, walls=False)
     det = SphereFeatureDetector(camera, target.hues)
     omni = OmniRenderer(camera)
     sim = exact_tinyrenderer_scene(target, WMO)
     poses = _poses(4, seed=7, z=(0.2, 0.3))
-    e_ours, e_cube = [], []
-    for wMc, img in zip(poses, renderer.render(poses)):
+    e_decals, e_cube, e_walls_cube = [], [], []
+    for wMc, img_w, img_d in zip(poses, walls.render(poses), decals.render(poses)):
         uv, vis = camera.project_masked(_camera_points(target, wMc))
-        pts, found, _, _ = det.detect(img)
+        p_w, f_w, _, _ = det.detect(img_w)
+        p_d, f_d, _, _ = det.detect(img_d)
         ref, f_ref, _, _ = det.detect(omni.render(sim, wMc))
-        assert found[vis].all() and f_ref[vis].all()
-        e_ours.append(np.linalg.norm(pts[vis] - uv[vis], axis=1))
-        e_cube.append(np.linalg.norm(pts[vis] - ref[vis], axis=1))
-    e_ours, e_cube = np.concatenate(e_ours), np.concatenate(e_cube)
-    assert np.median(e_cube) <= 0.1, np.median(e_cube)
-    assert np.median(e_ours) <= 0.15, np.median(e_ours)
-    assert not renderer.mask.all() and (img[~renderer.mask] == 0).all()  # outside the field of view: black
+        assert f_w[vis].all() and f_d[vis].all() and f_ref[vis].all()
+        e_decals.append(np.linalg.norm(p_d[vis] - uv[vis], axis=1))
+        e_cube.append(np.linalg.norm(ref[vis] - uv[vis], axis=1))
+        e_walls_cube.append(np.linalg.norm(p_w[vis] - ref[vis], axis=1))
+    e_decals, e_cube, e_walls_cube = map(np.concatenate, (e_decals, e_cube, e_walls_cube))
+    assert np.median(e_decals) <= min(0.15, np.median(e_cube)), (np.median(e_decals), np.median(e_cube))
+    assert np.median(e_walls_cube) <= 0.35, np.median(e_walls_cube)
+
+
+def test_pixels_beyond_the_distortion_fold_are_black():
+    """k1 = -0.3: r (1 - 0.3 r^2) peaks at 0.703 (r = 1.054); image points farther out have no ray."""
+    camera = PinholeCamera(fov_intrinsics(60.0, 160, 120), 160, 120, distortion=(-0.3, 0.0, 0.0, 0.0, 0.0))
+    r = PlanarSceneRenderer(camera, make_target("square4"), WMO, table=True)
+    m = camera.normalised(np.array([[0.0, 0.0], [80.0, 60.0]]))
+    assert np.hypot(*m[0, :2]) > 0.71 and not r.mask[0, 0] and r.mask[60, 80]
+    img = r.render(_poses(1, seed=0)[0])
+    assert (img[~r.mask] == 0).all() and (img[r.mask] > 0).any(axis=-1).all()
 
 
 def test_distorted_rendering_matches_the_distorted_projection():
@@ -245,8 +260,8 @@ def test_distorted_rendering_matches_the_distorted_projection():
     camera = PinholeCamera(fov_intrinsics(60.0, W, H), W, H, distortion=dist)
     plain = PinholeCamera(camera.K, W, H)
     det = ColourFeatureDetector(target.hues)
-    poses = _poses(6, seed=11)
-    imgs = PlanarSceneRenderer(camera, target, WMO, table=True, supersample=3).render(poses)
+    poses = _poses(8, seed=11)
+    imgs = PlanarSceneRenderer(camera, target, WMO, table=True, supersample=3, walls=False).render(poses)
     e, shift = [], []
     for wMc, img in zip(poses, imgs):
         pts, found, _, _ = det.detect(img)
@@ -255,8 +270,9 @@ def test_distorted_rendering_matches_the_distorted_projection():
         e.append(np.linalg.norm(pts - camera.project(P), axis=1))
         shift.append(np.linalg.norm(camera.project(P) - plain.project(P), axis=1))
     e, shift = np.concatenate(e), np.concatenate(shift)
-    assert np.median(shift) > 2.0  # the distortion moves the features by pixels ...
-    assert np.median(e) <= 0.2, np.median(e)  # ... and the detections follow it
+    far = shift > 1.0  # features the distortion moves by more than a pixel (up to about 4) ...
+    assert far.sum() >= 10
+    assert np.median(e[far]) <= 0.15 and np.median(e) <= 0.15, (np.median(e[far]), np.median(e))  # ... and detections follow
 
 
 def test_batch_equals_single_frames_and_is_deterministic():

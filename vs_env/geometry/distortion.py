@@ -12,7 +12,9 @@ and the pixel is ``K [x_d, y_d, 1]``. The inverse has no closed form:
 2x2 Jacobian, started at ``x = x_d``, until the residual is below
 ``UNDISTORT_TOL`` (normalised units, 1e-9 px at f = 1000 px). Beyond the fold of
 the model (for k1 < 0, the radius where ``r (1 + k1 r^2 + ...)`` stops growing)
-an image point has no preimage or two, and the iteration is reported as failed.
+an image point has no preimage on the branch through the centre (the radial map
+``r (1 + k1 r^2 + k2 r^4 + k3 r^6)`` must increase from 0 to the solution's radius), and the
+point is reported as failed.
 """
 
 from __future__ import annotations
@@ -110,9 +112,13 @@ def undistort_masked(xy_d, distortion) -> tuple[np.ndarray, np.ndarray]:
         x = x - step
         if not good.any():
             break
-    # Newton may converge to the second preimage beyond the fold; the true one has det J > 0.
-    J = distortion_jacobian(x, distortion)
-    ok &= (J[..., 0, 0] * J[..., 1, 1] - J[..., 0, 1] * J[..., 1, 0]) > 0.0
+    # Newton may converge to a preimage beyond the fold (for k1 < 0 the far branch flips the image):
+    # the true one is reached from the centre with the radial map r (1 + k1 r^2 + k2 r^4 + k3 r^6)
+    # increasing all the way, checked at 32 radii in [0, |x|].
+    k1, k2, _, _, k3 = distortion
+    r2 = np.sum(np.where(np.isfinite(x), x, 0.0) ** 2, axis=-1)[..., None] * np.linspace(0.0, 1.0, 33)[1:] ** 2
+    slope = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
+    ok &= (slope > 0.0).all(axis=-1)
     ok &= np.isfinite(x).all(axis=-1)
     return np.where(np.isfinite(x), x, 0.0), ok
 
