@@ -284,7 +284,8 @@ def test_batch_equals_single_frames_and_is_deterministic():
     assert batch.shape == (5, 84, 84, 3) and batch.dtype == np.uint8
     for b in range(5):
         np.testing.assert_array_equal(batch[b], r.render(poses[b]))
-    np.testing.assert_array_equal(batch, PlanarSceneRenderer(camera, target, WMO, table=True, supersample=2).render(poses))
+    threaded = PlanarSceneRenderer(camera, target, WMO, table=True, supersample=2, threads=2)
+    np.testing.assert_array_equal(batch, threaded.render(poses))
 
 
 def test_size_resamples_the_field_of_view():

@@ -39,7 +39,10 @@ __all__ = ["PlanarSceneRenderer", "render_camera_of"]
 
 #: TinyRenderer's clear colour: what no surface covers.
 BACKGROUND = (255, 255, 255)
-_OUTSIDE = -10.0  # a map value that reads outside every texture (transparent)
+_FAR = 1e9  # a ray slope that maps outside every texture (transparent)
+#: Texture level: the coarsest mip level with at least this many texels per (sub-)pixel everywhere,
+#: so that a look-up is a point sample blurred by at most 1/MIP_TEXELS_PER_PIXEL of a pixel.
+MIP_TEXELS_PER_PIXEL = 4.0
 
 
 def _scaled_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
@@ -80,17 +83,23 @@ class PlanarSceneRenderer:
         does); False draws their top faces only (decals), whose blob centroids carry no wall
         parallax: half the thickness, about 0.29 px at 640x480 for tilted views (docs/rendering.md).
 
+    threads : frames of a batch are split among this many threads (OpenCV releases the GIL).
+
     Pixels outside the camera's field of view (unified) or beyond the distortion model's
     fold are black; pixels that meet no surface are :data:`BACKGROUND`.
     """
 
-    def __init__(self, camera, target, wMo=None, table: bool = False, size=None, supersample: int = 1, walls: bool = True):
+    def __init__(self, camera, target, wMo=None, table: bool = False, size=None, supersample: int = 1, walls: bool = True,
+                 threads: int = 1):
         from vs_env.cameras import PinholeCamera, UnifiedCamera
 
         if not isinstance(camera, (PinholeCamera, UnifiedCamera)):
             raise ValueError(f"camera must be a PinholeCamera or a UnifiedCamera, got {type(camera).__name__}")
         if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) or not 1 <= supersample <= 8:
             raise ValueError(f"supersample must be an integer in [1, 8] (rays per pixel side), got {supersample!r}")
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        self.threads = int(threads)
         if size is not None:
             if (len(size) != 2 or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 for n in size)):
                 raise ValueError(f"size must be (width, height), positive integers, got {size!r}")
@@ -116,8 +125,26 @@ class PlanarSceneRenderer:
         pix = np.stack([(us.ravel() - 0.5 * (s - 1)) / s, (vs.ravel() - 0.5 * (s - 1)) / s], axis=1)
         self._rays, self._ok = _ray_table(camera, pix)
         self.mask = self._ok.reshape(self._Hs, self._Ws)[s // 2::s, s // 2::s].copy() if s > 1 else self._ok.reshape(self._Hs, self._Ws).copy()
-        self._rays32 = self._rays.astype(np.float32).T.copy()  # (3, P)
+        self._rays_cv = self._rays.astype(np.float32).reshape(-1, 1, 3)
+        self._ok2d = self._ok.reshape(self._Hs, self._Ws)
+        self._bad = None if self._ok.all() else ~self._ok2d
+        for layer, lMo in zip(self.layers, self._lMo):
+            if not np.allclose(lMo[2, :3], [0.0, 0.0, 1.0], atol=1e-12):
+                raise ValueError(f"layer {layer.name!r} is not a horizontal plane of the object frame")
+        self._lMo, self._A = np.array(self._lMo), np.array(self._A)
+        self._heights = np.array([l.height for l in self.layers])
+        self._texels = np.array([l.texel for l in self.layers])
+        self._n_mips = np.array([len(l.mips) for l in self.layers])
+        nan4 = (np.nan,) * 4
+        self._opaque = np.array([l.opaque if l.opaque is not None else nan4 for l in self.layers], float)
         self._post_samples = _post_samples(self.scene.posts)
+        # Smallest angle (rad) between neighbouring sub-pixel rays: a plane at height h below the
+        # camera is seen with at least h * alpha_min metres per sub-pixel.
+        q = self._rays / np.linalg.norm(self._rays, axis=1, keepdims=True)
+        q = q.reshape(self._Hs, self._Ws, 3)
+        ang = [np.linalg.norm(np.cross(q[:, 1:], q[:, :-1]), axis=-1), np.linalg.norm(np.cross(q[1:], q[:-1]), axis=-1)]
+        ok2 = self._ok2d
+        self._alpha_min = float(min(a[m].min() for a, m in zip(ang, (ok2[:, 1:] & ok2[:, :-1], ok2[1:] & ok2[:-1]))))
 
     # -- public -------------------------------------------------------------------------
 
@@ -128,8 +155,7 @@ class PlanarSceneRenderer:
         poses = wMc[None] if single else wMc
         if poses.ndim != 3 or poses.shape[1:] != (4, 4):
             raise ValueError(f"wMc must be a (4, 4) pose or a (B, 4, 4) batch of poses, got shape {wMc.shape}")
-        for b in range(len(poses)):
-            _check_pose(poses[b], f"wMc[{b}]")
+        _check_poses(poses)
         oMc = self._oMw @ poses
         above = oMc[:, 2, 3] - self.scene.top
         if np.any(above <= 0.0):
@@ -139,84 +165,134 @@ class PlanarSceneRenderer:
                 f"({self.scene.top:.4g} m): the planar renderer paints surfaces from the lowest to the highest, "
                 "which is the order a ray meets them only when the camera is above all of them"
             )
-        return self._render(oMc)[0] if single else self._render(oMc)
+        out = np.empty((len(oMc), self.height, self.width, 3), np.uint8)
+        n = min(self.threads, len(oMc))
+        if n <= 1:
+            self._render(oMc, out)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
 
-    # -- one frame ----------------------------------------------------------------------
+            if getattr(self, "_pool", None) is None or self._pool_size != n:
+                self._pool, self._pool_size = ThreadPoolExecutor(n), n
+            edges = np.linspace(0, len(oMc), n + 1).astype(int)
+            jobs = [self._pool.submit(self._render, oMc[a:b], out[a:b]) for a, b in zip(edges[:-1], edges[1:])]
+            for j in jobs:
+                j.result()
+        return out[0] if single else out
 
-    def _layer_G(self, i: int, oMc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(G (3, 3) rays -> texels, r_3 (3,)) of layer i at camera pose oMc (module docstring)."""
-        lMc = self._lMo[i] @ oMc
-        R, c = lMc[:3, :3], lMc[:3, 3]
-        M = np.stack([c[0] * R[2] - c[2] * R[0], c[1] * R[2] - c[2] * R[1], R[2]])
-        return self._A[i] @ M, R[2]
+    # -- a batch ------------------------------------------------------------------------
 
-    def _warp(self, i: int, oMc: np.ndarray, dst: np.ndarray) -> None:
-        """Layer i seen from oMc into dst: (Hs, Ws, 4) premultiplied RGBA uint8."""
-        G, r3 = self._layer_G(i, oMc)
-        tex = self.layers[i].texture
-        Ws, Hs = self._Ws, self._Hs
-        if self._homography:
-            Hm = G @ self._Ks_inv
-            cv2.warpPerspective(tex, Hm, (Ws, Hs), dst=dst, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
-            # Pixels beyond the plane's horizon (r_3 . q >= 0) map to the plane behind the camera.
-            den = r3 @ self._Ks_inv  # linear in (u, v): test the corners first
-            if np.any(self._corners @ den >= 0.0):
-                u, v = np.meshgrid(np.arange(Ws), np.arange(Hs))
-                dst[den[0] * u + den[1] * v + den[2] >= 0.0] = 0
-            return
-        T = G.astype(np.float32) @ self._rays32  # (3, P)
-        valid = self._ok & (T[2] < 0.0)
+    def _homographies(self, oMc: np.ndarray):
+        """Per frame and layer: ``G K_s^-1`` (B, L, 3, 3) pixels -> texels, and whether the plane's horizon
+        crosses the frame (B, L) and the layer covers the whole frame opaquely (B, L) (module docstring)."""
+        lMc = self._lMo[None] @ oMc[:, None]  # (B, L, 4, 4)
+        R, c = lMc[..., :3, :3], lMc[..., :3, 3]
+        M = np.stack([c[..., 0:1] * R[..., 2, :] - c[..., 2:3] * R[..., 0, :],
+                      c[..., 1:2] * R[..., 2, :] - c[..., 2:3] * R[..., 1, :], R[..., 2, :]], axis=-2)
+        Mk = M @ self._Ks_inv  # pixels -> layer-plane points
+        P = Mk @ self._corners.T  # (B, L, 3, 4): the image corners on each plane
+        horizon = (P[..., 2, :] >= 0.0).any(axis=-1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            mu = np.where(valid, T[0] / T[2], _OUTSIDE).astype(np.float32).reshape(Hs, Ws)
-            mv = np.where(valid, T[1] / T[2], _OUTSIDE).astype(np.float32).reshape(Hs, Ws)
-        cv2.remap(tex, mu, mv, cv2.INTER_LINEAR, dst=dst, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
+            x, y = P[..., 0, :] / P[..., 2, :], P[..., 1, :] / P[..., 2, :]
+        box = self._opaque  # (L, 4), NaN where the layer has no opaque rectangle
+        covers = ~horizon & ((x > box[None, :, 0:1]) & (x < box[None, :, 1:2])
+                             & (y > box[None, :, 2:3]) & (y < box[None, :, 3:4])).all(axis=-1)
+        return self._A[None] @ Mk, horizon, covers
 
-    def _first_layer(self, oMc: np.ndarray) -> int:
-        """Index of the lowest layer that can show in the frame at oMc.
+    def _render(self, oMc: np.ndarray, out: np.ndarray) -> None:
+        """Frames at the (B, 4, 4) object-frame poses oMc into out (B, H, W, 3) uint8.
 
-        A layer whose opaque rectangle holds the plane points of the four image corners hides
-        everything below it (pinhole: the frame maps to the convex quadrilateral they span).
+        Each layer is looked up for every frame of the batch into one tall (B Hs, Ws) image, then
+        composited over the batch at once (premultiplied "over", lowest layer first).
         """
-        if not self._homography:
-            return 0
-        for i in range(len(self.layers) - 1, -1, -1):
-            box = self.layers[i].opaque
-            if box is None:
+        B, Hs, Ws, s, L = len(oMc), self._Hs, self._Ws, self.s, len(self.layers)
+        frames = np.empty((B * Hs, Ws, 3), np.uint8)
+        frames[:] = BACKGROUND
+        buf = np.empty((B, Hs, Ws, 4), np.uint8)
+        tall = buf.reshape(B * Hs, Ws, 4)
+        if self._homography:
+            Hm, horizon, covers = self._homographies(oMc)
+            # The highest layer that covers a frame opaquely hides every layer below it.
+            first = np.where(covers.any(axis=1), L - 1 - np.argmax(covers[:, ::-1], axis=1), 0)
+        else:
+            first = np.zeros(B, int)
+            ab = [self._ray_slopes(oMc[b]) for b in range(B)]
+        zbuf = np.full((B, Hs, Ws), -np.inf, np.float32) if self.scene.posts else None
+        level = self._levels(oMc)
+        if self._homography:
+            f = 0.5 ** level  # level k: u_k = f u + (f - 1)/2 (Layer.mip_affine)
+            Hm = Hm.copy()
+            Hm[..., :2, :] = f[..., None, None] * Hm[..., :2, :] + (0.5 * (f - 1.0))[..., None, None] * Hm[..., 2:3, :]
+        for i, layer in enumerate(self.layers):
+            if not (first <= i).any():
                 continue
-            G, _ = self._layer_G(i, oMc)
-            M = np.linalg.inv(self.layers[i].texture_affine()) @ G @ self._Ks_inv @ self._corners.T
-            if np.any(M[2] >= 0.0):  # a corner's ray misses the plane
-                continue
-            xy = M[:2] / M[2]
-            if np.all((xy[0] > box[0]) & (xy[0] < box[1]) & (xy[1] > box[2]) & (xy[1] < box[3])):
-                return i
-        return 0
-
-    def _render(self, oMc: np.ndarray) -> np.ndarray:
-        """(B, H, W, 3) uint8 frames at the (B, 4, 4) object-frame poses oMc."""
-        B, Hs, Ws, s = len(oMc), self._Hs, self._Ws, self.s
-        out = np.empty((B, self.height, self.width, 3), np.uint8)
-        layer_img = np.empty((Hs, Ws, 4), np.uint8)
-        frame = np.empty((Hs, Ws, 3), np.uint8)
-        bad = None if self._ok.all() else ~self._ok.reshape(Hs, Ws)
-        for b in range(B):
-            frame[:] = BACKGROUND
-            zbuf = np.full((Hs, Ws), -np.inf, np.float32) if self.scene.posts else None
-            for i in range(self._first_layer(oMc[b]), len(self.layers)):
-                self._warp(i, oMc[b], layer_img)
-                _over(frame, layer_img)
-                if zbuf is not None:
-                    zbuf[layer_img[:, :, 3] >= 128] = self.layers[i].height
+            for b in range(B):
+                k = level[b, i]
+                if first[b] > i:
+                    buf[b] = 0
+                elif self._homography:
+                    cv2.warpPerspective(layer.mips[k], Hm[b, i], (Ws, Hs), dst=buf[b],
+                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
+                    if horizon[b, i]:  # pixels beyond the plane's horizon see the plane behind the camera
+                        den = Hm[b, i, 2]  # the third row (any positive scale): r_3 . K_s^-1 [u, v, 1]
+                        u, v = np.meshgrid(np.arange(Ws), np.arange(Hs))
+                        buf[b][den[0] * u + den[1] * v + den[2] >= 0.0] = 0
+                else:
+                    self._remap(i, k, oMc[b], ab[b], buf[b])
+            _over(frames, tall)
             if zbuf is not None:
-                self._draw_posts(frame, zbuf, oMc[b])
-            if bad is not None:
-                frame[bad] = 0
-            if s > 1:
-                cv2.resize(frame, (self.width, self.height), dst=out[b], interpolation=cv2.INTER_AREA)
-            else:
-                out[b] = frame
-        return out
+                zbuf[buf[..., 3] >= 128] = layer.height
+        frames4 = frames.reshape(B, Hs, Ws, 3)
+        if zbuf is not None:
+            for b in range(B):
+                self._draw_posts(frames4[b], zbuf[b], oMc[b])
+        if self._bad is not None:
+            frames4[:, self._bad] = 0
+        if s > 1:  # the box filter: Hs = s H, so no block straddles two frames
+            out.reshape(B * self.height, self.width, 3)[:] = cv2.resize(frames, (self.width, B * self.height),
+                                                                        interpolation=cv2.INTER_AREA)
+        else:
+            out[:] = frames4
+
+    def _ray_slopes(self, oMc: np.ndarray):
+        """Object-frame ray slopes ``(a, b) = (d_x, d_y) / d_z`` of every sub-pixel, (Hs, Ws) float32 each.
+
+        Every layer is a horizontal plane z_o = z_l: its point is ``c + (z_l - c_z) (a, b)``, so one
+        look-up map per layer is an affine function of (a, b) (:meth:`_remap`). Rays that go up or
+        have no pixel ray get slopes that read outside every texture.
+        """
+        d = cv2.transform(self._rays_cv, oMc[:3, :3].astype(np.float32)).reshape(self._Hs, self._Ws, 3)
+        dz = d[:, :, 2]
+        down = (dz < 0.0) & self._ok2d
+        inv = np.where(down, 1.0 / np.where(down, dz, -1.0), 0.0).astype(np.float32)
+        a, b = d[:, :, 0] * inv, d[:, :, 1] * inv
+        a[~down] = _FAR
+        b[~down] = _FAR
+        return a, b
+
+    def _levels(self, oMc: np.ndarray) -> np.ndarray:
+        """(B, L) mip level of each layer in each frame (MIP_TEXELS_PER_PIXEL)."""
+        h = oMc[:, 2, 3][:, None] - self._heights[None]  # camera height above each layer
+        texels = h * self._alpha_min / self._texels[None]  # level-0 texels per sub-pixel, at least
+        k = np.floor(np.log2(np.maximum(texels / MIP_TEXELS_PER_PIXEL, 1.0))).astype(int)
+        return np.minimum(k, self._n_mips[None] - 1)
+
+    def _remap(self, i: int, k: int, oMc: np.ndarray, ab, dst: np.ndarray) -> None:
+        """Layer i into dst through the ray slopes ab of :meth:`_ray_slopes`: ``[u, v] = C [a, b] + e``."""
+        a, b = ab
+        lMo = self._lMo[i]
+        Rz, t = lMo[:2, :2], lMo[:2, 3]
+        A = self._A[i]
+        sz = self.layers[i].height - oMc[2, 3]  # z_l - c_z (object frame; the layer's height)
+        layer = self.layers[i]
+        f = 0.5 ** k  # level k: u_k = f u + (f - 1)/2
+        C = f * (A[:2, :2] @ Rz) * sz
+        e = f * (A[:2, :2] @ (Rz @ oMc[:2, 3] + t) + A[:2, 2]) + 0.5 * (f - 1.0)
+        mu = cv2.addWeighted(a, float(C[0, 0]), b, float(C[0, 1]), float(e[0]))
+        mv = cv2.addWeighted(a, float(C[1, 0]), b, float(C[1, 1]), float(e[1]))
+        cv2.remap(layer.mips[k], mu, mv, cv2.INTER_LINEAR, dst=dst, borderMode=cv2.BORDER_CONSTANT,
+                  borderValue=(0, 0, 0, 0))
 
     def _draw_posts(self, out, zbuf, oMc) -> None:
         """Ray-cast the posts in their image bounding boxes; a hit paints where it is above zbuf."""
@@ -311,6 +387,17 @@ def _ray_table(camera, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return m, np.ones(len(m), bool)
     m[:, :2], ok = undistort_masked(m[:, :2], dist)
     return m, ok
+
+
+def _check_poses(M: np.ndarray) -> None:
+    """(B, 4, 4) finite rigid poses, or ValueError naming the first bad one."""
+    R = M[:, :3, :3]
+    err = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    bad = ~np.isfinite(M).all(axis=(1, 2)) | ~(err <= 1e-6) | (np.linalg.det(np.nan_to_num(R)) < 0)
+    if bad.any():
+        b = int(np.argmax(bad))
+        _check_pose(M[b], f"wMc[{b}]")
+        raise ValueError(f"wMc[{b}] must be a finite rigid pose")
 
 
 def _check_pose(M, name: str) -> np.ndarray:

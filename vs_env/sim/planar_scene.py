@@ -24,8 +24,9 @@ what TinyRenderer gives the board).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from vs_env.sim.targets import BAR_HALF_WIDTH, BOARD_HALF, BOARD_THICKNESS, DISC_RADIUS, FEATURE_HEIGHT
@@ -67,6 +68,27 @@ class Layer:
     texel: float
     #: (x0, x1, y0, y1) of the layer frame where the layer is opaque (it hides what is below), or None.
     opaque: tuple | None = None
+    #: Mip levels: ``mips[k]`` is the texture box-filtered by 2^k (texel k, j covers level-0 texels
+    #: [2^k j, 2^k (j + 1)) ), so that a look-up far finer than the pixels stays in cache.
+    mips: list = field(default_factory=list)
+
+    def build_mips(self, smallest: int = 8) -> None:
+        """Fill :attr:`mips` (premultiplied RGBA averages correctly with INTER_AREA)."""
+        h, w = self.texture.shape[:2]
+        n = 0
+        while min(h, w) >> (n + 1) >= smallest:
+            n += 1
+        pad = np.zeros((-(-h >> n) << n, -(-w >> n) << n, 4), np.uint8)  # sizes divisible by 2^n
+        pad[:h, :w] = self.texture
+        self.mips = [self.texture]
+        for k in range(1, n + 1):
+            pad = cv2.resize(pad, (pad.shape[1] // 2, pad.shape[0] // 2), interpolation=cv2.INTER_AREA)
+            self.mips.append(pad)
+
+    def mip_affine(self, k: int) -> np.ndarray:
+        """(3, 3) map from level-0 texel coordinates to level-k ones (texel centres at integers)."""
+        f = 0.5 ** k
+        return np.array([[f, 0.0, 0.5 * f - 0.5], [0.0, f, 0.5 * f - 0.5], [0.0, 0.0, 1.0]])
 
     @property
     def height(self) -> float:
@@ -237,7 +259,9 @@ def build_scene(target, wMo: np.ndarray | None = None, table: bool = False, wall
     if scene is None:
         scene = _build_scene(target, wMo, bool(table), bool(walls))
         for layer in scene.layers:
-            layer.texture.setflags(write=False)
+            layer.build_mips()
+            for t in layer.mips:
+                t.setflags(write=False)
         if len(_SCENES) >= _SCENES_SIZE:
             _SCENES.pop(next(iter(_SCENES)))
         _SCENES[key] = scene

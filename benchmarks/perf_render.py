@@ -1,0 +1,140 @@
+"""Frames/s of the planar-scene renderer beside TinyRenderer, in the same run.
+
+``run()`` returns a dict of figures; ``python -m benchmarks.perf_render`` prints it as JSON and
+a Markdown table. Cases (issue 25's targets):
+
+* 84x84 RGB, pinhole, batched (B = 256): the pixel-observation size;
+* 320x240 pinhole (B = 64);
+* 320x240 unified (xi = 0.8, 120 degrees, B = 32), against today's cube map of TinyRenderer faces;
+* supersampling cost at 84x84 (s = 2, 3).
+
+The scene is the arm env's (plane8 on the table); the poses look at the board from 0.25-0.45 m,
+tilted up to about 35 degrees. Each planar figure is measured with 1 and 2 threads; TinyRenderer
+(today's rendered mode: ``render_camera`` on the env's bodies, one frame at a time) at the same
+poses, interleaved in the same run, since the machine is shared: the ratio is the figure to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from vs_env.cameras import PinholeCamera, UnifiedCamera, fov_intrinsics
+from vs_env.sim.planar_renderer import PlanarSceneRenderer
+from vs_env.sim.rendering import look_at, render_camera
+from vs_env.sim.targets import BOARD_THICKNESS, make_target
+
+__all__ = ["run", "poses", "unified_camera"]
+
+WMO = np.eye(4)
+WMO[:3, 3] = (0.4, 0.0, BOARD_THICKNESS)
+
+
+def poses(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 4, 4) world poses of cameras looking at the board from above (0.25-0.45 m)."""
+    rng = np.random.default_rng(seed)
+    c = WMO[:3, 3]
+    out = []
+    for _ in range(n):
+        up = rng.normal(size=3)
+        up[2] = 0.0
+        out.append(look_at(c + rng.uniform([-0.2, -0.2, 0.25], [0.2, 0.2, 0.45]), c + rng.uniform(-0.03, 0.03, 3), up=up))
+    return np.array(out)
+
+
+def unified_camera(width: int, height: int, xi: float = 0.8, fov_deg: float = 120.0) -> UnifiedCamera:
+    """The env's default unified camera at another size: a ray at fov/2 on the image border."""
+    half = np.radians(fov_deg) / 2.0
+    K = fov_intrinsics(fov_deg, width, height)
+    K[0, 0] = K[1, 1] = 0.5 * height * (np.cos(half) + xi) / np.sin(half)
+    return UnifiedCamera(K, xi, width, height)
+
+
+def _fps(fn, frames: int, repeat: int) -> float:
+    """Best of ``repeat`` runs (the least disturbed by other processes), frames per second."""
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return frames / best
+
+
+def _tinyrenderer_scene(target):
+    from vs_env.sim.pybullet_sim import PyBullet
+    from vs_env.sim.targets import build_table, build_target_body
+
+    sim = PyBullet()
+    build_target_body(sim, target, WMO)
+    build_table(sim)
+    return sim
+
+
+def _case(camera, target, B, sim, tiny, repeat, supersample=1, n_tiny=8):
+    P = poses(B, seed=1)
+    out = {"batch": B, "size": f"{camera.width}x{camera.height}", "supersample": supersample}
+    for threads in (1, 2):
+        r = PlanarSceneRenderer(camera, target, WMO, table=True, supersample=supersample, threads=threads)
+        r.render(P[:2])  # warm up (textures are cached)
+        out[f"planar_fps_{threads}_thread{'s' if threads > 1 else ''}"] = _fps(lambda: r.render(P), B, repeat)
+    if tiny is not None:
+        Pt = P[:n_tiny]
+        out["tinyrenderer_fps"] = _fps(lambda: [tiny(sim, wMc) for wMc in Pt], len(Pt), repeat)
+        out["speedup_2_threads"] = out["planar_fps_2_threads"] / out["tinyrenderer_fps"]
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    import os
+
+    target = make_target("plane8")
+    sim = _tinyrenderer_scene(target)
+    repeat = 2 if quick else 5
+    res = {"load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
+    pin84 = PinholeCamera(fov_intrinsics(60.0, 84, 84), 84, 84)
+    pin320 = PinholeCamera(fov_intrinsics(60.0, 320, 240), 320, 240)
+    uni320 = unified_camera(320, 240)
+
+    def tiny_pinhole(cam):
+        return lambda s, wMc: render_camera(s, cam.K, cam.width, cam.height, wMc)
+
+    from vs_env.sim.omni_rendering import OmniRenderer
+
+    omni = OmniRenderer(uni320)
+    res["pinhole_84x84"] = _case(pin84, target, 256, sim, tiny_pinhole(pin84), repeat)
+    res["pinhole_320x240"] = _case(pin320, target, 64, sim, tiny_pinhole(pin320), repeat)
+    res["unified_320x240"] = _case(uni320, target, 32, sim, lambda s, wMc: omni.render(s, wMc), repeat, n_tiny=4)
+    for s in (2, 3):
+        res[f"pinhole_84x84_supersample_{s}"] = _case(pin84, target, 256, sim, None, repeat, supersample=s)
+    return res
+
+
+def markdown(res: dict) -> str:
+    rows = ["| case | batch | planar, 1 thread | planar, 2 threads | TinyRenderer | ratio (2 threads) |",
+            "|---|---|---|---|---|---|"]
+    for k, v in res.items():
+        if not isinstance(v, dict):
+            continue
+        tr = v.get("tinyrenderer_fps")
+        tr_s = "" if tr is None else f"{tr:,.1f}"
+        ratio = "" if tr is None else f"{v['speedup_2_threads']:,.0f}x"
+        rows.append(f"| {k} | {v['batch']} | {v['planar_fps_1_thread']:,.0f} | {v['planar_fps_2_threads']:,.0f} | "
+                    f"{tr_s} | {ratio} |")
+    rows.append(f"\nload average (1 min) {res['load_average_1min']:.1f} on {res['cpus']} CPUs")
+    return "\n".join(rows)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    res = run(quick=args.quick)
+    print(json.dumps(res, indent=2))
+    print(markdown(res))
+
+
+if __name__ == "__main__":
+    main()
