@@ -153,8 +153,8 @@ class PinholeCamera(Camera):
     """Perspective camera: ``x = K m`` with ``m = X / Z`` (docs/math.md §Conventions).
 
     ``distortion`` (optional) is OpenCV's ``(k1, k2, p1, p2, k3)``: then ``x = K d(m)`` with
-    d the radial-tangential model of :mod:`vs_env.geometry.distortion` (docs/math.md §Lens
-    distortion); :meth:`lift` undoes it. None or all zeros: no distortion (bit-identical results).
+    d the radial-tangential model of :mod:`vs_env.geometry.distortion` (docs/math.md §Ray-plane
+    rendering and lens distortion); :meth:`lift` undoes it. None or all zeros: no distortion (bit-identical results).
     """
 
     xi = 0.0

@@ -8,6 +8,11 @@ observation (pinhole, supersample 3). Detected features are drawn over each imag
 (red crosses), and the bars (yellow: fitted lines, or the fitted great circles' conics).
 
     python -m benchmarks.figures.planar_render [--out docs/img/planar_render.png]
+    python -m benchmarks.figures.planar_render --omni-loss [--out docs/img/omni_feature_loss.png]
+
+``--omni-loss`` draws the frame at which planned-ibvs's episode 1 of ``omni-rendered@v2`` ends
+``feature_lost`` (the suite's own seed and env): the full image, then a zoom on the discs with each
+disc's detected pixels (colour masks) in today's cube-map rendering and in the planar renderer's.
 """
 
 from __future__ import annotations
@@ -52,10 +57,66 @@ def _draw_conic(ax, C, w, h):
     ax.contour(u, v, f, levels=[0.0], colors="yellow", linewidths=0.8)
 
 
+def _failing_frame(episode: int = 1):
+    """(env, wMc, image) at the end of planned-ibvs's episode of omni-rendered@v2 (feature_lost)."""
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401
+    from benchmarks.runner import resolve_controllers
+    from benchmarks.suites import get_suite
+
+    suite = get_suite("omni-rendered@v2")
+    env = gym.make(suite.env_id, **suite.env_kwargs)
+    agent = resolve_controllers(["planned-ibvs"])[0].make()
+    ep = suite.episodes(episode + 1)[episode]
+    obs, info = env.reset(seed=ep.seed, options=ep.options)
+    agent.reset(obs, info)
+    while True:
+        obs, _, term, trunc, info = env.step(agent.act(obs))
+        if term or trunc:
+            break
+    u = env.unwrapped
+    return u, info["termination"], u.robot.wMc, u.sensor.image(u.robot.wMc)
+
+
+def omni_loss(out: str) -> None:
+    u, why, wMc, img = _failing_frame()
+    target, cam = u.target, u.camera
+    det = u.sensor.detector
+    planar = PlanarSceneRenderer(cam, target, u.wMo, table=True).render(wMc)
+    uv, vis = _analytic(cam, target, wMc)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.3))
+    axes[0].imshow(img, interpolation="nearest")
+    axes[0].plot(uv[:, 0], uv[:, 1], "+", color="red", ms=8)
+    axes[0].set_title(f"omni-rendered@v2, planned-ibvs, ep. 1: {why}", fontsize=9)
+    lo, hi = np.floor(uv.min(axis=0) - 8), np.ceil(uv.max(axis=0) + 8)
+    for ax, im, name in ((axes[1], img, "today: cube map of TinyRenderer faces"), (axes[2], planar, "PlanarSceneRenderer")):
+        ax.imshow(im, interpolation="nearest")
+        masks = det.colours.feature_pixels(im)[: target.n_points]
+        for i, (xs, ys) in enumerate(masks):
+            ax.plot(xs, ys, "s", mfc="none", mec="white", ms=5, mew=0.6)
+            ax.annotate(f"{len(xs)} px", uv[i] + [2.5, -2.5], color="white", fontsize=8)
+        ax.plot(uv[:, 0], uv[:, 1], "+", color="red", ms=10)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(hi[1], lo[1])
+        ax.set_title(f"{name}: disc masks (min_area = {det.colours.min_area} px)", fontsize=9)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=os.path.join("docs", "img", "planar_render.png"))
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--omni-loss", action="store_true")
     args = ap.parse_args(argv)
+    if args.omni_loss:
+        omni_loss(args.out or os.path.join("docs", "img", "omni_feature_loss.png"))
+        return
+    args.out = args.out or os.path.join("docs", "img", "planar_render.png")
     target = make_target("lines4")
     ph, lh = target.hues[: target.n_points], target.hues[target.n_points:]
     P = poses(3, seed=4)

@@ -2,7 +2,7 @@
 
 With ``(x, y)`` the undistorted normalised coordinates ``(X/Z, Y/Z)`` and
 ``r^2 = x^2 + y^2``, the coefficients ``distortion = (k1, k2, p1, p2, k3)`` give
-(OpenCV's ``projectPoints``; docs/math.md §Lens distortion)
+(OpenCV's ``projectPoints``; docs/math.md §Ray-plane rendering and lens distortion)
 
     x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)
     y_d = y (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y^2) + 2 p2 x y

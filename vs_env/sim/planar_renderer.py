@@ -4,7 +4,7 @@ Every pixel's ray, lifted through the camera model, meets the scene's textured p
 (:mod:`vs_env.sim.planar_scene`: table, board, discs' and bars' top faces, raised discs)
 and the colour is a bilinear texture look-up; layers are composited lowest first with
 premultiplied alpha, the posts of ``nonplanar9`` are ray-cast and depth-tested
-(docs/math.md §Ray-plane rendering).
+(docs/math.md §Ray-plane rendering and lens distortion).
 
 For a plane ``z_l = 0`` of a layer frame l and a camera at ``lMc = [R | c]`` (rows r_k of
 R), the ray ``q`` of a pixel (camera frame) meets the plane at

@@ -7,7 +7,7 @@ frame o: the board (a 5 mm slab), the 1 mm discs and bars on it, the raised disc
 prism's base plane inside its footprint, without having met the top face, entered
 through a wall. So each prism also puts its footprint, in its walls' colour, on the
 layer of its base plane, and the layers are painted from the lowest to the highest
-(docs/math.md §Ray-plane rendering). This is exact up to slivers of area O(s^3/r) for a
+(docs/math.md §Ray-plane rendering and lens distortion). This is exact up to slivers of area O(s^3/r) for a
 parallax s between top and base of a footprint of radius r (1e-3 px^2 for the 1 mm discs).
 Wall texels are shaded by the normal of the nearest wall, so the footprint looks like a wall.
 
