@@ -207,7 +207,7 @@ class PlanarSceneRenderer:
         """
         B, Hs, Ws, s, L = len(oMc), self._Hs, self._Ws, self.s, len(self.layers)
         frames = np.empty((B * Hs, Ws, 3), np.uint8)
-        frames[:] = BACKGROUND
+        frames4 = frames.reshape(B, Hs, Ws, 3)
         buf = np.empty((B, Hs, Ws, 4), np.uint8)
         tall = buf.reshape(B * Hs, Ws, 4)
         if self._homography:
@@ -228,21 +228,30 @@ class PlanarSceneRenderer:
                 continue
             for b in range(B):
                 k = level[b, i]
+                bottom = first[b] == i  # the frame's lowest layer goes straight in, over the background
                 if first[b] > i:
                     buf[b] = 0
-                elif self._homography:
-                    cv2.warpPerspective(layer.mips[k], Hm[b, i], (Ws, Hs), dst=buf[b],
-                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
+                    continue
+                tex, dst = (layer.mips_on_background[k], frames4[b]) if bottom else (layer.mips[k], buf[b])
+                border = BACKGROUND if bottom else (0, 0, 0, 0)
+                if self._homography:
+                    cv2.warpPerspective(tex, Hm[b, i], (Ws, Hs), dst=dst, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=border)
                     if horizon[b, i]:  # pixels beyond the plane's horizon see the plane behind the camera
                         den = Hm[b, i, 2]  # the third row (any positive scale): r_3 . K_s^-1 [u, v, 1]
                         u, v = np.meshgrid(np.arange(Ws), np.arange(Hs))
-                        buf[b][den[0] * u + den[1] * v + den[2] >= 0.0] = 0
+                        dst[den[0] * u + den[1] * v + den[2] >= 0.0] = border[:dst.shape[2]]
                 else:
-                    self._remap(i, k, oMc[b], ab[b], buf[b])
-            _over(frames, tall)
-            if zbuf is not None:
-                zbuf[buf[..., 3] >= 128] = layer.height
+                    self._remap(tex, i, k, oMc[b], ab[b], dst, border)
+                if bottom:
+                    buf[b] = 0
+                    if zbuf is not None:
+                        zbuf[b][self._remap_alpha(layer, i, k, oMc[b], Hm[b, i] if self._homography else ab[b])] = layer.height
+            if (first < i).any():
+                _over(frames, tall)
+                if zbuf is not None:
+                    sel = (first < i)[:, None, None] & (buf[..., 3] >= 128)
+                    zbuf[sel] = layer.height
         frames4 = frames.reshape(B, Hs, Ws, 3)
         if zbuf is not None:
             for b in range(B):
@@ -278,7 +287,17 @@ class PlanarSceneRenderer:
         k = np.floor(np.log2(np.maximum(texels / MIP_TEXELS_PER_PIXEL, 1.0))).astype(int)
         return np.minimum(k, self._n_mips[None] - 1)
 
-    def _remap(self, i: int, k: int, oMc: np.ndarray, ab, dst: np.ndarray) -> None:
+    def _remap_alpha(self, layer, i, k, oMc, H_or_ab) -> np.ndarray:
+        """(Hs, Ws) bool: where the lowest layer of a frame is opaque (>= 1/2), for the posts' depth test."""
+        a = np.empty((self._Hs, self._Ws, 4), np.uint8)
+        if self._homography:
+            cv2.warpPerspective(layer.mips[k], H_or_ab, (self._Ws, self._Hs), dst=a, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
+        else:
+            self._remap(layer.mips[k], i, k, oMc, H_or_ab, a, (0, 0, 0, 0))
+        return a[:, :, 3] >= 128
+
+    def _remap(self, tex, i: int, k: int, oMc: np.ndarray, ab, dst: np.ndarray, border) -> None:
         """Layer i into dst through the ray slopes ab of :meth:`_ray_slopes`: ``[u, v] = C [a, b] + e``."""
         a, b = ab
         lMo = self._lMo[i]
@@ -291,8 +310,7 @@ class PlanarSceneRenderer:
         e = f * (A[:2, :2] @ (Rz @ oMc[:2, 3] + t) + A[:2, 2]) + 0.5 * (f - 1.0)
         mu = cv2.addWeighted(a, float(C[0, 0]), b, float(C[0, 1]), float(e[0]))
         mv = cv2.addWeighted(a, float(C[1, 0]), b, float(C[1, 1]), float(e[1]))
-        cv2.remap(layer.mips[k], mu, mv, cv2.INTER_LINEAR, dst=dst, borderMode=cv2.BORDER_CONSTANT,
-                  borderValue=(0, 0, 0, 0))
+        cv2.remap(tex, mu, mv, cv2.INTER_LINEAR, dst=dst, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
 
     def _draw_posts(self, out, zbuf, oMc) -> None:
         """Ray-cast the posts in their image bounding boxes; a hit paints where it is above zbuf."""

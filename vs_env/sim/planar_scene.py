@@ -71,8 +71,9 @@ class Layer:
     #: Mip levels: ``mips[k]`` is the texture box-filtered by 2^k (texel k, j covers level-0 texels
     #: [2^k j, 2^k (j + 1)) ), so that a look-up far finer than the pixels stays in cache.
     mips: list = field(default_factory=list)
+    mips_on_background: list = field(default_factory=list)
 
-    def build_mips(self, smallest: int = 8) -> None:
+    def build_mips(self, background=(255, 255, 255), smallest: int = 8) -> None:
         """Fill :attr:`mips` (premultiplied RGBA averages correctly with INTER_AREA)."""
         h, w = self.texture.shape[:2]
         n = 0
@@ -84,6 +85,12 @@ class Layer:
         for k in range(1, n + 1):
             pad = cv2.resize(pad, (pad.shape[1] // 2, pad.shape[0] // 2), interpolation=cv2.INTER_AREA)
             self.mips.append(pad)
+        # Each level composited over the background, for the lowest layer a frame shows: it is
+        # then looked up straight into the frame (no compositing pass).
+        self.mips_on_background = []
+        for t in self.mips:
+            a = t[:, :, 3:4].astype(np.uint16)
+            self.mips_on_background.append((t[:, :, :3] + ((255 - a) * np.array(background, np.uint16) + 127) // 255).astype(np.uint8))
 
     def mip_affine(self, k: int) -> np.ndarray:
         """(3, 3) map from level-0 texel coordinates to level-k ones (texel centres at integers)."""
@@ -260,7 +267,7 @@ def build_scene(target, wMo: np.ndarray | None = None, table: bool = False, wall
         scene = _build_scene(target, wMo, bool(table), bool(walls))
         for layer in scene.layers:
             layer.build_mips()
-            for t in layer.mips:
+            for t in layer.mips + layer.mips_on_background:
                 t.setflags(write=False)
         if len(_SCENES) >= _SCENES_SIZE:
             _SCENES.pop(next(iter(_SCENES)))
