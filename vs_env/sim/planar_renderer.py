@@ -28,10 +28,10 @@ anti-aliasing a pixel is point-sampled at its centre, like TinyRenderer. With
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-import cv2
-
+from vs_env.cameras import PinholeCamera, UnifiedCamera
 from vs_env.geometry.distortion import undistort_masked
 from vs_env.sim.planar_scene import build_scene, shade
 
@@ -56,8 +56,6 @@ def render_camera_of(camera, width: int, height: int):
 
     The field of view is kept: K is scaled by ``(width / W, height / H)`` about pixel corners.
     """
-    from vs_env.cameras import PinholeCamera, UnifiedCamera
-
     if (width, height) == (camera.width, camera.height):
         return camera
     K = _scaled_K(camera.K, width / camera.width, height / camera.height)
@@ -91,8 +89,6 @@ class PlanarSceneRenderer:
 
     def __init__(self, camera, target, wMo=None, table: bool = False, size=None, supersample: int = 1, walls: bool = True,
                  threads: int = 1):
-        from vs_env.cameras import PinholeCamera, UnifiedCamera
-
         if not isinstance(camera, (PinholeCamera, UnifiedCamera)):
             raise ValueError(f"camera must be a PinholeCamera or a UnifiedCamera, got {type(camera).__name__}")
         if isinstance(supersample, bool) or not isinstance(supersample, (int, np.integer)) or not 1 <= supersample <= 8:
@@ -392,8 +388,6 @@ def _post_samples(posts) -> list:
 
 def _ray_table(camera, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(P, 3) camera-frame ray of every pixel and (P,) bool: the pixel has a ray."""
-    from vs_env.cameras import UnifiedCamera
-
     if isinstance(camera, UnifiedCamera):
         Xs = camera.lift(pixels)
         ok = np.isfinite(Xs).all(axis=1)
