@@ -62,6 +62,7 @@ def run_all(quick: bool = False, panda_venv: bool = False) -> dict:
     res["benchmark"] = bench_throughput(episodes=10 if quick else 20)
     res["vector_env"] = _optional("benchmarks.perf_vector", "perf_vector", quick=quick)
     res["batched_planner"] = _optional("benchmarks.perf_planner_batch", "run", batch=256 if quick else 1024)
+    res["planar_renderer"] = _optional("benchmarks.perf_render", "run", quick=quick)
     return res
 
 
