@@ -323,3 +323,22 @@ def test_bad_input_is_refused():
     tilted[:3, :3] = look_at((0, 0, 0), (1, 0, 0))[:3, :3]
     with pytest.raises(ValueError, match="table"):
         PlanarSceneRenderer(camera, target, tilted, table=True)
+
+
+def test_nonplanar9_posts_through_the_ray_table():
+    """Raised discs and posts through the unified and the distorted cameras' ray tables: every disc
+    found, on cameras.project (decals) to the same accuracy as the planar targets."""
+    target = make_target("nonplanar9")
+    K = fov_intrinsics(120.0, W, H)
+    K[0, 0] = K[1, 1] = 0.5 * H * (np.cos(np.radians(60.0)) + 0.8) / np.sin(np.radians(60.0))
+    cams = (UnifiedCamera(K, 0.8, W, H), PinholeCamera(fov_intrinsics(60.0, W, H), W, H, distortion=(-0.2, 0.05, 0, 0, 0)))
+    for camera in cams:
+        det = SphereFeatureDetector(camera, target.hues) if camera.xi else ColourFeatureDetector(target.hues)
+        poses = _poses(4, seed=3)
+        e = []
+        for wMc, img in zip(poses, PlanarSceneRenderer(camera, target, WMO, table=True, walls=False).render(poses)):
+            uv, vis = camera.project_masked(_camera_points(target, wMc))
+            pts, found, _, _ = det.detect(img)
+            assert vis.all() and found.all()
+            e.append(np.linalg.norm(pts - uv, axis=1))
+        assert np.median(np.concatenate(e)) <= 0.2, (camera, np.median(np.concatenate(e)))
