@@ -2,8 +2,8 @@
 
 Every pixel's ray, lifted through the camera model, meets the scene's textured planes
 (:mod:`vs_env.sim.planar_scene`: table, board, discs' and bars' top faces, raised discs)
-and the colour is a bilinear texture look-up; layers are composited lowest first with
-premultiplied alpha, the posts of ``nonplanar9`` are ray-cast and depth-tested
+and the colour is a bilinear texture look-up; layers are painted lowest first (each where
+its coverage is at least 1/2), the posts of ``nonplanar9`` are ray-cast and depth-tested
 (docs/math.md §Ray-plane rendering and lens distortion).
 
 For a plane ``z_l = 0`` of a layer frame l and a camera at ``lMc = [R | c]`` (rows r_k of
@@ -199,7 +199,8 @@ class PlanarSceneRenderer:
         """Frames at the (B, 4, 4) object-frame poses oMc into out (B, H, W, 3) uint8.
 
         Each layer is looked up for every frame of the batch into one tall (B Hs, Ws) image, then
-        composited over the batch at once (premultiplied "over", lowest layer first).
+        painted over the batch at once (:func:`_over`, lowest layer first); a frame's lowest layer
+        is looked up straight into it, composited over the background.
         """
         B, Hs, Ws, s, L = len(oMc), self._Hs, self._Ws, self.s, len(self.layers)
         frames = np.empty((B * Hs, Ws, 3), np.uint8)
@@ -228,7 +229,7 @@ class PlanarSceneRenderer:
                 if first[b] > i:
                     buf[b] = 0
                     continue
-                tex, dst = (layer.mips_on_background[k], frames4[b]) if bottom else (layer.mips[k], buf[b])
+                tex, dst = (layer.mips_on_background[k], frames4[b]) if bottom else (layer.mips_straight[k], buf[b])
                 border = BACKGROUND if bottom else (0, 0, 0, 0)
                 if self._homography:
                     cv2.warpPerspective(tex, Hm[b, i], (Ws, Hs), dst=dst, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
@@ -244,7 +245,7 @@ class PlanarSceneRenderer:
                     if zbuf is not None:
                         zbuf[b][self._remap_alpha(layer, i, k, oMc[b], Hm[b, i] if self._homography else ab[b])] = layer.height
             if (first < i).any():
-                _over(frames, tall)
+                _over(frames, tall)  # where alpha >= 1/2
                 if zbuf is not None:
                     sel = (first < i)[:, None, None] & (buf[..., 3] >= 128)
                     zbuf[sel] = layer.height
@@ -368,10 +369,13 @@ class PlanarSceneRenderer:
 
 
 def _over(frame: np.ndarray, layer: np.ndarray) -> None:
-    """Premultiplied "over", in place: ``frame = rgb + (255 - alpha) frame / 255`` (uint8, OpenCV's rounding)."""
-    inv = cv2.bitwise_not(layer[:, :, 3])
-    cv2.multiply(frame, cv2.merge((inv, inv, inv)), dst=frame, scale=1.0 / 255.0)
-    cv2.add(frame, cv2.cvtColor(layer, cv2.COLOR_RGBA2RGB), dst=frame)
+    """A layer over the frame, in place: its straight colour where its alpha is at least 1/2.
+
+    A binary "over" is a point sample of the layer's shapes at the pixel (or sub-pixel) centre, the
+    1/2 level of the coverage ramp being the shape's edge; anti-aliasing is supersampling's job.
+    """
+    mask = cv2.compare(cv2.extractChannel(layer, 3), 127, cv2.CMP_GT)
+    cv2.copyTo(cv2.cvtColor(layer, cv2.COLOR_RGBA2RGB), mask, frame)
 
 
 def _post_samples(posts) -> list:

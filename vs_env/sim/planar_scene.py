@@ -72,6 +72,7 @@ class Layer:
     #: [2^k j, 2^k (j + 1)) ), so that a look-up far finer than the pixels stays in cache.
     mips: list = field(default_factory=list)
     mips_on_background: list = field(default_factory=list)
+    mips_straight: list = field(default_factory=list)
 
     def build_mips(self, background=(255, 255, 255), smallest: int = 8) -> None:
         """Fill :attr:`mips` (premultiplied RGBA averages correctly with INTER_AREA)."""
@@ -85,6 +86,17 @@ class Layer:
         for k in range(1, n + 1):
             pad = cv2.resize(pad, (pad.shape[1] // 2, pad.shape[0] // 2), interpolation=cv2.INTER_AREA)
             self.mips.append(pad)
+        # Straight (not premultiplied) colour with the alpha, for the layers painted over others
+        # where alpha >= 1/2 (a point sample of the shape); the colour is grown by one texel into
+        # the transparent ones, so that no bilinear look-up of an edge reads a black neighbour.
+        self.mips_straight = []
+        for t in self.mips:
+            a = t[:, :, 3]
+            rgb = np.rint(t[:, :, :3] * (255.0 / np.maximum(a, 1))[:, :, None]).clip(0, 255).astype(np.uint8)
+            empty = a == 0
+            rgb[empty] = 0
+            rgb[empty] = cv2.dilate(rgb, np.ones((3, 3), np.uint8))[empty]
+            self.mips_straight.append(np.dstack([rgb, a]))
         # Each level composited over the background, for the lowest layer a frame shows: it is
         # then looked up straight into the frame (no compositing pass).
         self.mips_on_background = []
@@ -267,7 +279,7 @@ def build_scene(target, wMo: np.ndarray | None = None, table: bool = False, wall
         scene = _build_scene(target, wMo, bool(table), bool(walls))
         for layer in scene.layers:
             layer.build_mips()
-            for t in layer.mips + layer.mips_on_background:
+            for t in layer.mips + layer.mips_on_background + layer.mips_straight:
                 t.setflags(write=False)
         if len(_SCENES) >= _SCENES_SIZE:
             _SCENES.pop(next(iter(_SCENES)))
