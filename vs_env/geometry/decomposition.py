@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from vs_env.geometry.homography import conditioning_transform
+from vs_env.geometry.homography import conditioning_transforms
 from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import project_to_so3
 
@@ -36,8 +36,12 @@ __all__ = [
     "check_decompositions",
     "decompose_collineation",
     "svd_decompositions",
+    "svd_decompositions_batch",
     "epipole_from_parallax",
+    "epipoles_from_parallax",
+    "parallax_transfer",
     "parallax_coefficients",
+    "parallax_coefficients_batch",
 ]
 
 
@@ -51,39 +55,56 @@ class Decomposition:
     visibility_fallback: bool = False
 
 
-def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
-    """Epipole e0 (homogeneous, unit norm) in the current image, or None.
+def epipoles_from_parallax(G0, x_star_off, x_off):
+    """Epipoles of a batch from the parallax of off-plane points: ``(e, spread)``.
 
-    For an off-plane point j, ``x_j(0)``, ``G0 x*_j`` and ``e0`` are collinear
-    (Mezouar & Chaumette, eq. (28)), so e0 is the common point of the lines
-    ``x_j × G0 x*_j``: the null vector of their stack. Needs two off-plane
-    points with parallax; returns None otherwise (no translation, or every
-    point on the plane). Computed in Hartley-conditioned coordinates.
+    For an off-plane point j, ``x_j(0)``, ``G0 x*_j`` and ``e0`` are collinear (Mezouar &
+    Chaumette, eq. (28)), so e0 is the common point of the lines ``x_j × G0 x*_j``: the
+    null vector of their stack, in Hartley-conditioned coordinates. G0 (B, 3, 3), the points
+    (B, n, 2) with n >= 2, every one with parallax (the caller drops the others). Returns e
+    (B, 3) with unit norm and ``spread = sigma_2/sigma_1`` of the stack (1 for n = 2): the
+    lines coincide, and e is undetermined, below 1e-10.
+    """
+    h = homogeneous(x_star_off) @ np.swapaxes(G0, 1, 2)
+    transferred = h[..., :2] / h[..., 2:3]
+    T = conditioning_transforms(np.concatenate([x_off, transferred], axis=1))
+    a = homogeneous(x_off) @ np.swapaxes(T, 1, 2)
+    b = h @ np.swapaxes(T, 1, 2)
+    lines = np.cross(a, b)
+    lines /= np.linalg.norm(lines, axis=2, keepdims=True)
+    _, sv, Vt = np.linalg.svd(lines)
+    spread = sv[:, 1] / sv[:, 0] if lines.shape[1] >= 3 else np.ones(len(lines))
+    e = np.linalg.solve(T, Vt[:, -1][..., None])[..., 0]
+    return e / np.linalg.norm(e, axis=1, keepdims=True), spread
+
+
+def parallax_transfer(G0, x_star_off, x_off) -> np.ndarray:
+    """(B, n) pixel distance between ``x_j(0)`` and the transfer ``G0 x*_j``: an off-plane point's parallax."""
+    h = homogeneous(x_star_off) @ np.swapaxes(G0, 1, 2)
+    return np.linalg.norm(h[..., :2] / h[..., 2:3] - x_off, axis=-1)
+
+
+def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
+    """Epipole e0 (homogeneous, unit norm) in the current image, or None (:func:`epipoles_from_parallax` at B = 1).
+
+    Needs two off-plane points with parallax (more than ``min_parallax_px``); returns None
+    otherwise (no translation, or every point on the plane), or when every parallax line
+    coincides.
     """
     x_star_off = np.asarray(x_star_off, float).reshape(-1, 2)
     x_off = np.asarray(x_off, float).reshape(-1, 2)
     if len(x_off) < 2:
         return None
-    h = homogeneous(x_star_off) @ np.asarray(G0, float).T
-    transferred = h[:, :2] / h[:, 2:3]
-    parallax = np.linalg.norm(transferred - x_off, axis=1)
-    keep = parallax > min_parallax_px
+    G0 = np.asarray(G0, float)[None]
+    keep = parallax_transfer(G0, x_star_off[None], x_off[None])[0] > min_parallax_px
     if keep.sum() < 2:
         return None
-    T = conditioning_transform(np.vstack([x_off[keep], transferred[keep]]))
-    a = homogeneous(x_off[keep]) @ T.T
-    b = h[keep] @ T.T
-    lines = np.cross(a, b)
-    lines /= np.linalg.norm(lines, axis=1, keepdims=True)
-    _, sv, Vt = np.linalg.svd(lines)
-    if len(lines) >= 3 and sv[1] < 1e-10 * sv[0]:
-        return None  # all parallax lines coincide: the epipole is not determined
-    e = np.linalg.solve(T, Vt[-1])
-    return e / np.linalg.norm(e)
+    e, spread = epipoles_from_parallax(G0, x_star_off[keep][None], x_off[keep][None])
+    return None if spread[0] < 1e-10 else e[0]
 
 
-def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
-    """tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (docs/math.md §Image trajectories of points).
+def parallax_coefficients_batch(G0, e0, x_star, x) -> np.ndarray:
+    """(B, n) tau_i with ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (docs/math.md §Image trajectories of points).
 
     ``tau = -(a . c)/(c . c)`` with ``a = G0 x* × x`` and ``c = e0 × x``: the
     least-squares solution of ``a + tau c = 0``. The paper's
@@ -92,42 +113,61 @@ def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
     Points of the plane get tau = 0 up to noise; points whose image coincides
     with the epipole (c = 0) carry no parallax and get tau = 0.
     """
-    xs = homogeneous(np.asarray(x_star, float).reshape(-1, 2))
-    xc = homogeneous(np.asarray(x, float).reshape(-1, 2))
-    a = np.cross(xs @ np.asarray(G0, float).T, xc)
-    c = np.cross(np.asarray(e0, float)[None, :], xc)
-    cc = np.einsum("ij,ij->i", c, c)
-    return np.where(cc > 1e-300, -np.einsum("ij,ij->i", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
+    xs, xc = homogeneous(x_star), homogeneous(x)
+    a = np.cross(xs @ np.swapaxes(G0, 1, 2), xc)
+    c = np.cross(np.asarray(e0, float)[:, None, :], xc)
+    cc = np.einsum("bij,bij->bi", c, c)
+    return np.where(cc > 1e-300, -np.einsum("bij,bij->bi", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
 
 
-def svd_decompositions(H):
-    """The four ``H = R + t n^T`` of a normalised H by the SVD method, or None for a rotation.
+def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:
+    """tau_i of one image pair (:func:`parallax_coefficients_batch` at B = 1)."""
+    return parallax_coefficients_batch(np.asarray(G0, float)[None], np.asarray(e0, float)[None],
+                                       np.asarray(x_star, float).reshape(1, -1, 2), np.asarray(x, float).reshape(1, -1, 2))[0]
+
+
+def svd_decompositions_batch(H):
+    """The four ``H = R + t n^T`` of B normalised H by the SVD method: R (B, 4, 3, 3), t, n (B, 4, 3), gap (B,).
 
     Ma, Soatto, Kosecka & Sastry, *An Invitation to 3-D Vision*, Alg. 5.2: with
     ``H^T H = V diag(s1^2, 1, s3^2) V^T``,
     ``u_{1,2} = (sqrt(1 - s3^2) v1 +- sqrt(s1^2 - 1) v3) / sqrt(s1^2 - s3^2)``,
     ``R = [H v2, H u, (H v2) x (H u)] [v2, u, v2 x u]^T``, ``n = v2 x u``,
-    ``t = (H - R) n``, and the opposites (t, n) -> (-t, -n). Used where OpenCV's
-    threshold treats a small translation as none; it stays accurate there
-    because the eigenvectors of ``H^T H`` are separated by gaps of order |t|.
+    ``t = (H - R) n``, and the opposites (t, n) -> (-t, -n). ``gap = s1^2 - s3^2`` is zero
+    for a rotation, where n is unobservable (the solutions are then meaningless).
     """
     H = np.asarray(H, float)
-    w, V = np.linalg.eigh(H.T @ H)  # ascending: s3^2, 1, s1^2
-    s3, s1 = w[0], w[2]
-    if s1 - s3 < 1e-12:
-        return None
-    v1, v2, v3 = V[:, 2], V[:, 1], V[:, 0]
-    a, b = np.sqrt(max(1.0 - s3, 0.0)), np.sqrt(max(s1 - 1.0, 0.0))
-    out = []
+    w, V = np.linalg.eigh(np.swapaxes(H, 1, 2) @ H)  # ascending: s3^2, 1, s1^2
+    s3, s1 = w[:, 0], w[:, 2]
+    gap = s1 - s3
+    v1, v2, v3 = V[:, :, 2], V[:, :, 1], V[:, :, 0]
+    a = np.sqrt(np.maximum(1.0 - s3, 0.0))[:, None]
+    b = np.sqrt(np.maximum(s1 - 1.0, 0.0))[:, None]
+    root = np.sqrt(np.where(gap > 0, gap, 1.0))[:, None]
+    Hv2 = np.einsum("bij,bj->bi", H, v2)
+    Rs, ts, ns = [], [], []
     for sign in (1.0, -1.0):
-        u = (a * v1 + sign * b * v3) / np.sqrt(s1 - s3)
-        U = np.column_stack([v2, u, np.cross(v2, u)])
-        Wm = np.column_stack([H @ v2, H @ u, np.cross(H @ v2, H @ u)])
-        R = Wm @ U.T
+        u = (a * v1 + sign * b * v3) / root
+        Hu = np.einsum("bij,bj->bi", H, u)
         n = np.cross(v2, u)
-        t = (H - R) @ n
-        out += [Decomposition(R, t, n), Decomposition(R, -t, -n)]
-    return out
+        R = np.stack([Hv2, Hu, np.cross(Hv2, Hu)], axis=2) @ np.swapaxes(np.stack([v2, u, n], axis=2), 1, 2)
+        t = np.einsum("bij,bj->bi", H - R, n)
+        Rs += [R, R]
+        ts += [t, -t]
+        ns += [n, -n]
+    return np.stack(Rs, 1), np.stack(ts, 1), np.stack(ns, 1), gap
+
+
+def svd_decompositions(H):
+    """The four ``H = R + t n^T`` of one normalised H (:func:`svd_decompositions_batch` at B = 1), or None for a rotation.
+
+    Used where OpenCV's threshold treats a small translation as none; it stays accurate
+    there because the eigenvectors of ``H^T H`` are separated by gaps of order |t|.
+    """
+    R, t, n, gap = svd_decompositions_batch(np.asarray(H, float)[None])
+    if gap[0] < 1e-12:
+        return None
+    return [Decomposition(R[0, k], t[0, k], n[0, k]) for k in range(4)]
 
 
 def accurate_decompositions(H, sols):

@@ -285,19 +285,14 @@ class CatadioptricImagePath(ImagePath):
         self.xi = self._cam.xi
         self.t0 = np.asarray(path.t0 if t0 is None else t0, float)
         self.Xs_star = self._cam.lift(self.x_star)
-        self.dist_star_over_d = self._desired_scale(self.Xs_star)  # |X*_i| / d*
+        self._rays_one, self.dist_star_over_d = self._one(self.Xs_star, self.t0, self.xi)  # |X*_i| / d*
         self.h_star = None if h_star is None else np.asarray(h_star, float)
 
     # -- internals ---------------------------------------------------------------------
 
     def _h(self, q):
         """(T, N, 3): ``h_i = H(q) X*_s,i + tau_i (1 - q) t0 = X_i(t)/|X*_i|``."""
-        hx = self.Xs_star @ np.swapaxes(self._path.G(q), 1, 2)  # (T, N, 3); matmul beats einsum here
-        return hx + (1.0 - q)[:, None, None] * self.tau[None, :, None] * self.t0[None, None, :]
-
-    def _hdot(self, q, dq):
-        dhx = self.Xs_star @ np.swapaxes(self._path.dG_dq(q), 1, 2)
-        return dq[:, None, None] * (dhx - self.tau[None, :, None] * self.t0[None, None, :])
+        return np.swapaxes(self._rays_one._rays(np.asarray(q, float)[None])[0], 1, 2)
 
     def _line_normals(self, q):
         if self.h_star is None:
@@ -308,8 +303,7 @@ class CatadioptricImagePath(ImagePath):
 
     def points(self, t):
         """Planned pixels: (N, 2) or (T, N, 2), by reprojecting ``h_i(t)`` with the unified model."""
-        _, q, _, scalar = self._q(t)
-        return self._out(self._cam._image_of(self._h(q))[0], scalar)
+        return self._evaluate(t, velocities=False, depths=False)[0]
 
     def point_velocities(self, t):
         """d/dt of :meth:`points` per unit of normalised time.
@@ -318,14 +312,7 @@ class CatadioptricImagePath(ImagePath):
         ``dm/dh = ([I_2 | 0] - m (e_3 + xi h/|h|)^T) / (h_z + xi |h|)``;
         it equals ``camera.interaction_matrix(x, Z) T_plan`` for the planned twist.
         """
-        _, q, dq, scalar = self._q(t)
-        h, hd = self._h(q), self._hdot(q, dq)
-        rho = np.linalg.norm(h, axis=-1)
-        D = h[..., 2] + self.xi * rho
-        Ddot = hd[..., 2] + self.xi * np.einsum("...i,...i->...", h, hd) / rho
-        m = h[..., :2] / D[..., None]
-        mdot = (hd[..., :2] - m * Ddot[..., None]) / D[..., None]  # dm/dh h', written out
-        return self._out(mdot @ self._cam.K2.T, scalar)
+        return self._evaluate(t, depths=False)[1]
 
     def sphere_points(self, t):
         """Planned unit-sphere points X_s,i(t), (N, 3) or (T, N, 3)."""
@@ -340,13 +327,11 @@ class CatadioptricImagePath(ImagePath):
 
     def depth_ratios(self, t):
         """Estimated ``rho_i(t) = Z_i(t)/d*`` (negative for points behind the mirror plane), (N,) or (T, N)."""
-        _, q, _, scalar = self._q(t)
-        return self._out(self._h(q)[..., 2] * self.dist_star_over_d, scalar)
+        return self._evaluate(t, velocities=False)[2]
 
     def distance_ratios(self, t):
         """Estimated ``|X_i(t)|/d*``, (N,) or (T, N): for ``interaction_matrix(uv, distance=...)``."""
-        _, q, _, scalar = self._q(t)
-        return self._out(np.linalg.norm(self._h(q), axis=-1) * self.dist_star_over_d, scalar)
+        return self._evaluate(t, velocities=False, depths=False, distances=True)[3]
 
     def homography(self, t):
         """Euclidean H(t) of eq. (18), exact scale, (3, 3) or (T, 3, 3); H(1) = I."""

@@ -1,4 +1,4 @@
-"""Image trajectories of points and lines along a planned collineation path.
+"""Image trajectories of points and lines along a planned collineation path, for one episode or B.
 
 Mezouar & Chaumette, Section 6, corrected in docs/math.md §Image trajectories of points:
 
@@ -11,6 +11,14 @@ with ``e' = -q' e0`` (the printed beta_i is tau_i). Depth ratios
 ``rho_i = Z_i/d* = alpha_i Z*_i/d*`` with ``Z*_i/d* = 1/(tau_i + n*^T m*_i)``,
 which equals Section 8.1's ``det G / ((K^-1 (G0 - Phi0) Gamma K n*)^T K^-1 x)``
 on the plane and replaces the printed eq. (3).
+
+Both cameras evaluate one form (:class:`RayPaths`, over a leading batch axis B; the
+scalar paths are its case B = 1): rays ``h_i(q) = H(q) r*_i + tau_i (1 - q) t0`` in
+the normalised (pinhole, ``r* = K^-1 x*``) or mirror (unified, ``r* = X*_s``) frame,
+with ``H(q) = sum_k f_k(q) H_k`` (:func:`~vs_env.planning.collineation.basis_coefficients`),
+projected by the unified model ``m = h_xy/(h_z + xi |h|)``, ``x = K m`` (xi = 0: the
+pinhole ``h_xy/h_z``; docs/math.md §Central catadioptric cameras) with velocities
+``m' = (h'_xy - m D')/D``, ``D = h_z + xi |h|``, ``D' = h'_z + xi h.h'/|h|``.
 """
 
 from __future__ import annotations
@@ -19,9 +27,156 @@ import numpy as np
 
 from vs_env.cameras import Camera
 from vs_env.geometry.projective import homogeneous, normalise_lines
+from vs_env.planning.collineation import ONE_MINUS_Q_SLOT, basis_coefficients
 from vs_env.planning.timing import check_instants, timing_law
 
-__all__ = ["ImagePath", "PerspectiveImagePath"]
+__all__ = ["ImagePath", "PerspectiveImagePath", "RayPaths", "desired_scale"]
+
+#: Rows x instants x points per evaluation chunk: the chunk's temporaries stay in the cache
+#: (whole (T, 3, N) arrays would be fresh pages on every call: page faults cost more than
+#: the arithmetic at T = 1000, N = 100).
+_CHUNK = 16384
+
+
+def desired_scale(rays_star, tau, n_star):
+    """``1/(tau_i + n*^T r*_i)`` (B, N): Z*_i/d* (pinhole rays m*) or |X*_i|/d* (unit sphere rays), and the fallback flags.
+
+    From ``tau_i = (d* - n*^T X*_i)/Z*_i`` (or ``/|X*_i|``). Under a poor K-hat the
+    off-plane estimate can come out non-positive; such points fall back to their ray's
+    intersection with the plane, ``1/(n*^T r*)``, and where the ray misses the plane to
+    d* itself (as plain IBVS assumes). They are flagged: an estimate for L-hat, never a NaN.
+    """
+    plane = np.einsum("bnj,bj->bn", rays_star, n_star)
+    denom = tau + plane
+    fallback = ~(denom > 1e-9)
+    denom = np.where(fallback, plane, denom)
+    return 1.0 / np.where(denom > 1e-9, denom, 1.0), fallback
+
+
+class RayPaths:
+    """B planned paths as ray bases, evaluated on a grid of instants (module docstring for the formulas).
+
+    ``basis`` names the form of ``Hk`` (B, 4, 3, 3) ("general", "rotation", "translation"),
+    ``angle`` (B,) its angle, ``rays_star`` (B, N, 3) the desired rays, ``tau`` (B, N),
+    ``t0`` (B, 3) the off-plane direction (normalised or mirror frame), ``xi`` (B,), ``K``
+    (B, 3, 3) the assumed intrinsics, ``scale`` (B, N) ``Z*_i/d*`` or ``|X*_i|/d*``.
+    """
+
+    def _init_rays(self, basis, timing, Hk, angle, rays_star, tau, t0, xi, K, scale) -> None:
+        self.basis, self.timing = basis, timing
+        self.Hk, self.angle = Hk, angle
+        self.xi, self.K = np.asarray(xi, float), K
+        self.scale = scale
+        self._P = self._ray_basis(Hk, rays_star, tau, t0)
+
+    def _ray_basis(self, Hk, rays_star, tau, t0):
+        """P[b, k, c, i] = (H_k r*_i)_c, plus tau_i t0 on the (1 - q) slot."""
+        P = np.einsum("bkcj,bij->bkci", Hk, rays_star)
+        slot = ONE_MINUS_Q_SLOT[self.basis]
+        if slot is not None:
+            P[:, slot] += t0[:, :, None] * tau[:, None, :]
+        return P
+
+    def _instants(self, t):
+        """(q, dq) of shape (B, T) for instants (T,) shared or (B, T) per row."""
+        B = len(self.angle)
+        t = np.asarray(t, dtype=float)
+        if t.ndim == 2:
+            if t.shape[0] != B:
+                raise ValueError(f"per-row instants must have shape (B, T) with B = {B}, got {t.shape}")
+            flat, _ = check_instants(t.reshape(-1))
+            q, dq = timing_law(self.timing)(flat.reshape(t.shape))
+            return np.asarray(q, float), np.asarray(dq, float)
+        t, scalar = check_instants(t)
+        if scalar:
+            raise ValueError("t must be a 1-D array of instants (T,) or (B, T); for one instant pass [t]")
+        q, dq = timing_law(self.timing)(t)  # once for the shared grid
+        shape = (B, len(t))
+        return np.broadcast_to(np.asarray(q, float), shape), np.broadcast_to(np.asarray(dq, float), shape)
+
+    def _chunks(self, B, T, N):
+        """(rows, instants) slices whose (rows x instants x points) stays below _CHUNK."""
+        if T * max(N, 1) >= _CHUNK:
+            step = max(1, _CHUNK // N)
+            return [(slice(b, b + 1), slice(s, s + step)) for b in range(B) for s in range(0, T, step)]
+        step = max(1, _CHUNK // (T * max(N, 1)))
+        return [(slice(s, s + step), slice(None)) for s in range(0, B, step)]
+
+    def _rays(self, q, dq=None, rows=slice(None)):
+        """(b, T, 3, N) rays ``h`` (or, given dq, ``dh/dt``) of the rows ``rows``."""
+        P = self._P[rows]
+        b, N = P.shape[0], P.shape[-1]
+        F = basis_coefficients(self.basis, self.angle[rows], q, dq)
+        if N == 0:
+            return np.zeros(F.shape[:2] + (3, 0))
+        return np.matmul(F, P.reshape(b, 4, 3 * N)).reshape(b, -1, 3, N)
+
+    def evaluate(self, t, velocities: bool = True, depths: bool = True, distances: bool = False):
+        """``(points, point_velocities, depth_ratios, distance_ratios)``: (B, T, N, 2) x 2, (B, T, N) x 2.
+
+        One pass for all, which share the rays; a part not asked for is None. ``rho = h_z s``,
+        ``|X|/d* = |h| s`` with s = ``scale``. For B paths stepped each at its own instant,
+        pass t of shape (B, 1).
+        """
+        q, dq = self._instants(t)
+        B, T = q.shape
+        N = self._P.shape[-1]
+        pts = np.empty((B, T, N, 2))
+        vel = np.empty((B, T, N, 2)) if velocities else None
+        rho = np.empty((B, T, N)) if depths else None
+        dist = np.empty((B, T, N)) if distances else None
+        K2, c = self.K[:, :2, :2], self.K[:, :2, 2]
+        unified = bool(np.any(self.xi != 0.0))
+        for rs, ts in self._chunks(B, T, N):
+            qq = q[rs, ts]
+            h = self._rays(qq, rows=rs)
+            xi = self.xi[rs, None, None]
+            nrm = np.sqrt(np.einsum("btcn,btcn->btn", h, h)) if unified or distances else None
+            iD = 1.0 / (h[:, :, 2] + xi * nrm if unified else h[:, :, 2])
+            m = h[:, :, :2] * iD[:, :, None]  # (b, t, 2, N)
+            k = K2[rs, None, None]  # (b, 1, 1, 2, 2)
+            self._apply_K(k, m, pts[rs, ts], c[rs, None, None])
+            if velocities:
+                hd = self._rays(qq, dq[rs, ts], rows=rs)
+                Dd = hd[:, :, 2] + xi * np.einsum("btcn,btcn->btn", h, hd) / nrm if unified else hd[:, :, 2]
+                md = hd[:, :, :2]
+                md -= m * Dd[:, :, None]
+                md *= iD[:, :, None]
+                self._apply_K(k, md, vel[rs, ts])
+            if depths:
+                np.multiply(h[:, :, 2], self.scale[rs, None, :], out=rho[rs, ts])
+            if distances:
+                np.multiply(nrm, self.scale[rs, None, :], out=dist[rs, ts])
+        return pts, vel, rho, dist
+
+    @staticmethod
+    def _apply_K(k, m, out, c=None):
+        """out[..., i, c] = sum_j K2[c, j] m[..., j, i] (+ c): pixels of normalised points (b, t, 2, N) into (b, t, N, 2)."""
+        for r in (0, 1):
+            o = out[..., r]
+            np.multiply(m[:, :, r], k[..., r, r], out=o)
+            if np.any(k[..., r, 1 - r]):
+                o += m[:, :, 1 - r] * k[..., r, 1 - r]
+            if c is not None:
+                o += c[..., r]
+
+    def alphas(self, t):
+        """The positive factor of each ray, (B, T, N): ``Z_i/Z*_i`` (pinhole) or ``|X_i|/|X*_i|`` (unified)."""
+        q, _ = self._instants(t)
+        h = self._rays(q)
+        return np.where(self.xi[:, None, None] != 0.0, np.sqrt(np.einsum("btcn,btcn->btn", h, h)), h[:, :, 2])
+
+    def rays(self, t):
+        """(B, T, N, 3) rays h_i(t) (normalised or mirror frame, exact scale)."""
+        q, _ = self._instants(t)
+        return np.swapaxes(self._rays(q), 2, 3)
+
+    def euclidean(self, t):
+        """``H(t)`` (B, T, 3, 3), the Euclidean path at exact scale."""
+        q, _ = self._instants(t)
+        F = basis_coefficients(self.basis, self.angle, q)
+        B, T = F.shape[:2]
+        return np.matmul(F, self.Hk.reshape(B, 4, 9)).reshape(B, T, 3, 3)
 
 
 class ImagePath:
@@ -86,109 +241,67 @@ class ImagePath:
         self.n_star = np.asarray(path.n_star, float)
 
     def _desired_scale(self, rays_star: np.ndarray) -> np.ndarray:
-        """``1/(tau_i + n*^T r*_i)``: Z*_i/d* (pinhole rays m*) or |X*_i|/d* (unit sphere rays).
+        """``1/(tau_i + n*^T r*_i)`` and ``depth_fallback`` (:func:`desired_scale` at B = 1)."""
+        scale, fallback = desired_scale(np.asarray(rays_star, float)[None], self.tau[None], self.n_star[None])
+        self.depth_fallback = fallback[0]
+        return scale[0]
 
-        From ``tau_i = (d* - n*^T X*_i)/Z*_i`` (or ``/|X*_i|``). Under a poor K-hat the
-        off-plane estimate can come out non-positive; such points fall back to their ray's
-        intersection with the plane, ``1/(n*^T r*)``, and where the ray misses the plane to
-        d* itself (as plain IBVS assumes). They are flagged in ``depth_fallback``: an
-        estimate for L-hat, never a NaN.
-        """
-        plane = rays_star @ self.n_star
-        denom = self.tau + plane
-        self.depth_fallback = ~(denom > 1e-9)
-        denom = np.where(self.depth_fallback, plane, denom)
-        return 1.0 / np.where(denom > 1e-9, denom, 1.0)
+    def _one(self, rays_star, t0, xi):
+        """This path as a :class:`RayPaths` of one row (its points are evaluated by the batched evaluator)."""
+        p = self._path
+        Hk = p.Hk if hasattr(p, "Hk") else self.camera.K_inv @ p.Gk @ self.camera.K
+        one = RayPaths()
+        scale = self._desired_scale(rays_star)
+        one._init_rays(p.basis, self.timing, Hk[None], np.array([p.angle]), np.asarray(rays_star, float)[None],
+                       self.tau[None], np.asarray(t0, float)[None], np.array([xi]), self.camera.K[None], scale[None])
+        return one, scale
 
-
-#: Points are evaluated this many instants at a time: the (B, 3, N) temporaries then stay
-#: small enough for the allocator to reuse, where whole (T, 3, N) arrays are fresh pages
-#: on every call (page faults cost more than the arithmetic at T = 1000, N = 100).
-EVAL_BLOCK = 128
-
-
-def _blocks(T: int):
-    """Slices of at most EVAL_BLOCK instants covering range(T)."""
-    return [slice(s, s + EVAL_BLOCK) for s in range(0, T, EVAL_BLOCK)]
+    def _evaluate(self, t, **parts):
+        """The batched evaluator at B = 1, for scalar or 1-D t."""
+        t, scalar = check_instants(t)
+        out = self._rays_one.evaluate(t, **parts)
+        return [None if a is None else self._out(a[0], scalar) for a in out]
 
 
 class PerspectiveImagePath(ImagePath):
-    """Image path of a pinhole camera (see the module docstring for the formulas)."""
+    """Image path of a pinhole camera (see the module docstring for the formulas).
+
+    Points are rays ``h = H(q) m* + tau (1 - q) K^-1 e0`` of the normalised frame (``h_z = alpha``),
+    evaluated by :class:`RayPaths` with xi = 0.
+    """
 
     def __init__(self, camera, path, timing, x_star, x0, tau, on_plane, lines_star=None):
         self._init_common(camera, path, timing, x_star, x0, tau, on_plane)
         self.e0 = np.asarray(path.e0, float)
-        self._hs = homogeneous(self.x_star)  # (N, 3)
-        self._hs_tau = np.vstack([self._hs.T, self.tau])  # (4, N): [x*; tau]
-        self.Z_star_over_d = self._desired_scale(self._hs @ camera.K_inv.T)
+        m_star = homogeneous(self.x_star) @ camera.K_inv.T
+        self._rays_one, self.Z_star_over_d = self._one(m_star, camera.K_inv @ self.e0, 0.0)
         self.lines_star = None if lines_star is None else np.asarray(lines_star, float)
-
-    # -- internals ---------------------------------------------------------------------
-    # Points are kept as (T, 3, N): one (3T, 4) @ (4, N) product per block of instants gives
-    # them all, and each homogeneous coordinate is a contiguous (T, N) block for the divisions.
-    # ``tau`` is fixed at construction (``_hs_tau``): the path treats it as read-only.
-
-    def _h(self, q):
-        """(T, 3, N) homogeneous points at exact scale: alpha_i x_i, coordinates on axis 1.
-
-        ``[G(q) | (1 - q) e0] @ [x*; tau]``: the parallax term rides in the same product.
-        """
-        return self._apply(self._path.G(q), (1.0 - q)[:, None] * self.e0)
-
-    def _hdot(self, q, dq):
-        """(T, 3, N) derivative of :meth:`_h` per unit of normalised time: ``q' [G'(q) | -e0] @ [x*; tau]``."""
-        hd = self._apply(self._path.dG_dq(q), np.broadcast_to(-self.e0, (len(q), 3)))
-        hd *= dq[:, None, None]
-        return hd
-
-    def _apply(self, M, e):
-        """(T, 3, N) ``M x*_i + tau_i e`` for (T, 3, 3) M and (T, 3) e, as one (3T, 4) @ (4, N) product."""
-        T = len(M)
-        if not self.tau.any():
-            return (M.reshape(3 * T, 3) @ self._hs.T).reshape(T, 3, -1)
-        A = np.concatenate([M, e[:, :, None]], axis=2)
-        return (A.reshape(3 * T, 4) @ self._hs_tau).reshape(T, 3, -1)
 
     # -- public ------------------------------------------------------------------------
 
     def points(self, t):
         """Planned pixels: (N, 2) for scalar t, (T, N, 2) for an array of instants."""
-        _, q, _, scalar = self._q(t)
-        G, e = self._path.G(q), (1.0 - q)[:, None] * self.e0
-        out = np.empty((len(q), self.n_points, 2))
-        for sl in _blocks(len(q)):
-            h = self._apply(G[sl], e[sl])
-            np.divide(h[:, 0], h[:, 2], out=out[sl, :, 0])
-            np.divide(h[:, 1], h[:, 2], out=out[sl, :, 1])
-        return self._out(out, scalar)
+        return self._evaluate(t, velocities=False, depths=False)[0]
 
     def point_velocities(self, t):
         """d/dt of :meth:`points` per unit of normalised time (corrected eq. (31)).
 
-        ``x' = (h'_xy - x h'_z) / h_z`` with ``h = alpha x``, evaluated per coordinate.
+        ``x' = K_2x2 (h'_xy - m h'_z) / h_z`` with ``m = h_xy/h_z``, ``h = alpha m``.
         """
-        _, q, dq, scalar = self._q(t)
-        G, e = self._path.G(q), (1.0 - q)[:, None] * self.e0
-        dG, de = self._path.dG_dq(q), np.broadcast_to(-self.e0, (len(q), 3))
-        out = np.empty((len(q), self.n_points, 2))
-        for sl in _blocks(len(q)):
-            h = self._apply(G[sl], e[sl])
-            hd = self._apply(dG[sl], de[sl])
-            hd *= dq[sl, None, None]
-            for k in range(2):
-                x = h[:, k] / h[:, 2]
-                out[sl, :, k] = (hd[:, k] - x * hd[:, 2]) / h[:, 2]
-        return self._out(out, scalar)
+        return self._evaluate(t, depths=False)[1]
+
+    def points_and_velocities(self, t):
+        """(:meth:`points`, :meth:`point_velocities`) in one pass."""
+        return tuple(self._evaluate(t, depths=False)[:2])
 
     def alphas(self, t):
         """alpha_i(t) = Z_i(t)/Z*_i, (N,) or (T, N)."""
-        _, q, _, scalar = self._q(t)
-        return self._out(self._h(q)[:, 2], scalar)
+        t, scalar = check_instants(t)
+        return self._out(self._rays_one.alphas(t)[0], scalar)
 
     def depth_ratios(self, t):
         """Estimated ``rho_i(t) = Z_i(t)/d*``, (N,) or (T, N); multiply by d-hat* for depths."""
-        _, q, _, scalar = self._q(t)
-        return self._out(self._h(q)[:, 2] * self.Z_star_over_d, scalar)
+        return self._evaluate(t, velocities=False)[2]
 
     def collineation(self, t):
         """G(t) at exact scale, (3, 3) or (T, 3, 3); G(0) = G0 normalised, G(1) = I."""
