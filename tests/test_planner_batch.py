@@ -211,6 +211,18 @@ def test_refused_rows_match_the_scalar_refusals():
     assert "NaN" in bp.reasons[1] and "coincide" in bp.reasons[2] and "collinear" in bp.reasons[3]
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_virtual_plane_rows_equal_scalar(noise):
+    """3 plane points of >= 8 (nonplanar9's virtual plane, Section 8.3): every row through the scalar planner, no raise."""
+    rng = np.random.default_rng(61)
+    scenes = [random_scene(rng, n_plane=3, n_off=6, K=random_K(rng)) for _ in range(8)]
+    x0, xs = batch_images(scenes, noise, rng)
+    K = np.stack([s.K for s in scenes])
+    bp, _ = assert_rows_equal_scalar(x0, xs, K, scenes[0].on_plane, "general", "min_acceleration")
+    np.testing.assert_array_equal(bp.fallback_rows, np.arange(8))
+    assert bp.ok.sum() >= 6
+
+
 def test_degenerate_four_points_are_left_to_the_scalar_planner():
     """Three of four plane points collinear: near the DLT's rank threshold the scalar planner decides."""
     rng = np.random.default_rng(71)
@@ -240,7 +252,6 @@ def test_bad_input_raises_value_error():
         (dict(initial=x0, desired=xs, K_hat=np.diag([500.0, 0.0, 1.0])), "singular"),
         (dict(initial=x0, desired=xs, K_hat=K * 2.0), r"last row"),
         (dict(initial=x0, desired=xs, on_plane=on[:-1]), "on_plane"),
-        (dict(initial=x0, desired=xs, on_plane=np.r_[np.ones(3, bool), np.zeros(7, bool)]), "virtual plane"),
         (dict(initial=x0[:, :5], desired=xs[:, :5], on_plane=np.r_[np.ones(3, bool), np.zeros(2, bool)]), "at least 4"),
         (dict(initial=x0, desired=xs, motion="spiral"), "valid choices"),
         (dict(initial=x0, desired=xs, timing="fast"), "valid choices"),

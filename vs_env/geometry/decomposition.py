@@ -308,3 +308,141 @@ def decompose_collineation(
         if np.sort(res)[1] > PARALLAX_DECISIVE * res[best]:
             return cands[best], cands
     return cands[int(np.argmax([c.n @ hint for c in cands]))], cands
+
+
+# -- the batched choice (the batched planner's twin of decompose_collineation) ---------------------
+#
+# The scalar planner decomposes with OpenCV (the project's library for it); the batch uses the SVD
+# method above over B and the same choice rules. Rows the two could decide differently (an exact
+# rotation, a choice within rounding of a threshold, an OpenCV decomposition that loses digits) are
+# flagged ``defer`` for the scalar planner.
+
+#: Rows whose OpenCV decomposition (in the scalar planner) would be accurate to less than
+#: this are left to the scalar planner (see opencv_decomposition_error).
+OPENCV_ERROR_GUARD = 1e-11
+#: Rows whose parallax residual ratio or normal-hint margin lie this close to the scalar
+#: planner's decision boundaries are left to it, so that rounding never flips a choice.
+DECISION_GUARD = 1e-6
+
+
+def opencv_decomposition_error(H, R4, t4, n4):
+    """``max |R^T R - I|`` (and the distance to the nearest accurate solution) of the solutions OpenCV would return.
+
+    ``cv2.decomposeHomographyMat`` is the analytic method of Malis & Vargas (INRIA RR-6303,
+    2007), which builds n* from the minors of ``S = H^T H - I`` (on the row or column of the
+    largest |S_ii|) and ``R = H (I - (2/v) t_e n^T)``. In some configurations it loses
+    several digits, and the scalar plan carries that error along its path. Recomputing its
+    formulas measures the loss. H (B, 3, 3) normalised, (R4, t4, n4) the accurate solutions;
+    returns (B,), inf where the formulas give NaN.
+    """
+    S = np.swapaxes(H, 1, 2) @ H - np.eye(3)
+    others = ((1, 2), (0, 2), (0, 1))
+
+    def neg_minor(i, j):
+        (r1, r2), (c1, c2) = others[i], others[j]
+        return S[:, r1, c2] * S[:, r2, c1] - S[:, r1, c1] * S[:, r2, c2]
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        M00, M11, M22 = neg_minor(0, 0), neg_minor(1, 1), neg_minor(2, 2)
+        r00, r11, r22 = np.sqrt(M00), np.sqrt(M11), np.sqrt(M22)
+        e12 = np.where(neg_minor(1, 2) >= 0, 1.0, -1.0)
+        e02 = np.where(neg_minor(0, 2) >= 0, 1.0, -1.0)
+        e01 = np.where(neg_minor(0, 1) >= 0, 1.0, -1.0)
+        k = np.argmax(np.abs(np.diagonal(S, axis1=1, axis2=2)), axis=1)
+        S01, S02, S12 = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+        # The two normals before normalisation, on the largest diagonal entry (one column per case).
+        na_cases = np.stack([
+            np.stack([S[:, 0, 0], S01 + r22, S02 + e12 * r11], 1),
+            np.stack([S01 + r22, S[:, 1, 1], S12 - e02 * r00], 1),
+            np.stack([S02 + e01 * r11, S12 + r00, S[:, 2, 2]], 1)], 1)
+        nb_cases = np.stack([
+            np.stack([S[:, 0, 0], S01 - r22, S02 - e12 * r11], 1),
+            np.stack([S01 - r22, S[:, 1, 1], S12 + e02 * r00], 1),
+            np.stack([S02 - e01 * r11, S12 - r00, S[:, 2, 2]], 1)], 1)
+        rows = np.arange(len(H))
+        na, nb = na_cases[rows, k], nb_cases[rows, k]
+        na = na / np.linalg.norm(na, axis=1, keepdims=True)
+        nb = nb / np.linalg.norm(nb, axis=1, keepdims=True)
+        trS = np.trace(S, axis1=1, axis2=2)
+        v = 2.0 * np.sqrt(1.0 + trS - M00 - M11 - M22)
+        eps = np.where(S[rows, k, k] >= 0, 1.0, -1.0)[:, None]
+        r = np.sqrt(2.0 + trS + v)[:, None]
+        n_t = np.sqrt(2.0 + trS - v)[:, None]
+        worst = np.zeros(len(H))
+        for te, n in ((0.5 * n_t * (eps * r * nb - n_t * na), na), (0.5 * n_t * (eps * r * na - n_t * nb), nb)):
+            R = H @ (np.eye(3) - (2.0 / v)[:, None, None] * te[:, :, None] * n[:, None, :])
+            R = R * np.sign(np.linalg.det(R))[:, None, None]
+            t = np.einsum("bij,bj->bi", R, te)
+            dist = (np.abs(R[:, None] - R4).max(axis=(2, 3)) + np.abs(t[:, None] - t4).max(axis=2)
+                    + np.abs(n[:, None] - n4).max(axis=2))
+            worst = np.maximum(worst, np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2)))
+            worst = np.maximum(worst, dist.min(axis=1))
+    return np.where(np.isfinite(worst), worst, np.inf)
+
+
+def _opencv_guard(H, R4, t4, n4, measure):
+    """(cv_err, rotation-branch proximity): OpenCV's rotation branch (max |S| < 0.001) hands the scalar planner the SVD method."""
+    S = np.abs(np.swapaxes(H, 1, 2) @ H - np.eye(3)).max(axis=(1, 2))
+    cv_err = np.where(S >= 1e-3, opencv_decomposition_error(H, R4, t4, n4), 0.0) if measure else np.zeros(len(H))
+    return cv_err, S
+
+
+def choose_decompositions(H, G0, K, m_star, m, x_star_off, x_off, hint, measure_opencv=True):
+    """Batched :func:`decompose_collineation`: ``(R0, t0, n*, defer, cv_err)`` per row, (B, 3, 3), (B, 3) x 2, (B,) x 2.
+
+    H (B, 3, 3) normalised, G0 = K H K^-1, m_star/m (B, n, 3) K^-1-normalised plane points,
+    x_star_off/x_off (B, k, 2) off-plane pixels (k may be 0), hint (3,) unit. The four SVD
+    solutions (:func:`svd_decompositions_batch`); the visibility filter of
+    ``cv2.filterHomographyDecompByVisibleRefpoints`` (``n^T m* > 0`` and ``(R n)^T m > 0``,
+    points rounded to float32 as the scalar planner hands them to OpenCV), else the fewest
+    violations; the parallax test when decisive (``PARALLAX_DECISIVE``); the normal hint.
+    """
+    R, t, n, gap = svd_decompositions_batch(H)
+    # An exact rotation (n unobservable) or a vanishing translation: the scalar planner's
+    # special cases pick a candidate by its order, which is OpenCV's.
+    defer = (gap < 1e-9) | (np.linalg.norm(t, axis=2).max(axis=1) < 1e-9)
+    ms = m_star[..., :2].astype(np.float32).astype(float)
+    m0 = m[..., :2].astype(np.float32).astype(float)
+    Rn = np.einsum("bkij,bkj->bki", R, n)
+    d_prev = np.einsum("bnj,bkj->bkn", ms, n[..., :2]) + n[..., 2:3]
+    d_curr = np.einsum("bnj,bkj->bkn", m0, Rn[..., :2]) + Rn[..., 2:3]
+    defer |= (np.abs(d_prev) < 1e-9).any(axis=(1, 2)) | (np.abs(d_curr) < 1e-9).any(axis=(1, 2))
+    visible = (d_prev > 0).all(axis=2) & (d_curr > 0).all(axis=2)  # (B, 4)
+    bad = (np.einsum("bnj,bkj->bkn", m_star, n) <= 0).sum(axis=2) + (np.einsum("bnj,bkj->bkn", m, Rn) <= 0).sum(axis=2)
+    cand = np.where(~visible.any(axis=1)[:, None], bad == bad.min(axis=1, keepdims=True), visible)
+    hint_dot = np.where(cand, n @ hint, -np.inf)
+    choice = hint_dot.argmax(axis=1)
+    srt = np.sort(hint_dot, axis=1)
+    tie = (cand.sum(axis=1) > 1) & (np.abs(srt[:, -1] - srt[:, -2]) < DECISION_GUARD)
+    if x_off.shape[1]:
+        e = np.einsum("bij,bkj->bki", K, t)
+        e = e / np.linalg.norm(e, axis=2, keepdims=True)
+        a = homogeneous(x_off)
+        bb = homogeneous(x_star_off) @ np.swapaxes(G0, 1, 2)
+        a = a / np.linalg.norm(a, axis=2, keepdims=True)
+        bb = bb / np.linalg.norm(bb, axis=2, keepdims=True)
+        res = np.where(cand, np.abs(np.einsum("bnj,bkj->bkn", np.cross(a, bb), e)).sum(axis=2), np.inf)
+        rs = np.sort(res, axis=1)
+        multi = cand.sum(axis=1) > 1
+        decisive = multi & (rs[:, 1] > PARALLAX_DECISIVE * rs[:, 0])
+        # Within rounding of the decision threshold the scalar planner decides.
+        defer |= multi & (np.abs(rs[:, 1] - PARALLAX_DECISIVE * rs[:, 0]) <= DECISION_GUARD * rs[:, 1])
+        choice = np.where(decisive, res.argmin(axis=1), choice)
+        tie &= ~decisive
+    cv_err, _ = _opencv_guard(H, R, t, n, measure_opencv)
+    defer |= tie | (cv_err > OPENCV_ERROR_GUARD)
+    rows = np.arange(len(H))
+    return R[rows, choice], t[rows, choice], n[rows, choice], defer, cv_err
+
+
+def choose_lines_only_decompositions(H, hint, measure_opencv=True):
+    """Lines only (no plane point to test visibility): the solution with n* closest to the hint; as :func:`choose_decompositions`."""
+    R, t, n, gap = svd_decompositions_batch(H)
+    dots = n @ hint
+    srt = np.sort(dots, axis=1)
+    cv_err, S = _opencv_guard(H, R, t, n, measure_opencv)
+    # OpenCV's rotation branch gives the scalar planner R = H, t = n = 0 near S = 0.001: left to it.
+    defer = (gap < 1e-9) | (S < 2e-3) | (np.abs(srt[:, -1] - srt[:, -2]) < DECISION_GUARD) | (cv_err > OPENCV_ERROR_GUARD)
+    k = dots.argmax(axis=1)
+    rows = np.arange(len(H))
+    return R[rows, k], t[rows, k], n[rows, k], defer, cv_err

@@ -47,7 +47,7 @@ from vs_env.planning.common import (
     check_plan_inputs,
     check_plane_model,
 )
-from vs_env.planning.image_path import ImagePath
+from vs_env.planning.image_path import ImagePath, cofactor
 
 __all__ = [
     "CatadioptricImagePath",
@@ -262,12 +262,6 @@ def _epipole_on_sphere(H0, Xs_star_off, Xs_off):
     return Vt[-1]
 
 
-def _cofactor(A: np.ndarray) -> np.ndarray:
-    """cof(A) = det(A) A^-T for (..., 3, 3): lines map by it even where A is singular."""
-    a1, a2, a3 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
-    return np.stack([np.cross(a2, a3), np.cross(a3, a1), np.cross(a1, a2)], axis=-1)
-
-
 class CatadioptricImagePath(ImagePath):
     """Image path of a central catadioptric camera (module docstring for the formulas).
 
@@ -297,7 +291,7 @@ class CatadioptricImagePath(ImagePath):
     def _line_normals(self, q):
         if self.h_star is None:
             raise ValueError("this path was planned without conics; pass initial_conics= and desired_conics=")
-        return np.einsum("tij,mj->tmi", _cofactor(self._path.G(q)), self.h_star)  # ∝ H^-T h*
+        return np.einsum("tij,mj->tmi", cofactor(self._path.G(q)), self.h_star)  # ∝ H^-T h*
 
     # -- public ------------------------------------------------------------------------
 

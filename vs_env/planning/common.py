@@ -85,10 +85,10 @@ def check_plan_inputs(camera, initial, desired, on_plane, motion, timing):
 
 
 def plane_model_distances(transfer, x_star, x, step_px: float = 1e-3) -> np.ndarray:
-    """(N,) first-order distances (px) of the pairs (x*_i, x_i) to a fitted planar model.
+    """(..., N) first-order distances (px) of the pairs (x*_i, x_i) to a fitted planar model.
 
-    ``transfer`` maps (N, 2) desired pixels to (N, 2) current pixels through the plane's
-    collineation (and the camera model). With the transfer error ``e = transfer(x*) - x``
+    ``transfer`` maps (..., N, 2) desired pixels to (..., N, 2) current pixels through the plane's
+    collineation (and the camera model); a leading batch axis B is allowed. With the transfer error ``e = transfer(x*) - x``
     and its Jacobian J (central differences of ``step_px``), the smallest joint move of
     both pixels that makes the pair fit is, to first order (Sampson's distance),
 
@@ -101,16 +101,16 @@ def plane_model_distances(transfer, x_star, x, step_px: float = 1e-3) -> np.ndar
     x = np.asarray(x, float)
     with np.errstate(all="ignore"):
         e, J = _transfer_error(transfer, x_star, x, step_px)
-        M = np.eye(2) + J @ np.swapaxes(J, 1, 2)
-        d2 = np.einsum("ni,ni->n", e, np.linalg.solve(M, e[..., None])[..., 0])
+        M = np.eye(2) + J @ np.swapaxes(J, -1, -2)
+        d2 = np.einsum("...i,...i->...", e, np.linalg.solve(M, e[..., None])[..., 0])
     d = np.sqrt(np.maximum(d2, 0.0))
     return np.where(np.isfinite(d), d, np.inf)
 
 
 def _transfer_error(transfer, x_star, x, step_px):
-    """The transfer error ``e_i = transfer(x*_i) - x_i`` (N, 2) and its Jacobian in x* (N, 2, 2), by central differences."""
+    """The transfer error ``e_i = transfer(x*_i) - x_i`` (..., N, 2) and its Jacobian in x* (..., N, 2, 2), by central differences."""
     e = transfer(x_star) - x
-    J = np.empty((len(x), 2, 2))
+    J = np.empty(x.shape + (2,))
     for k in range(2):
         dx = np.zeros(2)
         dx[k] = step_px
@@ -122,7 +122,7 @@ def _sampson_residuals(transfer, x_star, x, step_px: float = 1e-3) -> np.ndarray
     """(2N,) whitened residuals ``L_i^-1 e_i`` with ``L_i L_i^T = I + J_i J_i^T``: their squares sum to d_i^2."""
     with np.errstate(all="ignore"):
         e, J = _transfer_error(transfer, x_star, x, step_px)
-        L = np.linalg.cholesky(np.eye(2) + J @ np.swapaxes(J, 1, 2))
+        L = np.linalg.cholesky(np.eye(2) + J @ np.swapaxes(J, -1, -2))
         r = np.linalg.solve(L, e[..., None])[..., 0]
     return np.where(np.isfinite(r), r, 1e6 * PLANE_MODEL_PX).ravel()
 

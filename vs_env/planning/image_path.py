@@ -30,7 +30,7 @@ from vs_env.geometry.projective import homogeneous, normalise_lines
 from vs_env.planning.collineation import ONE_MINUS_Q_SLOT, basis_coefficients
 from vs_env.planning.timing import check_instants, timing_law
 
-__all__ = ["ImagePath", "PerspectiveImagePath", "RayPaths", "desired_scale"]
+__all__ = ["ImagePath", "PerspectiveImagePath", "RayPaths", "desired_scale", "cofactor", "planned_lines"]
 
 #: Rows x instants x points per evaluation chunk: the chunk's temporaries stay in the cache
 #: (whole (T, 3, N) arrays would be fresh pages on every call: page faults cost more than
@@ -51,6 +51,21 @@ def desired_scale(rays_star, tau, n_star):
     fallback = ~(denom > 1e-9)
     denom = np.where(fallback, plane, denom)
     return 1.0 / np.where(denom > 1e-9, denom, 1.0), fallback
+
+
+def cofactor(A: np.ndarray) -> np.ndarray:
+    """cof(A) = det(A) A^-T for (..., 3, 3): lines map by it even where A is singular (columns: cross products)."""
+    a1, a2, a3 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
+    return np.stack([np.cross(a2, a3), np.cross(a3, a1), np.cross(a1, a2)], axis=-1)
+
+
+def planned_lines(G, lines_star):
+    """Lines ``l(t) ∝ G(t)^-T l*`` with unit (a, b) and the sign of ``normalise_lines``: G (..., T, 3, 3), l* (..., M, 3) -> (..., T, M, 3).
+
+    ``G^-T = cof(G)/det G``, with the sign of det G so that the scale stays positive.
+    """
+    cof = cofactor(G) * np.sign(np.linalg.det(G))[..., None, None]
+    return normalise_lines(np.einsum("...tij,...mj->...tmi", cof, lines_star))
 
 
 class RayPaths:
@@ -111,13 +126,21 @@ class RayPaths:
             return np.zeros(F.shape[:2] + (3, 0))
         return np.matmul(F, P.reshape(b, 4, 3 * N)).reshape(b, -1, 3, N)
 
-    def evaluate(self, t, velocities: bool = True, depths: bool = True, distances: bool = False):
-        """``(points, point_velocities, depth_ratios, distance_ratios)``: (B, T, N, 2) x 2, (B, T, N) x 2.
+    def evaluate(self, t, velocities: bool = True, depths: bool = True):
+        """``(points, point_velocities, depth_ratios)`` on one grid: (B, T, N, 2), (B, T, N, 2), (B, T, N).
 
-        One pass for all, which share the rays; a part not asked for is None. ``rho = h_z s``,
-        ``|X|/d* = |h| s`` with s = ``scale``. For B paths stepped each at its own instant,
+        One pass for all three, which share the rays; a part not asked for is None.
+        ``rho = h_z s`` with s = ``scale``. For B paths stepped each at its own instant,
         pass t of shape (B, 1).
         """
+        return self._evaluate_all(t, velocities, depths)[:3]
+
+    def distance_ratios(self, t):
+        """Estimated ``|X_i(t)|/d* = |h| s`` (B, T, N) (the unified camera's interaction matrices take it)."""
+        return self._evaluate_all(t, False, False, True)[3]
+
+    def _evaluate_all(self, t, velocities: bool = True, depths: bool = True, distances: bool = False):
+        """:meth:`evaluate` plus the distance ratios (None unless asked for)."""
         q, dq = self._instants(t)
         B, T = q.shape
         N = self._P.shape[-1]
@@ -259,7 +282,7 @@ class ImagePath:
     def _evaluate(self, t, **parts):
         """The batched evaluator at B = 1, for scalar or 1-D t."""
         t, scalar = check_instants(t)
-        out = self._rays_one.evaluate(t, **parts)
+        out = self._rays_one._evaluate_all(t, **parts)
         return [None if a is None else self._out(a[0], scalar) for a in out]
 
 
@@ -318,6 +341,4 @@ class PerspectiveImagePath(ImagePath):
         if self.lines_star is None:
             raise ValueError("this path was planned without lines; pass initial_lines= and desired_lines=")
         _, q, _, scalar = self._q(t)
-        Ginv = np.linalg.inv(self._path.G(q))
-        l = np.einsum("tji,mj->tmi", Ginv, self.lines_star)  # G^-T l*
-        return self._out(normalise_lines(l), scalar)
+        return self._out(planned_lines(self._path.G(q), self.lines_star), scalar)
