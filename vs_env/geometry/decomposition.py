@@ -42,6 +42,7 @@ __all__ = [
     "parallax_transfer",
     "parallax_coefficients",
     "parallax_coefficients_batch",
+    "parallax_coefficients_rays",
 ]
 
 
@@ -103,21 +104,28 @@ def epipole_from_parallax(G0, x_star_off, x_off, min_parallax_px: float = 1e-6):
     return None if spread[0] < 1e-10 else e[0]
 
 
-def parallax_coefficients_batch(G0, e0, x_star, x) -> np.ndarray:
-    """(B, n) tau_i with ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` (docs/math.md §Image trajectories of points).
+def parallax_coefficients_rays(transferred, e0, x) -> np.ndarray:
+    """(B, n) tau_i with ``alpha_i x_i = transferred_i + tau_i e0`` for rays (B, n, 3) (pixels made homogeneous, or sphere points).
 
-    ``tau = -(a . c)/(c . c)`` with ``a = G0 x* × x`` and ``c = e0 × x``: the
-    least-squares solution of ``a + tau c = 0``. The paper's
-    ``sign(-a_1/c_1) |a|/|c|`` reads the sign off the first component only and
-    flips for points on the epipole's image row; this form does not.
-    Points of the plane get tau = 0 up to noise; points whose image coincides
-    with the epipole (c = 0) carry no parallax and get tau = 0.
+    ``tau = -(a . c)/(c . c)`` with ``a = transferred × x`` and ``c = e0 × x``: the
+    least-squares solution of ``a + tau c = 0`` (docs/math.md §Image trajectories of points).
+    The paper's ``sign(-a_1/c_1) |a|/|c|`` reads the sign off the first component only and
+    flips for points on the epipole's image row; this form does not. Points whose ray is
+    the epipole's (c = 0) carry no parallax and get tau = 0.
     """
-    xs, xc = homogeneous(x_star), homogeneous(x)
-    a = np.cross(xs @ np.swapaxes(G0, 1, 2), xc)
-    c = np.cross(np.asarray(e0, float)[:, None, :], xc)
+    a = np.cross(transferred, x)
+    c = np.cross(np.asarray(e0, float)[:, None, :], x)
     cc = np.einsum("bij,bij->bi", c, c)
     return np.where(cc > 1e-300, -np.einsum("bij,bij->bi", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
+
+
+def parallax_coefficients_batch(G0, e0, x_star, x) -> np.ndarray:
+    """(B, n) tau_i such that ``alpha_i x_i(0) = G0 x*_i + tau_i e0`` for pixels (:func:`parallax_coefficients_rays`).
+
+    Points of the plane get tau = 0 up to noise.
+    """
+    xs, xc = homogeneous(x_star), homogeneous(x)
+    return parallax_coefficients_rays(xs @ np.swapaxes(G0, 1, 2), e0, xc)
 
 
 def parallax_coefficients(G0, e0, x_star, x) -> np.ndarray:

@@ -385,8 +385,17 @@ def plan_image_paths_batch(
     desired_lines=None,
     normal_hint=(0.0, 0.0, 1.0),
     agreement_px: float = 1e-9,
-) -> BatchImagePath:
-    """Plan B pinhole episodes at once; row b equals ``plan_image_path`` on episode b.
+    xi=None,
+    initial_conics=None,
+    desired_conics=None,
+):
+    """Plan B episodes at once; row b equals ``plan_image_path`` on episode b.
+
+    With ``xi`` > 0 (the assumed unified camera's mirror parameter) or conics, the rows are
+    those of ``plan_image_path(..., UnifiedCamera(K_hat[b], xi))`` and the call goes to
+    :func:`~vs_env.planning.catadioptric_batch.plan_catadioptric_paths_batch` (which returns
+    a :class:`~vs_env.planning.catadioptric_batch.BatchCatadioptricPath`; ``agreement_px``
+    and lines do not apply there). Otherwise, the pinhole planner:
 
     Parameters
     ----------
@@ -412,6 +421,14 @@ def plan_image_paths_batch(
     ``fallback_rows``. Raises ValueError for input that is wrong for the whole batch (shapes,
     K-hat, choices, too few plane features).
     """
+    if (xi is not None and xi != 0.0) or initial_conics is not None or desired_conics is not None:
+        from vs_env.planning.catadioptric_batch import plan_catadioptric_paths_batch
+
+        if initial_lines is not None or desired_lines is not None:
+            raise ValueError("a unified camera takes line conics (initial_conics=, desired_conics=), not lines")
+        return plan_catadioptric_paths_batch(initial, desired, K_hat, 0.0 if xi is None else xi, on_plane, motion, timing,
+                                             initial_conics=initial_conics, desired_conics=desired_conics,
+                                             normal_hint=normal_hint)
     check_choice(motion, MOTIONS, "motion")
     check_choice(timing, tuple(TIMING_LAWS), "timing law")
     x0 = as_batch(initial, 2, "initial points")

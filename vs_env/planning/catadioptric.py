@@ -35,6 +35,7 @@ from vs_env.geometry.decomposition import (
     Decomposition,
     accurate_decompositions,
     check_decompositions,
+    parallax_coefficients_rays,
     svd_decompositions,
 )
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
@@ -242,24 +243,32 @@ def decompose_sphere_homography(H0, Xs_star_plane=None, Xs_star_off=None, Xs_off
     return cands[int(np.argmax([c.n @ hint for c in cands]))]
 
 
-def _epipole_on_sphere(H0, Xs_star_off, Xs_off):
-    """Unit direction of t0 from the parallax of off-plane points, or None.
+def sphere_epipoles(H0, Xs_star_off, Xs_off):
+    """Unit directions of t0 (B, 3) from the parallax of off-plane points, and the spread sigma_2/sigma_1.
 
-    Each off-plane point's great circle through ``X_s(0)`` and ``H0 X*_s``
-    contains t0: t0 is the null vector of the stacked circle normals (needs
-    two with parallax).
+    Each off-plane point's great circle through ``X_s(0)`` and ``H0 X*_s`` contains t0: t0 is
+    the null vector of the stacked unit circle normals (B, n, 3), n >= 2, every one with
+    parallax (the caller drops the others). The circles coincide, and t0 is undetermined,
+    where the spread is below 1e-10.
+    """
+    c = np.cross(Xs_off, Xs_star_off @ np.swapaxes(H0, 1, 2))
+    _, sv, Vt = np.linalg.svd(c / np.linalg.norm(c, axis=2, keepdims=True))
+    return Vt[:, -1], sv[:, 1] / sv[:, 0]
+
+
+def _epipole_on_sphere(H0, Xs_star_off, Xs_off):
+    """Unit direction of t0 from the parallax of off-plane points, or None (:func:`sphere_epipoles` at B = 1).
+
+    Needs two points whose circle normal exceeds 1e-9 (with parallax).
     """
     if len(Xs_off) < 2:
         return None
-    c = np.cross(Xs_off, Xs_star_off @ H0.T)
-    nrm = np.linalg.norm(c, axis=1)
+    nrm = np.linalg.norm(np.cross(Xs_off, Xs_star_off @ H0.T), axis=1)
     keep = nrm > 1e-9
     if keep.sum() < 2:
         return None
-    _, sv, Vt = np.linalg.svd(c[keep] / nrm[keep, None])
-    if sv[1] < 1e-10 * sv[0]:
-        return None  # the parallax circles coincide: the epipole is not determined
-    return Vt[-1]
+    d, spread = sphere_epipoles(H0[None], Xs_star_off[keep][None], Xs_off[keep][None])
+    return None if spread[0] < 1e-10 else d[0]
 
 
 class CatadioptricImagePath(ImagePath):
@@ -458,10 +467,7 @@ def plan_catadioptric_path(
             # pinhole planner's, |K t| = |K-hat t0|, so that xi = 0 gives its plan.
             Kd, Kt = cam.K @ d, cam.K @ t0
             t0 = np.sign(Kd @ Kt) * d * np.linalg.norm(Kt) / np.linalg.norm(Kd)
-        a = np.cross(Xs_star[O] @ H0.T, Xs0[O])
-        c = np.cross(t0[None, :], Xs0[O])
-        cc = np.einsum("ij,ij->i", c, c)
-        tau[O] = np.where(cc > 1e-300, -np.einsum("ij,ij->i", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
+        tau[O] = parallax_coefficients_rays((Xs_star[O] @ H0.T)[None], t0[None], Xs0[O][None])[0]
         # The cross products are blind to the antipode: check the positive factor.
         s = np.einsum("ij,ij->i", Xs_star[O] @ H0.T + tau[O, None] * t0, Xs0[O])
         if np.any(s <= 0):

@@ -114,7 +114,7 @@ def _transfer_error(transfer, x_star, x, step_px):
     for k in range(2):
         dx = np.zeros(2)
         dx[k] = step_px
-        J[:, :, k] = (transfer(x_star + dx) - transfer(x_star - dx)) / (2.0 * step_px)
+        J[..., k] = (transfer(x_star + dx) - transfer(x_star - dx)) / (2.0 * step_px)
     return e, J
 
 
