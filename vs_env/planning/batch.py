@@ -119,7 +119,7 @@ class BatchImagePath(RayPaths):
         self._Kinv = np.linalg.inv(K)
         m_star = homogeneous(x_star) @ np.swapaxes(self._Kinv, 1, 2)
         t0 = np.einsum("bij,bj->bi", self._Kinv, e0)
-        self._init_rays(motion, timing, Hk, angle, m_star, tau, t0, np.zeros(B), K, Zs)
+        self._init_rays(motion, timing, Hk, angle, m_star, tau, t0, np.zeros(B), K, Zs, pixel_basis=True)
 
     @property
     def Z_star_over_d(self):

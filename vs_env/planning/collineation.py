@@ -102,13 +102,15 @@ def _combine(F, Gk) -> np.ndarray:
     return np.matmul(F, Gk.reshape(B, 4, 9)).reshape(B, T, 3, 3)
 
 
-def general_basis(R0, t0, n_star):
+def general_basis(R0, t0, n_star, r=None):
     """Prop. 3's Euclidean basis ``[R0, R0 [r], R0 [r]^2, t0 n*^T]`` (B, 4, 3, 3) and th = |r| (B,), ``[r] = log(R0^T)``.
+
+    ``r`` (B, 3), when the caller has it already, saves the logarithm.
 
     The path of docs/math.md §Proposition 3, ``H(q) = R0 exp(q [r]) + (1 - q) t0 n*^T``;
     its collineation basis is ``K H_k K^-1``.
     """
-    r = log_so3(np.swapaxes(R0, 1, 2))
+    r = log_so3(np.swapaxes(R0, 1, 2)) if r is None else r
     W = skew(r)
     R0W = R0 @ W
     Hk = np.stack([R0, R0W, R0W @ W, t0[:, :, None] * n_star[:, None, :]], axis=1)
@@ -338,7 +340,7 @@ class GeneralPath(_Path):
         self.r0 = log_so3(self.R0.T)
         self.W = skew(self.r0)
         self.e0 = self.K @ self.t0
-        Hk, th = general_basis(self.R0[None], self.t0[None], self.n_star[None])
+        Hk, th = general_basis(self.R0[None], self.t0[None], self.n_star[None], self.r0[None])
         self.Hk, self.angle = Hk[0], float(th[0])
         self.Gk = self.K @ self.Hk @ self.Kinv
 

@@ -77,19 +77,24 @@ class RayPaths:
     (B, 3, 3) the assumed intrinsics, ``scale`` (B, N) ``Z*_i/d*`` or ``|X*_i|/d*``.
     """
 
-    def _init_rays(self, basis, timing, Hk, angle, rays_star, tau, t0, xi, K, scale) -> None:
+    def _init_rays(self, basis, timing, Hk, angle, rays_star, tau, t0, xi, K, scale, pixel_basis=False) -> None:
         self.basis, self.timing = basis, timing
         self.Hk, self.angle = Hk, angle
         self.xi, self.K = np.asarray(xi, float), K
         self.scale = scale
+        # A pinhole projection is linear in the rays: K is folded into the basis, the rays are
+        # then ``K h`` (pixel frame, same z) and a pixel is ``(K h)_xy/h_z`` with no K applied per instant.
+        self._pixel_basis = bool(pixel_basis)
         self._P = self._ray_basis(Hk, rays_star, tau, t0)
 
     def _ray_basis(self, Hk, rays_star, tau, t0):
-        """P[b, k, c, i] = (H_k r*_i)_c, plus tau_i t0 on the (1 - q) slot."""
+        """P[b, k, c, i] = (H_k r*_i)_c, plus tau_i t0 on the (1 - q) slot; times K in the pixel basis."""
         P = np.einsum("bkcj,bij->bkci", Hk, rays_star)
         slot = ONE_MINUS_Q_SLOT[self.basis]
         if slot is not None:
             P[:, slot] += t0[:, :, None] * tau[:, None, :]
+        if self._pixel_basis:
+            P = np.einsum("bcj,bkji->bkci", self.K, P)
         return P
 
     def _instants(self, t):
@@ -156,16 +161,28 @@ class RayPaths:
             xi = self.xi[rs, None, None]
             nrm = np.sqrt(np.einsum("btcn,btcn->btn", h, h)) if unified or distances else None
             iD = 1.0 / (h[:, :, 2] + xi * nrm if unified else h[:, :, 2])
-            m = h[:, :, :2] * iD[:, :, None]  # (b, t, 2, N)
-            k = K2[rs, None, None]  # (b, 1, 1, 2, 2)
-            self._apply_K(k, m, pts[rs, ts], c[rs, None, None])
+            x = pts[rs, ts]
+            if self._pixel_basis:
+                np.multiply(h[:, :, 0], iD, out=x[..., 0])
+                np.multiply(h[:, :, 1], iD, out=x[..., 1])
+                m = None
+            else:
+                m = h[:, :, :2] * iD[:, :, None]  # (b, t, 2, N)
+                self._apply_K(K2[rs, None, None], m, x, c[rs, None, None])
             if velocities:
                 hd = self._rays(qq, dq[rs, ts], rows=rs)
                 Dd = hd[:, :, 2] + xi * np.einsum("btcn,btcn->btn", h, hd) / nrm if unified else hd[:, :, 2]
-                md = hd[:, :, :2]
-                md -= m * Dd[:, :, None]
-                md *= iD[:, :, None]
-                self._apply_K(k, md, vel[rs, ts])
+                v = vel[rs, ts]
+                if self._pixel_basis:  # x' = (h'_xy - x h'_z)/h_z
+                    for k in (0, 1):
+                        np.multiply(x[..., k], Dd, out=v[..., k])
+                        np.subtract(hd[:, :, k], v[..., k], out=v[..., k])
+                        v[..., k] *= iD
+                else:  # m' = (h'_xy - m D')/D, x' = K2 m'
+                    md = hd[:, :, :2]
+                    md -= m * Dd[:, :, None]
+                    md *= iD[:, :, None]
+                    self._apply_K(K2[rs, None, None], md, v)
             if depths:
                 np.multiply(h[:, :, 2], self.scale[rs, None, :], out=rho[rs, ts])
             if distances:
@@ -188,11 +205,6 @@ class RayPaths:
         q, _ = self._instants(t)
         h = self._rays(q)
         return np.where(self.xi[:, None, None] != 0.0, np.sqrt(np.einsum("btcn,btcn->btn", h, h)), h[:, :, 2])
-
-    def rays(self, t):
-        """(B, T, N, 3) rays h_i(t) (normalised or mirror frame, exact scale)."""
-        q, _ = self._instants(t)
-        return np.swapaxes(self._rays(q), 2, 3)
 
     def euclidean(self, t):
         """``H(t)`` (B, T, 3, 3), the Euclidean path at exact scale."""
@@ -269,14 +281,15 @@ class ImagePath:
         self.depth_fallback = fallback[0]
         return scale[0]
 
-    def _one(self, rays_star, t0, xi):
+    def _one(self, rays_star, t0, xi, pixel_basis=False):
         """This path as a :class:`RayPaths` of one row (its points are evaluated by the batched evaluator)."""
         p = self._path
         Hk = p.Hk if hasattr(p, "Hk") else self.camera.K_inv @ p.Gk @ self.camera.K
         one = RayPaths()
         scale = self._desired_scale(rays_star)
         one._init_rays(p.basis, self.timing, Hk[None], np.array([p.angle]), np.asarray(rays_star, float)[None],
-                       self.tau[None], np.asarray(t0, float)[None], np.array([xi]), self.camera.K[None], scale[None])
+                       self.tau[None], np.asarray(t0, float)[None], np.array([xi]), self.camera.K[None], scale[None],
+                       pixel_basis)
         return one, scale
 
     def _evaluate(self, t, **parts):
@@ -297,7 +310,7 @@ class PerspectiveImagePath(ImagePath):
         self._init_common(camera, path, timing, x_star, x0, tau, on_plane)
         self.e0 = np.asarray(path.e0, float)
         m_star = homogeneous(self.x_star) @ camera.K_inv.T
-        self._rays_one, self.Z_star_over_d = self._one(m_star, camera.K_inv @ self.e0, 0.0)
+        self._rays_one, self.Z_star_over_d = self._one(m_star, camera.K_inv @ self.e0, 0.0, pixel_basis=True)
         self.lines_star = None if lines_star is None else np.asarray(lines_star, float)
 
     # -- public ------------------------------------------------------------------------
