@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_env._checks import check_choice
 from vs_env.geometry.decomposition import choose_decompositions, choose_lines_only_decompositions, epipoles_from_parallax, parallax_coefficients_batch, parallax_transfer
 from vs_env.geometry.homography import (
     RANK_DEFICIENT,
@@ -60,11 +59,10 @@ from vs_env.geometry.homography import (
     normalise_euclidean_homographies,
 )
 from vs_env.geometry.projective import homogeneous
-from vs_env.planning.batch_rows import DEFER, FAIL, OK, LiveRows, as_batch, as_K, nan_rows, row_status
+from vs_env.planning.batch_rows import FAIL, OK, BatchPaths, LiveRows, as_batch, check_batch_inputs, nan_rows, row_status
 from vs_env.planning.collineation import basis_coefficients, general_basis, rotation_basis, rotation_refusal, translation_basis
 from vs_env.planning.common import CHECK_INSTANTS, MOTION_MODEL_PX, MOTIONS, PLANE_MODEL_PX, plane_model_distances
-from vs_env.planning.image_path import RayPaths, desired_scale, planned_lines
-from vs_env.planning.timing import TIMING_LAWS
+from vs_env.planning.image_path import desired_scale, planned_lines
 
 __all__ = ["plan_image_paths_batch", "BatchImagePath", "MOTIONS"]
 
@@ -84,7 +82,7 @@ _DLT_RANK_GUARD = 1e-6
 _SINGULAR_GUARD = 1e-7
 
 
-class BatchImagePath(RayPaths):
+class BatchImagePath(BatchPaths):
     """B planned image paths, evaluated together on one grid of instants.
 
     Attributes
@@ -101,34 +99,21 @@ class BatchImagePath(RayPaths):
     returns a leading (B, T) axis; rows not ok are NaN.
     """
 
+    _origin = "e0"
+
     def __init__(self, motion, timing, K, rows, x_star, lines_star, errors):
         B, N = x_star.shape[:2]
         self.motion = motion
-        nan = lambda *s: np.full((B,) + s, np.nan)  # noqa: E731
-        Hk, angle, tau, e0, n_star, Zs = nan(4, 3, 3), nan(), nan(N), nan(3), nan(3), nan(N)
-        fb = np.zeros((B, N), bool)
-        r = rows.idx
-        if len(r):
-            Hk[r], angle[r], e0[r], n_star[r] = rows["Hk"], rows["angle"], rows["e0"], rows["n_star"]
-            tau[r], Zs[r], fb[r] = rows["tau"], rows["Zs"], rows["depth_fallback"]
-        self.ok = np.zeros(B, bool)
-        self.ok[r] = True
-        self.errors, self.fallback_rows = list(errors), np.zeros(0, int)
+        self._from_rows(B, N, rows, errors)
         self.x_star, self.lines_star = x_star, lines_star
-        self.tau, self.e0, self.n_star, self.depth_fallback = tau, e0, n_star, fb
-        self._Kinv = np.linalg.inv(K)
-        m_star = homogeneous(x_star) @ np.swapaxes(self._Kinv, 1, 2)
-        t0 = np.einsum("bij,bj->bi", self._Kinv, e0)
-        self._init_rays(motion, timing, Hk, angle, m_star, tau, t0, np.zeros(B), K, Zs, pixel_basis=True)
+        Kinv = np.linalg.inv(K)
+        m_star = homogeneous(x_star) @ np.swapaxes(Kinv, 1, 2)
+        t0 = np.einsum("bij,bj->bi", Kinv, self.e0)
+        self._init_rays(motion, timing, self.Hk, self.angle, m_star, self.tau, t0, np.zeros(B), K, self.scale, pixel_basis=True)
 
     @property
     def Z_star_over_d(self):
         return self.scale
-
-    @property
-    def reasons(self) -> list:
-        """The refusal message of each row not ok, None for the rows that have a plan."""
-        return [None if e is None else str(e) for e in self.errors]
 
     @property
     def batch_size(self) -> int:
@@ -137,19 +122,6 @@ class BatchImagePath(RayPaths):
     @property
     def n_points(self) -> int:
         return self.x_star.shape[1]
-
-    def _refuse(self, rows) -> None:
-        rows = np.asarray(rows, bool)
-        self.ok = self.ok & ~rows
-        for name in ("Hk", "tau", "e0", "n_star", "scale", "angle", "_P"):
-            getattr(self, name)[rows] = np.nan
-
-    def _set_row(self, b, p) -> None:
-        """Row b from the scalar plan p: its own ray basis (the same evaluator)."""
-        one = p._rays_one
-        self.Hk[b], self.angle[b], self._P[b], self.scale[b] = one.Hk[0], one.angle[0], one._P[0], one.scale[0]
-        self.e0[b], self.n_star[b], self.tau[b], self.depth_fallback[b] = p.e0, p.n_star, p.tau, p.depth_fallback
-        self.ok[b] = True
 
     def _subset(self, rows):
         """The same paths, rows ``rows`` only (for checks on part of the batch)."""
@@ -177,24 +149,6 @@ class BatchImagePath(RayPaths):
         if self.basis == "general":
             low = low + np.minimum(Pz[:, 3], 0.0)
         return np.where(np.isfinite(low), low, -np.inf).min(axis=1)
-
-    # -- public ------------------------------------------------------------------------
-
-    def points(self, t):
-        """Planned pixels (B, T, N, 2)."""
-        return self.evaluate(t, velocities=False, depths=False)[0]
-
-    def point_velocities(self, t):
-        """d/dt of :meth:`points` per unit of normalised time (corrected eq. (31)), (B, T, N, 2)."""
-        return self.evaluate(t, depths=False)[1]
-
-    def depth_ratios(self, t):
-        """Estimated ``rho_i(t) = Z_i(t)/d*``, (B, T, N)."""
-        return self.evaluate(t, velocities=False)[2]
-
-    def collineation(self, t):
-        """G(t) = K H(t) K^-1 at exact scale, (B, T, 3, 3)."""
-        return self.K[:, None] @ self.euclidean(t) @ self._Kinv[:, None]
 
     def lines(self, t):
         """Planned lines ``l(t) ∝ G(t)^-T l*``: (B, T, M, 3), unit (a, b) with the sign of ``normalise_lines``."""
@@ -338,7 +292,7 @@ def _plan_back(live, on_plane, motion, hint, N, probe=False):
         tau = np.zeros((len(live), N))
         tau[:, O] = live["tau_O"]
         live["tau"] = tau
-        live["Zs"], live["depth_fallback"] = desired_scale(live["ms"], tau, live["n_star"])
+        live["scale"], live["depth_fallback"] = desired_scale(live["ms"], tau, live["n_star"])
     return live
 
 
@@ -429,22 +383,8 @@ def plan_image_paths_batch(
         return plan_catadioptric_paths_batch(initial, desired, K_hat, 0.0 if xi is None else xi, on_plane, motion, timing,
                                              initial_conics=initial_conics, desired_conics=desired_conics,
                                              normal_hint=normal_hint)
-    check_choice(motion, MOTIONS, "motion")
-    check_choice(timing, tuple(TIMING_LAWS), "timing law")
-    x0 = as_batch(initial, 2, "initial points")
-    xs = as_batch(desired, 2, "desired points")
-    if x0.shape != xs.shape:
-        raise ValueError(f"initial and desired points differ in shape: {x0.shape} vs {xs.shape}")
+    x0, xs, K, on_plane, hint = check_batch_inputs(initial, desired, K_hat, on_plane, motion, timing, normal_hint)
     B, N = x0.shape[:2]
-    if B < 1:
-        raise ValueError("the batch is empty: at least one episode (B >= 1) is needed")
-    K = as_K(K_hat, B)
-    if on_plane is None:
-        on_plane = np.ones(N, dtype=bool)
-    on_plane = np.asarray(on_plane)
-    if on_plane.shape != (N,):
-        raise ValueError(f"on_plane must be a (N,) bool mask with N = {N} points, got shape {on_plane.shape}")
-    on_plane = on_plane.astype(bool)
     have_lines = initial_lines is not None or desired_lines is not None
     if have_lines and (initial_lines is None or desired_lines is None):
         raise ValueError("lines need both initial_lines and desired_lines")
@@ -452,10 +392,6 @@ def plan_image_paths_batch(
     ls = as_batch(desired_lines, 3, "desired lines") if have_lines else np.zeros((B, 0, 3))
     if l0.shape != ls.shape or l0.shape[0] != B:
         raise ValueError(f"initial and desired lines must both have shape (B, M, 3) with B = {B}: {l0.shape} vs {ls.shape}")
-    hint = np.array(normal_hint, dtype=float)
-    if hint.shape != (3,) or not np.all(np.isfinite(hint)) or np.linalg.norm(hint) == 0:
-        raise ValueError(f"normal_hint must be a finite non-zero 3-vector, got {normal_hint!r}")
-    hint = hint / np.linalg.norm(hint)
     M_lines = l0.shape[1]
     agreement_px = float(agreement_px)
     if not agreement_px > 0:

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LiveRows", "as_batch", "as_K", "nan_rows", "OK", "FAIL", "DEFER", "row_status"]
+from vs_env.planning.image_path import RayPaths
+
+__all__ = ["check_batch_inputs", "BatchPaths", "LiveRows", "as_batch", "as_K", "nan_rows", "OK", "FAIL", "DEFER", "row_status"]
 
 OK, FAIL, DEFER = 0, 1, 2
 
@@ -79,6 +81,34 @@ def nan_rows(x, name, live):
                                          "every feature must be measured")
 
 
+def check_batch_inputs(initial, desired, K_hat, on_plane, motion, timing, normal_hint):
+    """Validated ``(x0, xs, K, on_plane, hint)`` of a batched planner call, or ValueError naming the parameter.
+
+    (B, N, 2) pixels, (B, 3, 3) K-hat, an (N,) mask shared by the batch (None: every point on
+    the plane), the motion and timing choices, a unit normal hint.
+    """
+    from vs_env._checks import check_choice
+    from vs_env.planning.common import MOTIONS
+    from vs_env.planning.timing import TIMING_LAWS
+
+    check_choice(motion, MOTIONS, "motion")
+    check_choice(timing, tuple(TIMING_LAWS), "timing law")
+    x0, xs = as_batch(initial, 2, "initial points"), as_batch(desired, 2, "desired points")
+    if x0.shape != xs.shape:
+        raise ValueError(f"initial and desired points differ in shape: {x0.shape} vs {xs.shape}")
+    B, N = x0.shape[:2]
+    if B < 1:
+        raise ValueError("the batch is empty: at least one episode (B >= 1) is needed")
+    K = as_K(K_hat, B)
+    on_plane = np.ones(N, bool) if on_plane is None else np.asarray(on_plane)
+    if on_plane.shape != (N,):
+        raise ValueError(f"on_plane must be a (N,) bool mask with N = {N} points, got shape {on_plane.shape}")
+    hint = np.array(normal_hint, dtype=float)
+    if hint.shape != (3,) or not np.all(np.isfinite(hint)) or np.linalg.norm(hint) == 0:
+        raise ValueError(f"normal_hint must be a finite non-zero 3-vector, got {normal_hint!r}")
+    return x0, xs, K, on_plane.astype(bool), hint / np.linalg.norm(hint)
+
+
 def as_batch(a, dim, name):
     """(B, N, dim) float array, or ValueError naming the parameter."""
     try:
@@ -109,3 +139,64 @@ def as_K(K_hat, B):
     if singular.any():
         raise ValueError(f"K_hat is singular (rows {np.flatnonzero(singular)[:10].tolist()}): fx and fy must be non-zero")
     return np.ascontiguousarray(K)
+
+
+class BatchPaths(RayPaths):
+    """What the batched pinhole and unified paths share: the rows' plans, refusals and fallback rows.
+
+    ``ok`` (B,), ``errors`` (the scalar planner's refusal of each row not ok) and ``reasons``,
+    ``fallback_rows`` (planned by the scalar planner), and per row the ray basis of
+    :class:`~vs_env.planning.image_path.RayPaths` with ``tau``, ``n_star``, ``depth_fallback``
+    and the off-plane direction (``e0`` of the pinhole batch, ``t0`` of the unified one).
+    """
+
+    _origin: str  # "e0" or "t0"
+
+    def _from_rows(self, B, N, rows, errors) -> None:
+        nan = lambda *s: np.full((B,) + s, np.nan)  # noqa: E731
+        self.Hk, self.angle, self.tau, self.n_star, self.scale = nan(4, 3, 3), nan(), nan(N), nan(3), nan(N)
+        origin = nan(3)
+        self.depth_fallback = np.zeros((B, N), bool)
+        r = rows.idx
+        if len(r):
+            self.Hk[r], self.angle[r], origin[r], self.n_star[r] = rows["Hk"], rows["angle"], rows[self._origin], rows["n_star"]
+            self.tau[r], self.scale[r], self.depth_fallback[r] = rows["tau"], rows["scale"], rows["depth_fallback"]
+        setattr(self, self._origin, origin)
+        self.ok = np.zeros(B, bool)
+        self.ok[r] = True
+        self.errors, self.fallback_rows = list(errors), np.zeros(0, int)
+
+    @property
+    def reasons(self) -> list:
+        """The refusal message of each row not ok, None for the rows that have a plan."""
+        return [None if e is None else str(e) for e in self.errors]
+
+    def _refuse(self, rows) -> None:
+        rows = np.asarray(rows, bool)
+        self.ok = self.ok & ~rows
+        for name in ("Hk", "tau", self._origin, "n_star", "scale", "angle", "_P"):
+            getattr(self, name)[rows] = np.nan
+
+    def _set_row(self, b, p) -> None:
+        """Row b from the scalar plan p: its own ray basis (the same evaluator)."""
+        one = p._rays_one
+        self.Hk[b], self.angle[b], self._P[b], self.scale[b] = one.Hk[0], one.angle[0], one._P[0], one.scale[0]
+        getattr(self, self._origin)[b] = getattr(p, self._origin)
+        self.n_star[b], self.tau[b], self.depth_fallback[b] = p.n_star, p.tau, p.depth_fallback
+        self.ok[b] = True
+
+    def points(self, t):
+        """Planned pixels (B, T, N, 2)."""
+        return self.evaluate(t, velocities=False, depths=False)[0]
+
+    def point_velocities(self, t):
+        """d/dt of :meth:`points` per unit of normalised time, (B, T, N, 2)."""
+        return self.evaluate(t, depths=False)[1]
+
+    def depth_ratios(self, t):
+        """Estimated ``rho_i(t) = Z_i(t)/d*``, (B, T, N)."""
+        return self.evaluate(t, velocities=False)[2]
+
+    def collineation(self, t):
+        """G(t) = K H(t) K^-1 at exact scale, (B, T, 3, 3)."""
+        return self.K[:, None] @ self.euclidean(t) @ np.linalg.inv(self.K)[:, None]

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_env._checks import check_choice
 from vs_env.cameras import FOV_EPS, UnifiedCamera
 from vs_env.geometry.decomposition import (
     DECISION_GUARD,
@@ -48,12 +47,11 @@ from vs_env.geometry.decomposition import (
 from vs_env.geometry.homography import RANK_DEFICIENT, SIGN_DISAGREES, dlt_collineations, normalise_euclidean_homographies
 from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import project_to_so3
-from vs_env.planning.batch_rows import LiveRows, as_batch, as_K, nan_rows
+from vs_env.planning.batch_rows import BatchPaths, LiveRows, check_batch_inputs, nan_rows
 from vs_env.planning.catadioptric import interpretation_normals, plan_catadioptric_path, sphere_epipoles
 from vs_env.planning.collineation import general_basis, translation_basis
-from vs_env.planning.common import CHECK_INSTANTS, MOTION_MODEL_PX, MOTIONS, PLANE_MODEL_PX, PlanningError, plane_model_distances
-from vs_env.planning.image_path import RayPaths, cofactor, desired_scale
-from vs_env.planning.timing import TIMING_LAWS
+from vs_env.planning.common import CHECK_INSTANTS, MOTION_MODEL_PX, PLANE_MODEL_PX, PlanningError, plane_model_distances
+from vs_env.planning.image_path import cofactor, desired_scale
 
 __all__ = ["plan_catadioptric_paths_batch", "BatchCatadioptricPath", "choose_sphere_decompositions"]
 
@@ -61,7 +59,7 @@ __all__ = ["plan_catadioptric_paths_batch", "BatchCatadioptricPath", "choose_sph
 _DLT_RANK_GUARD, _SINGULAR_GUARD = 1e-6, 1e-7
 
 
-class BatchCatadioptricPath(RayPaths):
+class BatchCatadioptricPath(BatchPaths):
     """B planned unified-camera paths on one grid of instants (as :class:`~vs_env.planning.batch.BatchImagePath`).
 
     Attributes: ``ok``, ``errors``/``reasons``, ``fallback_rows``, ``tau``, ``t0`` (B, 3, mirror
@@ -70,61 +68,22 @@ class BatchCatadioptricPath(RayPaths):
     evaluation returns a leading (B, T) axis; rows not ok are NaN.
     """
 
-    motion: str
+    _origin = "t0"
 
     def __init__(self, motion, timing, K, xi, rows, x_star, Xs_star, h_star, errors):
         B, N = x_star.shape[:2]
         self.motion = motion
-        nan = lambda *s: np.full((B,) + s, np.nan)  # noqa: E731
-        Hk, angle, tau, t0, n_star, scale = nan(4, 3, 3), nan(), nan(N), nan(3), nan(3), nan(N)
-        fb = np.zeros((B, N), bool)
-        r = rows.idx
-        if len(r):
-            Hk[r], angle[r], t0[r], n_star[r] = rows["Hk"], rows["angle"], rows["t0"], rows["n_star"]
-            tau[r], scale[r], fb[r] = rows["tau"], rows["scale"], rows["depth_fallback"]
-        self.ok = np.zeros(B, bool)
-        self.ok[r] = True
-        self.errors, self.fallback_rows = list(errors), np.zeros(0, int)
+        self._from_rows(B, N, rows, errors)
         self.x_star, self.h_star = x_star, h_star
-        self.tau, self.t0, self.n_star, self.depth_fallback = tau, t0, n_star, fb
         self._Kinv = np.linalg.inv(K)
-        self._init_rays("general", timing, Hk, angle, Xs_star, tau, t0, np.full(B, xi), K, scale)
+        self._init_rays("general", timing, self.Hk, self.angle, Xs_star, self.tau, self.t0, np.full(B, xi), K, self.scale)
 
-    reasons = property(lambda self: [None if e is None else str(e) for e in self.errors])
     dist_star_over_d = property(lambda self: self.scale)
     e0 = property(lambda self: np.einsum("bij,bj->bi", self.K, self.t0))
-
-    def _refuse(self, rows) -> None:
-        rows = np.asarray(rows, bool)
-        self.ok = self.ok & ~rows
-        for name in ("Hk", "tau", "t0", "n_star", "scale", "angle", "_P"):
-            getattr(self, name)[rows] = np.nan
-
-    def _set_row(self, b, p) -> None:
-        """Row b from the scalar plan p: its own ray basis (the same evaluator)."""
-        one = p._rays_one
-        self.Hk[b], self.angle[b], self._P[b], self.scale[b] = one.Hk[0], one.angle[0], one._P[0], one.scale[0]
-        self.t0[b], self.n_star[b], self.tau[b], self.depth_fallback[b] = p.t0, p.n_star, p.tau, p.depth_fallback
-        self.ok[b] = True
-
-    # -- public ------------------------------------------------------------------------
-
-    def points(self, t):
-        return self.evaluate(t, velocities=False, depths=False)[0]
-
-    def point_velocities(self, t):
-        return self.evaluate(t, depths=False)[1]
-
-    def depth_ratios(self, t):
-        return self.evaluate(t, velocities=False)[2]
 
     def homography(self, t):
         """Euclidean H(t) of eq. (18), (B, T, 3, 3)."""
         return self.euclidean(t)
-
-    def collineation(self, t):
-        """G(t) = K H(t) K^-1 (eq. (16)), (B, T, 3, 3)."""
-        return self.K[:, None] @ self.euclidean(t) @ self._Kinv[:, None]
 
     def _line_normals(self, t):
         if self.h_star is None:
@@ -242,20 +201,9 @@ def plan_catadioptric_paths_batch(
     that the batch cannot reproduce to rounding go to the scalar planner (module docstring),
     and the rest agree with it to the tolerance stated in docs/planner.md.
     """
-    check_choice(motion, MOTIONS, "motion")
-    check_choice(timing, tuple(TIMING_LAWS), "timing law")
+    x0, xs, K, on_plane, hint = check_batch_inputs(initial, desired, K_hat, on_plane, motion, timing, normal_hint)
     xi = UnifiedCamera(np.eye(3), xi).xi  # the camera's own check of xi
-    x0, xs = as_batch(initial, 2, "initial points"), as_batch(desired, 2, "desired points")
-    if x0.shape != xs.shape:
-        raise ValueError(f"initial and desired points differ in shape: {x0.shape} vs {xs.shape}")
     B, N = x0.shape[:2]
-    if B < 1:
-        raise ValueError("the batch is empty: at least one episode (B >= 1) is needed")
-    K = as_K(K_hat, B)
-    on_plane = np.ones(N, bool) if on_plane is None else np.asarray(on_plane)
-    if on_plane.shape != (N,):
-        raise ValueError(f"on_plane must be a (N,) bool mask with N = {N} points, got shape {on_plane.shape}")
-    on_plane = on_plane.astype(bool)
     if (initial_conics is None) != (desired_conics is None):
         raise ValueError("conics need both the desired and the initial (current) conics")
     have_conics = initial_conics is not None
@@ -263,10 +211,6 @@ def plan_catadioptric_paths_batch(
     Cs = np.asarray(desired_conics, float) if have_conics else np.zeros((B, 0, 3, 3))
     if C0.shape != Cs.shape or C0.ndim != 4 or C0.shape[0] != B or C0.shape[2:] != (3, 3):
         raise ValueError(f"initial and desired conics must both have shape (B, M, 3, 3) with B = {B}: {C0.shape} vs {Cs.shape}")
-    hint = np.array(normal_hint, dtype=float)
-    if hint.shape != (3,) or not np.all(np.isfinite(hint)) or np.linalg.norm(hint) == 0:
-        raise ValueError(f"normal_hint must be a finite non-zero 3-vector, got {normal_hint!r}")
-    hint = hint / np.linalg.norm(hint)
     scalar_on_plane = on_plane
     if motion == "rotation":
         on_plane = np.ones(N, bool)  # under a pure rotation every point moves by H0 = R0
