@@ -7,7 +7,11 @@ over the plan's instants (points, velocities, depth ratios). Also reported: the 
 rows the batched planner hands to the scalar one (see ``vs_env.planning.batch``), on these
 scenes and on harder ones (off-plane points, 0.5 px noise, 30% wrong K-hat).
 
-    python -m benchmarks.perf_planner_batch [--batch 1024] [--points 4] [--instants 401]
+Also, ``catadioptric()``: the batched unified-camera planner
+(``plan_catadioptric_paths_batch``) against ``plan_image_path`` per episode, on random
+parabolic-mirror scenes (6 plane points, 4 off the plane).
+
+    python -m benchmarks.perf_planner_batch [--batch 1024] [--points 4] [--instants 401] [--catadioptric]
 """
 
 from __future__ import annotations
@@ -18,9 +22,11 @@ import json
 import numpy as np
 
 from benchmarks.timing import best_time
-from vs_env.cameras import PinholeCamera
+from vs_env.cameras import PinholeCamera, UnifiedCamera
 from vs_env.planning import PlanningError, plan_image_path
+from vs_env.planning import catadioptric_scenes
 from vs_env.planning.batch import plan_image_paths_batch
+from vs_env.planning.catadioptric_batch import plan_catadioptric_paths_batch
 
 from vs_env.planning.scenes import batch_images, random_K, random_scene
 
@@ -106,6 +112,44 @@ def run(batch: int = 1024, n_points: int = 4, n_instants: int = 401, n_scalar: i
     return res
 
 
+def catadioptric(batch: int = 256, n_instants: int = 401, n_scalar: int = 32, xi: float = 1.0, seed: int = 0) -> dict:
+    """Per-episode cost of the batched unified-camera planner against the scalar one, same run, same scenes."""
+    rng = np.random.default_rng(seed)
+    K = catadioptric_scenes.random_K(rng)
+    scenes = [catadioptric_scenes.random_scene(rng, xi, K=K, n_plane=6, n_off=4) for _ in range(batch)]
+    x0 = np.stack([s.pixels(0.0) for s in scenes])
+    xs = np.stack([s.pixels(1.0) for s in scenes])
+    on = scenes[0].on_plane
+    t = np.linspace(0.0, 1.0, n_instants)
+    cam = UnifiedCamera(K, xi)
+
+    def scalar():
+        for b in range(n_scalar):
+            try:
+                p = plan_image_path(x0[b], xs[b], cam, on_plane=on)
+            except (PlanningError, ValueError):
+                continue
+            p.points(t)
+            p.point_velocities(t)
+            p.depth_ratios(t)
+
+    def batched():
+        plan_catadioptric_paths_batch(x0, xs, K, xi, on).evaluate(t)
+
+    bp = plan_catadioptric_paths_batch(x0, xs, K, xi, on)
+    us = 1e6
+    res = {
+        "batch": batch, "instants": n_instants, "xi": xi,
+        "scalar_plan_and_evaluate_us_per_env": best_time(scalar, repeat=3) * us / n_scalar,
+        "batched_plan_and_evaluate_us_per_env": best_time(batched, repeat=3) * us / batch,
+        "batched_plan_us_per_env": best_time(lambda: plan_catadioptric_paths_batch(x0, xs, K, xi, on), repeat=3) * us / batch,
+        "fallback_rows": int(len(bp.fallback_rows)),
+        "refused_rows": int((~bp.ok).sum()),
+    }
+    res["speedup_plan_and_evaluate"] = res["scalar_plan_and_evaluate_us_per_env"] / res["batched_plan_and_evaluate_us_per_env"]
+    return res
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
@@ -113,8 +157,11 @@ def main(argv=None) -> None:
     ap.add_argument("--instants", type=int, default=401)
     ap.add_argument("--scalar-episodes", type=int, default=64)
     ap.add_argument("--no-fallback-share", action="store_true", help="skip the fallback-share families")
+    ap.add_argument("--catadioptric", action="store_true", help="also the batched unified-camera planner")
     a = ap.parse_args(argv)
     out = {"speed": run(a.batch, a.points, a.instants, a.scalar_episodes)}
+    if a.catadioptric:
+        out["catadioptric"] = catadioptric()
     if not a.no_fallback_share:
         out["fallback"] = fallback_share()
     print(json.dumps(out, indent=2))

@@ -326,10 +326,6 @@ class PerspectiveImagePath(ImagePath):
         """
         return self._evaluate(t, depths=False)[1]
 
-    def points_and_velocities(self, t):
-        """(:meth:`points`, :meth:`point_velocities`) in one pass."""
-        return tuple(self._evaluate(t, depths=False)[:2])
-
     def alphas(self, t):
         """alpha_i(t) = Z_i(t)/Z*_i, (N,) or (T, N)."""
         t, scalar = check_instants(t)
