@@ -119,7 +119,7 @@ def _pixels(xi, K, P):
     return np.einsum("b...ij,b...j->b...i", K2, m) + c, D, rho
 
 
-def _conic_normals(xi, K, C, name, live):
+def _conic_normals(xi, K, C, name):
     """Interpretation normals (L, M, 3) of the conics, per distinct K-hat; rows the camera refuses are deferred."""
     L, M = C.shape[:2]
     h = np.zeros((L, M, 3))
@@ -228,8 +228,8 @@ def plan_catadioptric_paths_batch(
     live.defer(~np.isfinite(live["C0"]).all(axis=(1, 2, 3)) | ~np.isfinite(live["Cs"]).all(axis=(1, 2, 3))
                | (np.abs(live["x0"]) > 1e100).any(axis=(1, 2)) | (np.abs(live["xs"]) > 1e100).any(axis=(1, 2)))
     if len(live) and M:
-        live["hs"], bad_s = _conic_normals(xi, live["K"], live["Cs"], "desired conics", live)
-        live["h0"], bad_0 = _conic_normals(xi, live["K"], live["C0"], "initial conics", live)
+        live["hs"], bad_s = _conic_normals(xi, live["K"], live["Cs"], "desired conics")
+        live["h0"], bad_0 = _conic_normals(xi, live["K"], live["C0"], "initial conics")
         live.defer(bad_s | bad_0)
     if len(live):
         live["Kinv"] = np.linalg.inv(live["K"])

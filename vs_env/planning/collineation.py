@@ -117,14 +117,14 @@ def general_basis(R0, t0, n_star, r=None):
     return Hk, np.linalg.norm(r, axis=1)
 
 
-#: Refusals of :func:`rotation_basis` (status 1, 2, 3).
-def rotation_refusal(status: int, dev: float, phi: float) -> str:
+def rotation_refusal(status: int, dev: float, phi: float, margin_deg: float = PROP1_MARGIN_DEG) -> str:
+    """The refusal message of :func:`rotation_basis`'s status 1, 2 or 3."""
     if status == 1:
         return "G0 is singular; a pure rotation gives an invertible collineation"
     if status == 2:
         return (f"the images are not related by a pure rotation (eigenvalues of G0/det^(1/3) are off the unit "
                 f"circle by {dev:.3f} > {MOTION_MODEL_TOL}); the camera translated: use motion='general'")
-    return (f"the rotation is {np.degrees(phi):.2f}°, within {PROP1_MARGIN_DEG}° of 180°: there G0 does not "
+    return (f"the rotation is {np.degrees(phi):.2f}°, within {margin_deg}° of 180°: there G0 does not "
             "determine the rotation path (Prop. 1 is ill-conditioned like 1/(pi - phi)); "
             "use motion='general', which decomposes G0 with K-hat")
 
@@ -269,8 +269,7 @@ class RotationPath(_Path):
     def __init__(self, G0, K_hat, n_star_hint=(0.0, 0.0, 1.0), margin_deg: float = PROP1_MARGIN_DEG):
         Gk, phi, g, status, dev = rotation_basis(np.asarray(G0, float)[None], margin_deg)
         if status[0]:
-            raise ValueError(rotation_refusal(int(status[0]), float(dev[0]), float(phi[0])).replace(
-                f"{PROP1_MARGIN_DEG}°", f"{margin_deg}°"))
+            raise ValueError(rotation_refusal(int(status[0]), float(dev[0]), float(phi[0]), margin_deg))
         self.Gk, self.angle = Gk[0], float(phi[0])
         self.phi, self.g0, self.A = self.angle, g[0], Gk[0, 0]
         self.K = np.asarray(K_hat, float)
