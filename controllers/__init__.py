@@ -16,6 +16,8 @@ Every agent has ``reset(observation, info)``, ``act(observation)`` and SB3's
 ``planned-ibvs-replan``   planned-ibvs on its own plans, re-planned from the current image
 ``planned-ibvs-replan-limits``  same, plans kept inside the image and under the speed limits
 ``pbvs``                  ``(c*t_c, theta u)`` from the homography decomposed with K-hat
+``ibvs-broyden``          IBVS on an image Jacobian estimated online (RLS or Broyden) from L(K-hat, d-hat*)
+``planned-ibvs-selfcal``  calibrates K and d* from commanded rotations, then planned-ibvs-replan-limits
 ========================  ==========================================================
 """
 
@@ -24,10 +26,12 @@ from __future__ import annotations
 import inspect
 
 from controllers.base import Agent, ServoAgent, adaptive_gain
+from controllers.broyden import BroydenIBVS
 from controllers.ibvs import IBVS, IBVSDesired, IBVSMean
 from controllers.pbvs import PBVS
 from controllers.planned_ibvs import PlannedIBVS
 from controllers.replanning import ConstrainedReplanningPlannedIBVS, ReplanningPlannedIBVS
+from controllers.selfcal import SelfCalibratingPlannedIBVS
 
 __all__ = [
     "Agent",
@@ -39,6 +43,8 @@ __all__ = [
     "ReplanningPlannedIBVS",
     "ConstrainedReplanningPlannedIBVS",
     "PBVS",
+    "BroydenIBVS",
+    "SelfCalibratingPlannedIBVS",
     "CONTROLLERS",
     "make_controller",
     "controller_parameters",
@@ -49,7 +55,8 @@ __all__ = [
 #: Registered agents by name; the CLIs iterate over this.
 CONTROLLERS: dict[str, type[Agent]] = {
     cls.name: cls
-    for cls in (IBVS, IBVSDesired, IBVSMean, PlannedIBVS, ReplanningPlannedIBVS, ConstrainedReplanningPlannedIBVS, PBVS)
+    for cls in (IBVS, IBVSDesired, IBVSMean, PlannedIBVS, ReplanningPlannedIBVS, ConstrainedReplanningPlannedIBVS, PBVS,
+                BroydenIBVS, SelfCalibratingPlannedIBVS)
 }
 
 
