@@ -82,7 +82,7 @@ def intrinsics_from_rotations(homographies, rotations, skew: float = 0.0) -> np.
     if not np.isfinite(skew):
         raise ValueError(f"skew must be finite, got {skew!r}")
     det = np.linalg.det(H)
-    if np.any(np.abs(det) < 1e-12 * np.linalg.norm(H, axis=(1, 2)) ** 3):
+    if np.any(np.abs(det) <= 1e-12 * np.linalg.norm(H, axis=(1, 2)) ** 3):
         raise ValueError("a homography is singular: the points did not determine it")
     Hn = H / np.cbrt(det)[:, None, None]
     E0, E = _basis(float(skew))
@@ -90,7 +90,8 @@ def intrinsics_from_rotations(homographies, rotations, skew: float = 0.0) -> np.
     A = (np.einsum("kab,jbc->kjac", Hn, E) - np.einsum("jab,kbc->kjac", E, M)).transpose(0, 2, 3, 1).reshape(-1, 4)
     b = (Hn @ E0 - E0 @ M).reshape(-1)
     sv = np.linalg.svd(A, compute_uv=False)
-    if not sv[-1] > 1e-9 * sv[0]:
+    # One axis leaves a null direction (measured 1.5e-5 of the largest, float32 homographies); two give about 0.5.
+    if not sv[-1] > 1e-3 * sv[0]:
         raise ValueError("the rotations do not determine K: rotate about at least two different axes")
     k, *_ = np.linalg.lstsq(A, -b, rcond=None)
     K = E0 + np.tensordot(k, E, axes=1)
