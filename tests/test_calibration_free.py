@@ -212,7 +212,7 @@ def _suite_episode(index):
 
 
 def test_selfcal_succeeds_where_planned_ibvs_fails_and_recovers_K_in_the_env():
-    """Success counts on four wrong-K-hat episodes; the agent's K to 1e-5 relative (float32 features)."""
+    """Success counts on four wrong-K-hat episodes; the agent's K to 2e-6 relative (float32 features)."""
     wins = {"planned-ibvs": 0, "planned-ibvs-selfcal": 0}
     for index in SELFCAL_EPISODES:
         for name in wins:
@@ -224,9 +224,12 @@ def test_selfcal_succeeds_where_planned_ibvs_fails_and_recovers_K_in_the_env():
                 rep = agent.selfcal_report()
                 assert rep["status"] == "ok"
                 K = info["ground_truth"]["K"]
-                # float32 features: 3e-5 px rounding on ~40 px of motion per leg, so ~1e-6 relative per image.
-                assert np.abs(rep["K"] - K).max() < 1e-5 * np.abs(K).max()
-                assert rep["d_star"] == pytest.approx(info["ground_truth"]["d_star"], rel=1e-3)
+                # float32 features: rounding of rms 6e-5 / sqrt(12) = 1.8e-5 px at 640 px, which the first-order
+                # covariance (about 1 px on fx, 2 px on cx per 0.25 px: test above) turns into 1.5e-4 px on cx,
+                # 3.6e-7 relative: 2e-6 is over 5 of those standard deviations.
+                assert np.abs(rep["K"] - K).max() < 2e-6 * np.abs(K).max()
+                # d* goes through K, the depths and a homography: measured within 2.4e-5 over 48 suite episodes.
+                assert rep["d_star"] == pytest.approx(info["ground_truth"]["d_star"], rel=1e-4)
     assert wins == {"planned-ibvs": 0, "planned-ibvs-selfcal": len(SELFCAL_EPISODES)}
 
 
