@@ -27,7 +27,9 @@ Safeguards: an estimate is kept only if its focal lengths and principal point
 are finite and positive, its principal point inside the image, and the fit's
 rms reprojection error at most ``max_rms_px``; otherwise, or when a feature
 leaves the view during the phase, the agent keeps K-hat (and d-hat*) and
-plans with them (``selfcal_report`` says what happened).
+plans with them (``selfcal_report`` says what happened). When no plan can be made from the image
+after the identification, the agent tracks the env's plan with the plain planned-IBVS law and
+tries again at every step.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from controllers.base import EpisodeContext
 from controllers.features import point_features, visible_mask
+from controllers.planned_ibvs import PlannedIBVS
 from controllers.replanning import ConstrainedReplanningPlannedIBVS, _non_negative
 from controllers.self_calibration import (
     depths_from_translation,
@@ -128,7 +131,15 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
             T = self._identify(ctx, obs)
             if T is not None:
                 return T
-        return super().twist(ctx, obs)
+        if ctx.memory.get("plan") is not None:
+            return super().twist(ctx, obs)
+        try:  # the first plan, from the image after the identification
+            return super().twist(ctx, obs)
+        except ValueError as exc:
+            # No plan from here (e.g. the translation leg took the camera past a plane seen edge-on):
+            # track the env's plan with the plain law, and try again at the next step.
+            ctx.memory["selfcal"].setdefault("plan_failures", []).append(str(exc))
+            return PlannedIBVS.twist(self, ctx, obs)
 
     def _schedule(self, ctx, s):
         """The identification twists, one per step: (n_steps, 6) executed twists, rotation legs first."""
