@@ -25,7 +25,8 @@ Safeguards against ill-conditioning and drift:
 * the law inverts B by damped least squares, singular values below
   ``s_max / cond_max`` damped (``B^+ = V diag(s / (s^2 + mu^2)) U^T``).
 
-The law: ``u = B^+ (-lambda (s - s_r) + ds_r/dt) dt`` toward ``s_r`` = the
+The law: ``u = B^+ (-lambda (s - s_r) + ds_r/dt) dt`` (then the shared saturation and
+smooth start of :class:`~controllers.base.ServoAgent`) toward ``s_r`` = the
 desired features (``reference="desired"``, classic IBVS), or the env's plan
 (``reference="plan"``, its ``reference`` and ``reference_velocity``).
 """
@@ -84,9 +85,9 @@ class BroydenIBVS(ServoAgent):
         Largest condition number of B accepted by an update, and the damping of its inverse.
     reference : {"desired", "plan"}, default "plan"
         What the law servoes to: the desired features, or the env's planned reference.
-    gain, gain_zero, gain_slope, saturate, camera, d_star_hat :
-        see :class:`~controllers.base.ServoAgent` (``smooth_start`` must stay 0: the
-        update needs the twist executed as commanded).
+    gain, gain_zero, gain_slope, saturate, smooth_start, camera, d_star_hat :
+        see :class:`~controllers.base.ServoAgent`. The update uses the action as the agent outputs
+        it, after the smooth start and the saturation.
     """
 
     name = "ibvs-broyden"
@@ -106,8 +107,6 @@ class BroydenIBVS(ServoAgent):
         **kwargs,
     ):
         super().__init__(gain=gain, **kwargs)
-        if self.smooth_start:
-            raise ValueError("smooth_start must be 0: the Jacobian update needs the twist executed as commanded")
         self.update = check_choice(update, UPDATES, "Jacobian update")
         self.reference = check_choice(reference, REFERENCES, "reference")
         self.forgetting = _check_positive("forgetting", forgetting)
@@ -171,17 +170,17 @@ class BroydenIBVS(ServoAgent):
         mem = ctx.memory
         scale, dt = ctx.action_scale, ctx.dt
         if not vis.any():
-            mem["u"] = np.zeros(6)
             return np.zeros(6)
         rows = np.repeat(vis, 2)
         e = (s - s_ref)[vis].reshape(-1)
         v = -self.lam(float(np.abs(e).max())) * e + ds_ref[vis].reshape(-1)
         u = damped_pinv(mem["B"][rows], self.cond_max) @ (v * dt)
-        if self.saturate:
-            u = u / max(float(np.abs(u).max()), 1.0)
-        else:
-            u = np.clip(u, -1.0, 1.0)
-        # The executed action: act() casts to float32, and the update must use what the env applies.
-        u = u.astype(np.float32).astype(float)
-        mem["u"] = u
         return u * scale
+
+    def _act_batch(self, obs: dict) -> np.ndarray:
+        # The update needs the action the env executes: after the base's smooth start and saturation,
+        # and act()'s cast to float32.
+        actions = super()._act_batch(obs)
+        for ctx, a in zip(self._contexts, actions):
+            ctx.memory["u"] = a.astype(np.float32).astype(float)
+        return actions

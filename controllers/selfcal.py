@@ -177,6 +177,7 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
             T, n_rot, n_tr = self._schedule(ctx, s)
             idm = mem["identification"] = {"twists": T, "n_rot": n_rot, "n_tr": n_tr, "images": [], "k": 0}
         k = idm["k"]
+        point_features(obs, "desired", len(s))  # validated now, not only when the phase ends
         if not vis.all():
             return self._finish(ctx, obs, "feature lost during identification")
         idm["images"].append(s.copy())

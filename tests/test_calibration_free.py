@@ -279,7 +279,6 @@ def test_registered():
         ("ibvs-broyden", {"update": "newton"}, "update"),
         ("ibvs-broyden", {"reference": "goal"}, "reference"),
         ("ibvs-broyden", {"cond_max": 1.0}, "cond_max"),
-        ("ibvs-broyden", {"smooth_start": 2.0}, "smooth_start"),
         ("planned-ibvs-selfcal", {"id_angle_deg": 0.0}, "id_angle_deg"),
         ("planned-ibvs-selfcal", {"id_angle_deg": 45.0}, "id_angle_deg"),
         ("planned-ibvs-selfcal", {"id_speed": 0.0}, "id_speed"),

@@ -21,7 +21,10 @@ from controllers.pbvs import decompose_with_normal, homography_pose
 from vs_env.cameras import PinholeCamera
 from vs_env.geometry import exp_so3, inverse_pose, make_pose, transform
 
-NAMES = ["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "planned-ibvs-replan", "planned-ibvs-replan-limits", "pbvs"]
+NAMES = ["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "planned-ibvs-replan", "planned-ibvs-replan-limits", "pbvs",
+         "ibvs-broyden"]
+#: Registered too, tested in tests/test_calibration_free.py (its identification refuses smooth_start).
+OTHER_NAMES = ["planned-ibvs-selfcal"]
 
 
 def _scene(angle=90.0, translation=(0.03, -0.02, 0.1), axis=(0.1, -0.05, 1.0), **kw):
@@ -36,7 +39,7 @@ def _scene(angle=90.0, translation=(0.03, -0.02, 0.1), axis=(0.1, -0.05, 1.0), *
 
 
 def test_registry_holds_the_five_controllers_by_name():
-    assert sorted(CONTROLLERS) == sorted(NAMES)
+    assert sorted(CONTROLLERS) == sorted(NAMES + OTHER_NAMES)
     for name in NAMES:
         agent = make_controller(name)
         assert agent.name == name
