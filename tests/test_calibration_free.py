@@ -92,7 +92,7 @@ def test_noise_accuracy_matches_the_first_order_covariance():
     sigma = 0.25
     _, C = refine_intrinsics(K, x0, frames, Ms)
     predicted = sigma * np.sqrt(np.diag(C))
-    # The derived accuracy (docs/math.md): about 1 px on fx, fy and 2 px on cx, cy for this 100 px target.
+    # The derived accuracy (docs/math.md): 0.6-0.9 px on fx, fy and 2.4-2.6 px on cx, cy for this 100 px target.
     assert np.all(predicted < 4.0) and np.all(predicted > 0.1)
     n = 400
     est = np.empty((n, 4))
@@ -225,8 +225,8 @@ def test_selfcal_succeeds_where_planned_ibvs_fails_and_recovers_K_in_the_env():
                 assert rep["status"] == "ok"
                 K = info["ground_truth"]["K"]
                 # float32 features: rounding of rms 6e-5 / sqrt(12) = 1.8e-5 px at 640 px, which the first-order
-                # covariance (about 1 px on fx, 2 px on cx per 0.25 px: test above) turns into 1.5e-4 px on cx,
-                # 3.6e-7 relative: 2e-6 is over 5 of those standard deviations.
+                # covariance (0.6-0.9 px on f, 2.6 px on c per 0.25 px: test above) turns into 1.9e-4 px on cx,
+                # 4.5e-7 relative: 2e-6 is over 4 of those standard deviations.
                 assert np.abs(rep["K"] - K).max() < 2e-6 * np.abs(K).max()
                 # d* goes through K, the depths and a homography: measured within 2.4e-5 over 48 suite episodes.
                 assert rep["d_star"] == pytest.approx(info["ground_truth"]["d_star"], rel=1e-4)
