@@ -1,14 +1,20 @@
 #!/usr/bin/env bash
-# Run the numeric test files under several OpenBLAS kernels.
+# Run the test suite under several OpenBLAS kernels.
 #
 # numpy and scipy ship OpenBLAS built with DYNAMIC_ARCH: at import it picks the kernels for the
-# CPU it finds, and OPENBLAS_CORETYPE forces another set. Their rounding differs, so a tolerance
-# that only holds for the kernels of the machine CI runs on fails for users on other CPUs.
-# This script runs the numeric tests under each requested kernel on one machine.
+# CPU it finds, and OPENBLAS_CORETYPE forces another set. Their rounding differs, so an expectation
+# that only holds for the kernels of the machine CI runs on fails for users on other CPUs: a
+# tolerance, or a closed-loop figure such as a learned policy's (docs/reproducibility.md).
+# This script runs the tests under each requested kernel on one machine.
 #
-#   tests/run_blas_kernels.sh                      # Prescott Nehalem Sandybridge Haswell Zen SkylakeX
+#   tests/run_blas_kernels.sh                      # the whole suite under Prescott Nehalem Sandybridge Haswell Zen SkylakeX
 #   tests/run_blas_kernels.sh Haswell Zen          # only these
+#   tests/run_blas_kernels.sh other-family         # the kernel family this CPU does not pick (what .ci/run uses)
+#   tests/run_blas_kernels.sh --numeric            # only the numeric test files (geometry, cameras, planners, sim, laws)
 #   PYTHON=.venv/bin/python tests/run_blas_kernels.sh
+#
+# "other-family" is Sandybridge if this CPU's own kernel is Haswell or Zen (the AVX2 family), else
+# Haswell: the two groups whose rounding differs (on an AVX-512 CPU SkylakeX rounds like Sandybridge).
 #
 # For each core type it reports:
 #   PASS     the tests ran under that kernel and passed;
@@ -22,12 +28,14 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 
 PY=${PYTHON:-python}
+FILES=()
+if [ "${1:-}" = "--numeric" ]; then
+  shift
+  # The tests whose results go through BLAS/LAPACK most directly (matrix products, inv, solve, SVD).
+  FILES=(tests/test_geometry.py tests/test_pinhole_camera.py tests/test_unified_camera.py tests/test_planner.py
+         tests/test_catadioptric_planner.py tests/test_planner_batch.py tests/test_sim.py tests/test_controllers.py)
+fi
 if [ $# -gt 0 ]; then CORES=("$@"); else CORES=(Prescott Nehalem Sandybridge Haswell Zen SkylakeX); fi
-# The tests whose results go through BLAS/LAPACK (matrix products, inv, solve, SVD): geometry,
-# cameras, both planners, the simulator's kinematics and the controllers' laws. The env, learning
-# and benchmark tests run once, in the main suite.
-FILES=(tests/test_geometry.py tests/test_pinhole_camera.py tests/test_unified_camera.py tests/test_planner.py
-       tests/test_catadioptric_planner.py tests/test_planner_batch.py tests/test_sim.py tests/test_controllers.py)
 LOGDIR=$(mktemp -d "${TMPDIR:-/tmp}/vs-env-blas-kernels.XXXXXX")
 # A pytest result line, e.g. "176 passed in 20.1s" or "== 1 failed, 175 passed, 2 warnings in 20.1s ==".
 SUMMARY_RE='^(=+ )?[0-9]+ (passed|failed|errors?|skipped|xfailed|xpassed|deselected|warnings?)(, [0-9]+ [a-z]+)* in [0-9.]+s( \([0-9:]+\))?( =+)?$'
@@ -48,7 +56,14 @@ native_log="$LOGDIR/native.probe"
 env -u OPENBLAS_CORETYPE OPENBLAS_VERBOSE=2 "$PY" -c "$PROBE" >"$native_log" 2>&1
 native=$(loaded_cores "$native_log")
 echo "OpenBLAS kernels of this CPU: ${native:-unknown (numpy is not on a DYNAMIC_ARCH OpenBLAS: OPENBLAS_CORETYPE has no effect)}"
-echo "tests: ${FILES[*]}"
+if [[ ",$native," == *,Haswell,* || ",$native," == *,Zen,* ]]; then other=Sandybridge; else other=Haswell; fi
+for i in "${!CORES[@]}"; do
+  if [ "${CORES[$i]}" = other-family ]; then
+    CORES[$i]=$other
+    echo "other-family: $other"
+  fi
+done
+if [ ${#FILES[@]} -gt 0 ]; then echo "tests: ${FILES[*]}"; else echo "tests: the whole suite"; fi
 echo "logs:  $LOGDIR"
 
 declare -a RESULTS
@@ -68,19 +83,22 @@ for ct in "${CORES[@]}"; do
     note=" (the CPU's own kernel: an alias or an unknown name)"
   fi
   echo "--- $ct: requested OPENBLAS_CORETYPE=$ct -> OpenBLAS ${loaded:-?}$note"
+  start=$SECONDS
   OPENBLAS_CORETYPE=$ct "$PY" -m pytest -q -p no:cacheprovider "${FILES[@]}" >"$test_log" 2>&1
   rc=$?
+  took="$((SECONDS - start)) s"
   summary=$(grep -E "$SUMMARY_RE" "$test_log" | tail -n 1)
   if [ -z "$summary" ] || [ $rc -gt 128 ]; then
     echo "!!! SKIPPED $ct: pytest $(signal_name $rc) without a test summary: this CPU cannot run these kernels; last lines:"
     tail -n 5 "$test_log" | sed 's/^/!!!   /'
     RESULTS+=("SKIPPED  $ct -> ${loaded:-?}  (pytest $(signal_name $rc), no summary)"); n_skip=$((n_skip + 1))
   elif [ $rc -eq 0 ]; then
-    echo "    $summary"
+    echo "    $summary ($took)"
     RESULTS+=("PASS     $ct -> ${loaded:-?}  $summary"); n_pass=$((n_pass + 1))
   else
+    sed -n '/^=* FAILURES =*$/,$p' "$test_log" | head -n 150 | sed 's/^/  | /'  # the tracebacks, for a CI log
     grep -E '^(FAILED|ERROR) ' "$test_log" | sed 's/^/    /'
-    echo "    $summary"
+    echo "    $summary ($took); the whole log: $test_log"
     RESULTS+=("FAIL     $ct -> ${loaded:-?}  $summary"); n_fail=$((n_fail + 1))
   fi
 done

@@ -1,8 +1,11 @@
-"""The shipped pretrained policies: they load, act deterministically, reach their documented figures, transfer to the arm.
+"""The shipped pretrained policies: they load, act deterministically, reach their recorded figures, transfer to the arm.
 
-The figures are docs/learning.md's ("The shipped policies"), measured by the benchmark's
-own runner on the v2 ``default`` suite's first ``N_EPISODES`` episodes (FreeCamera-v1,
-serial backend, seed 0); the assertions keep a margin of one episode.
+The figures are measured by the benchmark's own runner on the v2 ``default`` suite's first
+``kernel_figures.EPISODES`` episodes (FreeCamera-v1, serial backend, seed 0) under each OpenBLAS
+kernel, and recorded beside each policy (``controllers/policies/<stem>.kernels.json``, written by
+``tests/kernel_figures.py``). A from-scratch policy's figure depends on the CPU's BLAS kernels
+(docs/reproducibility.md), so a run must land within the range over the recorded kernels, widened
+by the cross-kernel spread: ``kernel_figures.accepted_range``.
 """
 
 from __future__ import annotations
@@ -17,10 +20,9 @@ import vs_env  # noqa: F401
 from benchmarks.runner import ControllerSpec, resolve_controllers, run_benchmark
 from benchmarks.suites import get_suite
 from controllers.learned import LearnedAgent, shipped_policies
+from kernel_figures import EPISODES as N_EPISODES
+from kernel_figures import accepted_range, load_record, measure
 
-N_EPISODES = 10
-#: name -> (documented successes out of N_EPISODES, documented median final error in px).
-DOCUMENTED = {"ppo": (1, 5.71), "sac": (0, 12.6), "residual-ppo": (10, 0.221), "bc-dagger": (5, 1.25)}
 SHIPPED = shipped_policies()
 
 
@@ -46,15 +48,22 @@ def test_every_policy_is_shipped_small_with_its_record_and_in_the_default_benchm
     assert set(SHIPPED) | {"planned-ibvs"} <= set(names)
 
 
-@pytest.mark.parametrize("name", sorted(DOCUMENTED))
-def test_shipped_policy_reaches_its_documented_figures(name, tmp_path):
-    rows = _run(name, tmp_path)
-    successes = sum(r["success"] == "true" for r in rows)
-    final = float(np.median([float(r["final_error_px"]) for r in rows]))
-    n_doc, err_doc = DOCUMENTED[name]
-    assert len(rows) == N_EPISODES
-    assert abs(successes - n_doc) <= 1, f"{name}: {successes}/{N_EPISODES} successes, documented {n_doc}"
-    assert final == pytest.approx(err_doc, rel=0.25), f"{name}: median final error {final:.3g} px, documented {err_doc}"
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_policy_lands_within_its_recorded_cross_kernel_range(name):
+    """Successes and median final error within the recorded kernels' range, widened by their spread.
+
+    Meaningful, not merely wide: the record is of this very policy file (sha256), covers both kernel
+    families, and a different or broken policy moves the figures by far more than the margin.
+    """
+    record = load_record(name)
+    got = measure(name)
+    assert got["episodes"] == N_EPISODES
+    seen = {ct: (k["loaded"], k["successes"], round(k["median_final_error_px"], 6))
+            for ct, k in record["kernels"].items() if "loaded" in k}
+    for key in ("successes", "median_final_error_px"):
+        lo, hi = accepted_range(record, key)
+        assert lo <= got[key] <= hi, (f"{name} under OpenBLAS {got['loaded']}: {key} {got[key]:.6g}, accepted "
+                                      f"[{lo:.6g}, {hi:.6g}]; recorded (loaded, successes, median): {seen}")
 
 
 def test_shipped_policy_acts_deterministically(tmp_path):
@@ -93,3 +102,61 @@ def test_benchmark_rows_of_a_shipped_policy_repeat_exactly(tmp_path):
     b = _run("residual-ppo", tmp_path / "b", episodes=3)
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
     assert strip(a) == strip(b)
+
+
+def test_the_loaded_kernel_is_the_one_openblas_reports():
+    """kernel_figures.loaded_kernel() against OpenBLAS's own report (OPENBLAS_VERBOSE=2 prints "Core: X" at load)."""
+    import subprocess
+    import sys
+
+    for ct in ("Sandybridge", "Haswell"):
+        env = dict(os.environ, OPENBLAS_CORETYPE=ct, OPENBLAS_VERBOSE="2")
+        p = subprocess.run([sys.executable, "-c", "import kernel_figures as k; print('loaded', k.loaded_kernel())"],
+                           env=env, capture_output=True, text=True, cwd=os.path.dirname(__file__))
+        if p.returncode != 0:  # a kernel this CPU cannot execute
+            continue
+        reported = {ln.split()[1] for ln in (p.stdout + p.stderr).split("\n") if ln.startswith("Core: ")}
+        assert f"loaded {ct}" in p.stdout and ct in reported, p.stdout + p.stderr
+
+
+def _record(kernels, sha=None, name="ppo"):
+    import kernel_figures as k
+
+    return {"policy_sha256": sha or k.sha256(k.policy_file(name)), "suite": k.SUITE, "episodes": k.EPISODES,
+            "seed": k.SEED, "kernels": kernels}
+
+
+def test_accepted_range_is_the_recorded_range_widened_by_its_spread():
+    import kernel_figures as k
+
+    rec = _record({"Prescott": {"loaded": "Katmai", "successes": 1, "median_final_error_px": 5.0},
+                   "Haswell": {"loaded": "Haswell", "successes": 2, "median_final_error_px": 4.0},
+                   "SkylakeX": {"skipped": "signal 4"}})
+    assert k.accepted_range(rec, "successes") == (0, 3)
+    assert k.accepted_range(rec, "median_final_error_px") == (3.0, 6.0)
+    # Kernels that agree: the margin is MIN_REL of the figure, not zero; successes exactly.
+    rec = _record({"Prescott": {"loaded": "Katmai", "successes": 10, "median_final_error_px": 0.25},
+                   "Haswell": {"loaded": "Haswell", "successes": 10, "median_final_error_px": 0.25}})
+    assert k.accepted_range(rec, "successes") == (10, 10)
+    assert k.accepted_range(rec, "median_final_error_px") == pytest.approx((0.25 * (1 - k.MIN_REL), 0.25 * (1 + k.MIN_REL)))
+
+
+def test_a_record_of_another_policy_or_of_one_kernel_family_is_refused(tmp_path, monkeypatch):
+    import json
+
+    import kernel_figures as k
+
+    both = {"Prescott": {"loaded": "Katmai", "successes": 1, "median_final_error_px": 5.0},
+            "Zen": {"loaded": "Haswell", "successes": 2, "median_final_error_px": 4.0}}
+    path = tmp_path / "ppo.kernels.json"
+    monkeypatch.setattr(k, "record_path", lambda name: str(path))
+    with pytest.raises(ValueError, match="no record"):
+        k.load_record("ppo")
+    for rec, why in [(_record(both, sha="0" * 64), "another policy file"),
+                     (_record({"Haswell": both["Zen"]}), r"covers the kernel families \['avx2'\] only"),
+                     (dict(_record(both), episodes=3), "another run")]:
+        path.write_text(json.dumps(rec))
+        with pytest.raises(ValueError, match=why):
+            k.load_record("ppo")
+    path.write_text(json.dumps(_record(both)))
+    assert k.load_record("ppo")["kernels"] == both
