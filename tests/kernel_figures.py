@@ -1,13 +1,12 @@
 """The shipped policies' figures under OpenBLAS's kernels: measure them, record them, check a run against the record.
 
 numpy and scipy run OpenBLAS with the kernels of the CPU they find (``OPENBLAS_CORETYPE`` forces
-others), and different kernels round differently. A policy that converges is insensitive to that
-(``residual-ppo``'s figures agree to ~1e-13 px here), but a from-scratch policy that wanders a few
-pixels from the goal until the time limit amplifies a last-bit difference into a different episode:
-``ppo``'s median final error on the test's 10 episodes is 5.71 px under Sandybridge/Prescott and
-3.75 px under Haswell/Zen (docs/reproducibility.md). So the expectation is not one machine's figure
-but a record of every kernel's, ``controllers/policies/<stem>.kernels.json``, and a run passes when it
-lands within the recorded range widened by ``margin`` (the rule is in :func:`accepted_range`).
+others), and different kernels round differently. On an exact 180° roll that last bit decides which
+way the camera turns, and a from-scratch policy may succeed one way and not the other, so its
+figures on the test's episodes depend on the CPU (the measurements are in docs/reproducibility.md,
+"Learned policies across BLAS kernels"). The expectation is therefore not one machine's figure but a
+record of every kernel's, ``controllers/policies/<stem>.kernels.json``, and a run passes when it lands
+within the recorded range widened by the cross-kernel spread (:func:`accepted_range`).
 
 Record (or re-record, after a policy is retrained) from a checkout::
 
@@ -37,18 +36,16 @@ KERNELS = ("Prescott", "Nehalem", "Sandybridge", "Haswell", "Zen", "SkylakeX")
 FAMILIES = {"sse/avx": ("Prescott", "Katmai", "Sandybridge"), "avx2": ("Haswell", "Zen")}
 #: What the test runs: the v2 ``default`` suite's first episodes, serial backend, seed 0.
 SUITE, EPISODES, SEED, ENV_ID = "default", 10, 0, "vs_env/FreeCamera-v1"
-#: Smallest margin on the median final error, relative to it. Kernels that agree to ~1e-13 px would
+#: Smallest margin on the median final error, relative to it. Kernels that agree to the last bits would
 #: otherwise give a margin no other CPU could meet: torch's own float32 kernels (AVX-512 elsewhere,
-#: which OPENBLAS_CORETYPE does not change) move a converging policy's final error by ~1.5e-7
-#: relative (docs/reproducibility.md); 1e-4 is ~700x that, and far below what a different or broken
-#: policy changes (tens of percent).
+#: which OPENBLAS_CORETYPE does not change) move a converging policy's final error by float32-sized
+#: relative amounts (docs/reproducibility.md: 1.5e-7 measured); 1e-4 is ~700x that, and far below
+#: what a different or broken policy changes (tens of percent).
 MIN_REL = 1e-4
 
 
 def loaded_kernel() -> str:
     """The core name numpy's OpenBLAS reports it loaded ('Haswell', ...), or 'unknown' (not Linux, not OpenBLAS)."""
-    import numpy  # noqa: F401  (loads its OpenBLAS)
-
     try:
         maps = open("/proc/self/maps").read().split("\n")
     except OSError:
@@ -71,16 +68,21 @@ def family(kernel: str) -> str | None:
     return next((f for f, names in FAMILIES.items() if kernel in names), None)
 
 
-def measure(name: str, episodes: int = EPISODES, env_id: str | None = None) -> dict:
-    """One shipped policy on the suite's first ``episodes`` episodes: successes, median final error, per-episode rows."""
+def run_rows(name: str, out: str, episodes: int = EPISODES, env_id: str | None = None) -> list[dict]:
+    """The benchmark runner's rows of one shipped policy on the suite's first ``episodes`` episodes (serial, SEED)."""
     from benchmarks.runner import ControllerSpec, run_benchmark
     from benchmarks.suites import get_suite
     from controllers.learned import shipped_policies
 
     spec = ControllerSpec(name, "policy", {}, shipped_policies()[name])
+    return run_benchmark(get_suite(SUITE), [spec], out, episodes, seed=SEED, backend="serial", env_id=env_id,
+                         progress=False)
+
+
+def measure(name: str, episodes: int = EPISODES) -> dict:
+    """One shipped policy's figures: the loaded kernel, successes, median final error, per-episode results."""
     with tempfile.TemporaryDirectory() as out:
-        rows = run_benchmark(get_suite(SUITE), [spec], out, episodes, seed=SEED, backend="serial", env_id=env_id,
-                             progress=False)
+        rows = run_rows(name, out, episodes)
     final = [float(r["final_error_px"]) for r in rows]
     return {"loaded": loaded_kernel(), "episodes": len(rows), "successes": sum(r["success"] == "true" for r in rows),
             "median_final_error_px": float(np.median(final)), "final_error_px": final,

@@ -17,19 +17,16 @@ import numpy as np
 import pytest
 
 import vs_env  # noqa: F401
-from benchmarks.runner import ControllerSpec, resolve_controllers, run_benchmark
-from benchmarks.suites import get_suite
+from benchmarks.runner import resolve_controllers
 from controllers.learned import LearnedAgent, shipped_policies
 from kernel_figures import EPISODES as N_EPISODES
-from kernel_figures import accepted_range, load_record, measure
+from kernel_figures import accepted_range, load_record, measure, run_rows
 
 SHIPPED = shipped_policies()
 
 
 def _run(name, tmp_path, env_id=None, episodes=N_EPISODES):
-    spec = ControllerSpec(name, "policy", {}, SHIPPED[name])
-    return run_benchmark(get_suite("default"), [spec], str(tmp_path / name), episodes, seed=0, backend="serial",
-                         env_id=env_id, progress=False)
+    return run_rows(name, str(tmp_path / name), episodes, env_id)
 
 
 def test_every_policy_is_shipped_small_with_its_record_and_in_the_default_benchmark():
