@@ -113,6 +113,8 @@ def test_the_loaded_kernel_is_the_one_openblas_reports():
         if p.returncode != 0:  # a kernel this CPU cannot execute
             continue
         reported = {ln.split()[1] for ln in (p.stdout + p.stderr).split("\n") if ln.startswith("Core: ")}
+        if not reported:
+            pytest.skip("numpy is not on a DYNAMIC_ARCH OpenBLAS: it reports no kernel")
         assert f"loaded {ct}" in p.stdout and ct in reported, p.stdout + p.stderr
 
 
