@@ -78,8 +78,8 @@ def bench_main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["compare"]:
         return compare_main(argv[1:])
-    from benchmarks.runner import BACKENDS
-    from benchmarks.suites import SUITES
+    from benchmarks.run.runner import BACKENDS
+    from benchmarks.run.suites import SUITES
 
     ap = _Parser(prog="vs-bench", description="Benchmark servo agents on a fixed, seeded suite of episodes. "
                  "`vs-bench compare A B --out DIR...` compares two agents of finished runs.")
@@ -118,9 +118,9 @@ def bench_main(argv=None):
 
 def _bench(a):
     import vs_env
-    from benchmarks.report import write_figures, write_summary
-    from benchmarks.runner import BACKENDS, check_specs, record_trajectories, resolve_controllers, run_benchmark
-    from benchmarks.suites import get_suite
+    from benchmarks.report.summary import write_figures, write_summary
+    from benchmarks.run.runner import BACKENDS, check_specs, record_trajectories, resolve_controllers, run_benchmark
+    from benchmarks.run.suites import get_suite
 
     suite = get_suite(a.suite)
     if a.backend not in BACKENDS + ("auto",):
@@ -150,14 +150,14 @@ def _bench(a):
     doc = write_summary(a.out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
     written = ["summary.json", "summary.md", "episodes.csv"]
     if not a.no_figures:
-        from benchmarks.report import representative_episodes
+        from benchmarks.report.summary import representative_episodes
 
         t1 = time.perf_counter()
         trajs = record_trajectories(specs, representative_episodes(rows), suite, n_eps, a.seed, env_id)
         paths = write_figures(a.out, rows, doc["controllers"], trajs, f"suite {suite.key} on {env_id}")
         written += [os.path.basename(p) for p in paths]
         wall_fig = time.perf_counter() - t1
-    from benchmarks.report import summary_markdown
+    from benchmarks.report.summary import summary_markdown
 
     print(summary_markdown(doc["controllers"], rows, suite.key, env_id, a.seed))
     figs = "" if a.no_figures else f", figures {wall_fig:.1f} s"
@@ -183,9 +183,9 @@ def compare_main(argv=None):
 
 def compare_folders(a: str, b: str, folders) -> str:
     """Markdown: one row per folder (suite) comparing controllers ``a`` and ``b`` of its run."""
-    from benchmarks.report import compare_runs, verdict_text
-    from benchmarks.runner import load_rows
-    from benchmarks.suites import get_suite
+    from benchmarks.report.summary import compare_agents, verdict_text
+    from benchmarks.run.runner import load_rows
+    from benchmarks.run.suites import get_suite
 
     lines = [f"A = `{a}`, B = `{b}`: McNemar's exact test on success (b = A succeeded where B failed, c = the reverse), "
              "Wilcoxon signed-rank on the errors of the episodes both completed (median of A - B), verdict at 95%.", "",
@@ -203,7 +203,7 @@ def compare_folders(a: str, b: str, folders) -> str:
             if n not in names:
                 raise ValueError(f"controller {n!r} is not in the run in {d!r} ({', '.join(names)})")
         rows, _ = load_rows(csv_path, suite.episodes(cfg["episodes"], cfg["seed"]), names)
-        c = compare_runs(rows, a, b)
+        c = compare_agents(rows, a, b)
         s, fe, tr = c["success"], c["final_error_px"], c["max_tracking_error_px"]
 
         def diff(t):
@@ -216,7 +216,7 @@ def compare_folders(a: str, b: str, folders) -> str:
 
 
 def perf_main(argv=None):
-    from benchmarks.panda_venv import PANDA_GYM, venv_dir
+    from benchmarks.perf.panda_venv import PANDA_GYM, venv_dir
 
     ap = _Parser(prog="vs-perf", description="Speed figures, each next to the same-run baseline it beats.")
     ap.add_argument("--out", default="out/perf.json", help="JSON file to write (default: out/perf.json)")
@@ -229,7 +229,7 @@ def perf_main(argv=None):
         _writable_dir(os.path.dirname(os.path.abspath(a.out)))
     except ValueError as exc:
         _fail("vs-perf", str(exc))
-    from benchmarks.perf import format_table, run_all
+    from benchmarks.perf.main import format_table, run_all
 
     res = run_all(quick=a.quick, panda_venv=a.panda_venv)
     with open(a.out, "w") as f:

@@ -130,8 +130,8 @@ class _EnvFactory:
 
 def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy") -> dict:
     """Run a policy file on the default suite's first ``episodes`` episodes (free camera, serial) -> summary row."""
-    from benchmarks.runner import ControllerSpec, run_benchmark
-    from benchmarks.suites import get_suite
+    from benchmarks.run.runner import ControllerSpec, run_benchmark
+    from benchmarks.run.suites import get_suite
 
     suite = get_suite("default")
     # The suite's own id (-v1 for the v2 suites), as vs-bench runs it.

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from benchmarks.metrics import planned_camera_centres
-from benchmarks.report import markdown_table, summarise
-from benchmarks.runner import COLUMNS, read_rows, resolve_controllers, run_benchmark
-from benchmarks.suites import SUITES, Suite, episode_seed, get_suite
+from benchmarks.run.metrics import planned_camera_centres
+from benchmarks.report.summary import markdown_table, summarise
+from benchmarks.run.runner import COLUMNS, read_rows, resolve_controllers, run_benchmark
+from benchmarks.run.suites import SUITES, Suite, episode_seed, get_suite
 
 # A small suite: short episodes on the free camera, a roll and a general motion.
 SMALL = Suite(
@@ -266,7 +266,7 @@ def test_no_figures_writes_and_announces_no_png(tmp_path):
 
 
 def test_suites_v1_stay_reproducible_by_name_and_v2_are_sized_for_statistics():
-    from benchmarks.suites import SUITE_VERSIONS
+    from benchmarks.run.suites import SUITE_VERSIONS
 
     v1 = get_suite("default@v1")
     assert (v1.version, v1.n_default) == (1, 20) and get_suite("default").version == 2
@@ -310,7 +310,7 @@ def test_ctrl_c_prints_one_line_and_the_run_resumes(backend, tmp_path):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "run the same command again to resume" in lines[0], err
     # What was saved is a valid file of complete rows.
-    from benchmarks.runner import load_rows
+    from benchmarks.run.runner import load_rows
 
     rows, notes = load_rows(str(csv_path), get_suite("roll").episodes(), CONTROLLERS)
     assert rows and not notes and len(rows) < 400
@@ -339,24 +339,24 @@ def _hand_rows(name, results):
 
 
 def test_paired_comparison_from_rows_pairs_by_episode_and_skips_unmeasured_errors():
-    from benchmarks.report import compare_runs
+    from benchmarks.report.summary import compare_agents
 
     # A succeeds on 10 episodes where B failed (B errored on 4 of them); both succeed on 10 more.
     a = _hand_rows("A", [("success", 0.2, 0.5)] * 20)
     b = _hand_rows("B", [("feature_lost", 250.0, 90.0)] * 6 + [("controller_error", 0.0, 0.0)] * 4
                    + [("success", 0.3, 0.6)] * 10)
-    c = compare_runs(a + b[::-1], "A", "B")  # row order does not matter: pairs are by episode
+    c = compare_agents(a + b[::-1], "A", "B")  # row order does not matter: pairs are by episode
     assert c["episodes"] == 20 and (c["successes_a"], c["successes_b"]) == (20, 10)
     assert (c["success"]["b"], c["success"]["c"]) == (10, 0) and c["verdict"] == "A better"
     # The 4 controller_error rows carry no measured error: 16 pairs, not 20, in the error tests.
     assert c["final_error_px"]["n"] == 16 and c["final_error_px"]["verdict"] == "A better"
-    assert compare_runs(a + b, "B", "A")["verdict"] == "B better"
+    assert compare_agents(a + b, "B", "A")["verdict"] == "B better"
     with pytest.raises(ValueError, match="share no episode"):
-        compare_runs(a, "A", "B")
+        compare_agents(a, "A", "B")
 
 
 def test_summary_md_gives_feasibility_split_and_verdicts_against_planned_ibvs():
-    from benchmarks.report import summary_markdown
+    from benchmarks.report.summary import summary_markdown
 
     ref = _hand_rows("planned-ibvs", [("success", 0.2, 0.5)] * 8)
     other = _hand_rows("ibvs", [("success", 0.9, 80.0)] * 2 + [("time_limit", 40.0, 150.0)] * 6)
@@ -375,7 +375,7 @@ def test_summary_md_gives_feasibility_split_and_verdicts_against_planned_ibvs():
 
 
 def test_representative_episodes_are_the_median_and_the_worst():
-    from benchmarks.report import representative_episodes
+    from benchmarks.report.summary import representative_episodes
 
     rows = _hand_rows("a", [("success", e, 1.0) for e in (0.3, 0.1, 9.0, 0.2, 0.4)]) + \
         _hand_rows("b", [("controller_error", "nan", "nan")] * 2)
@@ -383,14 +383,14 @@ def test_representative_episodes_are_the_median_and_the_worst():
 
 
 def test_controller_colours_are_fixed_by_name():
-    from benchmarks.report import controller_colour
+    from benchmarks.report.summary import controller_colour
 
     assert controller_colour("planned-ibvs") == controller_colour("planned-ibvs") != controller_colour("ibvs")
     assert controller_colour("my-policy") == controller_colour("my-policy")
 
 
 def test_vs_bench_compare_reads_finished_runs(tmp_path):
-    from benchmarks.report import compare_runs
+    from benchmarks.report.summary import compare_agents
 
     out = tmp_path / "r"
     p = _cli("--suite", "roll@v1", "--episodes", "3", "--controllers", "planned-ibvs,ibvs", "--backend", "serial",
@@ -400,7 +400,7 @@ def test_vs_bench_compare_reads_finished_runs(tmp_path):
     q = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",
                         "ibvs", "planned-ibvs", "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert q.returncode == 0, q.stderr
-    c = compare_runs(read_rows(out / "episodes.csv"), "ibvs", "planned-ibvs")
+    c = compare_agents(read_rows(out / "episodes.csv"), "ibvs", "planned-ibvs")
     row = next(ln for ln in q.stdout.splitlines() if ln.startswith("| `roll@v1`"))
     assert f"| 3 | {c['successes_a']} / {c['successes_b']} | {c['success']['b']} / {c['success']['c']}," in row
     bad = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",

@@ -305,8 +305,8 @@ def test_episodes_are_bit_identical_for_the_same_seed():
 
 
 def test_latency_benchmark_reports_every_controller():
-    """benchmarks/perf_controllers.run (used by vs-perf): one entry per controller, 8 points; speed is not asserted."""
-    from benchmarks.perf_controllers import run as perf
+    """benchmarks/perf/controllers.run (used by vs-perf): one entry per controller, 8 points; speed is not asserted."""
+    from benchmarks.perf.controllers import run as perf
 
     res = perf(n_calls=20, batch=3, batch_calls=2)
     assert res["points"] == 8 and res["batch"] == 3 and res["numpy_pinv_us"] > 0.0 and res["numpy_pinv_stack_us_per_env"] > 0.0

@@ -420,7 +420,7 @@ def test_close_twice_and_many_cycles_do_not_leak():
             e = VisualServoEnv(robot="free", features="rendered")  # one PyBullet client
             e.close()
 
-    # Each cycle connects a PyBullet client (about 10 ms); benchmarks/perf_env.py runs 1000.
+    # Each cycle connects a PyBullet client (about 10 ms); benchmarks/perf/env.py runs 1000.
     cycles(40)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     cycles(160)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import vs_env  # noqa: F401
-from benchmarks.suites import get_suite
+from benchmarks.run.suites import get_suite
 from controllers import make_controller
 
 QUITTERS = [np.eye(6, dtype=np.float32)[i] * s for i in range(6) for s in (1.0, -1.0)]

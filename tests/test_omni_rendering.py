@@ -1,6 +1,6 @@
 """Rendered catadioptric images (cube map + unified-model remap) and detection on the sphere.
 
-Oracles (benchmarks/omni_scenes.py): the unified projection and lift written out in
+Oracles (benchmarks/studies/omni_scenes.py): the unified projection and lift written out in
 numpy, scenes built with vs_env.sim.targets, and exact supersampled disc images.
 """
 
@@ -11,7 +11,7 @@ import colorsys
 import numpy as np
 import pytest
 
-from benchmarks.omni_scenes import camera_poses, disc_coverage, env_camera, lift, project, sampson, scene, to_camera
+from benchmarks.studies.omni_scenes import camera_poses, disc_coverage, env_camera, lift, project, sampson, scene, to_camera
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics
 from vs_env.perception import ColourFeatureDetector, SphereFeatureDetector
 from vs_env.sim.omni_rendering import FACES, OmniRenderer, face_rotations, face_sampling
@@ -193,7 +193,7 @@ def test_sphere_centre_removes_the_mirror_bias_of_the_image_centroid():
     e_plain = np.linalg.norm(plain - truth, axis=1)
     e_sphere = np.linalg.norm(sphere - truth, axis=1)
     e_unweighted = np.linalg.norm(unweighted - truth, axis=1)
-    # The coverage-weighted (noise-free) biases are 1.8 px, 1.6 px and < 0.01 px (benchmarks/perf_omni_render.py);
+    # The coverage-weighted (noise-free) biases are 1.8 px, 1.6 px and < 0.01 px (benchmarks/perf/omni_render.py);
     # binarising adds a few hundredths of a pixel.
     assert e_plain.min() > 1.0
     assert e_unweighted.min() > 1.0

@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from benchmarks.cli import perf_main
-from benchmarks.panda_venv import PANDA_GYM, _constraints_sha, panda_python, venv_dir
-from benchmarks.perf import format_table
+from benchmarks.perf.panda_venv import PANDA_GYM, _constraints_sha, panda_python, venv_dir
+from benchmarks.perf.main import format_table
 
 
 @pytest.fixture

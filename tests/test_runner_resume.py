@@ -12,9 +12,9 @@ import shutil
 
 import pytest
 
-from benchmarks.report import summarise
-from benchmarks.runner import COLUMNS, DamagedResults, load_rows, read_rows, resolve_controllers, run_benchmark
-from benchmarks.suites import Suite
+from benchmarks.report.summary import summarise
+from benchmarks.run.runner import COLUMNS, DamagedResults, load_rows, read_rows, resolve_controllers, run_benchmark
+from benchmarks.run.suites import Suite
 
 SMALL = Suite(
     "test-resume", 1, "vs_env/FreeCamera-v0", "test",
@@ -239,7 +239,7 @@ def test_summary_leaves_never_measured_episodes_out_of_medians_but_counts_them_a
 
 
 def test_a_checkpoint_interrupted_mid_write_leaves_the_previous_complete_file(run_dir, monkeypatch):
-    import benchmarks.runner as runner
+    import benchmarks.run.results_file as results_file
 
     path = run_dir / "episodes.csv"
     before = path.read_text()
@@ -248,9 +248,9 @@ def test_a_checkpoint_interrupted_mid_write_leaves_the_previous_complete_file(ru
     def interrupted(fd):
         raise KeyboardInterrupt  # Ctrl-C (or a crash) after the new rows were written, before the rename
 
-    monkeypatch.setattr(runner.os, "fsync", interrupted)
+    monkeypatch.setattr(results_file.os, "fsync", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        runner._write_atomic(str(path), runner._csv_text(rows[:2]))
+        results_file.write_atomic(str(path), results_file.csv_text(rows[:2]))
     monkeypatch.undo()
     assert path.read_text() == before
     assert len(load_rows(str(path), SMALL.episodes(None, 1), CONTROLLERS)[0]) == 6

@@ -1,4 +1,4 @@
-"""Intervals and paired tests of benchmarks.stats against closed forms and hand-built data."""
+"""Intervals and paired tests of benchmarks.report.stats against closed forms and hand-built data."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.special import comb
 from scipy.stats import binom, norm
 
-from benchmarks.stats import (A_BETTER, B_BETTER, NO_DIFFERENCE, compare_paired, mcnemar_exact, median_interval,
+from benchmarks.report.stats import (A_BETTER, B_BETTER, NO_DIFFERENCE, compare_paired, mcnemar_exact, median_interval,
                               paired_error_test, wilson_interval)
 
 
@@ -128,7 +128,7 @@ def test_median_interval_is_deterministic_and_matches_the_order_statistic_interv
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
-    from benchmarks.stats import iqm
+    from benchmarks.report.stats import iqm
 
     # Oracle: rliable's definition written out, the mean of the 2nd and 3rd quarters of the sorted scores.
     x = np.array([0.9, 0.1, 0.5, 0.3, 0.7, 0.2, 0.8, 0.4])
@@ -144,7 +144,7 @@ def test_iqm_interval_matches_the_exact_bootstrap_distribution():
 
     from scipy import stats as st
 
-    from benchmarks.stats import iqm_interval
+    from benchmarks.report.stats import iqm_interval
 
     runs = np.array([0.1, 0.5, 0.9])
     exact = np.array([st.trim_mean(runs[list(i)], 0.25) for i in itertools.product(range(3), repeat=3)])
@@ -164,7 +164,7 @@ def test_iqm_interval_matches_the_exact_bootstrap_distribution():
 
 
 def test_paired_difference_interval_agrees_with_the_wald_interval_on_many_episodes():
-    from benchmarks.stats import paired_difference_interval
+    from benchmarks.report.stats import paired_difference_interval
 
     # Oracle: the Wald interval of a paired difference, d +- z sqrt(b + c - (b - c)^2 / n) / n, close to the
     # bootstrap's when n is large; and the pairing: a shared outcome narrows the interval.

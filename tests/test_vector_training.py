@@ -304,9 +304,9 @@ def test_learning_report_scores_every_seed_as_the_runner_does(vector_trained, tm
     import shutil
 
     from benchmarks import learning_report
-    from benchmarks.runner import ControllerSpec, run_benchmark
-    from benchmarks.stats import iqm
-    from benchmarks.suites import get_suite
+    from benchmarks.run.runner import ControllerSpec, run_benchmark
+    from benchmarks.report.stats import iqm
+    from benchmarks.run.suites import get_suite
 
     for seed in (0, 1):
         shutil.copytree(vector_trained, tmp_path / f"ppo_s{seed}", ignore=shutil.ignore_patterns("eval", "checkpoints"))

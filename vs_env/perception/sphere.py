@@ -15,7 +15,7 @@ mean direction over the patch's solid angle,
 with ``w_i`` the solid angle of pixel i, ``|X_s . (dX_s/du x dX_s/dv)|``. The plain
 image centroid ``mean(x_i)`` is biased by the mirror's distortion (the image's
 angular density grows toward the rim, so the far side of a disc covers more
-pixels), and so is the unweighted mean of ``X_s,i``; ``benchmarks/perf_omni_render.py``
+pixels), and so is the unweighted mean of ``X_s,i``; ``benchmarks/perf/omni_render.py``
 tabulates the three biases against the analytic projection of the disc centre.
 
 Lines. The pixels of a bar lie on the great circle of its interpretation plane,

@@ -37,7 +37,7 @@ Where the image is coarser than the face the remap decimates by at most
 finer rendering, never worse than rendering at the image's own resolution.
 For the env's default camera (640x480, xi = 0.8, 120° vertical field of view)
 this gives 5 faces and about 2.9 face pixels per image pixel
-(``benchmarks/perf_omni_render.py`` prints both).
+(``benchmarks/perf/omni_render.py`` prints both).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ form is from the ground truth next to the corrected one; they also measure the
 planner itself on the same scene. ``docs/math.md §Measured findings`` quotes
 their output.
 
-    python -m benchmarks.figures.math_figures [--out-dir docs/img] [--checks-only]
+    python -m benchmarks.studies.figures.math_figures [--out-dir docs/img] [--checks-only]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Catadioptric planner speed: 100 points (60 on the plane, 40 off) and 20 conics over 1,000 instants.
 
 ``run()`` returns a dict of figures (``vs-perf`` calls it); ``python -m
-benchmarks.perf_catadioptric`` prints it as JSON. Figures are the best of a
+benchmarks.perf.catadioptric`` prints it as JSON. Figures are the best of a
 few repeats (``time.perf_counter``), on exact data from a random parabolic
 (xi = 1) scene with a 150° rotation. Side by side, the per-instant baseline a
 user would write without the closed form: for each instant build the pose
@@ -16,7 +16,7 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from benchmarks.timing import best_time
+from benchmarks.perf.timing import best_time
 from vs_env.cameras import UnifiedCamera
 from vs_env.planning import catadioptric_scenes as scenes
 from vs_env.planning import plan_image_path

@@ -27,7 +27,7 @@ __all__ = ["PANDA_GYM", "clean_env", "panda_python", "venv_dir"]
 
 PANDA_GYM = "panda-gym==3.0.7"  # the version vs-perf's published PandaReach-v3 figure was timed with
 _STAMP = "complete.json"
-_CONSTRAINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "constraints.txt")
+_CONSTRAINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "constraints.txt")
 
 
 def _constraints_sha() -> str | None:

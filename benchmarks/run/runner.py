@@ -6,14 +6,9 @@ options=episode.options)``: the episode is fixed by its own seed, whatever ran
 before it in that worker, so every backend gives identical per-episode results
 (tested).
 
-``episodes.csv`` is the run's record and its resume point. Every time a task
-finishes, the whole file is rewritten to a temporary file, fsync'ed and renamed
-over the old one, so a crash or Ctrl-C leaves either the previous complete file
-or the new complete file, never half a row. On resume every row is checked
-against the schema (:func:`load_rows`): a damaged file is an error naming the
-file and the row, and ``repair=True`` (``vs-bench --repair``) keeps the valid
-rows, moves the original aside and re-runs the rest. Nothing is dropped or
-counted twice silently.
+``episodes.csv`` (:mod:`benchmarks.run.results_file`: its schema, the checks
+on resume, repair and atomic writes) is the run's record and its resume point:
+it is rewritten after every finished task.
 
 Trajectories for the figures are not kept during the run: the representative
 episodes (the median and the worst of each agent) are only known at the end, and
@@ -23,12 +18,9 @@ because it is fixed by its seed.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import os
-import re
 import signal
 import sys
 import time
@@ -36,20 +28,15 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from benchmarks.metrics import plan_columns, COUNTS, METRICS, EpisodeRecorder, episode_metrics
-from benchmarks.suites import Episode, Suite
+from benchmarks.run.metrics import METRICS, EpisodeRecorder, episode_metrics, plan_columns
+from benchmarks.run.results_file import (COLUMNS, FAILED_RUNS, PLAN_COLUMNS, DamagedResults, canonical, csv_text,
+                                         load_rows, read_rows, write_atomic)
+from benchmarks.run.suites import Episode, Suite
 
 __all__ = ["ControllerSpec", "resolve_controllers", "check_specs", "run_benchmark", "run_task", "record_trajectories",
            "load_rows", "read_rows", "DamagedResults", "BACKENDS", "COLUMNS", "PLAN_COLUMNS", "FAILED_RUNS"]
 
 BACKENDS = ("serial", "process", "ray", "vector")
-ID_COLUMNS = ("controller", "episode", "label", "seed")
-#: The reset info's plan feasibility (``info["plan_ok"]``, ``info["plan_feasibility"]``); empty/NaN when
-#: the env does not report it.
-PLAN_COLUMNS = ("plan_ok", "plan_in_image", "plan_max_v_ratio", "plan_max_w_ratio", "plan_joints_ok")
-COLUMNS = ID_COLUMNS + METRICS + PLAN_COLUMNS + ("error", "wall_s")
-#: Terminations of episodes whose metrics were never measured: counted as failures, left out of medians.
-FAILED_RUNS = ("controller_error", "scenario_error")
 #: Largest number of episodes per task: bounds what a Ctrl-C can lose and how often the file is checkpointed.
 MAX_CHUNK = 25
 
@@ -172,7 +159,7 @@ def _run_task_star(args):
 
 
 def _run_task_vector_star(args):
-    from benchmarks.vector_backend import run_task_vector
+    from benchmarks.run.vector_backend import run_task_vector
 
     return run_task_vector(*args, fallback=run_task)
 
@@ -226,203 +213,6 @@ def _empty_metrics(termination: str) -> dict:
     m = {k: math.nan for k in METRICS}
     m.update(success=False, termination=termination, steps=0, visibility_loss_steps=0, joint_limit_hits=0)
     return m
-
-
-# -- episodes.csv: schema, validation, repair, atomic writes --------------------------------
-
-
-class DamagedResults(ValueError):
-    """episodes.csv (or run.json) of an output folder cannot be trusted as it is."""
-
-
-_ANY_SIGN = ("min_depth_m",)  # a point behind the camera has a negative depth
-_OPTIONAL_FLAGS = ("plan_ok", "plan_in_image", "plan_joints_ok")
-_TEXT = ("label", "error")
-_TERMINATION = re.compile(r"[a-z][a-z_]*\Z")
-_HINT = ("run the same command with --repair to keep the valid rows and re-run the others, "
-         "or start a new folder with --out")
-
-
-def _parse_float(v: str, col: str, nonneg: bool, nan_ok: bool = True) -> str | None:
-    try:
-        x = float(v)
-    except ValueError:
-        return f"{col} = {v!r} is not a number"
-    if math.isnan(x):
-        return None if nan_ok else f"{col} is NaN"
-    if math.isinf(x):
-        return f"{col} = {v!r} is not finite"
-    if nonneg and x < 0:
-        return f"{col} = {v!r} is negative"
-    return None
-
-
-def _check_row(row: dict, eps: list[Episode], names) -> str | None:
-    """None if the row is a valid record of this run, else what is wrong with it."""
-    name = row["controller"]
-    if name not in names:
-        return f"controller {name!r} is not part of this run ({', '.join(names)})"
-    if not re.fullmatch(r"\d+", row["episode"]) or int(row["episode"]) >= len(eps):
-        return f"episode = {row['episode']!r} is not an episode index 0..{len(eps) - 1}"
-    ep = eps[int(row["episode"])]
-    if row["seed"] != str(ep.seed) or row["label"] != ep.label:
-        return f"episode {ep.index} has seed {row['seed']} / label {row['label']!r}, but this suite's is {ep.seed} / {ep.label!r}"
-    if row["success"] not in ("true", "false"):
-        return f"success = {row['success']!r} is not true or false"
-    if not _TERMINATION.match(row["termination"]):
-        return f"termination = {row['termination']!r} is not a termination name"
-    if (row["success"] == "true") != (row["termination"] == "success"):
-        return f"success = {row['success']} contradicts termination = {row['termination']}"
-    for col in _OPTIONAL_FLAGS:
-        if row[col] not in ("true", "false", ""):
-            return f"{col} = {row[col]!r} is not true, false or empty"
-    for col in COUNTS:
-        if not re.fullmatch(r"\d+", row[col]):
-            return f"{col} = {row[col]!r} is not a count"
-    for col in COLUMNS:
-        if col in ID_COLUMNS or col in COUNTS or col in _OPTIONAL_FLAGS or col in _TEXT or col in ("success", "termination"):
-            continue
-        bad = _parse_float(row[col], col, nonneg=col not in _ANY_SIGN, nan_ok=col != "wall_s")
-        if bad:
-            return bad
-    return None
-
-
-def load_rows(path: str, eps: list[Episode], names, repair: bool = False) -> tuple[list[dict], list[str]]:
-    """Rows of an existing episodes.csv, each checked against the schema and this run's episodes.
-
-    Raises :class:`DamagedResults` naming the file and the first bad row unless
-    ``repair``; with ``repair`` the bad rows (and both copies of a contradictory
-    duplicate) are left out and listed in the returned notes, for the caller to
-    re-run. A file not ending in a line break lost its last row in a crash.
-    """
-    names = list(names)
-    try:
-        data = open(path, "rb").read()
-    except OSError as exc:
-        raise DamagedResults(f"cannot read {path}: {exc.strerror or exc}") from None
-    problems: list[tuple[int, str]] = []  # (line number, what is wrong)
-    if not data.strip():
-        if not repair:
-            raise DamagedResults(f"{path} is empty (no header line): {_HINT}")
-        return [], [f"{path} was empty: header rewritten"]
-    text = data.decode("utf-8", errors="replace")
-    lines = text.split("\n")
-    truncated = lines[-1] != ""
-    if not truncated:
-        lines = lines[:-1]
-    start = 1
-    header = _fields(lines[0])
-    if header != list(COLUMNS):
-        if header is not None and len(header) == len(COLUMNS) and header[0] in names:
-            problems.append((1, "the header line is missing"))
-            start = 0
-        elif header is not None and header[:1] == ["controller"] and all(re.fullmatch(r"[a-z_]+", h) for h in header):
-            missing = [c for c in COLUMNS if c not in header]
-            extra = [c for c in header if c not in COLUMNS]
-            raise DamagedResults(
-                f"{path} was written by another version of vs-bench (columns missing: {', '.join(missing) or '-'}; "
-                f"unexpected: {', '.join(extra) or '-'}): start a new folder with --out")
-        else:
-            if not repair:
-                raise DamagedResults(f"{path}, line 1: not an episodes.csv header (binary or foreign data?): {_HINT}")
-            problems.append((1, "not an episodes.csv header"))
-    rows, first_line = [], {}
-    for ln in range(start, len(lines)):
-        line_no = ln + 1
-        raw = lines[ln]
-        if ln == len(lines) - 1 and truncated:
-            problems.append((line_no, "truncated (no line end: the write was cut off)"))
-            continue
-        fields = _fields(raw)
-        if "\ufffd" in raw or "\x00" in raw or fields is None:
-            problems.append((line_no, "binary or undecodable data"))
-            continue
-        if len(fields) != len(COLUMNS):
-            problems.append((line_no, f"{len(fields)} fields, need {len(COLUMNS)}"))
-            continue
-        row = dict(zip(COLUMNS, fields))
-        bad = _check_row(row, eps, names)
-        if bad:
-            problems.append((line_no, bad))
-            continue
-        key = (row["controller"], int(row["episode"]))
-        if key in first_line:
-            j, first = first_line[key]
-            same = {k: v for k, v in first.items() if k != "wall_s"} == {k: v for k, v in row.items() if k != "wall_s"}
-            problems.append((line_no, f"duplicates line {j} ({key[0]}, episode {key[1]})"
-                             + ("" if same else " with different results")))
-            if not same:
-                first["_drop"] = True
-            continue
-        first_line[key] = (line_no, row)
-        rows.append(row)
-    if problems and not repair:
-        ln, what = problems[0]
-        more = f" (and {len(problems) - 1} more damaged lines)" if len(problems) > 1 else ""
-        raise DamagedResults(f"{path}, line {ln}: {what}{more}: {_HINT}")
-    kept = [r for r in rows if not r.pop("_drop", False)]
-    notes = [f"{path}, line {ln}: {what}: left out" for ln, what in problems]
-    if len(kept) < len(rows):
-        notes.append(f"{len(rows) - len(kept)} rows with contradictory duplicates left out: those episodes are re-run")
-    return kept, notes
-
-
-def _fields(line: str):
-    try:
-        return next(csv.reader([line.rstrip("\r")]))
-    except (csv.Error, StopIteration):
-        return None
-
-
-def read_rows(path: str) -> list[dict]:
-    """The rows of an episodes.csv as written (no validation: see :func:`load_rows`)."""
-    if not os.path.exists(path):
-        return []
-    with open(path, newline="", encoding="utf-8") as f:
-        return list(csv.DictReader(f))
-
-
-def _format(v) -> str:
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (float, np.floating)):
-        return "nan" if math.isnan(v) else repr(float(v))
-    return str(v)
-
-
-def _write_atomic(path: str, text: str) -> None:
-    """Write, fsync, rename: a reader (or a crash) sees the old file or the new one, never a mix."""
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    try:
-        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)  # the rename itself survives a power cut
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _csv_text(rows: list[dict]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
-    for r in rows:
-        w.writerow([_format(r[c]) for c in COLUMNS])
-    return buf.getvalue()
-
-
-def _canonical(rows: list[dict]) -> list[dict]:
-    """Every value as episodes.csv spells it, so rows read back and rows just run compare equal."""
-    return [{c: _format(r[c]) for c in COLUMNS} for r in rows]
 
 
 # -- the whole run -------------------------------------------------------------------------
@@ -481,14 +271,14 @@ def run_benchmark(
         rows, notes = load_rows(csv_path, eps, names, repair)
 
     os.makedirs(out_dir, exist_ok=True)
-    _write_atomic(cfg_path, json.dumps(config, indent=2) + "\n")
+    write_atomic(cfg_path, json.dumps(config, indent=2) + "\n")
     if notes:
         backup = _free_name(csv_path + ".damaged")
         os.replace(csv_path, backup)
         for n in notes:
             log(f"repair: {n}")
         log(f"repair: the original file is kept as {backup}; {len(rows)} valid rows kept")
-    _write_atomic(csv_path, _csv_text(rows))
+    write_atomic(csv_path, csv_text(rows))
 
     done = {(r["controller"], int(r["episode"])) for r in rows}
     tasks = []
@@ -504,8 +294,8 @@ def run_benchmark(
     bar = tqdm(total=n_total, desc=f"{suite.name}", unit="ep", disable=not progress or n_total == 0)
 
     def consume(results):
-        rows.extend(_canonical([row for row, _ in results]))
-        _write_atomic(csv_path, _csv_text(rows))
+        rows.extend(canonical([row for row, _ in results]))
+        write_atomic(csv_path, csv_text(rows))
         bar.update(len(results))
 
     try:
@@ -515,7 +305,7 @@ def run_benchmark(
 
     order = {n: i for i, n in enumerate(names)}
     rows.sort(key=lambda r: (order[r["controller"]], int(r["episode"])))
-    _write_atomic(csv_path, _csv_text(rows))
+    write_atomic(csv_path, csv_text(rows))
     wanted = {s.name for s in specs}
     return [r for r in rows if r["controller"] in wanted]
 
@@ -576,8 +366,8 @@ def _dispatch(tasks, backend, n_workers, ray_address, consume):
             consume(run_task(*t))
         return
     if backend == "vector" and (n_workers == 1 or len(tasks) == 1):
-        # One vector env per task (a controller's episodes as sub-envs: benchmarks/vector_backend.py).
-        from benchmarks.vector_backend import run_task_vector
+        # One vector env per task (a controller's episodes as sub-envs: benchmarks/run/vector_backend.py).
+        from benchmarks.run.vector_backend import run_task_vector
 
         for t in tasks:
             consume(run_task_vector(*t, fallback=run_task))

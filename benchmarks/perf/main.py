@@ -7,8 +7,8 @@
 * catadioptric planner (100 points, 20 conics, 1,000 instants);
 * benchmark episodes/s: the process-pool backend vs the serial one;
 * the native vector env (B = 1,024) against the single env, batched resets, SB3 PPO on
-  ``make_sb3_vec_env`` against ``SubprocVecEnv``, memory at B = 4,096 (:mod:`benchmarks.perf_vector`);
-* the batched planner against ``plan_image_path`` per env (:mod:`benchmarks.perf_planner_batch`).
+  ``make_sb3_vec_env`` against ``SubprocVecEnv``, memory at B = 4,096 (:mod:`benchmarks.perf.vector`);
+* the batched planner against ``plan_image_path`` per env (:mod:`benchmarks.perf.planner_batch`).
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ def bench_throughput(episodes: int = 20, workers: int | None = None) -> dict:
     The process pool starts fresh interpreters (spawn), which costs about a second each, so
     it pays off from a few dozen episodes on; the figure includes that start-up.
     """
-    from benchmarks.runner import resolve_controllers, run_benchmark
-    from benchmarks.suites import get_suite
+    from benchmarks.run.runner import resolve_controllers, run_benchmark
+    from benchmarks.run.suites import get_suite
 
     suite, specs = get_suite("default"), resolve_controllers(["planned-ibvs", "ibvs"])
     out = {}
@@ -52,16 +52,16 @@ def _optional(module: str, fn: str, **kw):
 
 def run_all(quick: bool = False, panda_venv: bool = False) -> dict:
     """Every figure; ``panda_venv`` creates the cached panda-gym venv for the PandaReach-v3 baseline if missing."""
-    from benchmarks.perf_planner import run as planner
+    from benchmarks.perf.planner import run as planner
 
     res = {"planner": planner()}
-    res["environment"] = _optional("benchmarks.perf_env", "perf_env", quick=quick, with_lifecycle=not quick,
+    res["environment"] = _optional("benchmarks.perf.env", "perf_env", quick=quick, with_lifecycle=not quick,
                                    panda_venv=panda_venv)
-    res["controllers"] = _optional("benchmarks.perf_controllers", "run")
-    res["catadioptric_planner"] = _optional("benchmarks.perf_catadioptric", "run")
+    res["controllers"] = _optional("benchmarks.perf.controllers", "run")
+    res["catadioptric_planner"] = _optional("benchmarks.perf.catadioptric", "run")
     res["benchmark"] = bench_throughput(episodes=10 if quick else 20)
-    res["vector_env"] = _optional("benchmarks.perf_vector", "perf_vector", quick=quick)
-    res["batched_planner"] = _optional("benchmarks.perf_planner_batch", "run", batch=256 if quick else 1024)
+    res["vector_env"] = _optional("benchmarks.perf.vector", "perf_vector", quick=quick)
+    res["batched_planner"] = _optional("benchmarks.perf.planner_batch", "run", batch=256 if quick else 1024)
     return res
 
 

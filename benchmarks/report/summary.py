@@ -1,7 +1,7 @@
 """Summaries (JSON, Markdown) and figures (PNG) of a benchmark run, with their uncertainty.
 
 Every success rate carries a Wilson 95% interval and every median a bootstrap
-95% interval (:mod:`benchmarks.stats`). Episodes whose metrics were never
+95% interval (:mod:`benchmarks.report.stats`). Episodes whose metrics were never
 measured (``controller_error``, ``scenario_error``) count as failures in the
 success rate and are left out of every metric's statistics. ``summary.md`` adds
 success split by plan feasibility (when the env reports it) and paired
@@ -18,10 +18,10 @@ import subprocess
 
 import numpy as np
 
-from benchmarks.metrics import METRICS
-from benchmarks.stats import compare_paired, median_interval, wilson_interval
+from benchmarks.run.metrics import METRICS
+from benchmarks.report.stats import compare_paired, median_interval, wilson_interval
 
-__all__ = ["summarise", "write_summary", "markdown_table", "write_figures", "versions", "compare_runs",
+__all__ = ["summarise", "write_summary", "markdown_table", "write_figures", "versions", "compare_agents",
            "comparison_table", "feasibility_table", "verdict_text", "representative_episodes", "controller_colour", "REFERENCE"]
 
 #: Metrics summarised as {median, median_ci, mean, max, n} (the non-numeric ones are left out).
@@ -120,8 +120,8 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
-def compare_runs(rows: list[dict], a: str, b: str) -> dict:
-    """Paired tests of controller ``a`` against ``b`` over the episodes both ran (see benchmarks.stats)."""
+def compare_agents(rows: list[dict], a: str, b: str) -> dict:
+    """Paired tests of controller ``a`` against ``b`` over the episodes both ran (see benchmarks.report.stats)."""
     ra = {int(r["episode"]): r for r in rows if r["controller"] == a}
     rb = {int(r["episode"]): r for r in rows if r["controller"] == b}
     common = sorted(set(ra) & set(rb))
@@ -227,7 +227,7 @@ def comparison_table(rows: list[dict], names, reference: str = REFERENCE) -> str
              "| A | episodes | successes A / B | McNemar b / c, p | final error A - B (px), p | "
              "max tracking A - B (px), p | verdict |", "|---|---|---|---|---|---|---|"]
     for n in others:
-        c = compare_runs(rows, n, reference)
+        c = compare_agents(rows, n, reference)
         s, f, t = c["success"], c["final_error_px"], c["max_tracking_error_px"]
         lines.append(
             f"| `{n}` | {c['episodes']} | {c['successes_a']} / {c['successes_b']} | {s['b']} / {s['c']}, {s['p_value']:.2g} | "
@@ -259,7 +259,7 @@ def write_summary(out_dir: str, rows: list[dict], suite: str, env_id: str, seed:
     names = list(summary)
     ref = REFERENCE if REFERENCE in names else (names[0] if names else None)
     if ref is not None:
-        doc["comparisons"] = {n: compare_runs(rows, n, ref) for n in names if n != ref}
+        doc["comparisons"] = {n: compare_agents(rows, n, ref) for n in names if n != ref}
     if extra:
         doc.update(extra)
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
@@ -275,7 +275,7 @@ def write_summary(out_dir: str, rows: list[dict], suite: str, env_id: str, seed:
 
 def controller_colour(name: str):
     """One colour per controller name, the same in every run and every figure."""
-    from benchmarks.figures.benchmark import controller_colour as c
+    from benchmarks.report.figures.benchmark import controller_colour as c
 
     return c(name)
 
@@ -303,7 +303,7 @@ def representative_episodes(rows: list[dict]) -> dict:
 
 def write_figures(out_dir: str, rows: list[dict], summary: dict, trajectories: dict | None = None,
                   title: str = "") -> list[str]:
-    """The run's PNG figures (see :mod:`benchmarks.figures.benchmark`); returns their paths."""
-    from benchmarks.figures.benchmark import write_all
+    """The run's PNG figures (see :mod:`benchmarks.report.figures.benchmark`); returns their paths."""
+    from benchmarks.report.figures.benchmark import write_all
 
     return write_all(out_dir, rows, summary, trajectories or {}, representative_episodes(rows), title)

@@ -6,7 +6,7 @@ random 60-120° motions with translation, this plans each scene with the true K
 and with a wrong K-hat, and reports the deviation of the planned mid-path
 points (t in [0.25, 0.75]) from the true-K plan.
 
-    python -m benchmarks.calibration_study [--scenes 200] [--out DIR]
+    python -m benchmarks.studies.calibration [--scenes 200] [--out DIR]
 """
 
 from __future__ import annotations

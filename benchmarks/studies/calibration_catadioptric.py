@@ -13,7 +13,7 @@ projections along the true pose path:
 * ``mid_median_px``: the median deviation at t = 0.5;
 * ``refused``: plans refused (ValueError/PlanningError) out of the scenes.
 
-    python -m benchmarks.calibration_catadioptric [--scenes 60]
+    python -m benchmarks.studies.calibration_catadioptric [--scenes 60]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ over the plan's instants (points, velocities, depth ratios). Also reported: the 
 rows the batched planner hands to the scalar one (see ``vs_env.planning.batch``), on these
 scenes and on harder ones (off-plane points, 0.5 px noise, 30% wrong K-hat).
 
-    python -m benchmarks.perf_planner_batch [--batch 1024] [--points 4] [--instants 401]
+    python -m benchmarks.perf.planner_batch [--batch 1024] [--points 4] [--instants 401]
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import json
 
 import numpy as np
 
-from benchmarks.timing import best_time
+from benchmarks.perf.timing import best_time
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import PlanningError, plan_image_path
 from vs_env.planning.batch import plan_image_paths_batch

@@ -1,6 +1,6 @@
 """Learning curves of every seed, one figure per algorithm: success and tracking error against env steps and wall time.
 
-    python -m benchmarks.figures.learning_seeds [--runs docs/results/learning] [--out docs/img]
+    python -m benchmarks.report.figures.learning_seeds [--runs docs/results/learning] [--out docs/img]
 
 Reads each run's ``eval.csv`` (written by ``vs-train --eval-every``: the ``default`` suite's first
 episodes, evaluated while training) from the folders ``<algo>_s<seed>`` and writes
@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 import os
 
-from benchmarks.figures.learning_curve import _read
-from benchmarks.learning_report import discover_runs
+from benchmarks.report.figures.learning_curve import read_eval_csv
+from benchmarks.report.learning import discover_runs
 
 
 def main(argv=None):
@@ -35,7 +35,7 @@ def main(argv=None):
         fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharey="row")
         episodes = None
         for seed, path in sorted(seeds.items()):
-            rows = _read(os.path.join(path, "eval.csv"))
+            rows = read_eval_csv(os.path.join(path, "eval.csv"))
             episodes = int(rows[-1]["episodes"])
             steps = [r["steps"] / 1e6 for r in rows]
             wall = [r["train_wall_s"] / 60 for r in rows]

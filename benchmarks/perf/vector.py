@@ -1,6 +1,6 @@
 """Speed of the native vector env, beside the single env in the same run.
 
-``python -m benchmarks.perf_vector [--quick]`` prints (and ``perf_vector()`` returns):
+``python -m benchmarks.perf.vector [--quick]`` prints (and ``perf_vector()`` returns):
 
 * ``single_env``: ``FreeCamera-v1`` through ``gymnasium.make``, zero actions, resets included;
   and the same loop with ``planned-ibvs`` acting;

@@ -12,8 +12,8 @@ trajectories, (b) followed trajectories, (c) error to the desired image,
 Both rows use ``planned-ibvs`` with lambda = 4: with lambda = 1 the
 miscalibrated run has not settled below 0.5 px when the episode ends.
 
-    python -m benchmarks.figures.tracking [--out docs/img/planned_ibvs_tracking.png]
-    python -m benchmarks.figures.tracking --table [--env vs_env/EyeInHand-v0]   # the README's roll table
+    python -m benchmarks.studies.figures.tracking [--out docs/img/planned_ibvs_tracking.png]
+    python -m benchmarks.studies.figures.tracking --table [--env vs_env/EyeInHand-v0]   # the README's roll table
 """
 
 from __future__ import annotations

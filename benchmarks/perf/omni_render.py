@@ -1,9 +1,9 @@
 """Rendered catadioptric images: frame time, accuracy, face resolution and the disc-centre bias.
 
-``run()`` returns a dict of figures; ``python -m benchmarks.perf_omni_render`` prints it as JSON
+``run()`` returns a dict of figures; ``python -m benchmarks.perf.omni_render`` prints it as JSON
 and the tables as Markdown. The camera is the env's default unified camera (640x480, xi = 0.8,
 120° vertical field of view), the scene the lines4 target on the table, the poses the tests'
-(:mod:`benchmarks.omni_scenes`: the env's desired-pose sampler, turned by up to 70° about the camera centre).
+(:mod:`benchmarks.studies.omni_scenes`: the env's desired-pose sampler, turned by up to 70° about the camera centre).
 
 * frame time: :class:`OmniRenderer` against one pinhole TinyRenderer frame of the same size
   (the env's default pinhole, 60° vertical field of view) at the same poses, interleaved in the
@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from benchmarks import omni_scenes
+from benchmarks.studies import omni_scenes
 from vs_env.cameras import fov_intrinsics
 from vs_env.perception import SphereFeatureDetector, pixel_solid_angles
 from vs_env.sim.omni_rendering import OmniRenderer

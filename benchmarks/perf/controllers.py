@@ -14,7 +14,7 @@ For every registered controller:
   ``numpy_pinv_stack_us_per_env``: ``np.linalg.pinv`` of a (batch, 16, 6)
   stack, per matrix, the floor of the batched act.
 
-    python -m benchmarks.perf_controllers
+    python -m benchmarks.perf.controllers
 """
 
 from __future__ import annotations

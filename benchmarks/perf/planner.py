@@ -4,7 +4,7 @@ Side by side in one run with the per-sample baseline a user would write without
 the closed form: for each instant build the pose with scipy's Rotation and
 project the (known!) 3D points, differentiating by central differences.
 
-    python -m benchmarks.perf_planner
+    python -m benchmarks.perf.planner
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from benchmarks.timing import best_time
+from benchmarks.perf.timing import best_time
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
 from vs_env.planning.scenes import random_scene

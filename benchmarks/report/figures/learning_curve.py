@@ -1,6 +1,6 @@
 """The learning curves of the shipped policies: default-suite success and tracking error against env steps.
 
-    python -m benchmarks.figures.learning_curve [--out docs/img/learning_curve.png]
+    python -m benchmarks.report.figures.learning_curve [--out docs/img/learning_curve.png]
 
 Reads the evaluation records that ``vs-train --eval-every`` wrote and that ship
 beside each policy (``controllers/policies/<name>.eval.csv``); the dashed line
@@ -19,7 +19,7 @@ from controllers.learned import POLICY_DIR
 CURVES = {"residual-ppo": "residual_ppo.eval.csv", "ppo": "ppo.eval.csv"}
 
 
-def _read(path):
+def read_eval_csv(path):
     with open(path, newline="") as f:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
@@ -40,7 +40,7 @@ def main(argv=None):
         path = os.path.join(POLICY_DIR, fname)
         if not os.path.exists(path):
             continue
-        rows = _read(path)
+        rows = read_eval_csv(path)
         steps = [r["steps"] / 1e3 for r in rows]
         ax1.plot(steps, [r["success_rate"] for r in rows], "o-", label=name)
         ax2.semilogy(steps, [r["mean_tracking_error_px_median"] for r in rows], "o-", label=name)

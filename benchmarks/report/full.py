@@ -1,6 +1,6 @@
 """Run every suite and write one benchmark report (Markdown) with each suite's tables and paired verdicts.
 
-    python -m benchmarks.full_report --out docs/results [--suites default,roll,...|default@v1,...] [--controllers all]
+    python -m benchmarks.report.full --out docs/results [--suites default,roll,...|default@v1,...] [--controllers all]
 
 Each suite's raw outputs (episodes.csv, summary.json, summary.md, figures) go to
 ``OUT/suites/NAME@vN/``; the combined report is ``OUT/benchmark.md``. Per suite it
@@ -16,10 +16,10 @@ import argparse
 import os
 import time
 
-from benchmarks.report import comparison_table, feasibility_table, markdown_table, representative_episodes, \
+from benchmarks.report.summary import comparison_table, feasibility_table, markdown_table, representative_episodes, \
     write_figures, write_summary
-from benchmarks.runner import check_specs, record_trajectories, resolve_controllers, run_benchmark
-from benchmarks.suites import SUITES, get_suite
+from benchmarks.run.runner import check_specs, record_trajectories, resolve_controllers, run_benchmark
+from benchmarks.run.suites import SUITES, get_suite
 
 
 def main(argv=None):
@@ -35,14 +35,14 @@ def main(argv=None):
     specs = resolve_controllers(a.controllers.split(","))
     check_specs(specs)
     suites = [get_suite(n) for n in a.suites.split(",")]
-    command = "python -m benchmarks.full_report --out " + a.out + (
+    command = "python -m benchmarks.report.full --out " + a.out + (
         "" if a.suites == ",".join(SUITES) else f" --suites {a.suites}")
     parts = ["# vs-env benchmark report", "",
              f"Seed {a.seed}, controllers: {', '.join(s.name for s in specs)}. Reproduce with `{command}` "
              "(or one suite with `vs-bench --suite NAME@vN`; compare two agents of finished runs with "
              "`vs-bench compare A B --out DIR...`).", "",
              "Every success rate has its Wilson 95% interval and every median its bootstrap 95% interval "
-             "(`benchmarks/stats.py`). Episodes an agent could not run (`controller_error`) count as failures and "
+             "(`benchmarks/report/stats.py`). Episodes an agent could not run (`controller_error`) count as failures and "
              "are left out of the medians. Each suite ends with paired comparisons against `planned-ibvs` on the "
              "same episodes: McNemar's exact test on success, Wilcoxon signed-rank tests on the errors of the "
              "episodes both completed, and a verdict at 95% (success first, then final error; the deciding "

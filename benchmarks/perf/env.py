@@ -1,6 +1,6 @@
 """Speed of the environments: steps per second, reset time, renderer limit, lifecycle leak check.
 
-``perf_env()`` returns a dict of figures; ``python -m benchmarks.perf_env`` prints it as JSON.
+``perf_env()`` returns a dict of figures; ``python -m benchmarks.perf.env`` prints it as JSON.
 
 * Steps per second are timed around ``env.step`` only (resets excluded and
   reported separately as ``reset_ms``), with small seeded random actions
@@ -11,7 +11,7 @@
   camera's own scene: what the rendered mode can at best approach.
 * ``PandaReach-v3`` (panda-gym) runs side by side, timed the same way, in an
   interpreter with panda-gym: ``$VS_PANDA_PYTHON``, else the venv that
-  ``vs-perf --panda-venv`` creates and caches (``benchmarks.panda_venv``;
+  ``vs-perf --panda-venv`` creates and caches (``benchmarks.perf.panda_venv``;
   panda-gym pins an older gymnasium, so it cannot share vs-env's environment).
   Otherwise the entry says why it is missing and how to get it.
 * ``lifecycle``: RSS growth over 1000 create/close cycles of an env that owns
@@ -55,7 +55,7 @@ def steps_per_second(env, n_steps: int, seed: int = 0, action_scale: float = 0.0
 _PANDA_SNIPPET = r"""
 import json, sys, time, numpy as np, gymnasium as gym, panda_gym
 sys.path.insert(0, {root!r})
-from benchmarks.perf_env import steps_per_second
+from benchmarks.perf.env import steps_per_second
 env = gym.make("PandaReach-v3")
 out = steps_per_second(env, {n})
 out["panda_gym"] = panda_gym.__version__
@@ -68,12 +68,12 @@ def panda_reach_steps_per_second(n_steps: int = 2000, create_venv: bool = False)
 
     ``create_venv``: build the cached panda-gym venv if there is none yet (``vs-perf --panda-venv``).
     """
-    from benchmarks.panda_venv import clean_env, panda_python
+    from benchmarks.perf.panda_venv import clean_env, panda_python
 
     python, source = panda_python(create=create_venv)
     if python is None:
         return {"unavailable": source}
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     proc = subprocess.run([python, "-c", _PANDA_SNIPPET.format(root=root, n=n_steps)], capture_output=True, text=True,
                           env=clean_env())
     if proc.returncode != 0:

@@ -3,7 +3,7 @@
 Episode j of a chunk is sub-env j, reset with the episode's own seed and options (so it is the
 episode the serial backend runs), stepped with the agent's batched ``act`` until every sub-env has
 ended (``autoreset_mode="disabled"``: an ended sub-env waits). The metrics come from the same
-:class:`~benchmarks.metrics.EpisodeRecorder` as the serial backend, fed each sub-env's row of the
+:class:`~benchmarks.run.metrics.EpisodeRecorder` as the serial backend, fed each sub-env's row of the
 observations and infos, so ``episodes.csv`` has the same successes, terminations and step counts,
 and float metrics equal to rounding (tested to 1e-6 relative).
 
@@ -19,7 +19,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from benchmarks.metrics import EpisodeRecorder, episode_metrics, plan_columns
+from benchmarks.run.metrics import EpisodeRecorder, episode_metrics, plan_columns
 
 __all__ = ["run_task_vector", "CHUNK"]
 
@@ -33,7 +33,7 @@ def _row(tree, i):
 
 
 def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict, keep: bool = False, fallback=None) -> list:
-    """Like :func:`benchmarks.runner.run_task`, on the native vector env (``(row, trajectory)`` per episode)."""
+    """Like :func:`benchmarks.run.runner.run_task`, on the native vector env (``(row, trajectory)`` per episode)."""
     import vs_env
 
     if env_id not in vs_env.VECTOR_ENV_IDS:

@@ -13,7 +13,7 @@ as in the seed's Fig. 6).
 image with the features detected on the sphere (:class:`SphereFeatureDetector`: disc centres,
 and the whole conics of the fitted great circles) over the analytic ones.
 
-    python -m benchmarks.figures.omni_rendered [--out docs/img/omni_rendered.png]
+    python -m benchmarks.studies.figures.omni_rendered [--out docs/img/omni_rendered.png]
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.figures.catadioptric import conic_arc  # noqa: E402
-from benchmarks import omni_scenes  # noqa: E402
+from benchmarks.studies.figures.catadioptric import conic_arc  # noqa: E402
+from benchmarks.studies import omni_scenes  # noqa: E402
 from vs_env.envs.scenarios import initial_from_desired  # noqa: E402
 from vs_env.geometry.se3 import inverse_pose, make_pose  # noqa: E402
 from vs_env.perception import SphereFeatureDetector  # noqa: E402

@@ -11,7 +11,7 @@ the segments' end points (whole conics, faint, at t = 0 and 1). The dashed circl
 camera's Z = 0 plane (points outside it have Z < 0). Both use q(t) = t (minimum
 energy, as in the seed's Fig. 6).
 
-    python -m benchmarks.figures.catadioptric [--out docs/img/catadioptric_paths.png]
+    python -m benchmarks.studies.figures.catadioptric [--out docs/img/catadioptric_paths.png]
 """
 
 from __future__ import annotations
