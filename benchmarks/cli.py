@@ -56,21 +56,30 @@ def _check_writable(path: str) -> str:
     return path
 
 
-def _controller_params(items) -> dict:
-    """``--set NAME:key=value`` (repeatable) -> {NAME: {key: typed value}}."""
-    from controllers import CONTROLLERS, parse_parameters
-
+def _set_items(items) -> dict:
+    """``--set LABEL:key=value`` (repeatable) -> {LABEL: ["key=value", ...]}."""
     raw: dict = {}
     for item in items or []:
         name, sep, kv = item.partition(":")
-        if not sep:
+        if not sep or "=" not in kv:
             raise ValueError(f"--set takes CONTROLLER:key=value, got {item!r}")
         raw.setdefault(name, []).append(kv)
+    return raw
+
+
+def _typed_params(specs, raw: dict) -> dict:
+    """{label: typed parameters} of this run's agents from ``--set`` strings (ValueError: unknown label or key)."""
+    from controllers import parse_parameters
+
+    by_label = {s.name: s for s in specs}
     out = {}
-    for name, kvs in raw.items():
-        if name not in CONTROLLERS:
-            raise ValueError(f"--set names unknown controller {name!r}; valid choices: {', '.join(CONTROLLERS)}")
-        out[name] = parse_parameters(name, kvs)
+    for label, kvs in raw.items():
+        if label not in by_label:
+            raise ValueError(f"--set names {label!r}, which is not in this run (controllers: {', '.join(by_label)})")
+        f = by_label[label].factory()
+        if f is None:
+            raise ValueError(f"--set {label}: this agent is an object, its parameters are set when it is built")
+        out[label] = parse_parameters(f, kvs)
     return out
 
 
@@ -87,9 +96,14 @@ def bench_main(argv=None):
                     help=f"one of: {', '.join(SUITES)} (newest version; default: default), or NAME@vN for an older "
                          "version, e.g. default@v1 to reproduce results made with it")
     ap.add_argument("--controllers", default="all",
-                    help="comma-separated controller names and/or SB3 policy .zip paths (default: all registered + shipped policies)")
+                    help="comma-separated agents: registered names, SB3 policy .zip paths, plug-ins pkg.module:Class or "
+                         "path/agent.py:Class or an installed entry point's name, each optionally label=...; "
+                         "default: all registered + shipped policies (--list shows every agent)")
     ap.add_argument("--set", action="append", metavar="CONTROLLER:key=value",
-                    help="a parameter of a controller of this run (repeatable)")
+                    help="a parameter of an agent of this run, by its label (repeatable)")
+    ap.add_argument("--list", action="store_true",
+                    help="list every agent (registered, shipped, installed plug-ins, and those of --controllers) with "
+                         "its parameters, and exit")
     ap.add_argument("--env", default=None, help="a vs_env id overriding the suite's (same observation space)")
     ap.add_argument("--episodes", type=int, default=None,
                     help="run the suite's first N episodes (a balanced subset); N may not exceed the suite's size "
@@ -118,10 +132,16 @@ def bench_main(argv=None):
 
 def _bench(a):
     import vs_env
+    from benchmarks.evaluation import evaluate_all
     from benchmarks.report.summary import write_figures, write_summary
-    from benchmarks.run.runner import BACKENDS, check_specs, record_trajectories, resolve_controllers, run_benchmark
+    from benchmarks.run.agents import describe_agents, resolve_controllers
+    from benchmarks.run.runner import BACKENDS, record_trajectories
     from benchmarks.run.suites import get_suite
 
+    if a.list:
+        given = [] if a.controllers == "all" else [c for c in a.controllers.split(",") if c.strip()]
+        print(describe_agents(given))
+        return 0
     suite = get_suite(a.suite)
     if a.backend not in BACKENDS + ("auto",):
         raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}, auto")
@@ -129,26 +149,22 @@ def _bench(a):
         raise ValueError(f"unknown env {a.env!r}: vs-bench runs vs_env ids only; valid choices: {', '.join(vs_env.ENV_IDS)}")
     if a.workers is not None and a.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {a.workers}")
-    suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes before anything runs
-    params = _controller_params(a.set)
-    specs = resolve_controllers(a.controllers.split(","), params)
-    names = [s.name for s in specs]
-    stray = [n for n in params if n not in names]
-    if stray:
-        raise ValueError(f"--set names {stray[0]!r}, which is not in this run (controllers: {', '.join(names)})")
-    check_specs(specs)
+    suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes or --seed before anything runs
+    raw = _set_items(a.set)
+    specs = resolve_controllers(a.controllers.split(","))
+    params = _typed_params(specs, raw)
     _check_writable(a.out)
     env_id = a.env or suite.env_id
-    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     try:
-        rows = run_benchmark(suite, specs, a.out, a.episodes, a.seed, a.backend, a.workers, env_id, a.address,
-                             progress=not a.quiet, repair=a.repair)
+        run = evaluate_all(specs, suite, a.episodes, a.backend, a.seed, workers=a.workers, env_id=env_id, params=params,
+                           out=a.out, ray_address=a.address, progress=not a.quiet, repair=a.repair)
     except OSError as exc:
         raise ValueError(f"cannot write to output folder {a.out!r}: {exc.strerror or exc}") from None
-    wall = time.perf_counter() - t0
+    rows, specs, wall = run.rows, run.specs, run.wall_s
     n_eps = len(suite.episodes(a.episodes, a.seed))
     doc = write_summary(a.out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
-    written = ["summary.json", "summary.md", "episodes.csv"]
+    written = ["summary.json", "summary.md", "episodes.csv", "timing.json"]
     if not a.no_figures:
         from benchmarks.report.summary import representative_episodes
 
@@ -159,10 +175,28 @@ def _bench(a):
         wall_fig = time.perf_counter() - t1
     from benchmarks.report.summary import summary_markdown
 
+    _write_timing(a.out, rows, wall, None if a.no_figures else wall_fig, load0)
     print(summary_markdown(doc["controllers"], rows, suite.key, env_id, a.seed))
     figs = "" if a.no_figures else f", figures {wall_fig:.1f} s"
     print(f"\n{len(rows)} episodes in {wall:.1f} s{figs}; results in {a.out}/ ({', '.join(written)})")
     return 0
+
+
+def _write_timing(out: str, rows, wall: float, figures_s, load0: float) -> None:
+    """``timing.json``: the run's wall time, the figures', each agent's summed episode time and the machine's load.
+
+    The load is the 1-minute load average at the start and at the end, and the number of cores:
+    on a shared machine a time means little without them (benchmarks/perf/main_job.py reads this).
+    """
+    per_agent: dict = {}
+    for r in rows:
+        per_agent[r["controller"]] = per_agent.get(r["controller"], 0.0) + float(r["wall_s"])
+    episodes = {n: sum(r["controller"] == n for r in rows) for n in per_agent}
+    doc = {"run_s": wall, "figures_s": figures_s, "episodes": len(rows), "cpus": os.cpu_count(),
+           "load_1min_start": load0, "load_1min_end": os.getloadavg()[0],
+           "agents": {n: {"episodes": episodes[n], "episode_s_sum": s} for n, s in per_agent.items()}}
+    with open(os.path.join(out, "timing.json"), "w") as f:
+        json.dump(doc, f, indent=2)
 
 
 def compare_main(argv=None):
@@ -184,7 +218,7 @@ def compare_main(argv=None):
 def compare_folders(a: str, b: str, folders) -> str:
     """Markdown: one row per folder (suite) comparing controllers ``a`` and ``b`` of its run."""
     from benchmarks.report.summary import compare_agents, verdict_text
-    from benchmarks.run.runner import load_rows
+    from benchmarks.run.results_file import load_rows
     from benchmarks.run.suites import get_suite
 
     lines = [f"A = `{a}`, B = `{b}`: McNemar's exact test on success (b = A succeeded where B failed, c = the reverse), "

@@ -1,14 +1,18 @@
 """Compare two ``vs-bench`` runs episode by episode: how far apart is every metric?
 
     python -m benchmarks.compare_runs RUN_A RUN_B            # folders written by vs-bench --out
-    python -m benchmarks.compare_runs RUN_A RUN_B --exact    # exit 1 unless bit-identical
+    python -m benchmarks.compare_runs RUN_A RUN_B --exact    # exit 1 unless the exact columns are identical
+    python -m benchmarks.compare_runs RUN_A RUN_B --bitwise  # exit 1 unless every column is bit-identical
     python -m benchmarks.compare_runs RUN_A RUN_B --json diff.json
 
 Rows of ``episodes.csv`` are matched by (controller, episode). For each numeric metric it reports
 how many rows are bit-identical, the largest absolute difference and the largest relative one,
 ``|a - b| / max(|a|, |b|)``; for the discrete outcomes (success, termination, steps, counts) how
 many episodes differ, and which. Wall-clock columns (``wall_s``) differ between any two runs and
-are left out. docs/reproducibility.md reports what this gives across BLAS kernels.
+are left out. ``--exact`` checks the columns that are exact across backends and BLAS kernels
+(:data:`benchmarks.run.results_file.EXACT_COLUMNS`: identity, outcome, counts, plan flags);
+``--bitwise`` every column, which holds between runs on one backend and one machine.
+docs/reproducibility.md reports what each gives.
 """
 
 from __future__ import annotations
@@ -20,11 +24,13 @@ import math
 import os
 import sys
 
+from benchmarks.run.results_file import EXACT_COLUMNS
+
 __all__ = ["load_episodes", "compare", "format_report", "main"]
 
 KEY = ("controller", "episode")
 TIMING = ("wall_s",)
-DISCRETE = ("label", "seed", "success", "termination", "steps", "visibility_loss_steps", "joint_limit_hits")
+DISCRETE = tuple(c for c in EXACT_COLUMNS if c not in KEY)
 
 
 def load_episodes(run_dir: str) -> dict[tuple[str, str], dict[str, str]]:
@@ -76,8 +82,9 @@ def compare(a: dict, b: dict) -> dict:
             max_abs = max(max_abs, d)
             max_rel = max(max_rel, d / max(abs(x), abs(y)))
         out["numeric"][c] = {"identical": same, "max_abs": max_abs, "max_rel": max_rel, "worst_episode": worst}
-    out["bit_identical"] = (not out["only_in_a"] and not out["only_in_b"]
-                            and all(v["differ"] == 0 for v in out["discrete"].values())
+    same_rows = not out["only_in_a"] and not out["only_in_b"]
+    out["exact_identical"] = same_rows and all(out["discrete"][c]["differ"] == 0 for c in DISCRETE if c in out["discrete"])
+    out["bit_identical"] = (same_rows and all(v["differ"] == 0 for v in out["discrete"].values())
                             and all(v["identical"] == len(keys) for v in out["numeric"].values()))
     return out
 
@@ -95,7 +102,9 @@ def format_report(res: dict, name_a: str = "A", name_b: str = "B") -> str:
     for c, v in res["discrete"].items():
         lines.append(f"{c:<26} {'same in all' if v['differ'] == 0 else str(v['differ']) + ' differ'}")
         lines += [f"    {e}" for e in v["episodes"][:10]]
-    lines += ["", "bit-identical (wall-clock columns aside): " + ("yes" if res.get("bit_identical") else "no")]
+    lines += ["", "exact columns identical (identity, outcome, counts, plan flags): "
+              + ("yes" if res.get("exact_identical") else "no"),
+              "bit-identical (wall-clock columns aside): " + ("yes" if res.get("bit_identical") else "no")]
     return "\n".join(lines)
 
 
@@ -104,7 +113,9 @@ def main(argv=None) -> int:
     ap.add_argument("run_a", help="a vs-bench --out folder (or its episodes.csv)")
     ap.add_argument("run_b", help="another one, of the same suite, seed and controllers")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    ap.add_argument("--exact", action="store_true", help="exit 1 unless the runs are bit-identical")
+    ap.add_argument("--exact", action="store_true",
+                    help="exit 1 unless the columns exact across backends (identity, outcome, counts, plan flags) are identical")
+    ap.add_argument("--bitwise", action="store_true", help="exit 1 unless every column but wall_s is bit-identical")
     a = ap.parse_args(argv)
     try:
         res = compare(load_episodes(a.run_a), load_episodes(a.run_b))
@@ -115,7 +126,9 @@ def main(argv=None) -> int:
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1, default=str)
-    return 1 if a.exact and not res.get("bit_identical") else 0
+    if a.bitwise and not res.get("bit_identical"):
+        return 1
+    return 1 if a.exact and not res.get("exact_identical") else 0
 
 
 if __name__ == "__main__":

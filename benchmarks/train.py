@@ -130,7 +130,8 @@ class _EnvFactory:
 
 def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy") -> dict:
     """Run a policy file on the default suite's first ``episodes`` episodes (free camera, serial) -> summary row."""
-    from benchmarks.run.runner import ControllerSpec, run_benchmark
+    from benchmarks.run.agents import ControllerSpec
+    from benchmarks.run.runner import run_benchmark
     from benchmarks.run.suites import get_suite
 
     suite = get_suite("default")

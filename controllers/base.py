@@ -35,7 +35,8 @@ from vs_env.cameras import Camera
 
 from controllers.contexts import ContextStack, EpisodeContext, split_infos
 
-__all__ = ["Agent", "ServoAgent", "EpisodeContext", "ContextStack", "adaptive_gain", "saturate", "split_infos"]
+__all__ = ["Agent", "ServoAgent", "EpisodeContext", "ContextStack", "adaptive_gain", "saturate", "split_infos",
+           "is_batched", "row_of", "RowByRowAgent"]
 
 
 def adaptive_gain(err_inf, gain_zero: float, gain_inf: float, slope_zero: float):
@@ -94,6 +95,8 @@ class Agent:
 
     #: Registry name (set by each controller class).
     name = "agent"
+    #: ``act`` takes a batch ``(B, 2N)`` and returns ``(B, 6)`` (see :func:`is_batched`).
+    batched = True
 
     def __init__(self, *, camera: Camera | None = None, d_star_hat: float | None = None):
         if camera is not None and not isinstance(camera, Camera):
@@ -249,6 +252,43 @@ class Agent:
             a = np.asarray(v, dtype=float)
             obs[k] = a if batched else a[None]
         return obs, batched
+
+
+def is_batched(agent) -> bool:
+    """Whether ``agent.act`` takes a batch of observations: its ``batched`` attribute (True for every :class:`Agent`)."""
+    return bool(getattr(agent, "batched", False))
+
+
+def row_of(tree, i: int):
+    """Sub-env i's entry of a Gymnasium vector observation or info (nested dicts of arrays); ``_mask`` keys left out."""
+    return {k: (row_of(v, i) if isinstance(v, dict) else v[i]) for k, v in tree.items() if not k.startswith("_")}
+
+
+class RowByRowAgent:
+    """A batch of single-episode agents: what runs an agent without a batched ``act`` on a vector env.
+
+    ``make()`` builds one agent per sub-env at the first ``reset``; each gets its own
+    row of the observations and of the reset info (all of it, not only the assumed
+    values) and acts on its own. The same actions as the agent gives in a single env,
+    one Python call per sub-env and step: slower than a batched ``act``.
+    """
+
+    batched = True
+
+    def __init__(self, make):
+        self._make = make
+        self.agents: list = []
+
+    def reset(self, observation, info) -> None:
+        n = len(np.asarray(observation["features"]))
+        if len(self.agents) != n:
+            self.agents = [self._make() for _ in range(n)]
+        started = np.asarray(info.get("_assumed_camera", np.ones(n, bool)), bool).reshape(-1)
+        for i in np.flatnonzero(started):
+            self.agents[i].reset(row_of(observation, i), row_of(info, i))
+
+    def act(self, observation) -> np.ndarray:
+        return np.stack([np.asarray(a.act(row_of(observation, i)), np.float32) for i, a in enumerate(self.agents)])
 
 
 class ServoAgent(Agent):

@@ -11,7 +11,9 @@ import pytest
 
 from benchmarks.run.metrics import planned_camera_centres
 from benchmarks.report.summary import markdown_table, summarise
-from benchmarks.run.runner import COLUMNS, read_rows, resolve_controllers, run_benchmark
+from benchmarks.run.agents import resolve_controllers
+from benchmarks.run.results_file import COLUMNS, read_rows
+from benchmarks.run.runner import run_benchmark
 from benchmarks.run.suites import SUITES, Suite, episode_seed, get_suite
 
 # A small suite: short episodes on the free camera, a roll and a general motion.
@@ -310,7 +312,7 @@ def test_ctrl_c_prints_one_line_and_the_run_resumes(backend, tmp_path):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "run the same command again to resume" in lines[0], err
     # What was saved is a valid file of complete rows.
-    from benchmarks.run.runner import load_rows
+    from benchmarks.run.results_file import load_rows
 
     rows, notes = load_rows(str(csv_path), get_suite("roll").episodes(), CONTROLLERS)
     assert rows and not notes and len(rows) < 400

@@ -32,7 +32,7 @@ def test_identical_runs_apart_from_wall_clock_are_bit_identical(runs, capsys):
     res = compare(load_episodes(a), load_episodes(a))
     assert res["bit_identical"] and res["numeric"]["final_error_px"]["identical"] == 2
     assert "wall_s" not in res["numeric"]  # timings always differ; not a result
-    assert main([a, a, "--exact"]) == 0
+    assert main([a, a, "--exact"]) == 0 and main([a, a, "--bitwise"]) == 0
 
 
 def test_differences_are_measured_per_metric(runs):
@@ -43,7 +43,9 @@ def test_differences_are_measured_per_metric(runs):
     assert fe["max_rel"] == pytest.approx(1e-9 / (0.5 + 1e-9), rel=1e-6) and fe["worst_episode"] == "ibvs#0"
     assert res["numeric"]["convergence_time_s"]["identical"] == 2  # nan == nan: neither converged
     assert all(v["differ"] == 0 for v in res["discrete"].values())
-    assert not res["bit_identical"] and main([a, b, "--exact"]) == 1 and main([a, b]) == 0
+    # A float metric 1e-9 apart: not bit-identical, but every column exact across backends agrees.
+    assert not res["bit_identical"] and res["exact_identical"]
+    assert main([a, b, "--bitwise"]) == 1 and main([a, b, "--exact"]) == 0 and main([a, b]) == 0
 
 
 def test_a_changed_outcome_is_listed(runs, tmp_path):
@@ -55,6 +57,7 @@ def test_a_changed_outcome_is_listed(runs, tmp_path):
     assert res["discrete"]["termination"]["episodes"] == ["ibvs#0: success vs feature_lost"]
     assert res["discrete"]["steps"]["differ"] == 1
     assert res["numeric"]["convergence_time_s"]["max_abs"] == float("inf")  # converged in one run only
+    assert not res["exact_identical"] and main([a, c, "--exact"]) == 1
 
 
 def test_a_folder_without_episodes_is_a_clear_error(tmp_path, capsys):

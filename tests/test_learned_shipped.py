@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 import vs_env  # noqa: F401
-from benchmarks.run.runner import ControllerSpec, resolve_controllers, run_benchmark
+from benchmarks.run.agents import ControllerSpec, resolve_controllers
+from benchmarks.run.runner import run_benchmark
 from benchmarks.run.suites import get_suite
 from controllers.learned import LearnedAgent, shipped_policies
 

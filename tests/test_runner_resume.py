@@ -13,7 +13,9 @@ import shutil
 import pytest
 
 from benchmarks.report.summary import summarise
-from benchmarks.run.runner import COLUMNS, DamagedResults, load_rows, read_rows, resolve_controllers, run_benchmark
+from benchmarks.run.agents import resolve_controllers
+from benchmarks.run.results_file import COLUMNS, DamagedResults, load_rows, read_rows
+from benchmarks.run.runner import run_benchmark
 from benchmarks.run.suites import Suite
 
 SMALL = Suite(

@@ -304,7 +304,8 @@ def test_learning_report_scores_every_seed_as_the_runner_does(vector_trained, tm
     import shutil
 
     from benchmarks import learning_report
-    from benchmarks.run.runner import ControllerSpec, run_benchmark
+    from benchmarks.run.agents import ControllerSpec
+    from benchmarks.run.runner import run_benchmark
     from benchmarks.report.stats import iqm
     from benchmarks.run.suites import get_suite
 

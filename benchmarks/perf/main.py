@@ -27,7 +27,8 @@ def bench_throughput(episodes: int = 20, workers: int | None = None) -> dict:
     The process pool starts fresh interpreters (spawn), which costs about a second each, so
     it pays off from a few dozen episodes on; the figure includes that start-up.
     """
-    from benchmarks.run.runner import resolve_controllers, run_benchmark
+    from benchmarks.run.agents import resolve_controllers
+    from benchmarks.run.runner import run_benchmark
     from benchmarks.run.suites import get_suite
 
     suite, specs = get_suite("default"), resolve_controllers(["planned-ibvs", "ibvs"])

@@ -18,7 +18,8 @@ import time
 
 from benchmarks.report.summary import comparison_table, feasibility_table, markdown_table, representative_episodes, \
     write_figures, write_summary
-from benchmarks.run.runner import check_specs, record_trajectories, resolve_controllers, run_benchmark
+from benchmarks.run.agents import check_specs, resolve_controllers
+from benchmarks.run.runner import record_trajectories, run_benchmark
 from benchmarks.run.suites import SUITES, get_suite
 
 

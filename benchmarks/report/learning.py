@@ -76,7 +76,7 @@ def summarise(results: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    from benchmarks.run.runner import ControllerSpec
+    from benchmarks.run.agents import ControllerSpec
     from benchmarks.report.stats import compare_paired, paired_difference_interval, wilson_interval
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -14,7 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from vs_env.geometry.se3 import inverse_pose
 
-__all__ = ["EpisodeRecorder", "episode_metrics", "METRICS", "COUNTS", "planned_camera_centres"]
+__all__ = ["EpisodeRecorder", "episode_metrics", "METRICS", "COUNTS", "planned_camera_centres", "camera_centres",
+           "squared_norms"]
 
 #: Metric columns of episodes.csv, in order (plus the identity columns of the runner).
 METRICS = (
@@ -69,14 +70,13 @@ class EpisodeRecorder:
         self.steps = 0
 
     def _centre(self, gt) -> np.ndarray:
-        """Camera centre in the desired camera frame F*: c*Mc = c*Mo oMc."""
-        return (self.cdMo @ inverse_pose(np.asarray(gt["cMo"], float)))[:3, 3].copy()
+        return camera_centres(self.cdMo, np.asarray(gt["cMo"], float))
 
     def step(self, action, obs, info):
         gt = info["ground_truth"]
         self.steps += 1
         a = np.asarray(action, float)
-        self.effort += float(np.dot(a, a)) * self.dt
+        self.effort += float(squared_norms(a)) * self.dt
         self.err.append(float(info["error_px"]))
         self.trk.append(float(info["tracking_error_px"]))
         self.zmin.append(float(np.min(gt["depths"])))
@@ -111,6 +111,35 @@ class EpisodeRecorder:
 def _max_point_dist(a, b) -> float:
     d = (np.asarray(a, float) - np.asarray(b, float)).reshape(-1, 2)
     return float(np.sqrt((d * d).sum(axis=1)).max())
+
+
+def _dot3(a, b):
+    # Written out, element by element: the same bits for one pose and for any batch of them
+    # (a BLAS dot or a batched matmul may sum in another order), so the serial and vector
+    # backends measure the same path from the same poses.
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def camera_centres(cdMo, cMo) -> np.ndarray:
+    """Camera centres in the desired frame F*, (..., 3): the translation of ``c*Mc = c*Mo (cMo)^-1``.
+
+    With ``cMo = (R, t)``, ``(cMo)^-1 = (R^T, -R^T t)``, so the centre is ``c*R_o (-R^T t) + c*t_o``.
+    ``cdMo`` (4, 4) or (..., 4, 4), ``cMo`` (..., 4, 4).
+    """
+    cdMo, cMo = np.asarray(cdMo, float), np.asarray(cMo, float)
+    R, t = cMo[..., :3, :3], cMo[..., :3, 3]
+    o = -np.stack([_dot3(R[..., :, j], t) for j in range(3)], axis=-1)  # -R^T t: the centre in the target frame
+    A = cdMo[..., :3, :3]
+    return np.stack([_dot3(A[..., i, :], o) for i in range(3)], axis=-1) + cdMo[..., :3, 3]
+
+
+def squared_norms(a) -> np.ndarray:
+    """``sum_k a_k^2`` over the last axis, summed left to right (the same bits for one action and a batch)."""
+    a = np.asarray(a, float)
+    out = a[..., 0] * a[..., 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., k] * a[..., k]
+    return out
 
 
 def planned_camera_centres(cMo0, cdMo, n: int = 201) -> np.ndarray:

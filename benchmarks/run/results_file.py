@@ -22,7 +22,7 @@ import numpy as np
 from benchmarks.run.metrics import COUNTS, METRICS
 from benchmarks.run.suites import Episode
 
-__all__ = ["COLUMNS", "ID_COLUMNS", "PLAN_COLUMNS", "FAILED_RUNS", "DamagedResults", "load_rows", "read_rows",
+__all__ = ["COLUMNS", "EXACT_COLUMNS", "ID_COLUMNS", "PLAN_COLUMNS", "FAILED_RUNS", "DamagedResults", "load_rows", "read_rows",
            "write_atomic", "csv_text", "canonical", "format_value"]
 
 ID_COLUMNS = ("controller", "episode", "label", "seed")
@@ -30,6 +30,11 @@ ID_COLUMNS = ("controller", "episode", "label", "seed")
 #: the env does not report it.
 PLAN_COLUMNS = ("plan_ok", "plan_in_image", "plan_max_v_ratio", "plan_max_w_ratio", "plan_joints_ok")
 COLUMNS = ID_COLUMNS + METRICS + PLAN_COLUMNS + ("error", "wall_s")
+#: Columns that are the same on every backend (serial, process, Ray, vector) and under every BLAS kernel:
+#: the episode's identity, its outcome, its counts and the plan's flags. The float metrics agree to about
+#: 1e-11 px between the single env and the vector env (docs/reproducibility.md), so are not in this list.
+EXACT_COLUMNS = ID_COLUMNS + ("success", "termination", "steps", "visibility_loss_steps", "joint_limit_hits",
+                              "plan_ok", "plan_in_image", "plan_joints_ok", "error")
 #: Terminations of episodes whose metrics were never measured: counted as failures, left out of medians.
 FAILED_RUNS = ("controller_error", "scenario_error")
 

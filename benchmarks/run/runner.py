@@ -24,114 +24,19 @@ import os
 import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from benchmarks.run.metrics import METRICS, EpisodeRecorder, episode_metrics, plan_columns
-from benchmarks.run.results_file import (COLUMNS, FAILED_RUNS, PLAN_COLUMNS, DamagedResults, canonical, csv_text,
-                                         load_rows, read_rows, write_atomic)
+from benchmarks.run.results_file import DamagedResults, canonical, csv_text, load_rows, write_atomic
+from benchmarks.run.agents import ControllerSpec
 from benchmarks.run.suites import Episode, Suite
 
-__all__ = ["ControllerSpec", "resolve_controllers", "check_specs", "run_benchmark", "run_task", "record_trajectories",
-           "load_rows", "read_rows", "DamagedResults", "BACKENDS", "COLUMNS", "PLAN_COLUMNS", "FAILED_RUNS"]
+__all__ = ["run_benchmark", "run_task", "record_trajectories", "BACKENDS"]
 
 BACKENDS = ("serial", "process", "ray", "vector")
 #: Largest number of episodes per task: bounds what a Ctrl-C can lose and how often the file is checkpointed.
 MAX_CHUNK = 25
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A controller to benchmark: a registered name with parameters, or an SB3 policy file."""
-
-    name: str
-    kind: str = "registered"  # "registered" | "policy"
-    params: dict = field(default_factory=dict)
-    path: str | None = None
-
-    def make(self):
-        if self.kind == "policy":
-            from controllers.learned import LearnedAgent
-
-            return LearnedAgent(self.path, **self.params)
-        from controllers import make_controller
-
-        return make_controller(self.name, **self.params)
-
-
-def resolve_controllers(names, params: dict | None = None) -> list[ControllerSpec]:
-    """Controller specs from names and/or ``.zip`` policy paths (ValueError names the choices).
-
-    ``params`` maps a controller name to its keyword parameters. ``"all"`` means
-    every registered controller plus the shipped learned policies that exist.
-    """
-    from controllers import CONTROLLERS
-
-    params = params or {}
-    out: list[ControllerSpec] = []
-    for raw in names:
-        name = raw.strip()
-        if not name:
-            continue
-        if name == "all":
-            out.extend(resolve_controllers(list(CONTROLLERS) + _shipped_policy_names(), params))
-            continue
-        if name.endswith(".zip") or os.sep in name:
-            if not os.path.isfile(name) or not os.access(name, os.R_OK):
-                raise ValueError(f"cannot read policy file {name!r}; give a readable SB3 .zip, or one of: {', '.join(CONTROLLERS)}")
-            label = os.path.splitext(os.path.basename(name))[0]
-            out.append(ControllerSpec(label, "policy", dict(params.get(label, {})), os.path.abspath(name)))
-            continue
-        shipped = _shipped_policies()
-        if name in shipped:
-            out.append(ControllerSpec(name, "policy", dict(params.get(name, {})), shipped[name]))
-            continue
-        if name not in CONTROLLERS:
-            valid = list(CONTROLLERS) + list(shipped) + ["all", "<path/to/policy.zip>"]
-            raise ValueError(f"unknown controller {name!r}; valid choices: {', '.join(valid)}")
-        out.append(ControllerSpec(name, "registered", dict(params.get(name, {}))))
-    seen, unique = set(), []
-    for s in out:
-        if s.name not in seen:
-            seen.add(s.name)
-            unique.append(s)
-    if not unique:
-        raise ValueError("no controller given")
-    return unique
-
-
-def _shipped_policies() -> dict:
-    try:
-        from controllers.learned import shipped_policies
-    except ImportError:
-        return {}
-    return shipped_policies()
-
-
-def _shipped_policy_names() -> list:
-    return list(_shipped_policies())
-
-
-def check_specs(specs: list[ControllerSpec]) -> None:
-    """Build every user-given agent once, so a bad parameter or a rejected policy file fails before any output.
-
-    Shipped policies are the project's own, tested files: loading them here would only add
-    torch's import time to every run, so they are checked by their workers.
-    """
-    from controllers.learned import shipped_policies
-
-    shipped = set(shipped_policies().values())
-    for s in specs:
-        if s.kind == "policy" and s.path in shipped:
-            continue
-        try:
-            s.make()
-        except ValueError as exc:
-            msg = " ".join(str(exc).split())
-            if s.kind == "policy" and os.path.basename(s.path) not in msg:
-                msg = f"policy {s.path!r} rejected: {msg}"
-            raise ValueError(msg) from None
 
 
 # -- one task ------------------------------------------------------------------------------
@@ -259,7 +164,8 @@ def run_benchmark(
     eps = suite.episodes(episodes, seed)
     config = {
         "suite": suite.name, "suite_version": suite.version, "env_id": env_id, "env_kwargs": suite.env_kwargs,
-        "seed": seed, "episodes": len(eps), "controllers": [asdict(s) for s in specs],
+        "seed": seed, "episodes": len(eps), "controllers": [s.describe() for s in specs],
+        "episode_seeds": [e.seed for e in eps],
     }
     config = json.loads(json.dumps(config))
     cfg_path, csv_path = os.path.join(out_dir, "run.json"), os.path.join(out_dir, "episodes.csv")
@@ -318,7 +224,9 @@ def _merge_config(cfg_path: str, new: dict, out_dir: str) -> dict:
             raise ValueError
     except (ValueError, UnicodeDecodeError):
         raise DamagedResults(f"{cfg_path} is not a run description (damaged?): start a new folder with --out") from None
-    same = {k: v for k, v in old.items() if k != "controllers"} == {k: v for k, v in new.items() if k != "controllers"}
+    # episode_seeds follow from the rest (and older run.json files lack them).
+    skip = ("controllers", "episode_seeds")
+    same = {k: v for k, v in old.items() if k not in skip} == {k: v for k, v in new.items() if k not in skip}
     old_specs = {c["name"]: c for c in old.get("controllers", [])}
     clash = [c["name"] for c in new["controllers"] if c["name"] in old_specs and old_specs[c["name"]] != c]
     if not same or clash:

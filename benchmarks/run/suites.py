@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Suite", "Episode", "SUITES", "SUITE_VERSIONS", "get_suite", "episode_seed"]
+__all__ = ["Suite", "Episode", "SUITES", "SUITE_VERSIONS", "get_suite", "episode_seed", "check_seed", "SEED_LIMIT"]
 
 ROLL = (0.0, 0.0, 1.0)
 
@@ -69,6 +69,7 @@ class Suite:
 
     def episodes(self, n: int | None = None, seed: int = 0) -> list[Episode]:
         """The first ``n`` episodes (default: all of them); more than the suite holds is refused."""
+        check_seed(seed)
         n = self.n_default if n is None else int(n)
         if n < 1:
             raise ValueError(f"--episodes must be >= 1, got {n}")
@@ -82,8 +83,21 @@ class Suite:
         return out
 
 
+#: Run seeds are 32-bit: a larger or negative one is refused, never wrapped onto another run's episodes.
+SEED_LIMIT = 2**32
+
+
+def check_seed(seed) -> int:
+    """``seed`` as an int in [0, 2^32); ValueError naming it otherwise."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"--seed must be an integer in [0, 2^32), got {seed!r}")
+    if not 0 <= int(seed) < SEED_LIMIT:
+        raise ValueError(f"--seed must be an integer in [0, 2^32) = [0, {SEED_LIMIT - 1}], got {seed}")
+    return int(seed)
+
+
 def episode_seed(suite: str, version: int, index: int, seed: int) -> int:
-    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(suite.encode()), int(version), int(index)])
+    ss = np.random.SeedSequence([check_seed(seed), zlib.crc32(suite.encode()), int(version), int(index)])
     return int(ss.generate_state(1, np.uint32)[0])
 
 

@@ -15,21 +15,18 @@ backend (``fallback``, the runner's ``run_task``), whose rows are the reference 
 from __future__ import annotations
 
 import time
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
 
-from benchmarks.run.metrics import EpisodeRecorder, episode_metrics, plan_columns
+from benchmarks.run.metrics import EpisodeRecorder, camera_centres, episode_metrics, plan_columns, squared_norms
+from controllers.base import RowByRowAgent, is_batched, row_of
 
 __all__ = ["run_task_vector", "CHUNK"]
 
 #: Sub-envs per vector env: the batch the agent acts on.
 CHUNK = 256
-
-
-def _row(tree, i):
-    """Sub-env i's entry of a Gymnasium vector info (nested dicts of arrays)."""
-    return {k: (_row(v, i) if isinstance(v, dict) else v[i]) for k, v in tree.items() if not k.startswith("_")}
 
 
 def run_task_vector(spec, episodes, env_id: str, env_kwargs: dict, keep: bool = False, fallback=None) -> list:
@@ -63,9 +60,13 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled", **env_kwargs)
     obs, info = venv.reset(seed=[ep.seed for ep in chunk], options={"episodes": [dict(ep.options) for ep in chunk]})
     view = SimpleNamespace(unwrapped=SimpleNamespace(config=venv.config, robot=None))
-    infos0 = [_row(info, j) for j in range(n)]
-    recs = [EpisodeRecorder(view, _row(obs, j), infos0[j], keep) for j in range(n)]
+    infos0 = [row_of(info, j) for j in range(n)]
+    recs = [EpisodeRecorder(view, row_of(obs, j), infos0[j], keep) for j in range(n)]
     agent = spec.make()
+    if not is_batched(agent):
+        warnings.warn(f"agent {spec.name!r} has no batched act (its class sets no batched = True): the vector backend "
+                      "runs it one sub-env at a time, slower than a batched act", RuntimeWarning, stacklevel=2)
+        agent = RowByRowAgent(spec.make)
     try:
         agent.reset(obs, info)
     except ValueError as exc:
@@ -89,14 +90,14 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
         err.append(info["error_px"].astype(float))
         trk.append(info["tracking_error_px"].astype(float))
         zmin.append(np.min(gt["depths"], axis=1))
-        centres.append((cdMo @ np.linalg.inv(gt["cMo"]))[:, :3, 3])
+        centres.append(camera_centres(cdMo, gt["cMo"]))
         vis_ok.append(np.min(obs["visible"], axis=1) >= 1.0)
         a64 = np.asarray(actions, float)
-        effort += np.where(live, np.einsum("bi,bi->b", a64, a64) * dt, 0.0)
+        effort += np.where(live, squared_norms(a64) * dt, 0.0)
         last_term[live] = info["termination"][live]
         live_steps.append(live)
         for j in np.flatnonzero(live & np.array([r.keep for r in recs])):
-            recs[j].step(actions[j], _row(obs, j), _row(info, j))
+            recs[j].step(actions[j], row_of(obs, j), row_of(info, j))
         ended |= terminated | truncated
     L = np.array(live_steps)
     E, Tk, Zm, C, V = (np.array(x) for x in (err, trk, zmin, centres, vis_ok))

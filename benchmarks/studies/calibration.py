@@ -17,6 +17,9 @@ import os
 
 import numpy as np
 
+from scipy import stats
+
+from benchmarks.report.stats import wilson_interval
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
 from vs_env.planning.scenes import random_scene
@@ -53,26 +56,58 @@ def run(n_scenes: int = 200, seed: int = 0) -> dict:
             devs.append(np.linalg.norm(path.points(t_mid) - true.points(t_mid), axis=-1).ravel())
             ends.append(max(np.abs(path.points(0.0) - sc.initial).max(), np.abs(path.points(1.0) - sc.desired).max()))
         d = np.concatenate(devs) if devs else np.array([np.nan])
+        lo, hi = wilson_interval(refused, n_scenes)
         out[label] = {
             "scenes": n_scenes,
             "refused": refused,
+            "refused_ci": [lo, hi],
             "median_px": float(np.median(d)),
+            "median_ci_px": scene_bootstrap_interval(devs, 50, seed),
             "p90_px": float(np.percentile(d, 90)),
+            "p90_ci_px": scene_bootstrap_interval(devs, 90, seed),
             "max_px": float(d.max()),
             "end_point_error_px": float(max(ends)) if ends else float("nan"),
         }
     return out
 
 
+def scene_bootstrap_interval(per_scene: list, q: float, seed: int = 0, n_resamples: int = 2000) -> list:
+    """95% percentile-bootstrap interval of the pooled ``q``-th percentile, resampling whole scenes.
+
+    The deviations of one scene (its points at 11 instants) are not independent of each other;
+    the scenes are. So the bootstrap draws scenes with replacement and pools their deviations
+    (a cluster bootstrap, on scipy.stats.bootstrap).
+    """
+    if len(per_scene) < 2:
+        return [float("nan"), float("nan")]
+    sizes = {len(d) for d in per_scene}
+    D = np.stack(per_scene) if len(sizes) == 1 else None
+    if D is None:
+        raise ValueError("every scene must give the same number of deviations")
+
+    def stat(idx, axis=-1):
+        return np.percentile(D[idx.astype(int)].reshape(idx.shape[:-1] + (-1,)), q, axis=-1)
+
+    res = stats.bootstrap((np.arange(len(D), dtype=float),), stat, n_resamples=n_resamples, method="percentile",
+                          vectorized=True, batch=100, random_state=np.random.default_rng(seed))
+    return [float(res.confidence_interval.low), float(res.confidence_interval.high)]
+
+
 def to_markdown(res: dict) -> str:
     lines = [
-        "| error in K-hat | median deviation (px) | 90th percentile (px) | max (px) | end-point error (px) | plans refused |",
+        "| error in K-hat | median deviation (px) [95% CI] | 90th percentile (px) [95% CI] | max (px) | end-point error (px) "
+        "| plans refused [95% CI] |",
         "|---|---|---|---|---|---|",
     ]
     for label, r in res.items():
+        (m0, m1), (p0, p1), (r0, r1) = r["median_ci_px"], r["p90_ci_px"], r["refused_ci"]
         lines.append(
-            f"| {label} | {r['median_px']:.1f} | {r['p90_px']:.1f} | {r['max_px']:.0f} | {r['end_point_error_px']:.1e} | {r['refused']}/{r['scenes']} |"
+            f"| {label} | {r['median_px']:.1f} [{m0:.1f}, {m1:.1f}] | {r['p90_px']:.1f} [{p0:.1f}, {p1:.1f}] | "
+            f"{r['max_px']:.0f} | {r['end_point_error_px']:.1e} | {r['refused']}/{r['scenes']} "
+            f"[{100 * r0:.0f}%, {100 * r1:.0f}%] |"
         )
+    lines += ["", "Intervals: the median and the 90th percentile by a bootstrap over scenes (2,000 resamples of the "
+              "200 scenes, each scene's deviations pooled); the refusals by Wilson's score interval."]
     return "\n".join(lines)
 
 
