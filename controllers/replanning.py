@@ -321,7 +321,34 @@ class ReplanningPlannedIBVS(PlannedIBVS):
 
     # -- the law ----------------------------------------------------------------------------------
 
-    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+    def twists(self, stack, obs: dict) -> np.ndarray:
+        """The tracking law of :class:`PlannedIBVS` on the whole batch, each row on its agent's own reference.
+
+        The references (and the re-plan decisions, each sub-env's own plan object) are made
+        sub-env by sub-env; the law itself, whose stacked interaction matrices and
+        pseudo-inverses are the cost of a step, runs once on the batch.
+        """
+        refs = []
+        for i, ctx in enumerate(stack.contexts):
+            ctx.steps = int(stack.steps[i])  # this episode's acts so far, as the plan's clock
+            refs.append(self.reference_of(ctx, {k: v[i] for k, v in obs.items()}))
+        mine = dict(obs)
+        mine["reference"] = np.stack([r[0].reshape(-1) for r in refs])
+        mine["reference_velocity"] = np.stack([r[1].reshape(-1) for r in refs])
+        mine["reference_depth"] = np.stack([np.asarray(r[2], float) for r in refs])
+        if any(r[3] is not None for r in refs):
+            # Rows without a distance (pinhole plans) keep the env's: the law reads it for unified cameras only.
+            n = mine["reference_depth"].shape[1]
+            base = np.asarray(obs.get("reference_distance", np.full((len(refs), n), np.nan)), float)
+            mine["reference_distance"] = np.stack([base[i] if r[3] is None else np.asarray(r[3], float)
+                                                   for i, r in enumerate(refs)])
+        return super().twists(stack, mine)
+
+    def reference_of(self, ctx: EpisodeContext, obs: dict):
+        """One sub-env's reference ``(s_ref, ds_ref/dt, depth, distance or None)`` at this step, re-planning if due.
+
+        ``obs`` is the sub-env's unbatched observation; ``ctx.steps`` its acts so far.
+        """
         mem = ctx.memory
         s = point_features(obs, "features")
         n = len(s)
@@ -376,14 +403,7 @@ class ReplanningPlannedIBVS(PlannedIBVS):
                     mem["border_armed"] = False
                 res.clear()
 
-        s_ref, ds_ref, depth, dist = plan.reference(t)
-        mine = dict(obs)
-        mine["reference"] = s_ref.reshape(-1)
-        mine["reference_velocity"] = ds_ref.reshape(-1)
-        mine["reference_depth"] = depth
-        if dist is not None:
-            mine["reference_distance"] = dist
-        return super().twist(ctx, mine)
+        return plan.reference(t)
 
 
 class ConstrainedReplanningPlannedIBVS(ReplanningPlannedIBVS):

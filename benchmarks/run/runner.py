@@ -31,12 +31,16 @@ from benchmarks.run.metrics import METRICS, EpisodeRecorder, episode_metrics, pl
 from benchmarks.run.results_file import DamagedResults, canonical, csv_text, load_rows, write_atomic
 from benchmarks.run.agents import ControllerSpec
 from benchmarks.run.suites import Episode, Suite
+from benchmarks.run.vector_backend import CHUNK as VECTOR_CHUNK
 
 __all__ = ["run_benchmark", "run_task", "record_trajectories", "BACKENDS"]
 
 BACKENDS = ("serial", "process", "ray", "vector")
 #: Largest number of episodes per task: bounds what a Ctrl-C can lose and how often the file is checkpointed.
 MAX_CHUNK = 25
+#: The vector backend's task is one batch (up to vector_backend.CHUNK episodes of one agent): chunks of 25
+#: would step 8 batches where one does, about 3x the time for a batched agent (docs/performance.md).
+VECTOR_MAX_CHUNK = VECTOR_CHUNK
 
 
 # -- one task ------------------------------------------------------------------------------
@@ -123,10 +127,10 @@ def _empty_metrics(termination: str) -> dict:
 # -- the whole run -------------------------------------------------------------------------
 
 
-def _chunks(items, n_chunks):
+def _chunks(items, n_chunks, max_chunk=MAX_CHUNK):
     if not items:
         return []
-    n_chunks = max(1, min(len(items), max(n_chunks, math.ceil(len(items) / MAX_CHUNK))))
+    n_chunks = max(1, min(len(items), max(n_chunks, math.ceil(len(items) / max_chunk))))
     size = math.ceil(len(items) / n_chunks)
     return [items[i: i + size] for i in range(0, len(items), size)]
 
@@ -191,7 +195,8 @@ def run_benchmark(
     n_workers = workers or os.cpu_count() or 1
     for spec in specs:
         todo = [e for e in eps if (spec.name, e.index) not in done]
-        for chunk in _chunks(todo, 1 if backend in ("serial", "vector") else 2 * n_workers):
+        for chunk in _chunks(todo, 1 if backend in ("serial", "vector") else 2 * n_workers,
+                             VECTOR_MAX_CHUNK if backend == "vector" else MAX_CHUNK):
             tasks.append((spec, chunk, env_id, suite.env_kwargs))
     n_total = sum(len(t[1]) for t in tasks)
 
