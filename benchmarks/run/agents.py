@@ -261,11 +261,11 @@ def check_specs(specs: list[ControllerSpec]) -> None:
 def describe_agents(extra=()) -> str:
     """Every agent ``vs-bench`` can run (registered, shipped, plug-ins of installed packages, and ``extra``
     items) with its parameters and defaults: what ``vs-bench --list`` prints."""
-    from controllers import CONTROLLERS, plugin_agents
+    from controllers import CONTROLLERS, ENTRY_POINT_GROUP, plugin_agents
 
     lines = []
     groups = [("registered", list(CONTROLLERS)), ("shipped policies", list(_shipped())),
-              (f"plug-ins (entry points {'vs_env.agents'})", list(plugin_agents())), ("given", list(extra))]
+              (f"plug-ins (entry points {ENTRY_POINT_GROUP})", list(plugin_agents())), ("given", list(extra))]
     for title, items in groups:
         if not items:
             continue
