@@ -87,3 +87,21 @@ def test_every_episode_seed_of_a_run_is_recorded(tmp_path):
     assert episode_seed("default", 2, 0, 0) != episode_seed("default", 2, 0, seed)
     with pytest.raises(ValueError, match=r"\[0, 2\^32\)"):
         episode_seed("default", 2, 0, SEED_LIMIT)
+
+
+def test_timing_json_sums_each_agents_episode_times(tmp_path, monkeypatch):
+    from benchmarks.perf.main_job import timing_table
+    from benchmarks.run import suites
+
+    monkeypatch.setitem(suites.SUITE_VERSIONS, TINY.key, TINY)
+    out = tmp_path / "o"
+    assert bench_main(["--suite", TINY.key, "--controllers", "ibvs,pbvs", "--backend", "serial", "--out", str(out),
+                       "--no-figures", "--quiet"]) == 0
+    doc = json.loads((out / "timing.json").read_text())
+    rows = (out / "episodes.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    wall = {n: sum(float(r.split(",")[header.index("wall_s")]) for r in rows[1:] if r.startswith(n + ","))
+            for n in ("ibvs", "pbvs")}
+    assert {n: a["episode_s_sum"] for n, a in doc["agents"].items()} == pytest.approx(wall, rel=1e-12)
+    assert doc["episodes"] == 4 and doc["figures_s"] is None and doc["cpus"] >= 1
+    assert "| `ibvs` | 2 |" in timing_table(doc) and "(no figures)" in timing_table(doc)
