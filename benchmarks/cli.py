@@ -56,21 +56,30 @@ def _check_writable(path: str) -> str:
     return path
 
 
-def _controller_params(items) -> dict:
-    """``--set NAME:key=value`` (repeatable) -> {NAME: {key: typed value}}."""
-    from controllers import CONTROLLERS, parse_parameters
-
+def _set_items(items) -> dict:
+    """``--set LABEL:key=value`` (repeatable) -> {LABEL: ["key=value", ...]}."""
     raw: dict = {}
     for item in items or []:
         name, sep, kv = item.partition(":")
-        if not sep:
+        if not sep or "=" not in kv:
             raise ValueError(f"--set takes CONTROLLER:key=value, got {item!r}")
         raw.setdefault(name, []).append(kv)
+    return raw
+
+
+def _typed_params(specs, raw: dict) -> dict:
+    """{label: typed parameters} of this run's agents from ``--set`` strings (ValueError: unknown label or key)."""
+    from controllers import parse_parameters
+
+    by_label = {s.name: s for s in specs}
     out = {}
-    for name, kvs in raw.items():
-        if name not in CONTROLLERS:
-            raise ValueError(f"--set names unknown controller {name!r}; valid choices: {', '.join(CONTROLLERS)}")
-        out[name] = parse_parameters(name, kvs)
+    for label, kvs in raw.items():
+        if label not in by_label:
+            raise ValueError(f"--set names {label!r}, which is not in this run (controllers: {', '.join(by_label)})")
+        f = by_label[label].factory()
+        if f is None:
+            raise ValueError(f"--set {label}: this agent is an object, its parameters are set when it is built")
+        out[label] = parse_parameters(f, kvs)
     return out
 
 
@@ -78,8 +87,8 @@ def bench_main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["compare"]:
         return compare_main(argv[1:])
-    from benchmarks.runner import BACKENDS
-    from benchmarks.suites import SUITES
+    from benchmarks.run.runner import BACKENDS
+    from benchmarks.run.suites import SUITES
 
     ap = _Parser(prog="vs-bench", description="Benchmark servo agents on a fixed, seeded suite of episodes. "
                  "`vs-bench compare A B --out DIR...` compares two agents of finished runs.")
@@ -87,9 +96,14 @@ def bench_main(argv=None):
                     help=f"one of: {', '.join(SUITES)} (newest version; default: default), or NAME@vN for an older "
                          "version, e.g. default@v1 to reproduce results made with it")
     ap.add_argument("--controllers", default="all",
-                    help="comma-separated controller names and/or SB3 policy .zip paths (default: all registered + shipped policies)")
+                    help="comma-separated agents: registered names, SB3 policy .zip paths, plug-ins pkg.module:Class or "
+                         "path/agent.py:Class or an installed entry point's name, each optionally label=...; "
+                         "default: all registered + shipped policies (--list shows every agent)")
     ap.add_argument("--set", action="append", metavar="CONTROLLER:key=value",
-                    help="a parameter of a controller of this run (repeatable)")
+                    help="a parameter of an agent of this run, by its label (repeatable)")
+    ap.add_argument("--list", action="store_true",
+                    help="list every agent (registered, shipped, installed plug-ins, and those of --controllers) with "
+                         "its parameters, and exit")
     ap.add_argument("--env", default=None, help="a vs_env id overriding the suite's (same observation space)")
     ap.add_argument("--episodes", type=int, default=None,
                     help="run the suite's first N episodes (a balanced subset); N may not exceed the suite's size "
@@ -118,10 +132,16 @@ def bench_main(argv=None):
 
 def _bench(a):
     import vs_env
-    from benchmarks.report import write_figures, write_summary
-    from benchmarks.runner import BACKENDS, check_specs, record_trajectories, resolve_controllers, run_benchmark
-    from benchmarks.suites import get_suite
+    from benchmarks.evaluation import evaluate_all
+    from benchmarks.report.summary import write_figures, write_summary
+    from benchmarks.run.agents import describe_agents, resolve_controllers
+    from benchmarks.run.runner import BACKENDS, record_trajectories
+    from benchmarks.run.suites import get_suite
 
+    if a.list:
+        given = [] if a.controllers == "all" else [c for c in a.controllers.split(",") if c.strip()]
+        print(describe_agents(given))
+        return 0
     suite = get_suite(a.suite)
     if a.backend not in BACKENDS + ("auto",):
         raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}, auto")
@@ -129,40 +149,54 @@ def _bench(a):
         raise ValueError(f"unknown env {a.env!r}: vs-bench runs vs_env ids only; valid choices: {', '.join(vs_env.ENV_IDS)}")
     if a.workers is not None and a.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {a.workers}")
-    suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes before anything runs
-    params = _controller_params(a.set)
-    specs = resolve_controllers(a.controllers.split(","), params)
-    names = [s.name for s in specs]
-    stray = [n for n in params if n not in names]
-    if stray:
-        raise ValueError(f"--set names {stray[0]!r}, which is not in this run (controllers: {', '.join(names)})")
-    check_specs(specs)
+    suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes or --seed before anything runs
+    raw = _set_items(a.set)
+    specs = resolve_controllers(a.controllers.split(","))
+    params = _typed_params(specs, raw)
     _check_writable(a.out)
     env_id = a.env or suite.env_id
-    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     try:
-        rows = run_benchmark(suite, specs, a.out, a.episodes, a.seed, a.backend, a.workers, env_id, a.address,
-                             progress=not a.quiet, repair=a.repair)
+        run = evaluate_all(specs, suite, a.episodes, a.backend, a.seed, workers=a.workers, env_id=env_id, params=params,
+                           out=a.out, ray_address=a.address, progress=not a.quiet, repair=a.repair)
     except OSError as exc:
         raise ValueError(f"cannot write to output folder {a.out!r}: {exc.strerror or exc}") from None
-    wall = time.perf_counter() - t0
+    rows, specs, wall = run.rows, run.specs, run.wall_s
     n_eps = len(suite.episodes(a.episodes, a.seed))
     doc = write_summary(a.out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
-    written = ["summary.json", "summary.md", "episodes.csv"]
+    written = ["summary.json", "summary.md", "episodes.csv", "timing.json"]
     if not a.no_figures:
-        from benchmarks.report import representative_episodes
+        from benchmarks.report.summary import representative_episodes
 
         t1 = time.perf_counter()
         trajs = record_trajectories(specs, representative_episodes(rows), suite, n_eps, a.seed, env_id)
         paths = write_figures(a.out, rows, doc["controllers"], trajs, f"suite {suite.key} on {env_id}")
         written += [os.path.basename(p) for p in paths]
         wall_fig = time.perf_counter() - t1
-    from benchmarks.report import summary_markdown
+    from benchmarks.report.summary import summary_markdown
 
+    _write_timing(a.out, rows, wall, None if a.no_figures else wall_fig, load0)
     print(summary_markdown(doc["controllers"], rows, suite.key, env_id, a.seed))
     figs = "" if a.no_figures else f", figures {wall_fig:.1f} s"
     print(f"\n{len(rows)} episodes in {wall:.1f} s{figs}; results in {a.out}/ ({', '.join(written)})")
     return 0
+
+
+def _write_timing(out: str, rows, wall: float, figures_s, load0: float) -> None:
+    """``timing.json``: the run's wall time, the figures', each agent's summed episode time and the machine's load.
+
+    The load is the 1-minute load average at the start and at the end, and the number of cores:
+    on a shared machine a time means little without them (benchmarks/perf/main_job.py reads this).
+    """
+    per_agent: dict = {}
+    for r in rows:
+        per_agent[r["controller"]] = per_agent.get(r["controller"], 0.0) + float(r["wall_s"])
+    episodes = {n: sum(r["controller"] == n for r in rows) for n in per_agent}
+    doc = {"run_s": wall, "figures_s": figures_s, "episodes": len(rows), "cpus": os.cpu_count(),
+           "load_1min_start": load0, "load_1min_end": os.getloadavg()[0],
+           "agents": {n: {"episodes": episodes[n], "episode_s_sum": s} for n, s in per_agent.items()}}
+    with open(os.path.join(out, "timing.json"), "w") as f:
+        json.dump(doc, f, indent=2)
 
 
 def compare_main(argv=None):
@@ -183,9 +217,9 @@ def compare_main(argv=None):
 
 def compare_folders(a: str, b: str, folders) -> str:
     """Markdown: one row per folder (suite) comparing controllers ``a`` and ``b`` of its run."""
-    from benchmarks.report import compare_runs, verdict_text
-    from benchmarks.runner import load_rows
-    from benchmarks.suites import get_suite
+    from benchmarks.report.summary import compare_agents, verdict_text
+    from benchmarks.run.results_file import load_rows
+    from benchmarks.run.suites import get_suite
 
     lines = [f"A = `{a}`, B = `{b}`: McNemar's exact test on success (b = A succeeded where B failed, c = the reverse), "
              "Wilcoxon signed-rank on the errors of the episodes both completed (median of A - B), verdict at 95%.", "",
@@ -203,7 +237,7 @@ def compare_folders(a: str, b: str, folders) -> str:
             if n not in names:
                 raise ValueError(f"controller {n!r} is not in the run in {d!r} ({', '.join(names)})")
         rows, _ = load_rows(csv_path, suite.episodes(cfg["episodes"], cfg["seed"]), names)
-        c = compare_runs(rows, a, b)
+        c = compare_agents(rows, a, b)
         s, fe, tr = c["success"], c["final_error_px"], c["max_tracking_error_px"]
 
         def diff(t):
@@ -216,7 +250,7 @@ def compare_folders(a: str, b: str, folders) -> str:
 
 
 def perf_main(argv=None):
-    from benchmarks.panda_venv import PANDA_GYM, venv_dir
+    from benchmarks.perf.panda_venv import PANDA_GYM, venv_dir
 
     ap = _Parser(prog="vs-perf", description="Speed figures, each next to the same-run baseline it beats.")
     ap.add_argument("--out", default="out/perf.json", help="JSON file to write (default: out/perf.json)")
@@ -229,7 +263,7 @@ def perf_main(argv=None):
         _writable_dir(os.path.dirname(os.path.abspath(a.out)))
     except ValueError as exc:
         _fail("vs-perf", str(exc))
-    from benchmarks.perf import format_table, run_all
+    from benchmarks.perf.main import format_table, run_all
 
     res = run_all(quick=a.quick, panda_venv=a.panda_venv)
     with open(a.out, "w") as f:

@@ -70,8 +70,9 @@ def family(kernel: str) -> str | None:
 
 def run_rows(name: str, out: str, episodes: int = EPISODES, env_id: str | None = None) -> list[dict]:
     """The benchmark runner's rows of one shipped policy on the suite's first ``episodes`` episodes (serial, SEED)."""
-    from benchmarks.runner import ControllerSpec, run_benchmark
-    from benchmarks.suites import get_suite
+    from benchmarks.run.agents import ControllerSpec
+    from benchmarks.run.runner import run_benchmark
+    from benchmarks.run.suites import get_suite
     from controllers.learned import shipped_policies
 
     spec = ControllerSpec(name, "policy", {}, shipped_policies()[name])
@@ -142,7 +143,7 @@ def record(names, kernels=KERNELS) -> None:
     from controllers.learned import shipped_policies
 
     names = list(names) or sorted(shipped_policies())
-    from benchmarks.report import versions
+    from benchmarks.report.summary import versions
 
     per_kernel = {}
     for ct in kernels:

@@ -27,7 +27,7 @@ from controllers.self_calibration import (
     plane_from_points,
     refine_intrinsics,
 )
-from benchmarks.suites import get_suite
+from benchmarks.run.suites import get_suite
 from vs_env.cameras import fov_intrinsics
 
 ENV = "vs_env/FreeCamera-v1"

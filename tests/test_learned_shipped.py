@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import vs_env  # noqa: F401
-from benchmarks.runner import resolve_controllers
+from benchmarks.run.agents import resolve_controllers
 from controllers.learned import LearnedAgent, shipped_policies
 from kernel_figures import EPISODES as N_EPISODES
 from kernel_figures import accepted_range, load_record, measure, run_rows
