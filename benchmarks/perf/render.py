@@ -22,36 +22,13 @@ import time
 
 import numpy as np
 
-from vs_env.cameras import PinholeCamera, UnifiedCamera, fov_intrinsics
+from benchmarks.studies.render_scenes import WMO, poses, unified_camera
+from vs_env.cameras import PinholeCamera, fov_intrinsics
 from vs_env.sim.planar_renderer import PlanarSceneRenderer
-from vs_env.sim.rendering import look_at, render_camera
-from vs_env.sim.targets import BOARD_THICKNESS, make_target
+from vs_env.sim.rendering import render_camera
+from vs_env.sim.targets import make_target
 
 __all__ = ["run", "poses", "unified_camera"]
-
-WMO = np.eye(4)
-WMO[:3, 3] = (0.4, 0.0, BOARD_THICKNESS)
-
-
-def poses(n: int, seed: int = 0) -> np.ndarray:
-    """(n, 4, 4) world poses of cameras looking at the board from above (0.25-0.45 m)."""
-    rng = np.random.default_rng(seed)
-    c = WMO[:3, 3]
-    out = []
-    for _ in range(n):
-        up = rng.normal(size=3)
-        up[2] = 0.0
-        out.append(look_at(c + rng.uniform([-0.2, -0.2, 0.25], [0.2, 0.2, 0.45]), c + rng.uniform(-0.03, 0.03, 3), up=up))
-    return np.array(out)
-
-
-def unified_camera(width: int, height: int, xi: float = 0.8, fov_deg: float = 120.0) -> UnifiedCamera:
-    """The env's default unified camera at another size: a ray at fov/2 on the image border."""
-    half = np.radians(fov_deg) / 2.0
-    K = fov_intrinsics(fov_deg, width, height)
-    K[0, 0] = K[1, 1] = 0.5 * height * (np.cos(half) + xi) / np.sin(half)
-    return UnifiedCamera(K, xi, width, height)
-
 
 def _fps(fn, frames: int, repeat: int) -> float:
     """Best of ``repeat`` runs (the least disturbed by other processes), frames per second."""

@@ -26,7 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.perf.render import WMO, poses, unified_camera  # noqa: E402
+from benchmarks.studies.render_scenes import WMO, poses, unified_camera  # noqa: E402
 from vs_env.cameras import PinholeCamera, fov_intrinsics  # noqa: E402
 from vs_env.perception import ColourFeatureDetector, SphereFeatureDetector  # noqa: E402
 from vs_env.sim.planar_renderer import PlanarSceneRenderer  # noqa: E402
