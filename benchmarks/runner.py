@@ -65,7 +65,7 @@ class ControllerSpec:
 
     def make(self):
         if self.kind == "policy":
-            from controllers.learned import LearnedAgent
+            from controllers.learning.agent import LearnedAgent
 
             return LearnedAgent(self.path, **self.params)
         from controllers import make_controller
@@ -116,7 +116,7 @@ def resolve_controllers(names, params: dict | None = None) -> list[ControllerSpe
 
 def _shipped_policies() -> dict:
     try:
-        from controllers.learned import shipped_policies
+        from controllers.learning.agent import shipped_policies
     except ImportError:
         return {}
     return shipped_policies()
@@ -132,7 +132,7 @@ def check_specs(specs: list[ControllerSpec]) -> None:
     Shipped policies are the project's own, tested files: loading them here would only add
     torch's import time to every run, so they are checked by their workers.
     """
-    from controllers.learned import shipped_policies
+    from controllers.learning.agent import shipped_policies
 
     shipped = set(shipped_policies().values())
     for s in specs:

@@ -2,7 +2,7 @@
 
     vs-train --env vs_env/FreeCamera-v0 --algo ppo --residual gain --steps 300000 --n-envs 2 --seed 0 --out out/train
 
-The learner sees :class:`controllers.training_env.ServoPolicyEnv` (image-relative
+The learner sees :class:`controllers.learning.training_env.ServoPolicyEnv` (image-relative
 observation vector; with ``--residual`` the action is planned-ibvs plus a bounded
 residual); by default the training scenarios are drawn by
 :class:`~vs_env.envs.randomizer.ScenarioRandomizer` (large rotations, rolls,
@@ -16,7 +16,7 @@ Every ``--eval-every`` steps the current policy is saved under ``OUT/checkpoints
 and run by the benchmark runner on the ``default`` suite's episodes (free camera,
 serial backend); ``OUT/eval.csv`` gets one row per evaluation (success rate,
 final and tracking errors). At the end ``OUT/policy.zip`` (with its description
-member, see :mod:`controllers.learned`), ``OUT/train_meta.json`` (exact command,
+member, see :mod:`controllers.learning.agent`), ``OUT/train_meta.json`` (exact command,
 seed, package versions, wall time, last evaluation) and ``OUT/learning_curve.png``.
 """
 
@@ -108,7 +108,7 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
     import gymnasium as gym
 
     import vs_env  # noqa: F401  (registers the ids in a SubprocVecEnv worker)
-    from controllers.training_env import ServoPolicyEnv
+    from controllers.learning.training_env import ServoPolicyEnv
     from vs_env.envs.randomizer import ScenarioRandomizer
 
     env = gym.make(env_id, **env_kwargs)
@@ -203,8 +203,8 @@ def _check(a):
         raise ValueError(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}")
     if not (math.isfinite(a.lr) and a.lr > 0):
         raise ValueError(f"--lr must be a positive number, got {a.lr}")
-    from controllers.residual import check_bound, check_mode
-    from controllers.training_env import check_decision_every
+    from controllers.learning.residual import check_bound, check_mode
+    from controllers.learning.actions import check_decision_every
 
     if a.residual is not None:
         check_mode(a.residual)
@@ -212,11 +212,11 @@ def _check(a):
         a.residual_bound = 0.3 if a.residual == "additive" else 2.0
     check_bound(a.residual_bound)
     check_decision_every(a.decision_every)
-    from controllers.error_scaled import check_action
-    from controllers.policy_input import LATEST, check_preprocessing
+    from controllers.learning.actions import check_action
+    from controllers.learning.policy_input import LATEST, check_preprocessing
 
     a.preprocessing = check_preprocessing(a.preprocessing or LATEST)
-    from controllers.error_scaled import check_shaping
+    from controllers.learning.shaping import check_shaping
 
     check_shaping(a.shaping)
     if not (math.isfinite(a.shaping_scale) and a.shaping_scale > 0):
@@ -282,13 +282,13 @@ def _train(a, argv) -> int:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
     from tqdm import tqdm
 
-    from controllers.learned import write_policy_meta
+    from controllers.learning.agent import write_policy_meta
     # Two shared cores: one torch thread, the envs in their own processes.
     torch.set_num_threads(1)
     os.makedirs(a.out, exist_ok=True)
     randomize = None if a.no_randomize else {"max_rotation_deg": a.max_rotation}
     if a.vector:
-        from controllers.vector_training import VectorPolicyEnv
+        from controllers.learning.vector_training_env import VectorPolicyEnv
 
         vec = VectorPolicyEnv(a.env, a.vector, env_kwargs, a.residual, a.residual_bound, a.decision_every,
                               preprocessing=a.preprocessing, action=a.action, randomize=randomize, expert=a.algo == "bc",
@@ -436,8 +436,8 @@ def _train(a, argv) -> int:
 
 
 def _imitate(a, model, vec, evaluate, t_start, eval_wall) -> int:
-    """--algo bc: behaviour cloning of planned-ibvs and DAgger rounds (:func:`controllers.imitation.dagger`)."""
-    from controllers.imitation import dagger
+    """--algo bc: behaviour cloning of planned-ibvs and DAgger rounds (:func:`controllers.learning.imitation.dagger`)."""
+    from controllers.learning.imitation import dagger
 
     def on_round(rec):
         row = evaluate(rec["env_steps"])
@@ -469,3 +469,7 @@ def _plot(history, path, title):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+if __name__ == "__main__":  # python -m benchmarks.train ... runs vs-train from this checkout
+    raise SystemExit(main())

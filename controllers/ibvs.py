@@ -28,8 +28,8 @@ from vs_env._checks import check_choice
 
 from controllers.base import ServoAgent
 from controllers.contexts import ContextStack
-from controllers.features import depths, interaction_matrices, pinv, points, take, visibility_groups, visible
-from controllers.features import point_features, visible_mask  # noqa: F401  (their old home, for laws written per sub-env)
+from controllers.law_inputs import depths, interaction_matrices, pinv, points, take, visibility_groups, visible
+from controllers.law_inputs import point_features, visible_mask  # noqa: F401  (their old home, for laws written per sub-env)
 
 __all__ = ["IBVS", "IBVSDesired", "IBVSMean"]
 

@@ -50,7 +50,7 @@ from vs_env.geometry import (
 
 from controllers.base import ServoAgent
 from controllers.contexts import EpisodeContext
-from controllers.features import point_features, visible_mask
+from controllers.law_inputs import point_features, visible_mask
 
 __all__ = ["PBVS", "homography_pose", "decompose_with_normal"]
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from controllers.base import ServoAgent
 from controllers.contexts import ContextStack
-from controllers.features import depths, interaction_matrices, pinv, points, take, visibility_groups, visible
+from controllers.law_inputs import depths, interaction_matrices, pinv, points, take, visibility_groups, visible
 
 __all__ = ["PlannedIBVS"]
 

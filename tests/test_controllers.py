@@ -280,7 +280,7 @@ def test_stacked_interaction_matrices_and_pinv_equal_the_camera_and_numpy_bit_fo
     camera's interaction_matrix and np.linalg.pinv; a rank-deficient L (the mean matrix at a 180° roll
     of a centred square has zero v_z and roll columns) has its null singular values dropped the same way."""
     from controllers.contexts import ContextStack, EpisodeContext
-    from controllers.features import interaction_matrices, pinv
+    from controllers.law_inputs import interaction_matrices, pinv
     from vs_env.cameras import intrinsics
 
     rng = np.random.default_rng(3)
@@ -309,7 +309,7 @@ def test_stacked_interaction_matrices_and_pinv_equal_the_camera_and_numpy_bit_fo
 def test_saturation_is_one_function_for_the_laws_and_the_residual():
     """saturate(a): a / max(1, |a|_inf), row by row; the residual composition's "gain" mode with k = 1 uses it."""
     from controllers.base import saturate
-    from controllers.residual import compose_action
+    from controllers.learning.residual import compose_action
 
     rng = np.random.default_rng(5)
     a = rng.normal(scale=2.0, size=(200, 6))

@@ -18,10 +18,10 @@ import pytest
 
 import vs_env  # noqa: F401
 from controllers import make_controller
-from controllers.learned import META_MEMBER, LearnedAgent, read_policy_meta, write_policy_meta
-from controllers.policy_input import policy_size, policy_vector
-from controllers.residual import PlannerParts, compose_action
-from controllers.training_env import ServoPolicyEnv
+from controllers.learning.agent import META_MEMBER, LearnedAgent, read_policy_meta, write_policy_meta
+from controllers.learning.policy_input import policy_size, policy_vector
+from controllers.learning.residual import PlannerParts, compose_action
+from controllers.learning.training_env import ServoPolicyEnv
 from vs_env.envs.randomizer import ScenarioRandomizer
 
 FREE = "vs_env/FreeCamera-v0"

@@ -16,7 +16,7 @@ import pytest
 import vs_env  # noqa: F401
 from benchmarks.runner import ControllerSpec, resolve_controllers, run_benchmark
 from benchmarks.suites import get_suite
-from controllers.learned import LearnedAgent, shipped_policies
+from controllers.learning.agent import LearnedAgent, shipped_policies
 
 N_EPISODES = 10
 #: name -> (documented successes out of N_EPISODES, documented median final error in px).
@@ -33,7 +33,7 @@ def _run(name, tmp_path, env_id=None, episodes=N_EPISODES):
 def test_every_policy_is_shipped_small_with_its_record_and_in_the_default_benchmark():
     import json
 
-    from controllers.learned import POLICY_DIR, SHIPPED as FILES
+    from controllers.learning.agent import POLICY_DIR, SHIPPED as FILES
 
     assert set(SHIPPED) == {"ppo", "sac", "residual-ppo", "bc-dagger"}
     for name, path in SHIPPED.items():

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import vs_env  # noqa: F401
-from controllers.error_scaled import ERROR_SCALE_PX, error_gain, scale_action
-from controllers.learned import LearnedAgent
-from controllers.policy_input import E_FLOOR, LATEST, goal_rms_px, policy_matrix, policy_space, policy_vector
-from controllers.training_env import ServoPolicyEnv
-from controllers.vector_training import VectorPolicyEnv
+from controllers.learning.actions import ERROR_SCALE_PX, error_gain, scale_action
+from controllers.learning.agent import LearnedAgent
+from controllers.learning.policy_input import E_FLOOR, LATEST, goal_rms_px, policy_matrix, policy_space, policy_vector
+from controllers.learning.training_env import ServoPolicyEnv
+from controllers.learning.vector_training_env import VectorPolicyEnv
 from vs_env.envs.randomizer import ScenarioRandomizer
 
 V1 = "vs_env/FreeCamera-v1"
@@ -239,7 +239,7 @@ def test_expert_outputs_drive_the_env_as_planned_ibvs_does():
 def test_dagger_fits_planned_ibvs_labels_and_aggregates_the_learners_states():
     from stable_baselines3 import PPO
 
-    from controllers.imitation import dagger
+    from controllers.learning.imitation import dagger
 
     def make():
         venv = VectorPolicyEnv(V1, 16, decision_every=10, preprocessing=LATEST, action="error-scaled",
@@ -271,7 +271,7 @@ def test_dagger_fits_planned_ibvs_labels_and_aggregates_the_learners_states():
 
 def test_log_shaping_telescopes_to_the_log_error_ratio_of_the_episode():
     """Oracle: the env's own rewards (shaping off) and the goal errors it reports at both ends of the episode."""
-    from controllers.error_scaled import LOG_EPS_PX
+    from controllers.learning.shaping import LOG_EPS_PX
 
     opts = {"rotation_deg": 60.0, "translation": 0.05}
     plain = ServoPolicyEnv(gym.make(V1), decision_every=10, preprocessing=LATEST, action="error-scaled")

@@ -14,7 +14,7 @@ import argparse
 import csv
 import os
 
-from controllers.learned import POLICY_DIR
+from controllers.learning.agent import POLICY_DIR
 
 CURVES = {"residual-ppo": "residual_ppo.eval.csv", "ppo": "ppo.eval.csv"}
 

@@ -11,16 +11,16 @@ same episodes. The zip carries its own description in an extra member
      "action": "twist" | "error-scaled", "base_params": {...}, ...}
 
 * ``preprocessing = "image-relative-v1"`` or ``"-v2"``: the policy input is
-  :func:`controllers.policy_input.policy_vector`, the very function the
-  training env :class:`~controllers.training_env.ServoPolicyEnv` uses;
+  :func:`controllers.learning.policy_input.policy_vector`, the very function the
+  training env :class:`~controllers.learning.training_env.ServoPolicyEnv` uses;
 * ``"none"`` (a plain SB3 zip without the member): the raw Dict observation is
   given to the model, whose algorithm is read from the zip's ``policy_class``;
 * ``residual``: the policy output corrects planned-ibvs, as a bounded gain
   schedule of its feedback and feed-forward parts (``"gain"``) or a bounded
   twist added to its action (``"additive"``); see
-  :func:`~controllers.residual.compose_action`;
+  :func:`~controllers.learning.residual.compose_action`;
 * ``action = "error-scaled"`` (policies acting alone): the output is scaled by the current
-  goal error at every step (:mod:`controllers.error_scaled`); ``"twist"`` (default) uses it as is;
+  goal error at every step (:mod:`controllers.learning.actions`); ``"twist"`` (default) uses it as is;
 * ``decision_every``: the policy is queried every that many steps of an
   episode and its output held in between (the base law runs at every step),
   as in training.
@@ -39,15 +39,15 @@ import zipfile
 import numpy as np
 
 from controllers.base import Agent
-from controllers.error_scaled import check_action, scale_action
-from controllers.policy_input import PREPROCESSING, PREPROCESSINGS, policy_vector
-from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
-from controllers.training_env import check_decision_every
+from controllers.learning.actions import check_action, check_decision_every, scale_action
+from controllers.learning.policy_input import PREPROCESSING, PREPROCESSINGS, policy_vector
+from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 
 __all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy_meta", "META_MEMBER", "POLICY_DIR"]
 
 META_MEMBER = "vs_env_policy.json"
-POLICY_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies")
+#: The shipped policies: controllers/policies/ (package data), beside this package.
+POLICY_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
 #: Benchmark name -> file in POLICY_DIR.
 SHIPPED = {"ppo": "ppo.zip", "sac": "sac.zip", "residual-ppo": "residual_ppo.zip", "bc-dagger": "bc_dagger.zip"}
 ALGOS = ("PPO", "SAC")

@@ -1,10 +1,10 @@
 """The learner's env on the native vector env: B sub-envs as one stable-baselines3 ``VecEnv``.
 
-:class:`VectorPolicyEnv` is :class:`controllers.training_env.ServoPolicyEnv` over
+:class:`VectorPolicyEnv` is :class:`controllers.learning.training_env.ServoPolicyEnv` over
 :class:`~vs_env.envs.randomizer.ScenarioRandomizer`, for B free cameras stepped as one numpy
 batch (:class:`~vs_env.envs.vector_env.VisualServoVectorEnv`):
 
-* **the same input and actions**: :func:`controllers.policy_input.policy_matrix` (row b is
+* **the same input and actions**: :func:`controllers.learning.policy_input.policy_matrix` (row b is
   :func:`policy_vector` of sub-env b), the residual on the batched planned-ibvs parts, the
   error-scaled action;
 * **the same decisions**: a decision is held for ``decision_every`` env steps, their rewards
@@ -24,15 +24,20 @@ restart within the step, ``infos[b]["terminal_observation"]`` holds the ending i
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+import vs_env
+from controllers.base import saturate
 from controllers.contexts import ContextStack
-from controllers.error_scaled import check_action_for, check_shaping, check_shaping_scale, log_potential, scale_action
-from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
-from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
-from controllers.training_env import check_decision_every
+from controllers.learning.actions import check_action_for, check_decision_every, error_gain, scale_action
+from controllers.learning.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
+from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
+from controllers.learning.shaping import check_shaping, check_shaping_scale, log_potential
+from vs_env.envs.randomizer import RETRIES, draw_training_options, randomizer_config
 from vs_env.envs.sb3_vec_env import NativeVecEnv
+from vs_env.envs.vector_episodes import RESET_KEYS
 
 __all__ = ["VectorPolicyEnv"]
 
@@ -48,24 +53,19 @@ class VectorPolicyEnv(NativeVecEnv):
     num_envs : B.
     env_kwargs : dict, the env's keyword arguments.
     residual, residual_bound, decision_every, base_params, preprocessing, action :
-        as :class:`controllers.training_env.ServoPolicyEnv`.
+        as :class:`controllers.learning.training_env.ServoPolicyEnv`.
     randomize : dict of :func:`~vs_env.envs.randomizer.randomizer_config` settings, or None
         (the env's own sampler, as ``--no-randomize``).
     expert : bool, default False
         Keep planned-ibvs's twists at every observation, for :meth:`expert_outputs` (imitation).
     shaping, shaping_scale : "none" (default) | "log", and its k: the learner's shaping
-        ``k (phi(s') - phi(s))`` added to each decision's reward (:func:`controllers.error_scaled.log_potential`).
+        ``k (phi(s') - phi(s))`` added to each decision's reward (:func:`controllers.learning.shaping.log_potential`).
     """
 
     def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None, residual: str | None = None,
                  residual_bound: float = 2.0, decision_every: int = 1, base_params: dict | None = None,
                  preprocessing: str = PREPROCESSING, action: str = "twist", randomize: dict | None = None,
                  expert: bool = False, shaping: str = "none", shaping_scale: float = 1.0):
-        import gymnasium as gym
-
-        import vs_env
-        from vs_env.envs.randomizer import randomizer_config
-
         if env_id not in vs_env.VECTOR_ENV_IDS:
             raise ValueError(f"{env_id!r} has no native vector env; valid: {', '.join(vs_env.VECTOR_ENV_IDS)}")
         self.residual = None if residual is None else check_mode(residual)
@@ -95,14 +95,10 @@ class VectorPolicyEnv(NativeVecEnv):
     # -- scenarios and resets ----------------------------------------------------------------
 
     def _draw_options(self, b: int) -> dict:
-        from vs_env.envs.randomizer import draw_training_options
-
         return {} if self.randomize is None else draw_training_options(self._rngs[b], self.randomize)
 
     def _restart(self, rows, seeds=None) -> dict:
         """New episodes for ``rows`` (their scenarios drawn), then their contexts; returns the reset info."""
-        from vs_env.envs.randomizer import RETRIES
-
         B = self.num_envs
         mask = np.zeros(B, bool)
         mask[rows] = True
@@ -143,8 +139,6 @@ class VectorPolicyEnv(NativeVecEnv):
         return obs
 
     def _take_infos(self, info, mask) -> None:
-        from vs_env.envs.vector_episodes import RESET_KEYS
-
         for b in np.flatnonzero(mask):
             one = {k: info[k][b] for k in RESET_KEYS if k in info}
             self.reset_infos[b] = one
@@ -199,12 +193,9 @@ class VectorPolicyEnv(NativeVecEnv):
 
         planned-ibvs's action is ``a* = saturate(T / action_scale)`` (:mod:`controllers.planned_ibvs`).
         A residual's zero output is planned-ibvs; a twist policy's output is ``a*`` itself; an
-        error-scaled one's is ``clip(a* / g, -1, 1)`` (:mod:`controllers.error_scaled`; clipped where
+        error-scaled one's is ``clip(a* / g, -1, 1)`` (:mod:`controllers.learning.actions`; clipped where
         planned-ibvs moves faster than the error scale allows, e.g. early in a plan that leaves the goal).
         """
-        from controllers.base import saturate
-        from controllers.error_scaled import error_gain
-
         if self._parts is None:
             raise ValueError("expert_outputs needs VectorPolicyEnv(..., expert=True)")
         if self.residual is not None:

@@ -1,4 +1,4 @@
-"""The error-scaled action of policies that act alone: a twist that shrinks with the goal error.
+"""What a policy acting alone outputs, as an env action: the twist, or the error-scaled twist that shrinks with the goal error.
 
 A policy's output ``r`` in [-1, 1]^6 is, with ``action="twist"`` (the first policies), the
 env's normalised twist itself. To stop within the 1 px tolerance such a policy must output
@@ -9,7 +9,7 @@ is a hundred times larger there, so it circles the goal and times out. With
     a = clip(g r, -1, 1),   g = min(1, e_rms / ERROR_SCALE_PX)
 
 with ``e_rms`` the RMS goal error of the current observation
-(:func:`controllers.policy_input.goal_rms_px`), recomputed at every env step (also while a
+(:func:`controllers.learning.policy_input.goal_rms_px`), recomputed at every env step (also while a
 decision is held). Near the goal the closed loop is then ``de/dt = g L(s, Z) (v_max, w_max) r``:
 any output that points downhill (``e^T L r < 0``) makes the error decay geometrically, and the
 exploration noise shrinks with the error too. IBVS itself is of this form
@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.policy_input import goal_rms_px
+from controllers.learning.policy_input import goal_rms_px
 
-__all__ = ["ACTIONS", "ERROR_SCALE_PX", "SHAPINGS", "LOG_EPS_PX", "check_action", "check_shaping", "error_gain",
-           "scale_action", "log_potential", "check_shaping_scale", "check_action_for"]
+__all__ = ["ACTIONS", "ERROR_SCALE_PX", "check_action", "check_action_for", "check_decision_every", "error_gain", "scale_action"]
 
 #: The action parametrisations of a policy acting alone.
 ACTIONS = ("twist", "error-scaled")
@@ -35,23 +34,11 @@ ACTIONS = ("twist", "error-scaled")
 ERROR_SCALE_PX = 50.0
 
 
-#: Learner-side shaping added to the env's reward: none, or the log potential below.
-SHAPINGS = ("none", "log")
-#: Offset of the log potential (px): bounds it at the goal, far below the 1 px tolerance.
-LOG_EPS_PX = 0.1
-
-
-def check_shaping(name) -> str:
-    if name not in SHAPINGS:
-        raise ValueError(f"unknown shaping {name!r}; valid choices: {', '.join(SHAPINGS)}")
-    return name
-
-
-def check_shaping_scale(k) -> float:
-    k = float(k)
-    if not (np.isfinite(k) and k > 0):
-        raise ValueError(f"shaping_scale must be a positive number, got {k!r}")
-    return k
+def check_decision_every(k) -> int:
+    """The hold of a decision: the policy's output is applied for ``k`` env steps (a positive integer)."""
+    if isinstance(k, bool) or int(k) != k or int(k) < 1:
+        raise ValueError(f"decision_every must be a positive integer number of env steps, got {k!r}")
+    return int(k)
 
 
 def check_action_for(action, residual) -> str:
@@ -59,21 +46,6 @@ def check_action_for(action, residual) -> str:
     if check_action(action) != "twist" and residual is not None:
         raise ValueError("action='error-scaled' is for policies acting alone; a residual policy composes on planned-ibvs")
     return action
-
-
-def log_potential(features, desired) -> np.ndarray:
-    """``phi = -ln(e + LOG_EPS_PX)`` with ``e = mean_i |s_i - s*_i|`` (px), the goal error of the -v1 reward.
-
-    The learner's shaping ``--shaping log`` adds ``k (phi(s') - phi(s))`` per decision to the env's
-    reward: halving the error earns ``k ln 2`` at 200 px and at 2 px alike, where the env's
-    ``"progress"`` reward (linear in px) pays a hundred times less for the last pixels. It telescopes
-    like ``"progress"`` (an episode adds ``k ln((e_0 + eps) / (e_end + eps))``), so quitting still
-    never beats reaching the goal.
-    """
-    from vs_env.envs.task import distance_sum  # the -v1 reward's own goal error, batch rows equal to single ones
-
-    n = np.shape(features)[-1] // 2
-    return -np.log(distance_sum(features, desired, n) / n + LOG_EPS_PX)
 
 
 def check_action(name) -> str:

@@ -2,9 +2,9 @@
 
 The learned controller a practitioner tries first: a policy network regressed onto the
 analytic controller's actions. :func:`dagger` fills a dataset of (policy input, expert
-output) pairs on a :class:`~controllers.vector_training.VectorPolicyEnv` built with
+output) pairs on a :class:`~controllers.learning.vector_training_env.VectorPolicyEnv` built with
 ``expert=True``; the expert output is what makes the env act as planned-ibvs
-(:meth:`~controllers.vector_training.VectorPolicyEnv.expert_outputs`):
+(:meth:`~controllers.learning.vector_training_env.VectorPolicyEnv.expert_outputs`):
 
 * round 0 (behaviour cloning): planned-ibvs drives, every decision is labelled;
 * rounds 1..K (DAgger, Ross, Gordon & Bagnell 2011): the current policy drives

@@ -1,9 +1,9 @@
 """The env as a learner sees it: policy-input observations, optionally a residual on planned-ibvs.
 
 :class:`ServoPolicyEnv` wraps a vs_env env for stable-baselines3: its
-observations are :func:`controllers.policy_input.policy_vector`, its actions go
-through :func:`controllers.residual.compose_action`, exactly as
-:class:`controllers.learned.LearnedAgent` does when it acts.
+observations are :func:`controllers.learning.policy_input.policy_vector`, its actions go
+through :func:`controllers.learning.residual.compose_action`, exactly as
+:class:`controllers.learning.agent.LearnedAgent` does when it acts.
 """
 
 from __future__ import annotations
@@ -12,17 +12,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controllers.error_scaled import check_action_for, check_shaping, check_shaping_scale, log_potential, scale_action
-from controllers.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
-from controllers.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
+from controllers.learning.actions import check_action_for, check_decision_every, scale_action
+from controllers.learning.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
+from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
+from controllers.learning.shaping import check_shaping, check_shaping_scale, log_potential
 
-__all__ = ["ServoPolicyEnv", "check_decision_every"]
-
-
-def check_decision_every(k) -> int:
-    if isinstance(k, bool) or int(k) != k or int(k) < 1:
-        raise ValueError(f"decision_every must be a positive integer number of env steps, got {k!r}")
-    return int(k)
+__all__ = ["ServoPolicyEnv"]
 
 
 class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -45,11 +40,11 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         measurable effect and a 10 times shorter horizon.
     base_params : dict, optional
         Keyword parameters of the planned-ibvs base (default gains).
-    preprocessing : "image-relative-v1" (default) | "image-relative-v2", see :mod:`controllers.policy_input`.
+    preprocessing : "image-relative-v1" (default) | "image-relative-v2", see :mod:`controllers.learning.policy_input`.
     action : "twist" (default) | "error-scaled" (policies acting alone, see
-        :mod:`controllers.error_scaled`: the gain follows the current goal error at every env step).
+        :mod:`controllers.learning.actions`: the gain follows the current goal error at every env step).
     shaping, shaping_scale : "none" (default) | "log" and its k: ``k (phi(s') - phi(s))`` added to
-        each decision's reward (:func:`controllers.error_scaled.log_potential`).
+        each decision's reward (:func:`controllers.learning.shaping.log_potential`).
 
     The reset and step infos are passed through untouched (they hold the
     ground truth for metrics); the policy input is built from the observation

@@ -1,8 +1,8 @@
 """What a learned policy sees: the one preprocessing of observations, for training and for acting.
 
-The training envs (:class:`controllers.training_env.ServoPolicyEnv`, one env, and
-:class:`controllers.vector_training.VectorPolicyEnv`, the native vector env) and
-:class:`controllers.learned.LearnedAgent` all call :func:`policy_vector` (or its batched
+The training envs (:class:`controllers.learning.training_env.ServoPolicyEnv`, one env, and
+:class:`controllers.learning.vector_training_env.VectorPolicyEnv`, the native vector env) and
+:class:`controllers.learning.agent.LearnedAgent` all call :func:`policy_vector` (or its batched
 form :func:`policy_matrix`, the same arithmetic row by row), so a policy acts on exactly the
 inputs it was trained on.
 
@@ -21,14 +21,14 @@ reference depth             N       ``clip(d-hat* rho-hat_i(t), 0, DEPTH_CLIP)``
 phase, visible              1 + N   as in the env
 *v2 only:* goal direction   2N      ``e / max(e_rms, E_FLOOR)``
 *v2 only:* error magnitude  1       ``log10(max(e_rms, E_FLOOR)) / 2``
-planner parts (residual)    12      :func:`controllers.residual.base_inputs`, given as ``extra``
+planner parts (residual)    12      :func:`controllers.learning.residual.base_inputs`, given as ``extra``
 ==========================  ======  ============================================================
 
 Pixels are divided by the image size so that one policy serves any resolution;
 the tracking error gets a finer scale (``TRACK_SCALE S`` = 12.8 px at 640x480)
 because it is small when the plan is followed, and that is where a residual
 matters. ``image-relative-v1`` is the input of the policies trained before the
-error-scaled action (:mod:`controllers.error_scaled`); ``image-relative-v2`` adds
+error-scaled action (:mod:`controllers.learning.actions`); ``image-relative-v2`` adds
 the goal error's direction and the log of its size. Near the goal the v1 goal
 block is a few thousandths, below what a small network resolves; the direction
 block is the same at 100 px and at 1 px, so a policy that learned where to move at

@@ -25,9 +25,10 @@ import math
 
 import numpy as np
 
+from controllers import make_controller
 from controllers.base import saturate
 from controllers.contexts import ContextStack, EpisodeContext
-from controllers.policy_input import CLIP
+from controllers.learning.policy_input import CLIP
 
 __all__ = ["MODES", "PlannerParts", "compose_action", "base_inputs", "action_size", "check_bound", "check_mode"]
 
@@ -61,8 +62,6 @@ class PlannerParts:
     """
 
     def __init__(self, base_params: dict | None = None):
-        from controllers import make_controller
-
         params = dict(base_params or {})
         if params.get("smooth_start", 0.0):
             raise ValueError("the residual base does not support smooth_start")
