@@ -74,9 +74,21 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--shaping", default="none",
                     help="none | log: add k (phi(s') - phi(s)), phi = -ln(goal error + 0.1 px), to each decision's reward")
     ap.add_argument("--shaping-scale", type=float, default=1.0, help="k of --shaping log (default: 1)")
+    ap.add_argument("--error-scale-px", type=float, default=None,
+                    help="error-scaled action: the goal error (RMS px) from which the full range is available; larger "
+                         "gives finer output resolution near the goal (default: 50)")
+    ap.add_argument("--curriculum", type=float, default=None, metavar="START_PX",
+                    help="--vector: success-tolerance curriculum from START_PX down to the env's own tolerance, shrunk "
+                         "by --curriculum-factor whenever the last --curriculum-window episodes succeed at "
+                         "--curriculum-rate (the env id is unchanged)")
+    ap.add_argument("--curriculum-rate", type=float, default=0.5, help="curriculum: success rate that shrinks the tolerance (default: 0.5)")
+    ap.add_argument("--curriculum-factor", type=float, default=0.7, help="curriculum: shrink factor (default: 0.7)")
+    ap.add_argument("--curriculum-window", type=int, default=256, help="curriculum: episodes per rate (default: 256)")
     ap.add_argument("--gradient-steps", type=int, default=1,
                     help="SAC: gradient steps per vector step (default: 1)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default=None, metavar="S0,S1,...",
+                    help="one run per seed, one after another, into OUT_s<seed>/ each (the same budget each)")
     ap.add_argument("--out", default="out/train", help="output folder (default: out/train)")
     ap.add_argument("--residual", nargs="?", const="gain", default=None, metavar="MODE",
                     help="learn a bounded residual on top of planned-ibvs: gain (default) | additive")
@@ -103,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound: float, randomize: dict | None,
              decision_every: int = 1, preprocessing: str = "image-relative-v1", action: str = "twist",
-             shaping: str = "none", shaping_scale: float = 1.0):
+             shaping: str = "none", shaping_scale: float = 1.0, error_scale_px: float = 50.0):
     """The training env: gymnasium.make(env_id) [-> ScenarioRandomizer] -> ServoPolicyEnv."""
     import gymnasium as gym
 
@@ -115,7 +127,8 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
     if randomize is not None:
         env = ScenarioRandomizer(env, **randomize)
     return ServoPolicyEnv(env, residual=residual, residual_bound=residual_bound, decision_every=decision_every,
-                          preprocessing=preprocessing, action=action, shaping=shaping, shaping_scale=shaping_scale)
+                          preprocessing=preprocessing, action=action, shaping=shaping, shaping_scale=shaping_scale,
+                          error_scale_px=error_scale_px)
 
 
 class _EnvFactory:
@@ -168,6 +181,21 @@ def _versions() -> dict:
     return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
             "pybullet": v("pybullet"), "scipy": v("scipy"), "vs_env": vs_env.__version__, "platform": platform.platform()}
+
+
+def _git_state() -> dict:
+    """The commit this checkout trains from, and whether tracked files differ from it (None outside git)."""
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def git(*args):
+        return subprocess.run(["git", "-C", root, *args], capture_output=True, text=True, timeout=30, check=True).stdout.strip()
+
+    try:
+        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
 
 
 def _check(a):
@@ -224,6 +252,16 @@ def _check(a):
     if a.action is None:
         a.action = "twist" if a.residual else "error-scaled"
     check_action(a.action)
+    from controllers.learning.actions import ERROR_SCALE_PX, check_error_scale
+
+    if a.error_scale_px is not None and a.action != "error-scaled":
+        raise ValueError("--error-scale-px is the scale of --action error-scaled")
+    a.error_scale_px = check_error_scale(ERROR_SCALE_PX if a.error_scale_px is None else a.error_scale_px)
+    if a.curriculum is not None:
+        if not a.vector:
+            raise ValueError("--curriculum runs in the vector training env: give --vector N")
+        if a.algo == "bc":
+            raise ValueError("--curriculum is for reinforcement learning; --algo bc imitates planned-ibvs")
     if a.residual and a.action != "twist":
         raise ValueError("--action error-scaled is for policies acting alone; a residual composes on planned-ibvs")
     if a.dagger_rounds < 0:
@@ -268,13 +306,50 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     a = _parser().parse_args(argv)
     try:
+        if a.seeds is not None:
+            return _train_seeds(a, argv)
         return _train(a, argv)
     except ValueError as exc:
         print(f"vs-train: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         raise SystemExit(2)
 
 
-def _train(a, argv) -> int:
+def _without(argv: list, options: tuple) -> list:
+    """``argv`` without the given options and their values (``--opt V`` and ``--opt=V``)."""
+    out, skip = [], False
+    for x in argv:
+        if skip:
+            skip = False
+        elif x in options:
+            skip = True
+        elif not any(x.startswith(o + "=") for o in options):
+            out.append(x)
+    return out
+
+
+def _train_seeds(a, argv) -> int:
+    """--seeds S0,S1,...: one run per seed, one after another, each into ``OUT_s<seed>/``.
+
+    Each seed's run is exactly ``vs-train ... --seed S --out OUT_s<S>`` (that is the command its
+    train_meta.json records, beside this driver's own), with the same budget, so the folders are
+    what ``benchmarks.learning_report`` reads (``<algo>_s<seed>``).
+    """
+    try:
+        seeds = [int(x) for x in a.seeds.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds takes comma-separated integers like 0,1,2,3,4, got {a.seeds!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ValueError(f"--seeds takes distinct non-negative integers like 0,1,2,3,4, got {a.seeds!r}")
+    base = _without(argv, ("--seeds", "--seed", "--out"))
+    prefix = a.out.rstrip("/\\")
+    for seed in seeds:
+        one = [*base, "--seed", str(seed), "--out", f"{prefix}_s{seed}"]
+        print(f"vs-train --seeds: seed {seed} -> {prefix}_s{seed}", file=sys.stderr)
+        _train(_parser().parse_args(one), one, driver="vs-train " + " ".join(shlex.quote(x) for x in argv))
+    return 0
+
+
+def _train(a, argv, driver: str | None = None) -> int:
     arch, env_kwargs = _check(a)
     import torch
     from stable_baselines3 import PPO, SAC
@@ -292,11 +367,15 @@ def _train(a, argv) -> int:
 
         vec = VectorPolicyEnv(a.env, a.vector, env_kwargs, a.residual, a.residual_bound, a.decision_every,
                               preprocessing=a.preprocessing, action=a.action, randomize=randomize, expert=a.algo == "bc",
-                              shaping=a.shaping, shaping_scale=a.shaping_scale)
+                              shaping=a.shaping, shaping_scale=a.shaping_scale, error_scale_px=a.error_scale_px,
+                              curriculum=None if a.curriculum is None else {
+                                  "start_px": a.curriculum, "target_rate": a.curriculum_rate,
+                                  "factor": a.curriculum_factor, "window": a.curriculum_window})
         a.n_envs = a.vector
     else:
         factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every,
-                                 a.preprocessing, a.action, a.shaping, a.shaping_scale) for _ in range(a.n_envs)]
+                                 a.preprocessing, a.action, a.shaping, a.shaping_scale, a.error_scale_px)
+                     for _ in range(a.n_envs)]
         vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
     vec.seed(a.seed)
     log_std = a.log_std_init if a.log_std_init is not None else (-1.0 if a.residual else -0.5)
@@ -321,12 +400,15 @@ def _train(a, argv) -> int:
     meta = {
         "algo": "PPO" if a.algo == "bc" else a.algo.upper(), "trained_by": a.algo, "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
         "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
-        "seed": a.seed, "net_arch": arch,
+        "seed": a.seed, "net_arch": arch, "error_scale_px": a.error_scale_px,
     }
     eval_csv = os.path.join(a.out, "eval.csv")
+    git = _git_state()  # before training: the code that trains, even if the tree changes meanwhile
+    load_start = os.getloadavg()
     t_start = time.perf_counter()
     eval_wall = [0.0]
     history = []
+    stopped = [None]  # what ended training: "time_budget", else the step count or the DAgger rounds
 
     def evaluate(steps: int):
         t0 = time.perf_counter()
@@ -371,6 +453,7 @@ def _train(a, argv) -> int:
             if self.env_steps >= a.steps:
                 return False
             if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
+                stopped[0] = "time_budget"
                 return False  # the training wall-time budget (evaluations excluded) is spent: stop with the steps reached
             return True
 
@@ -382,7 +465,7 @@ def _train(a, argv) -> int:
     if a.eval_every:
         evaluate(0)
     if a.algo == "bc":
-        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall)
+        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped)
     else:
         progress = Progress()
         # Decisions never outnumber env steps: the callback stops at --steps env steps.
@@ -396,6 +479,9 @@ def _train(a, argv) -> int:
     final = history[-1] if history and history[-1]["steps"] == env_steps else evaluate(env_steps)
     doc = {
         "command": "vs-train " + " ".join(shlex.quote(x) for x in argv),
+        "driver_command": driver,
+        "git_commit": git["commit"],
+        "git_dirty": git["dirty"],
         "seed": a.seed,
         "algo": a.algo.upper(),
         "init": a.init,
@@ -415,8 +501,18 @@ def _train(a, argv) -> int:
         "preprocessing": a.preprocessing,
         "action": a.action,
         "time_budget_min": a.time_budget,
+        "budget": {"env_steps": a.steps, "train_minutes": a.time_budget},
+        "env_steps": env_steps,
+        "stopped_by": stopped[0] or ("dagger_rounds" if a.algo == "bc" else "env_steps"),
+        "load_average_1min": {"start": round(load_start[0], 2), "end": round(os.getloadavg()[0], 2)},
         "shaping": a.shaping,
         "shaping_scale": a.shaping_scale,
+        "error_scale_px": a.error_scale_px,
+        "curriculum": None if getattr(vec, "curriculum", None) is None else {
+            "start_px": a.curriculum, "target_rate": a.curriculum_rate, "factor": a.curriculum_factor,
+            "window": a.curriculum_window, "final_tolerance_px": vec.curriculum.tolerance,
+            "episodes": vec.curriculum.episodes,
+            "history": [{"episodes": n, "tolerance_px": t} for n, t in vec.curriculum.history]},
         "wall_time_s": round(train_wall, 1),
         "eval_wall_time_s": round(eval_wall[0], 1),
         "cpu_count": os.cpu_count(),
@@ -435,17 +531,26 @@ def _train(a, argv) -> int:
     return 0
 
 
-def _imitate(a, model, vec, evaluate, t_start, eval_wall) -> int:
+def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
     """--algo bc: behaviour cloning of planned-ibvs and DAgger rounds (:func:`controllers.learning.imitation.dagger`)."""
     from controllers.learning.imitation import dagger
 
+    next_eval = [a.eval_every]
+
     def on_round(rec):
-        row = evaluate(rec["env_steps"])
-        print(f"bc round {rec['round']}: {rec['samples']} samples, loss {rec['loss']:.4g}, "
-              f"default success {row['success_rate']:.0%}", file=sys.stderr)
+        # Evaluated every --eval-every env steps (every round when it is 1), as the RL algorithms.
+        line = f"bc round {rec['round']}: {rec['samples']} samples, loss {rec['loss']:.4g}"
+        if a.eval_every and rec["env_steps"] >= next_eval[0]:
+            row = evaluate(rec["env_steps"])
+            line += f", default success {row['success_rate']:.0%}"
+            while next_eval[0] <= rec["env_steps"]:
+                next_eval[0] += a.eval_every
+        print(line, file=sys.stderr)
 
     def stop():
-        return a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget
+        if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
+            stopped[0] = "time_budget"
+        return stopped[0] is not None
 
     hist = dagger(model, vec, a.dagger_rounds, a.bc_decisions, epochs=a.bc_epochs, batch_size=a.batch_size, lr=a.lr,
                   seed=a.seed, on_round=on_round, stop=stop)

@@ -17,7 +17,10 @@ exploration noise shrinks with the error too. IBVS itself is of this form
 analytic law uses; what the policy must still learn from scratch is the direction
 ``-L^+ e / e_rms`` as a function of the image, i.e. the interaction matrix's inverse.
 ERROR_SCALE_PX = 50 px puts IBVS's gain lambda = 1/s at |r| ~ 0.2 for the default camera at
-0.5 m (docs/learning.md, "From scratch").
+0.5 m (docs/learning.md, "From scratch"). A larger scale ``E`` (``error_scale_px``, recorded in the
+policy file) gives the output finer resolution near the goal: the same twist needs an output
+``E / 50`` times larger, so the network's absolute error is that much smaller relative to it, at
+the cost of top speed below ``E`` px.
 """
 
 from __future__ import annotations
@@ -26,12 +29,21 @@ import numpy as np
 
 from controllers.learning.policy_input import goal_rms_px
 
-__all__ = ["ACTIONS", "ERROR_SCALE_PX", "check_action", "check_action_for", "check_decision_every", "error_gain", "scale_action"]
+__all__ = ["ACTIONS", "ERROR_SCALE_PX", "check_action", "check_action_for", "check_decision_every", "check_error_scale",
+           "error_gain", "scale_action"]
 
 #: The action parametrisations of a policy acting alone.
 ACTIONS = ("twist", "error-scaled")
 #: The goal error (RMS px) from which the full action range is available.
 ERROR_SCALE_PX = 50.0
+
+
+def check_error_scale(e) -> float:
+    """The error scale (px) of the error-scaled action: a positive finite number."""
+    e = float(e)
+    if not (np.isfinite(e) and e > 0):
+        raise ValueError(f"error_scale_px must be a positive number of pixels, got {e!r}")
+    return e
 
 
 def check_decision_every(k) -> int:
@@ -54,13 +66,13 @@ def check_action(name) -> str:
     return name
 
 
-def error_gain(features, desired) -> np.ndarray:
-    """``g = min(1, e_rms / ERROR_SCALE_PX)`` of flat feature rows (..., 2N) -> (...)."""
-    return np.minimum(1.0, goal_rms_px(features, desired) / ERROR_SCALE_PX)
+def error_gain(features, desired, scale_px: float = ERROR_SCALE_PX) -> np.ndarray:
+    """``g = min(1, e_rms / scale_px)`` of flat feature rows (..., 2N) -> (...)."""
+    return np.minimum(1.0, goal_rms_px(features, desired) / scale_px)
 
 
-def scale_action(r, features, desired) -> np.ndarray:
+def scale_action(r, features, desired, scale_px: float = ERROR_SCALE_PX) -> np.ndarray:
     """``clip(g r, -1, 1)`` (float32) of outputs ``r`` (..., 6) and the observations' features and desired rows."""
     r = np.clip(np.asarray(r, dtype=np.float64), -1.0, 1.0)
-    g = error_gain(features, desired)
+    g = error_gain(features, desired, scale_px)
     return np.clip(np.asarray(g)[..., None] * r, -1.0, 1.0).astype(np.float32)

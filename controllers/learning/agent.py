@@ -8,11 +8,13 @@ same episodes. The zip carries its own description in an extra member
 
     {"algo": "PPO" | "SAC", "preprocessing": "image-relative-v1" | "image-relative-v2" | "none",
      "residual": null | "gain" | "additive", "residual_bound": float, "decision_every": int,
-     "action": "twist" | "error-scaled", "base_params": {...}, ...}
+     "action": "twist" | "error-scaled", "error_scale_px": float (default 50), "base_params": {...}, ...}
 
 * ``preprocessing = "image-relative-v1"`` or ``"-v2"``: the policy input is
-  :func:`controllers.learning.policy_input.policy_vector`, the very function the
-  training env :class:`~controllers.learning.training_env.ServoPolicyEnv` uses;
+  :func:`controllers.learning.policy_input.policy_matrix` over the batch (row b is
+  :func:`~controllers.learning.policy_input.policy_vector` of sub-env b), the very functions of the
+  training envs :class:`~controllers.learning.training_env.ServoPolicyEnv` and
+  :class:`~controllers.learning.vector_training_env.VectorPolicyEnv`;
 * ``"none"`` (a plain SB3 zip without the member): the raw Dict observation is
   given to the model, whose algorithm is read from the zip's ``policy_class``;
 * ``residual``: the policy output corrects planned-ibvs, as a bounded gain
@@ -39,8 +41,8 @@ import zipfile
 import numpy as np
 
 from controllers.base import Agent
-from controllers.learning.actions import check_action, check_decision_every, scale_action
-from controllers.learning.policy_input import PREPROCESSING, PREPROCESSINGS, policy_vector
+from controllers.learning.actions import ERROR_SCALE_PX, check_action, check_decision_every, check_error_scale, scale_action
+from controllers.learning.policy_input import PREPROCESSING, PREPROCESSINGS, policy_matrix
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 
 __all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy_meta", "META_MEMBER", "POLICY_DIR"]
@@ -104,6 +106,7 @@ def read_policy_meta(path: str) -> dict:
         meta["residual_bound"] = check_bound(meta.get("residual_bound", float("nan")))
     meta["decision_every"] = check_decision_every(meta.get("decision_every", 1))
     meta["action"] = check_action(meta.get("action", "twist"))
+    meta["error_scale_px"] = check_error_scale(meta.get("error_scale_px", ERROR_SCALE_PX))  # absent: the first scale
     if meta["action"] != "twist" and (meta["residual"] or prep == "none"):
         raise ValueError(f"policy {path!r}: action {meta['action']!r} needs a policy acting alone on a vs_env preprocessing")
     return meta
@@ -143,33 +146,72 @@ class LearnedAgent(Agent):
         self.residual = self.meta["residual"]
         self.residual_bound = self.meta.get("residual_bound", 1.0)
         self._parts = PlannerParts(self.meta.get("base_params", {})) if self.residual else None
+        self._geometry = None  # (B, 3): each sub-env's assumed image width, height and plan duration
+        self._held = None  # (B, k): each sub-env's held policy output
 
-    def _act_one(self, ctx, obs: dict) -> np.ndarray:
-        if ctx.camera is None or ctx.action_scale is None:
+    # -- acting: the whole batch at once -----------------------------------------------
+
+    def _act_batch(self, obs: dict) -> np.ndarray:
+        """(B, 6) actions: one batched base law, one batched input and one ``model.predict`` per step.
+
+        The same base twists, input and hold as the training envs: the planned-ibvs parts at every
+        step (:meth:`PlannerParts.stacked_twists`), :func:`policy_matrix` and the policy for the
+        sub-envs whose decision is due (every ``decision_every`` acts of their episode, counted in
+        the context stack), the held outputs in between. A single env is the batch of one.
+        """
+        stack = self._context_stack()
+        if not stack.all_ready:
             raise ValueError("the agent has no episode context: call reset(observation, info) first, "
                              "or attach(vec_env) before predict")
-        if self.meta["preprocessing"] == "none":
+        B = len(stack)
+        if self.meta["preprocessing"] == "none":  # a plain SB3 zip: the raw Dict observation, every step
             raw = {k: np.asarray(v, np.float32) for k, v in obs.items()}
-            return np.clip(np.asarray(self.model.predict(raw, deterministic=True)[0], np.float32), -1.0, 1.0)
-        # The same base twists, input and hold as ServoPolicyEnv: PlannerParts at every step,
-        # policy_vector and the policy every decision_every steps (ctx.steps counts this episode's acts).
-        tw = self._parts.twists(ctx, obs) if self._parts is not None else (None, None)
-        if ctx.steps % self.meta["decision_every"] == 0 or "r" not in ctx.memory:
-            extra = None if self._parts is None else base_inputs(*tw, ctx.action_scale)
-            vec = policy_vector(obs, ctx.camera.width, ctx.camera.height, ctx.memory["plan_duration"], extra,
-                                self.meta["preprocessing"])
-            want = getattr(self.model.observation_space, "shape", None)
-            if want is not None and tuple(vec.shape) != tuple(want):
-                n = len(np.asarray(obs["features"]).reshape(-1)) // 2
-                raise ValueError(
-                    f"policy {os.path.basename(self.path)!r} was trained on another observation layout "
-                    f"(input {tuple(want)}, here {tuple(vec.shape)} for {n} points): use it on a target like its training one"
-                )
-            ctx.memory["r"] = np.asarray(self.model.predict(vec, deterministic=True)[0], np.float64).reshape(-1)
-        a = compose_action(ctx.memory["r"], self.residual_bound, self.residual, *tw, action_scale=ctx.action_scale)
+            a = np.asarray(self.model.predict(raw, deterministic=True)[0], np.float32).reshape(B, -1)
+            stack.steps += 1
+            return np.clip(a, -1.0, 1.0)
+        T_ff, T_fb = self._parts.stacked_twists(stack, obs) if self._parts is not None else (None, None)
+        due = stack.steps % self.meta["decision_every"] == 0  # a restarted sub-env's counter is 0: it decides
+        if due.any():
+            rows = slice(None) if due.all() else np.flatnonzero(due)
+            sel = obs if due.all() else {k: v[rows] for k, v in obs.items()}
+            extra = None if self._parts is None else base_inputs(T_ff[rows], T_fb[rows], stack.action_scale[rows])
+            W, H, T = self._geometry[rows].T
+            X = policy_matrix(sel, W, H, T, extra, self.meta["preprocessing"])
+            self._check_input(X, obs)
+            self._held[rows] = np.asarray(self.model.predict(X, deterministic=True)[0], np.float64).reshape(len(X), -1)
+        a = compose_action(self._held, self.residual_bound, self.residual, T_ff, T_fb, action_scale=stack.action_scale)
         if self.meta["action"] == "error-scaled":  # the gain follows the current goal error, as in training
-            a = scale_action(a, obs["features"], obs["desired"])
+            a = scale_action(a, obs["features"], obs["desired"], self.meta["error_scale_px"])
+        stack.steps += 1
         return a
+
+    def _check_input(self, X: np.ndarray, obs: dict) -> None:
+        want = getattr(self.model.observation_space, "shape", None)
+        if want is not None and tuple(X.shape[1:]) != tuple(want):
+            n = np.asarray(obs["features"]).shape[-1] // 2
+            raise ValueError(
+                f"policy {os.path.basename(self.path)!r} was trained on another observation layout "
+                f"(input {tuple(want)}, here {tuple(X.shape[1:])} for {n} points): use it on a target like its training one"
+            )
+
+    # -- episode contexts: each sub-env's image size and plan duration, kept as rows -------
+
+    @staticmethod
+    def _geometry_of(ctx) -> tuple[float, float, float]:
+        cam = ctx.camera
+        W, H = (np.nan, np.nan) if cam is None else (float(cam.width), float(cam.height))
+        return W, H, float(ctx.memory.get("plan_duration", 4.0))
+
+    def _ensure_contexts(self, n: int) -> None:
+        fresh = len(self._contexts) != n or getattr(self, "_geometry", None) is None
+        super()._ensure_contexts(n)
+        if fresh or len(self._geometry) != n:
+            self._geometry = np.array([self._geometry_of(c) for c in self._contexts], dtype=np.float64).reshape(n, 3)
+            self._held = np.zeros((n, int(np.prod(self.model.action_space.shape))))
+
+    def _set_context(self, i: int, ctx) -> None:
+        super()._set_context(i, ctx)
+        self._geometry[i] = self._geometry_of(ctx)
 
     def _context_from_info(self, info: dict):
         ctx = super()._context_from_info(info)

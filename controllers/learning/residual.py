@@ -56,9 +56,10 @@ def action_size(mode: str | None) -> int:
 class PlannerParts:
     """planned-ibvs split into its feed-forward ``L^+ ds*/dt`` and feedback ``-lambda L^+ (s - s*(t))`` twists.
 
-    ``twists(ctx, obs)`` returns ``(T_ff, T_fb)`` (m/s, rad/s); their sum is the
-    planned-ibvs twist (before normalisation and saturation), so a zero
-    residual reproduces planned-ibvs (to rounding).
+    ``stacked_twists(stack, obs)`` returns ``(T_ff, T_fb)`` (B, 6) (m/s, rad/s) of a batch;
+    their sum is the planned-ibvs twist (before normalisation and saturation), so a zero
+    residual reproduces planned-ibvs (to rounding). ``twists(ctx, obs)`` is the same on one
+    sub-env (a stack of one).
     """
 
     def __init__(self, base_params: dict | None = None):
@@ -73,13 +74,18 @@ class PlannerParts:
         """The episode context (assumed K-hat, d-hat*, action_scale) from a reset info."""
         return self.full.context_from_info(info)
 
+    def stacked_twists(self, stack: ContextStack, obs: dict) -> tuple[np.ndarray, np.ndarray]:
+        """``(T_ff, T_fb)`` (B, 6) of a batch: its stacked contexts and float64 (B, ...) observation rows."""
+        T_fb = self.feedback.twists(stack, obs)
+        return self.full.twists(stack, obs) - T_fb, T_fb
+
     def twists(self, ctx: EpisodeContext, obs: dict) -> tuple[np.ndarray, np.ndarray]:
         """``(T_ff, T_fb)`` of one sub-env from its context and unbatched observation."""
         if self._stack is None or self._stack.contexts[0] is not ctx:
             self._stack = ContextStack([ctx])  # the laws read a context as a stack (of one, here)
         one = {k: np.asarray(v, dtype=float)[None] for k, v in obs.items()}
-        T_fb = self.feedback.twists(self._stack, one)[0]
-        return self.full.twists(self._stack, one)[0] - T_fb, T_fb
+        T_ff, T_fb = self.stacked_twists(self._stack, one)
+        return T_ff[0], T_fb[0]
 
 
 def compose_action(residual, bound: float, mode: str | None = None, T_ff=None, T_fb=None, action_scale=None) -> np.ndarray:

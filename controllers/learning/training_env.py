@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controllers.learning.actions import check_action_for, check_decision_every, scale_action
+from controllers.learning.actions import ERROR_SCALE_PX, check_action_for, check_decision_every, check_error_scale, scale_action
 from controllers.learning.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.learning.shaping import check_shaping, check_shaping_scale, log_potential
@@ -43,6 +43,7 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     preprocessing : "image-relative-v1" (default) | "image-relative-v2", see :mod:`controllers.learning.policy_input`.
     action : "twist" (default) | "error-scaled" (policies acting alone, see
         :mod:`controllers.learning.actions`: the gain follows the current goal error at every env step).
+    error_scale_px : float, default 50: the error-scaled action's scale (:func:`~controllers.learning.actions.error_gain`).
     shaping, shaping_scale : "none" (default) | "log" and its k: ``k (phi(s') - phi(s))`` added to
         each decision's reward (:func:`controllers.learning.shaping.log_potential`).
 
@@ -53,11 +54,12 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, residual: str | None = None, residual_bound: float = 2.0,
                  decision_every: int = 1, base_params: dict | None = None, preprocessing: str = PREPROCESSING,
-                 action: str = "twist", shaping: str = "none", shaping_scale: float = 1.0):
+                 action: str = "twist", shaping: str = "none", shaping_scale: float = 1.0,
+                 error_scale_px: float = ERROR_SCALE_PX):
         gym.utils.RecordConstructorArgs.__init__(self, residual=residual, residual_bound=residual_bound,
                                                  decision_every=decision_every, base_params=base_params,
                                                  preprocessing=preprocessing, action=action, shaping=shaping,
-                                                 shaping_scale=shaping_scale)
+                                                 shaping_scale=shaping_scale, error_scale_px=error_scale_px)
         gym.Wrapper.__init__(self, env)
         self.residual = None if residual is None else check_mode(residual)
         self.residual_bound = check_bound(residual_bound)
@@ -67,6 +69,7 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.action = check_action_for(action, self.residual)
         self.shaping = check_shaping(shaping)
         self.shaping_scale = check_shaping_scale(shaping_scale)
+        self.error_scale_px = check_error_scale(error_scale_px)
         n_points = env.observation_space["features"].shape[0] // 2
         self.observation_space = policy_space(n_points, self.residual is not None, self.preprocessing)
         self.action_space = spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32)
@@ -103,7 +106,7 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         for j in range(self.decision_every):
             a = compose_action(action, self.residual_bound, self.residual, *self._twists, action_scale=scale)
             if self.action == "error-scaled":
-                a = scale_action(a, self._obs["features"], self._obs["desired"])
+                a = scale_action(a, self._obs["features"], self._obs["desired"], self.error_scale_px)
             obs, reward, terminated, truncated, info = self.env.step(a)
             total += float(reward)
             if terminated or truncated or j == self.decision_every - 1:

@@ -31,7 +31,8 @@ from gymnasium import spaces
 import vs_env
 from controllers.base import saturate
 from controllers.contexts import ContextStack
-from controllers.learning.actions import check_action_for, check_decision_every, error_gain, scale_action
+from controllers.learning.actions import ERROR_SCALE_PX, check_action_for, check_decision_every, check_error_scale, error_gain, scale_action
+from controllers.learning.curriculum import ToleranceCurriculum
 from controllers.learning.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.learning.shaping import check_shaping, check_shaping_scale, log_potential
@@ -60,12 +61,19 @@ class VectorPolicyEnv(NativeVecEnv):
         Keep planned-ibvs's twists at every observation, for :meth:`expert_outputs` (imitation).
     shaping, shaping_scale : "none" (default) | "log", and its k: the learner's shaping
         ``k (phi(s') - phi(s))`` added to each decision's reward (:func:`controllers.learning.shaping.log_potential`).
+    error_scale_px : float, default 50: the error-scaled action's scale (:func:`~controllers.learning.actions.error_gain`).
+    curriculum : dict of :class:`~controllers.learning.curriculum.ToleranceCurriculum` settings
+        (``start_px``, ``target_rate``, ``factor``, ``window``), or None (the env's own success only).
+        A sub-env that succeeds at the curriculum's tolerance ends there as a success, with the env's
+        success bonus added to its reward; its ending observation is kept. The vector env has no pause,
+        so it is stepped on, unseen, to the decision's end, which advances its pixel-noise generator only.
     """
 
     def __init__(self, env_id: str, num_envs: int, env_kwargs: dict | None = None, residual: str | None = None,
                  residual_bound: float = 2.0, decision_every: int = 1, base_params: dict | None = None,
                  preprocessing: str = PREPROCESSING, action: str = "twist", randomize: dict | None = None,
-                 expert: bool = False, shaping: str = "none", shaping_scale: float = 1.0):
+                 expert: bool = False, shaping: str = "none", shaping_scale: float = 1.0,
+                 error_scale_px: float = ERROR_SCALE_PX, curriculum: dict | None = None):
         if env_id not in vs_env.VECTOR_ENV_IDS:
             raise ValueError(f"{env_id!r} has no native vector env; valid: {', '.join(vs_env.VECTOR_ENV_IDS)}")
         self.residual = None if residual is None else check_mode(residual)
@@ -76,6 +84,7 @@ class VectorPolicyEnv(NativeVecEnv):
         self.randomize = None if randomize is None else randomizer_config(**randomize)
         self.shaping = check_shaping(shaping)
         self.shaping_scale = check_shaping_scale(shaping_scale)
+        self.error_scale_px = check_error_scale(error_scale_px)
         self.venv = gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode="vector_entry_point",
                                  autoreset_mode="disabled", ground_truth=False, **dict(env_kwargs or {}))
         B = self.venv.num_envs
@@ -91,6 +100,10 @@ class VectorPolicyEnv(NativeVecEnv):
         self._twists = (None, None)
         self._actions = None
         self.reset_infos = [{} for _ in range(B)]
+        cfg = self.venv.unwrapped.config
+        self._success_bonus = float(cfg.success_bonus)
+        self.curriculum = None if curriculum is None else ToleranceCurriculum(
+            final_px=float(cfg.success_tol_px), num_envs=B, settle_steps=int(cfg.settle_steps), **curriculum)
 
     # -- scenarios and resets ----------------------------------------------------------------
 
@@ -153,8 +166,7 @@ class VectorPolicyEnv(NativeVecEnv):
     def _update_twists(self) -> None:
         if self._parts is not None:
             obs = {k: np.asarray(v, dtype=np.float64) for k, v in self._obs.items()}
-            T_fb = self._parts.feedback.twists(self._stack, obs)
-            self._twists = (self._parts.full.twists(self._stack, obs) - T_fb, T_fb)
+            self._twists = self._parts.stacked_twists(self._stack, obs)
 
     def _inputs(self, obs, rows=None) -> np.ndarray:
         """The policy input of the current observation (rows: a subset, default all)."""
@@ -183,7 +195,7 @@ class VectorPolicyEnv(NativeVecEnv):
         if self.residual is None:
             a = compose_action(r, self.residual_bound)  # clipped to [-1, 1] and float32, as ServoPolicyEnv
             if self.action == "error-scaled":
-                a = scale_action(a, self._obs["features"], self._obs["desired"])
+                a = scale_action(a, self._obs["features"], self._obs["desired"], self.error_scale_px)
             return a
         T_ff, T_fb = self._twists
         return compose_action(r, self.residual_bound, self.residual, T_ff, T_fb, action_scale=self._stack.action_scale)
@@ -203,7 +215,7 @@ class VectorPolicyEnv(NativeVecEnv):
         T_ff, T_fb = self._twists
         a = saturate((T_ff + T_fb) / self._stack.action_scale)
         if self.action == "error-scaled":
-            g = error_gain(self._obs["features"], self._obs["desired"])
+            g = error_gain(self._obs["features"], self._obs["desired"], self.error_scale_px)
             a = np.clip(a / np.maximum(g, 1e-12)[:, None], -1.0, 1.0)
         return a.astype(np.float32)
 
@@ -225,10 +237,20 @@ class VectorPolicyEnv(NativeVecEnv):
         done = np.zeros(B, bool)
         terminated = np.zeros(B, bool)
         ending = {}
+        frozen, kept = np.zeros(B, bool), None  # sub-envs the curriculum ended: their ending observation
         phi0 = self._potential()
         for j in range(self.decision_every):
             obs, reward, term, trunc, info = self.venv.step(self._env_actions(self._actions))
             live = ~done
+            if self.curriculum is not None:
+                reward, term, info, extra = self._curriculum_step(reward, term, info, live)
+                if extra.any():  # the env steps them on to the decision's end; they ended here
+                    kept = {k: np.array(v) for k, v in obs.items()} if kept is None else kept
+                    for k, v in obs.items():
+                        kept[k][extra] = v[extra]
+                    frozen |= extra
+                if frozen.any():
+                    obs = {k: np.where(frozen.reshape((B,) + (1,) * (np.ndim(v) - 1)), kept[k], v) for k, v in obs.items()}
             total += np.where(live, reward, 0.0)
             steps += live
             ended = live & (term | trunc)
@@ -247,6 +269,9 @@ class VectorPolicyEnv(NativeVecEnv):
         infos = [{"env_steps": int(steps[b])} for b in range(B)]
         if done.any():
             rows = np.flatnonzero(done)
+            if self.curriculum is not None:
+                self.curriculum.record([bool(ending[b][0]["is_success"]) for b in rows])
+                self.curriculum.restart(rows)
             final = self._inputs(self._obs, rows)
             for k, b in enumerate(rows):
                 step_info, time_limit = ending[b]
@@ -256,6 +281,16 @@ class VectorPolicyEnv(NativeVecEnv):
             self._restart(rows)
             self._update_twists()
         return self._inputs(self._obs), total.astype(np.float32), done, infos
+
+    def _curriculum_step(self, reward, term, info, live):
+        """The env step's reward, terminations and info with the curriculum's successes added."""
+        extra = self.curriculum.successes(info["error_px"], live, term)
+        if not extra.any():
+            return reward, term, info, extra
+        termination = np.array(info["termination"], dtype=object)
+        termination[extra] = "success"
+        info = {**info, "termination": termination, "is_success": np.asarray(info["is_success"], bool) | extra}
+        return reward + np.where(extra, self._success_bonus, 0.0), term | extra, info, extra
 
     def close(self) -> None:
         self.venv.close()
