@@ -108,6 +108,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the default suite (0: only at the end)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="default-suite episodes per evaluation (default: 20)")
+    ap.add_argument("--eval-backend", default="serial",
+                    help="serial | vector: the benchmark runner's backend for the evaluations (default: serial)")
     ap.add_argument("--env-kwargs", default="{}", help="JSON dict of extra env kwargs")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
@@ -141,15 +143,18 @@ class _EnvFactory:
         return make_env(*self.args)
 
 
-def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy") -> dict:
-    """Run a policy file on the default suite's first ``episodes`` episodes (free camera, serial) -> summary row."""
+def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy", backend: str = "serial") -> dict:
+    """Run a policy file on the default suite's first ``episodes`` episodes (free camera) -> summary row.
+
+    ``backend="vector"`` runs them as one batch (the agent acts on it at once); the outcomes equal
+    the serial runner's to rounding (tests/test_benchmark.py)."""
     from benchmarks.runner import ControllerSpec, run_benchmark
     from benchmarks.suites import get_suite
 
     suite = get_suite("default")
     # The suite's own id (-v1 for the v2 suites), as vs-bench runs it.
     rows = run_benchmark(suite, [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes, seed=0,
-                         backend="serial", progress=False)
+                         backend=backend, progress=False)
     f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     succ = np.array([r["success"] == "true" for r in rows])
     return {
@@ -215,6 +220,8 @@ def _check(a):
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     if a.time_budget is not None and not (math.isfinite(a.time_budget) and a.time_budget > 0):
         raise ValueError(f"--time-budget must be a positive number of minutes, got {a.time_budget}")
+    if a.eval_backend not in ("serial", "vector"):
+        raise ValueError(f"unknown --eval-backend {a.eval_backend!r}; valid choices: serial, vector")
     if a.eval_every < 0:
         raise ValueError(f"--eval-every must be >= 0, got {a.eval_every}")
     try:
@@ -416,7 +423,8 @@ def _train(a, argv, driver: str | None = None) -> int:
         os.makedirs(os.path.dirname(ck), exist_ok=True)
         model.save(ck)
         write_policy_meta(ck, {**meta, "steps": steps})
-        res = evaluate_policy_file(ck, os.path.join(a.out, "eval", f"step_{steps:09d}"), a.eval_episodes)
+        res = evaluate_policy_file(ck, os.path.join(a.out, "eval", f"step_{steps:09d}"), a.eval_episodes,
+                                   backend=a.eval_backend)
         wall = t0 - t_start  # when the evaluation started: the curve's time axis leaves this evaluation out
         row = {"steps": steps, "wall_s": round(wall, 2), "train_wall_s": round(wall - eval_wall[0], 2), **res}
         history.append(row)
@@ -515,6 +523,7 @@ def _train(a, argv, driver: str | None = None) -> int:
             "history": [{"episodes": n, "tolerance_px": t} for n, t in vec.curriculum.history]},
         "wall_time_s": round(train_wall, 1),
         "eval_wall_time_s": round(eval_wall[0], 1),
+        "eval_backend": a.eval_backend,
         "cpu_count": os.cpu_count(),
         "versions": _versions(),
         "final_eval": final,

@@ -106,9 +106,10 @@ def read_policy_meta(path: str) -> dict:
         meta["residual_bound"] = check_bound(meta.get("residual_bound", float("nan")))
     meta["decision_every"] = check_decision_every(meta.get("decision_every", 1))
     meta["action"] = check_action(meta.get("action", "twist"))
-    meta["error_scale_px"] = check_error_scale(meta.get("error_scale_px", ERROR_SCALE_PX))  # absent: the first scale
     if meta["action"] != "twist" and (meta["residual"] or prep == "none"):
         raise ValueError(f"policy {path!r}: action {meta['action']!r} needs a policy acting alone on a vs_env preprocessing")
+    if meta["action"] == "error-scaled":  # files written before the scale was a setting used ERROR_SCALE_PX
+        meta["error_scale_px"] = check_error_scale(meta.get("error_scale_px", ERROR_SCALE_PX))
     return meta
 
 
