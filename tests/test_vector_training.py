@@ -9,6 +9,8 @@ policy did in training.
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -324,3 +326,29 @@ def test_learning_report_scores_every_seed_as_the_runner_does(vector_trained, tm
     assert s["seeds"] == [0, 1] and s["scores"] == [rates, rates]
     assert s["iqm"] == pytest.approx(iqm([rates, rates]), abs=1e-15)
     assert "| ppo_s0 |" in (tmp_path / "summary.md").read_text()
+
+
+def test_vs_train_seeds_runs_every_seed_and_records_its_commit_and_budget(tmp_path):
+    """--seeds: one folder per seed, each the single-seed run; the record names the commit (git itself is the oracle)."""
+    import json
+    import subprocess
+
+    from benchmarks.train import main
+
+    root = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.abspath(__file__)))
+    argv = ["--algo", "ppo", "--vector", "4", "--n-steps", "8", "--batch-size", "32", "--steps", "600",
+            "--eval-episodes", "1", "--seeds", "2,5", "--out", str(tmp_path / "ppo"), "--quiet"]
+    assert main(argv) == 0
+    for seed in (2, 5):
+        meta = json.loads((tmp_path / f"ppo_s{seed}" / "train_meta.json").read_text())
+        assert meta["seed"] == seed and meta["command"].endswith(f"--seed {seed} --out {tmp_path / f'ppo_s{seed}'}")
+        assert "--seeds" not in meta["command"] and meta["driver_command"].startswith("vs-train ") and "--seeds 2,5" in meta["driver_command"]
+        assert meta["budget"] == {"env_steps": 600, "train_minutes": None} and meta["stopped_by"] == "env_steps"
+        assert 600 <= meta["env_steps"] == meta["steps"] < 600 + 4 * 10
+        if root.returncode == 0:
+            head = subprocess.run(["git", "-C", root.stdout.strip(), "rev-parse", "HEAD"], capture_output=True, text=True)
+            assert meta["git_commit"] == head.stdout.strip() and isinstance(meta["git_dirty"], bool)
+        assert (tmp_path / f"ppo_s{seed}" / "policy.zip").is_file()
+    with pytest.raises(SystemExit):
+        main(["--seeds", "1,1", "--out", str(tmp_path / "x")])
