@@ -103,7 +103,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr", type=float, default=3e-4, help="learning rate (default: 3e-4)")
     ap.add_argument("--n-steps", type=int, default=512, help="PPO rollout length per env, in decisions (default: 512)")
     ap.add_argument("--log-std-init", type=float, default=None,
-                    help="initial log std of the Gaussian (default: -1 residual, -0.5 otherwise)")
+                    help="initial log std of the Gaussian (default: -1 residual, -0.5 otherwise; with --init: "
+                         "replaces the loaded policy's, default: kept)")
     ap.add_argument("--time-budget", type=float, default=None,
                     help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the default suite (0: only at the end)")
@@ -404,6 +405,9 @@ def _train(a, argv, driver: str | None = None) -> int:
                     verbose=0)
     if a.init is not None:
         arch = list(getattr(model.policy, "net_arch", arch))  # the loaded network's layers, not --net-arch's
+        if a.log_std_init is not None:  # e.g. a bc policy's std is its untrained initial one: set the exploration
+            with torch.no_grad():
+                model.policy.log_std.fill_(a.log_std_init)
     meta = {
         "algo": "PPO" if a.algo == "bc" else a.algo.upper(), "trained_by": a.algo, "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
         "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
