@@ -352,3 +352,27 @@ def test_vs_train_seeds_runs_every_seed_and_records_its_commit_and_budget(tmp_pa
         assert (tmp_path / f"ppo_s{seed}" / "policy.zip").is_file()
     with pytest.raises(SystemExit):
         main(["--seeds", "1,1", "--out", str(tmp_path / "x")])
+
+
+def test_vs_train_init_keeps_the_loaded_policy_or_sets_its_exploration_std(tmp_path):
+    """--init: the clone's network is PPO's start; --log-std-init replaces only its std (a run stopped before any update)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from benchmarks.train import main
+
+    bc = tmp_path / "bc"
+    assert main(["--algo", "bc", "--vector", "4", "--dagger-rounds", "0", "--bc-decisions", "3", "--bc-epochs", "1",
+                 "--eval-episodes", "1", "--out", str(bc), "--quiet"]) == 0
+    base = PPO.load(bc / "policy.zip", device="cpu").policy.state_dict()
+    for extra, want in (([], None), (["--log-std-init", "-2.0"], -2.0)):
+        out = tmp_path / f"ft{len(extra)}"
+        # 10 env steps: the first vector step (4 sub-envs x 10 steps) ends the run before PPO's first update.
+        assert main(["--algo", "ppo", "--init", str(bc / "policy.zip"), "--vector", "4", "--steps", "10",
+                     "--eval-episodes", "1", "--out", str(out), "--quiet", *extra]) == 0
+        got = PPO.load(out / "policy.zip", device="cpu").policy.state_dict()
+        for name, value in base.items():
+            if name == "log_std" and want is not None:
+                assert torch.all(got[name] == want)
+            else:
+                assert torch.equal(got[name], value), name
