@@ -35,6 +35,7 @@ from vs_env.geometry.decomposition import (
     Decomposition,
     accurate_decompositions,
     check_decompositions,
+    parallax_coefficients_rays,
     svd_decompositions,
 )
 from vs_env.geometry.homography import dlt_collineation, normalise_euclidean_homography
@@ -47,7 +48,7 @@ from vs_env.planning.common import (
     check_plan_inputs,
     check_plane_model,
 )
-from vs_env.planning.image_path import ImagePath
+from vs_env.planning.image_path import ImagePath, cofactor
 
 __all__ = [
     "CatadioptricImagePath",
@@ -242,30 +243,32 @@ def decompose_sphere_homography(H0, Xs_star_plane=None, Xs_star_off=None, Xs_off
     return cands[int(np.argmax([c.n @ hint for c in cands]))]
 
 
-def _epipole_on_sphere(H0, Xs_star_off, Xs_off):
-    """Unit direction of t0 from the parallax of off-plane points, or None.
+def sphere_epipoles(H0, Xs_star_off, Xs_off):
+    """Unit directions of t0 (B, 3) from the parallax of off-plane points, and the spread sigma_2/sigma_1.
 
-    Each off-plane point's great circle through ``X_s(0)`` and ``H0 X*_s``
-    contains t0: t0 is the null vector of the stacked circle normals (needs
-    two with parallax).
+    Each off-plane point's great circle through ``X_s(0)`` and ``H0 X*_s`` contains t0: t0 is
+    the null vector of the stacked unit circle normals (B, n, 3), n >= 2, every one with
+    parallax (the caller drops the others). The circles coincide, and t0 is undetermined,
+    where the spread is below 1e-10.
+    """
+    c = np.cross(Xs_off, Xs_star_off @ np.swapaxes(H0, 1, 2))
+    _, sv, Vt = np.linalg.svd(c / np.linalg.norm(c, axis=2, keepdims=True))
+    return Vt[:, -1], sv[:, 1] / sv[:, 0]
+
+
+def _epipole_on_sphere(H0, Xs_star_off, Xs_off):
+    """Unit direction of t0 from the parallax of off-plane points, or None (:func:`sphere_epipoles` at B = 1).
+
+    Needs two points whose circle normal exceeds 1e-9 (with parallax).
     """
     if len(Xs_off) < 2:
         return None
-    c = np.cross(Xs_off, Xs_star_off @ H0.T)
-    nrm = np.linalg.norm(c, axis=1)
+    nrm = np.linalg.norm(np.cross(Xs_off, Xs_star_off @ H0.T), axis=1)
     keep = nrm > 1e-9
     if keep.sum() < 2:
         return None
-    _, sv, Vt = np.linalg.svd(c[keep] / nrm[keep, None])
-    if sv[1] < 1e-10 * sv[0]:
-        return None  # the parallax circles coincide: the epipole is not determined
-    return Vt[-1]
-
-
-def _cofactor(A: np.ndarray) -> np.ndarray:
-    """cof(A) = det(A) A^-T for (..., 3, 3): lines map by it even where A is singular."""
-    a1, a2, a3 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
-    return np.stack([np.cross(a2, a3), np.cross(a3, a1), np.cross(a1, a2)], axis=-1)
+    d, spread = sphere_epipoles(H0[None], Xs_star_off[keep][None], Xs_off[keep][None])
+    return None if spread[0] < 1e-10 else d[0]
 
 
 class CatadioptricImagePath(ImagePath):
@@ -285,31 +288,25 @@ class CatadioptricImagePath(ImagePath):
         self.xi = self._cam.xi
         self.t0 = np.asarray(path.t0 if t0 is None else t0, float)
         self.Xs_star = self._cam.lift(self.x_star)
-        self.dist_star_over_d = self._desired_scale(self.Xs_star)  # |X*_i| / d*
+        self._rays_one, self.dist_star_over_d = self._one(self.Xs_star, self.t0, self.xi)  # |X*_i| / d*
         self.h_star = None if h_star is None else np.asarray(h_star, float)
 
     # -- internals ---------------------------------------------------------------------
 
     def _h(self, q):
         """(T, N, 3): ``h_i = H(q) X*_s,i + tau_i (1 - q) t0 = X_i(t)/|X*_i|``."""
-        hx = self.Xs_star @ np.swapaxes(self._path.G(q), 1, 2)  # (T, N, 3); matmul beats einsum here
-        return hx + (1.0 - q)[:, None, None] * self.tau[None, :, None] * self.t0[None, None, :]
-
-    def _hdot(self, q, dq):
-        dhx = self.Xs_star @ np.swapaxes(self._path.dG_dq(q), 1, 2)
-        return dq[:, None, None] * (dhx - self.tau[None, :, None] * self.t0[None, None, :])
+        return np.swapaxes(self._rays_one._rays(np.asarray(q, float)[None])[0], 1, 2)
 
     def _line_normals(self, q):
         if self.h_star is None:
             raise ValueError("this path was planned without conics; pass initial_conics= and desired_conics=")
-        return np.einsum("tij,mj->tmi", _cofactor(self._path.G(q)), self.h_star)  # ∝ H^-T h*
+        return np.einsum("tij,mj->tmi", cofactor(self._path.G(q)), self.h_star)  # ∝ H^-T h*
 
     # -- public ------------------------------------------------------------------------
 
     def points(self, t):
         """Planned pixels: (N, 2) or (T, N, 2), by reprojecting ``h_i(t)`` with the unified model."""
-        _, q, _, scalar = self._q(t)
-        return self._out(self._cam._image_of(self._h(q))[0], scalar)
+        return self._evaluate(t, velocities=False, depths=False)[0]
 
     def point_velocities(self, t):
         """d/dt of :meth:`points` per unit of normalised time.
@@ -318,14 +315,7 @@ class CatadioptricImagePath(ImagePath):
         ``dm/dh = ([I_2 | 0] - m (e_3 + xi h/|h|)^T) / (h_z + xi |h|)``;
         it equals ``camera.interaction_matrix(x, Z) T_plan`` for the planned twist.
         """
-        _, q, dq, scalar = self._q(t)
-        h, hd = self._h(q), self._hdot(q, dq)
-        rho = np.linalg.norm(h, axis=-1)
-        D = h[..., 2] + self.xi * rho
-        Ddot = hd[..., 2] + self.xi * np.einsum("...i,...i->...", h, hd) / rho
-        m = h[..., :2] / D[..., None]
-        mdot = (hd[..., :2] - m * Ddot[..., None]) / D[..., None]  # dm/dh h', written out
-        return self._out(mdot @ self._cam.K2.T, scalar)
+        return self._evaluate(t, depths=False)[1]
 
     def sphere_points(self, t):
         """Planned unit-sphere points X_s,i(t), (N, 3) or (T, N, 3)."""
@@ -340,13 +330,11 @@ class CatadioptricImagePath(ImagePath):
 
     def depth_ratios(self, t):
         """Estimated ``rho_i(t) = Z_i(t)/d*`` (negative for points behind the mirror plane), (N,) or (T, N)."""
-        _, q, _, scalar = self._q(t)
-        return self._out(self._h(q)[..., 2] * self.dist_star_over_d, scalar)
+        return self._evaluate(t, velocities=False)[2]
 
     def distance_ratios(self, t):
         """Estimated ``|X_i(t)|/d*``, (N,) or (T, N): for ``interaction_matrix(uv, distance=...)``."""
-        _, q, _, scalar = self._q(t)
-        return self._out(np.linalg.norm(self._h(q), axis=-1) * self.dist_star_over_d, scalar)
+        return self._evaluate(t, velocities=False, depths=False, distances=True)[3]
 
     def homography(self, t):
         """Euclidean H(t) of eq. (18), exact scale, (3, 3) or (T, 3, 3); H(1) = I."""
@@ -479,10 +467,7 @@ def plan_catadioptric_path(
             # pinhole planner's, |K t| = |K-hat t0|, so that xi = 0 gives its plan.
             Kd, Kt = cam.K @ d, cam.K @ t0
             t0 = np.sign(Kd @ Kt) * d * np.linalg.norm(Kt) / np.linalg.norm(Kd)
-        a = np.cross(Xs_star[O] @ H0.T, Xs0[O])
-        c = np.cross(t0[None, :], Xs0[O])
-        cc = np.einsum("ij,ij->i", c, c)
-        tau[O] = np.where(cc > 1e-300, -np.einsum("ij,ij->i", a, c) / np.where(cc > 1e-300, cc, 1.0), 0.0)
+        tau[O] = parallax_coefficients_rays((Xs_star[O] @ H0.T)[None], t0[None], Xs0[O][None])[0]
         # The cross products are blind to the antipode: check the positive factor.
         s = np.einsum("ij,ij->i", Xs_star[O] @ H0.T + tau[O, None] * t0, Xs0[O])
         if np.any(s <= 0):
