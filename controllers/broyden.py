@@ -38,7 +38,7 @@ import numpy as np
 from vs_env._checks import check_choice
 
 from controllers.base import EpisodeContext, ServoAgent, _check_positive
-from controllers.features import point_features, visible_mask
+from controllers.law_inputs import point_features, visible_mask
 
 __all__ = ["BroydenIBVS", "UPDATES", "REFERENCES", "broyden_update", "rls_update", "damped_pinv"]
 

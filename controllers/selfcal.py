@@ -40,7 +40,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from controllers.base import EpisodeContext
-from controllers.features import point_features, visible_mask
+from controllers.law_inputs import point_features, visible_mask
 from controllers.planned_ibvs import PlannedIBVS
 from controllers.replanning import ConstrainedReplanningPlannedIBVS, _non_negative
 from controllers.self_calibration import (
