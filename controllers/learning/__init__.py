@@ -7,6 +7,7 @@ One module per job (none imports torch or stable-baselines3 at import time):
 ``actions``              the policy's output as an env action: the twist, or the error-scaled twist;
                          the decision hold (``decision_every``)
 ``shaping``              the learner-side reward shaping (the log potential)
+``curriculum``           the success-tolerance curriculum of the vector training env
 ``residual``             planned-ibvs split into feed-forward and feedback parts, the residual on them
 ``training_env``         :class:`ServoPolicyEnv`, the env as a learner sees it (one env, gymnasium)
 ``vector_training_env``  :class:`VectorPolicyEnv`, the same for B cameras of the native vector env (SB3)
