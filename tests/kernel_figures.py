@@ -73,7 +73,7 @@ def run_rows(name: str, out: str, episodes: int = EPISODES, env_id: str | None =
     from benchmarks.run.agents import ControllerSpec
     from benchmarks.run.runner import run_benchmark
     from benchmarks.run.suites import get_suite
-    from controllers.learned import shipped_policies
+    from controllers.learning.agent import shipped_policies
 
     spec = ControllerSpec(name, "policy", {}, shipped_policies()[name])
     return run_benchmark(get_suite(SUITE), [spec], out, episodes, seed=SEED, backend="serial", env_id=env_id,
@@ -91,7 +91,7 @@ def measure(name: str, episodes: int = EPISODES) -> dict:
 
 
 def policy_file(name: str) -> str:
-    from controllers.learned import POLICY_DIR, SHIPPED
+    from controllers.learning.agent import POLICY_DIR, SHIPPED
 
     return os.path.join(POLICY_DIR, SHIPPED[name])
 
@@ -140,7 +140,7 @@ def accepted_range(record: dict, key: str) -> tuple[float, float]:
 
 def record(names, kernels=KERNELS) -> None:
     """Measure ``names`` under each of ``kernels`` (a process each) and write their records."""
-    from controllers.learned import shipped_policies
+    from controllers.learning.agent import shipped_policies
 
     names = list(names) or sorted(shipped_policies())
     from benchmarks.report.summary import versions

@@ -18,7 +18,7 @@ import pytest
 
 import vs_env  # noqa: F401
 from benchmarks.run.agents import resolve_controllers
-from controllers.learned import LearnedAgent, shipped_policies
+from controllers.learning.agent import LearnedAgent, shipped_policies
 from kernel_figures import EPISODES as N_EPISODES
 from kernel_figures import accepted_range, load_record, measure, run_rows
 
@@ -32,7 +32,7 @@ def _run(name, tmp_path, env_id=None, episodes=N_EPISODES):
 def test_every_policy_is_shipped_small_with_its_record_and_in_the_default_benchmark():
     import json
 
-    from controllers.learned import POLICY_DIR, SHIPPED as FILES
+    from controllers.learning.agent import POLICY_DIR, SHIPPED as FILES
 
     assert set(SHIPPED) == {"ppo", "sac", "residual-ppo", "bc-dagger"}
     for name, path in SHIPPED.items():

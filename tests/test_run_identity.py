@@ -11,7 +11,7 @@ from benchmarks.cli import bench_main
 from benchmarks.run.agents import resolve_controllers
 from benchmarks.run.runner import run_benchmark
 from benchmarks.run.suites import SEED_LIMIT, Suite, episode_seed
-from controllers.learned import shipped_policies
+from controllers.learning.agent import shipped_policies
 
 TINY = Suite("test-identity", 1, "vs_env/FreeCamera-v1", "test",
              (("general 60°", {"rotation_deg": 60.0, "translation": 0.05}),),

@@ -9,16 +9,18 @@ policy did in training.
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import vs_env  # noqa: F401
-from controllers.error_scaled import ERROR_SCALE_PX, error_gain, scale_action
-from controllers.learned import LearnedAgent
-from controllers.policy_input import E_FLOOR, LATEST, goal_rms_px, policy_matrix, policy_space, policy_vector
-from controllers.training_env import ServoPolicyEnv
-from controllers.vector_training import VectorPolicyEnv
+from controllers.learning.actions import ERROR_SCALE_PX, error_gain, scale_action
+from controllers.learning.agent import LearnedAgent
+from controllers.learning.policy_input import E_FLOOR, LATEST, goal_rms_px, policy_matrix, policy_space, policy_vector
+from controllers.learning.training_env import ServoPolicyEnv
+from controllers.learning.vector_training_env import VectorPolicyEnv
 from vs_env.envs.randomizer import ScenarioRandomizer
 
 V1 = "vs_env/FreeCamera-v1"
@@ -239,7 +241,7 @@ def test_expert_outputs_drive_the_env_as_planned_ibvs_does():
 def test_dagger_fits_planned_ibvs_labels_and_aggregates_the_learners_states():
     from stable_baselines3 import PPO
 
-    from controllers.imitation import dagger
+    from controllers.learning.imitation import dagger
 
     def make():
         venv = VectorPolicyEnv(V1, 16, decision_every=10, preprocessing=LATEST, action="error-scaled",
@@ -271,7 +273,7 @@ def test_dagger_fits_planned_ibvs_labels_and_aggregates_the_learners_states():
 
 def test_log_shaping_telescopes_to_the_log_error_ratio_of_the_episode():
     """Oracle: the env's own rewards (shaping off) and the goal errors it reports at both ends of the episode."""
-    from controllers.error_scaled import LOG_EPS_PX
+    from controllers.learning.shaping import LOG_EPS_PX
 
     opts = {"rotation_deg": 60.0, "translation": 0.05}
     plain = ServoPolicyEnv(gym.make(V1), decision_every=10, preprocessing=LATEST, action="error-scaled")
@@ -325,3 +327,53 @@ def test_learning_report_scores_every_seed_as_the_runner_does(vector_trained, tm
     assert s["seeds"] == [0, 1] and s["scores"] == [rates, rates]
     assert s["iqm"] == pytest.approx(iqm([rates, rates]), abs=1e-15)
     assert "| ppo_s0 |" in (tmp_path / "summary.md").read_text()
+
+
+def test_vs_train_seeds_runs_every_seed_and_records_its_commit_and_budget(tmp_path):
+    """--seeds: one folder per seed, each the single-seed run; the record names the commit (git itself is the oracle)."""
+    import json
+    import subprocess
+
+    from benchmarks.train import main
+
+    root = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.abspath(__file__)))
+    argv = ["--algo", "ppo", "--vector", "4", "--n-steps", "8", "--batch-size", "32", "--steps", "600",
+            "--eval-episodes", "1", "--seeds", "2,5", "--out", str(tmp_path / "ppo"), "--quiet"]
+    assert main(argv) == 0
+    for seed in (2, 5):
+        meta = json.loads((tmp_path / f"ppo_s{seed}" / "train_meta.json").read_text())
+        assert meta["seed"] == seed and meta["command"].endswith(f"--seed {seed} --out {tmp_path / f'ppo_s{seed}'}")
+        assert "--seeds" not in meta["command"] and meta["driver_command"].startswith("vs-train ") and "--seeds 2,5" in meta["driver_command"]
+        assert meta["budget"] == {"env_steps": 600, "train_minutes": None} and meta["stopped_by"] == "env_steps"
+        assert 600 <= meta["env_steps"] == meta["steps"] < 600 + 4 * 10
+        if root.returncode == 0:
+            head = subprocess.run(["git", "-C", root.stdout.strip(), "rev-parse", "HEAD"], capture_output=True, text=True)
+            assert meta["git_commit"] == head.stdout.strip() and isinstance(meta["git_dirty"], bool)
+        assert (tmp_path / f"ppo_s{seed}" / "policy.zip").is_file()
+    with pytest.raises(SystemExit):
+        main(["--seeds", "1,1", "--out", str(tmp_path / "x")])
+
+
+def test_vs_train_init_keeps_the_loaded_policy_or_sets_its_exploration_std(tmp_path):
+    """--init: the clone's network is PPO's start; --log-std-init replaces only its std (a run stopped before any update)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from benchmarks.train import main
+
+    bc = tmp_path / "bc"
+    assert main(["--algo", "bc", "--vector", "4", "--dagger-rounds", "0", "--bc-decisions", "3", "--bc-epochs", "1",
+                 "--eval-episodes", "1", "--out", str(bc), "--quiet"]) == 0
+    base = PPO.load(bc / "policy.zip", device="cpu").policy.state_dict()
+    for extra, want in (([], None), (["--log-std-init", "-2.0"], -2.0)):
+        out = tmp_path / f"ft{len(extra)}"
+        # 10 env steps: the first vector step (4 sub-envs x 10 steps) ends the run before PPO's first update.
+        assert main(["--algo", "ppo", "--init", str(bc / "policy.zip"), "--vector", "4", "--steps", "10",
+                     "--eval-episodes", "1", "--out", str(out), "--quiet", *extra]) == 0
+        got = PPO.load(out / "policy.zip", device="cpu").policy.state_dict()
+        for name, value in base.items():
+            if name == "log_std" and want is not None:
+                assert torch.all(got[name] == want)
+            else:
+                assert torch.equal(got[name], value), name

@@ -60,7 +60,7 @@ class ControllerSpec:
 
             return _cls(self.ref or self.name)
         if self.kind == "policy":
-            from controllers.learned import LearnedAgent
+            from controllers.learning.agent import LearnedAgent
 
             return LearnedAgent
         if self.kind == "plugin":
@@ -103,7 +103,7 @@ class ControllerSpec:
 
 def _shipped() -> dict:
     try:
-        from controllers.learned import shipped_policies
+        from controllers.learning.agent import shipped_policies
     except ImportError:
         return {}
     return shipped_policies()
