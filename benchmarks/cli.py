@@ -120,14 +120,19 @@ def bench_main(argv=None):
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
+    from benchmarks.run.workers import Terminated, terminate_on_sigterm
+
+    terminate_on_sigterm()
     try:
         return _bench(a)
-    except ValueError as exc:
+    except ConnectionError as exc:
+        _fail("vs-bench", f"connection failed: {str(exc).splitlines()[0]}")
+    except (ValueError, RuntimeError) as exc:
         _fail("vs-bench", str(exc).splitlines()[0])
-    except KeyboardInterrupt:
-        print(f"vs-bench: interrupted; the finished episodes are saved in {os.path.join(a.out, 'episodes.csv')}: "
-              "run the same command again to resume", file=sys.stderr)
-        raise SystemExit(130) from None
+    except (KeyboardInterrupt, Terminated) as exc:
+        print(f"vs-bench: {'interrupted' if isinstance(exc, KeyboardInterrupt) else 'terminated'}; the finished episodes "
+              f"are saved in {os.path.join(a.out, 'episodes.csv')}: run the same command again to resume", file=sys.stderr)
+        raise SystemExit(130 if isinstance(exc, KeyboardInterrupt) else 143) from None
 
 
 def _bench(a):
@@ -149,6 +154,12 @@ def _bench(a):
         raise ValueError(f"unknown env {a.env!r}: vs-bench runs vs_env ids only; valid choices: {', '.join(vs_env.ENV_IDS)}")
     if a.workers is not None and a.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {a.workers}")
+    if a.address is not None and a.backend != "ray":
+        raise ValueError(f"--address {a.address!r} joins a Ray cluster: it needs --backend ray (got --backend {a.backend})")
+    if a.backend == "ray":
+        from benchmarks.run.workers import check_ray_address
+
+        check_ray_address(a.address)  # before anything is written
     suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes or --seed before anything runs
     raw = _set_items(a.set)
     specs = resolve_controllers(a.controllers.split(","))
@@ -159,6 +170,8 @@ def _bench(a):
     try:
         run = evaluate_all(specs, suite, a.episodes, a.backend, a.seed, workers=a.workers, env_id=env_id, params=params,
                            out=a.out, ray_address=a.address, progress=not a.quiet, repair=a.repair)
+    except ConnectionError:
+        raise  # a Ray connection, not the output folder
     except OSError as exc:
         raise ValueError(f"cannot write to output folder {a.out!r}: {exc.strerror or exc}") from None
     rows, specs, wall = run.rows, run.specs, run.wall_s

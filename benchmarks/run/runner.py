@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import time
 
@@ -260,12 +259,6 @@ def _vector_unsupported(env_id: str, env_kwargs: dict) -> str | None:
     return VisualServoVectorEnv.unsupported(EnvConfig.from_kwargs(**{**gym.spec(env_id).kwargs, **env_kwargs}))
 
 
-def _ignore_sigint():
-    # Ctrl-C is the parent's to handle: workers printing their own KeyboardInterrupt tracebacks
-    # would bury the one line that says how to resume.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _dispatch(tasks, backend, n_workers, ray_address, consume):
     if not tasks:
         return
@@ -280,41 +273,13 @@ def _dispatch(tasks, backend, n_workers, ray_address, consume):
         for t in tasks:
             consume(run_task_vector(*t, fallback=run_task))
         return
-    if backend in ("process", "vector"):
-        import multiprocessing as mp
+    from benchmarks.run.workers import run_process_pool, run_ray
 
-        # spawn: a fresh interpreter per worker, no PyBullet client or torch thread pool inherited.
+    if backend in ("process", "vector"):
         # The vector backend runs one controller's vector env per worker.
-        work = _run_task_vector_star if backend == "vector" else _run_task_star
-        pool = mp.get_context("spawn").Pool(min(n_workers, len(tasks)), initializer=_ignore_sigint)
-        try:
-            for res in pool.imap_unordered(work, tasks):
-                consume(res)
-            pool.close()
-        except BaseException:
-            pool.terminate()
-            raise
-        finally:
-            pool.join()
+        run_process_pool(_run_task_vector_star if backend == "vector" else _run_task_star, tasks, n_workers, consume)
         return
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("backend 'ray' needs the optional extra: pip install -e '.[ray]'") from None
-    started = False
-    if not ray.is_initialized():
-        ray.init(address=ray_address, num_cpus=None if ray_address else n_workers, include_dashboard=False,
-                 log_to_driver=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(run_task)
-        pending = [remote.remote(*t) for t in tasks]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            consume(ray.get(ready[0]))
-    finally:
-        if started:
-            ray.shutdown()
+    run_ray(run_task, tasks, n_workers, ray_address, consume)
 
 
 def record_trajectories(specs: list[ControllerSpec], picks: dict, suite: Suite, n_episodes: int, seed: int = 0,
