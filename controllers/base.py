@@ -370,7 +370,9 @@ class ServoAgent(Agent):
     def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
         """One sub-env's twist (6,) from its context and unbatched observation (the law on a batch of one)."""
         one = {k: np.asarray(v, dtype=float)[None] for k, v in obs.items()}
-        return self.twists(ContextStack([ctx]), one)[0]
+        stack = ContextStack([ctx])
+        stack.steps[0] = ctx.steps  # the episode's acts so far: a stacked law reads its clock from the stack
+        return self.twists(stack, one)[0]
 
     def _twists_one_by_one(self, stack: ContextStack, obs: dict) -> np.ndarray:
         T = np.empty((len(stack), 6))
