@@ -310,8 +310,9 @@ def test_latency_benchmark_reports_every_controller():
 
     res = perf(n_calls=20, batch=3, batch_calls=2)
     assert res["points"] == 8 and res["batch"] == 3 and res["numpy_pinv_us"] > 0.0 and res["numpy_pinv_stack_us_per_env"] > 0.0
-    assert sorted(res["controllers"]) == sorted(["ibvs", "ibvs-desired", "ibvs-mean", "planned-ibvs", "planned-ibvs-replan",
-                                                 "planned-ibvs-replan-limits", "pbvs"])
+    from controllers import CONTROLLERS
+
+    assert sorted(res["controllers"]) == sorted(CONTROLLERS)  # every registered controller, the new ones included
     for r in res["controllers"].values():
         assert 0.0 < r["act_best_us"] <= r["act_median_us"] <= r["act_p99_us"]
         assert 0.0 < r["batch_act_best_us_per_env"] <= r["batch_act_median_us_per_env"]

@@ -305,7 +305,7 @@ def test_learning_report_scores_every_seed_as_the_runner_does(vector_trained, tm
     import json
     import shutil
 
-    from benchmarks import learning_report
+    from benchmarks.report import learning as learning_report
     from benchmarks.run.agents import ControllerSpec
     from benchmarks.run.runner import run_benchmark
     from benchmarks.report.stats import iqm
