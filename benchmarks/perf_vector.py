@@ -2,7 +2,7 @@
 
 ``python -m benchmarks.perf_vector [--quick]`` prints (and ``perf_vector()`` returns):
 
-* ``single_env``: ``FreeCamera-v1`` through ``gymnasium.make``, zero actions, resets included;
+* ``single_env``: the id (default ``FreeCamera-v2``) through ``gymnasium.make``, zero actions, resets included;
   and the same loop with ``planned-ibvs`` acting;
 * ``vector_env``: ``make_vec(..., vectorization_mode="vector_entry_point")`` at B = 1,024, zero
   actions for more than one episode length, so that every sub-env auto-resets at least once
@@ -11,6 +11,9 @@
 * ``sb3_ppo``: PPO ``MultiInputPolicy`` env steps per second (collection and updates) on
   ``make_sb3_vec_env`` with 64 and 256 sub-envs, against SB3's ``SubprocVecEnv`` of 8 single envs;
 * ``memory_mb_B4096``: peak RSS of a process that builds B = 4,096 sub-envs and steps them.
+
+``--env ID`` times another id with a native vector env (default ``vs_env/FreeCamera-v2``; ``-v1`` is the
+same env in results); ``--no-ppo`` skips the SB3 figures and the memory probe (the env figures alone).
 
 Speed is reported, never asserted: these machines are shared, so quote the ratios.
 """
@@ -27,7 +30,7 @@ import numpy as np
 
 __all__ = ["perf_vector"]
 
-ENV_ID = "vs_env/FreeCamera-v1"
+ENV_ID = "vs_env/FreeCamera-v2"
 
 
 def _single(agent_name: str | None, n_steps: int) -> float:
@@ -120,8 +123,11 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
 """
 
 
-def perf_vector(quick: bool = False) -> dict:
+def perf_vector(quick: bool = False, env_id: str | None = None, ppo: bool = True) -> dict:
     import vs_env
+
+    global ENV_ID
+    ENV_ID = env_id or ENV_ID
 
     n_single = 3000 if quick else 20000
     n_vec = 650  # longer than one episode (600 steps): every sub-env resets once
@@ -140,6 +146,10 @@ def perf_vector(quick: bool = False) -> dict:
     z, p = out["vector_env"]["zero_actions"]["steps_per_s"], out["vector_env"]["planned_ibvs"]["steps_per_s"]
     out["ratios"] = {"vector_over_single": z / out["single_env"]["zero_actions_steps_per_s"],
                      "planned_ibvs_vector_over_single": p / out["single_env"]["planned_ibvs_steps_per_s"]}
+    out["env_id"] = ENV_ID
+    out["loadavg_1min"] = __import__("os").getloadavg()[0]
+    if not ppo:
+        return out
     total = 8192 if quick else 65536
     out["sb3_ppo_steps_per_s"] = {
         f"make_sb3_vec_env({n})": _ppo(lambda n=n: vs_env.make_sb3_vec_env(ENV_ID, n, seed=0), total) for n in (64, 256)
@@ -164,7 +174,7 @@ def table(res: dict) -> str:
          f"{v['planned_ibvs']['steps_per_s']:,.0f} steps/s ({res['ratios']['planned_ibvs_vector_over_single']:.1f}x)"),
         ("reset per env, batched / single", f"{res['reset_ms_per_env']['batched']:.3f} / {res['reset_ms_per_env']['single']:.3f} ms"),
     ]
-    rows += [(f"SB3 PPO on {k}", f"{x:,.0f} steps/s") for k, x in res["sb3_ppo_steps_per_s"].items()]
+    rows += [(f"SB3 PPO on {k}", f"{x:,.0f} steps/s") for k, x in res.get("sb3_ppo_steps_per_s", {}).items()]
     if "memory_mb_B4096" in res:
         rows.append(("peak RSS at B=4096", f"{res['memory_mb_B4096']} MB"))
     w = max(len(a) for a, _ in rows)
@@ -172,6 +182,7 @@ def table(res: dict) -> str:
 
 
 if __name__ == "__main__":
-    res = perf_vector(quick="--quick" in sys.argv)
+    env = sys.argv[sys.argv.index("--env") + 1] if "--env" in sys.argv else None
+    res = perf_vector(quick="--quick" in sys.argv, env_id=env, ppo="--no-ppo" not in sys.argv)
     print(json.dumps(res, indent=2))
     print(table(res))

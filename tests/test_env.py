@@ -227,7 +227,7 @@ def test_lines_and_conics_follow_the_plan(camera):
                 planned = C / np.linalg.norm(C, axis=(1, 2), keepdims=True)
             else:
                 planned = u.path.lines(t)
-            worst = max(worst, np.abs(u._lines - planned).max())
+            worst = max(worst, np.abs(u.current_lines - planned).max())
             np.testing.assert_allclose(obs["reference_" + key], obs[key], atol=1e-4)
         assert worst < 1e-9, worst
     finally:

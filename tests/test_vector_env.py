@@ -156,9 +156,7 @@ def test_reset_mask_and_per_sub_env_options():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"robot": "xarm6"}, "robot='free'"),
-    ({"camera": "unified"}, "camera='pinhole'"),
     ({"features": "rendered"}, "features='analytic'"),
-    ({"target": "nonplanar9"}, "virtual plane"),
     ({"autoreset_mode": "never"}, "autoreset_mode"),
     ({"bogus": 1}, "unknown env kwargs"),
 ])

@@ -12,8 +12,13 @@ only in the keyword settings of :class:`vs_env.envs.servo_env.VisualServoEnv`;
   geometry alone: when the plan fails under K-hat the episode starts anyway with the
   held-desired reference and ``info["plan_ok"] = False`` (``plan_failure="fallback"``).
 
-``gymnasium.make_vec("vs_env/FreeCamera-v1", num_envs=B, vectorization_mode="vector_entry_point")``
-(and ``-v0``) gives the numpy-batched :class:`vs_env.envs.vector_env.VisualServoVectorEnv`.
+* ``-v2``: the ``-v1`` settings, and every id has the native vector entry point: the single env and
+  the vector env run one set of rules (:mod:`vs_env.envs.core`). ``FreeCamera-v2`` equals ``-v1``
+  in results. The arms' ``-v2`` ids equal ``-v1`` today; they take the batched arm model (its
+  collision model) when it lands, and their vector entry point refuses until then.
+
+``gymnasium.make_vec("vs_env/FreeCamera-v2", num_envs=B, vectorization_mode="vector_entry_point")``
+(and ``-v0``, ``-v1``) gives the numpy-batched :class:`vs_env.envs.vector_env.VisualServoVectorEnv`.
 """
 
 __version__ = "0.2.0"
@@ -29,6 +34,9 @@ _ROBOT_CAMERA = {
 _VERSIONS = {
     0: {},
     1: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback"},
+    # -v2: the -v1 settings, every id with the native vector entry point (one set of rules, vs_env.envs.core).
+    # FreeCamera-v2 equals -v1 in results; the arms' -v2 takes the batched arm model's collision model when it lands.
+    2: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback"},
 }
 
 #: id -> constructor kwargs of VisualServoEnv.
@@ -37,8 +45,10 @@ _ENV_CONFIGS = {
 }
 
 ENV_IDS = tuple(_ENV_CONFIGS)
-#: The ids with a native vector env (``vectorization_mode="vector_entry_point"``).
+#: The ids whose ``vector_entry_point`` runs today (the arms' batch comes with ``vs_env.sim.arm_model``).
 VECTOR_ENV_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i)
+#: The ids registered with a ``vector_entry_point`` (FreeCamera every version; every id from -v2 on).
+_VECTOR_ENTRY_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i or i.endswith("-v2"))
 
 for _env_id, _kwargs in _ENV_CONFIGS.items():
     if _env_id not in _gym.registry:
@@ -46,7 +56,7 @@ for _env_id, _kwargs in _ENV_CONFIGS.items():
         _gym.register(
             id=_env_id,
             entry_point="vs_env.envs.servo_env:VisualServoEnv",
-            vector_entry_point="vs_env.envs.vector_env:VisualServoVectorEnv" if _env_id in VECTOR_ENV_IDS else None,
+            vector_entry_point="vs_env.envs.vector_env:VisualServoVectorEnv" if _env_id in _VECTOR_ENTRY_IDS else None,
             kwargs=dict(_kwargs),
         )
 

@@ -106,11 +106,14 @@ class ObservationLayout:
         return np.clip(a, *self.bounds[key]).astype(np.float32)
 
     def line_values(self, lines) -> np.ndarray:
-        """Flat observation of lines (M, 3) (clipped) or conics (M, 3, 3) (normalised, :func:`conic_observation`)."""
+        """Flat observation of lines (..., M, 3) (clipped) or conics (..., M, 3, 3) (normalised,
+        :func:`conic_observation`), over any leading axes."""
+        lines = np.asarray(lines)
         if self.unified:
-            return conic_observation(lines, self.W, self.H).reshape(-1)
+            c = conic_observation(lines, self.W, self.H)
+            return c.reshape(c.shape[:-2] + (-1,))
         lo, hi = self.bounds["lines"]
-        return np.clip(np.asarray(lines).reshape(-1), lo, hi)
+        return np.clip(lines.reshape(lines.shape[:-2] + (-1,)), lo, hi)
 
     def template(self, ref, s_star, lines_star) -> np.ndarray:
         """(n+1, size) float32: every key of every plan instant, the current-feature keys left 0.
@@ -153,14 +156,18 @@ class ObservationLayout:
                 template[..., a:c] = src
         return template
 
-    def fill(self, row: np.ndarray, s, visible, all_visible: bool, lines=None) -> dict:
-        """The observation dict: a copy of one template row with the current features written in."""
-        buf = row.copy()
+    def fill(self, buf: np.ndarray, s, visible, lines=None) -> dict:
+        """The observation dict: fresh template row(s) ``buf`` ((size,) or (B, size)) with the current
+        features (..., N, 2), visibility (..., N) and lines written in; the keys are views of ``buf``."""
         sl = self.slices
-        buf[sl["features"]] = s.reshape(-1)
-        buf[sl["achieved_goal"]] = buf[sl["features"]]
-        if not all_visible:
-            buf[sl["visible"]] = visible
+        one = buf.ndim == 1
+        f = s.reshape(-1) if one else s.reshape(len(buf), -1)
+        at = (lambda key: sl[key]) if one else (lambda key: (slice(None), sl[key]))  # noqa: E731
+        buf[at("features")] = f
+        buf[at("achieved_goal")] = f
+        buf[at("visible")] = visible
         if self.M:
-            buf[sl[self.lines_key]] = self.line_values(lines)
-        return {key: buf[a:c] for key, a, c in self.layout}
+            buf[at(self.lines_key)] = self.line_values(lines)
+        if one:
+            return {key: buf[a:c] for key, a, c in self.layout}
+        return {key: buf[:, a:c] for key, a, c in self.layout}

@@ -52,6 +52,12 @@ class Reference:
     lines: np.ndarray | None  # (n+1, M, 3) pinhole lines or (n+1, M, 3, 3) conics
     plan_ok: bool = True
 
+    def row(self, b: int) -> "Reference":
+        """Row b of batched tables."""
+        pick = lambda a: None if a is None else a[b]  # noqa: E731
+        return Reference(self.phase, self.points[b], self.velocities[b], self.depths[b], pick(self.distances),
+                         pick(self.lines), self.plan_ok)
+
     @property
     def n_steps(self) -> int:
         return len(self.phase) - 1
@@ -66,12 +72,17 @@ class Reference:
     @classmethod
     def from_path(cls, path, plan_steps: int, dt: float, plan_duration: float, d_star_hat: float,
                   unified: bool, with_lines: bool) -> "Reference":
+        """The tables of a plan (``ImagePath``), or of a batch of plans (``BatchImagePath``: leading axis B,
+        ``d_star_hat`` (B, 1, 1)), at the control instants."""
         T = plan_duration
         t, stopped = cls.instants(plan_steps, dt, T)
-        points = path.points(t)
-        velocities = path.point_velocities(t) / T
-        velocities[stopped] = 0.0
-        depths = d_star_hat * path.depth_ratios(t)
+        if hasattr(path, "evaluate"):  # a batch: the three in one pass
+            points, velocities, rho = path.evaluate(t)
+        else:
+            points, velocities, rho = path.points(t), path.point_velocities(t), path.depth_ratios(t)
+        velocities /= T
+        velocities[..., stopped, :, :] = 0.0
+        depths = d_star_hat * rho
         distances = d_star_hat * path.distance_ratios(t) if unified else None
         lines = (path.conics(t) if unified else path.lines(t)) if with_lines else None
         return cls(t, points, velocities, depths, distances, lines)

@@ -78,7 +78,7 @@ class SB3VectorEnv(NativeVecEnv):
         return obs
 
     def _store_reset_infos(self, info, mask) -> None:
-        from vs_env.envs.vector_episodes import RESET_KEYS
+        from vs_env.envs.episodes import RESET_KEYS
 
         for i in np.flatnonzero(mask):
             self.reset_infos[i] = {k: info[k][i] for k in RESET_KEYS if k in info}

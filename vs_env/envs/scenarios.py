@@ -173,6 +173,7 @@ class Episode:
     d_star_hat: float
     plan_duration: float = 4.0
     feasibility: dict | None = None
+    reference: object | None = None  # the Reference tables (vs_env.envs.reference), once tabulated
 
 
 @dataclass

@@ -31,11 +31,15 @@ import math
 
 import numpy as np
 
-from vs_env.sim.targets import camera_housing_hits_board
+from vs_env.sim.kinematics import ARRAY_OPS, FLOAT_OPS
 
-__all__ = ["Task", "TERMINATIONS", "distance_sum"]
+__all__ = ["Task", "TERMINATIONS", "CODES", "NAMES", "distance_sum", "max_sq_distances"]
 
 TERMINATIONS = ("feature_lost", "joint_limit", "singularity", "collision", "too_close", "success")
+#: Termination codes of the batched rules: 0 for none, then TERMINATIONS in order; NAMES maps them back.
+CODES = {None: 0, **{name: i + 1 for i, name in enumerate(TERMINATIONS)}}
+NAMES = (None,) + TERMINATIONS
+_LOST, _COLLISION, _TOO_CLOSE, _SUCCESS = CODES["feature_lost"], CODES["collision"], CODES["too_close"], CODES["success"]
 
 
 def distance_sum(achieved, desired, n_points: int):
@@ -45,7 +49,7 @@ def distance_sum(achieved, desired, n_points: int):
     column by column for a batch: the same IEEE operations in the same order, so a batch row
     equals the single-row value bit for bit (SB3's check_env asserts it of the reward).
     """
-    if np.ndim(achieved) == 1:
+    if getattr(achieved, "ndim", None) == 1 or np.ndim(achieved) == 1:
         a, g = np.asarray(achieved).tolist(), np.asarray(desired).tolist()
         if len(a) != 2 * n_points or len(g) != 2 * n_points:
             raise ValueError(f"achieved_goal and desired_goal must hold 2N = {2 * n_points} values")
@@ -66,80 +70,79 @@ def distance_sum(achieved, desired, n_points: int):
     return total
 
 
-def max_sq_distances(uv: list, ref: list, des: list) -> tuple[float, float]:
-    """``max_i |s_i - s*_i(t)|^2`` and ``max_i |s_i - s*_i(1)|^2`` of flat plain-float lists, in one pass
-    (the fast path's per-step errors)."""
-    dd_ref = dd_des = 0.0
-    for j in range(0, len(uv), 2):
-        u, v = uv[j], uv[j + 1]
-        du, dv = u - ref[j], v - ref[j + 1]
-        d2 = du * du + dv * dv
-        if d2 > dd_ref:
-            dd_ref = d2
-        du, dv = u - des[j], v - des[j + 1]
-        d2 = du * du + dv * dv
-        if d2 > dd_des:
-            dd_des = d2
-    return dd_ref, dd_des
+def max_sq_distances(su, sv, targets, ops) -> list:
+    """``max_i |s_i - g_i|^2`` over the points for each target ``(gu, gv)``, from u and v columns
+    (floats or (B,) arrays, :mod:`vs_env.envs.core`): the tracking and the goal errors in one pass."""
+    maximum, out = ops.maximum, []
+    for gu, gv in targets:
+        m = 0.0
+        for a, b, g, h in zip(su, sv, gu, gv):
+            du, dv = a - g, b - h
+            m = maximum(m, du * du + dv * dv)
+        out.append(m)
+    return out
 
 
 class Task:
-    """Success, failures and reward of one env; holds the settle counter of the running episode."""
+    """Success, failures and reward of an env configuration (``cfg``: :class:`~vs_env.envs.config.EnvConfig`),
+    for one row or a batch; the counters live in the episode state (:class:`~vs_env.envs.core.EpisodeState`)."""
 
-    def __init__(self, n_points: int, reward: str, reward_scale: float, success_bonus: float, failure_penalty: float,
-                 success_tol_px: float, settle_steps: int, min_depth: float, allow_feature_loss: bool, wMo: np.ndarray):
-        self.N, self.reward = int(n_points), reward
-        self.reward_scale, self.success_bonus, self.failure_penalty = float(reward_scale), float(success_bonus), float(failure_penalty)
-        self.success_tol_px, self.settle_steps = float(success_tol_px), int(settle_steps)
-        self.min_depth, self.allow_feature_loss = float(min_depth), bool(allow_feature_loss)
+    def __init__(self, cfg, n_points: int):
+        self.N, self.reward = int(n_points), cfg.reward
+        self.reward_scale, self.success_bonus = float(cfg.reward_scale), float(cfg.success_bonus)
+        self.failure_penalty = float(cfg.failure_penalty)
+        self.success_tol_px, self.settle_steps = float(cfg.success_tol_px), int(cfg.settle_steps)
+        self.min_depth, self.allow_feature_loss = float(cfg.min_depth), bool(cfg.allow_feature_loss)
+        reward = self.reward
         if reward == "progress" and not self.success_bonus + self.failure_penalty > self.reward_scale * self.success_tol_px:
             raise ValueError(
                 "reward='progress' needs success_bonus + failure_penalty > reward_scale * success_tol_px, "
                 "otherwise quitting can beat reaching the goal"
             )
-        self.wMo = np.asarray(wMo, float)
-        self._wMo_is_identity = bool(np.array_equal(self.wMo, np.eye(4)))
-        self.settle = 0
 
     @property
     def goal_key(self) -> str:
         """What ``desired_goal`` holds: the planned reference or the desired image."""
         return "reference" if self.reward == "tracking" else "desired"
 
-    def reset(self) -> None:
-        self.settle = 0
-
     def goal_error(self, obs) -> float:
         """``e(s, s*(1))`` (px) on the float32 observation: the potential of ``"progress"``."""
         return distance_sum(obs["achieved_goal"], obs["desired"], self.N) / self.N
 
-    def check(self, robot_reason, t_wc, robot, nearest: float, all_visible: bool, error_px: float):
-        """The termination reason of this step, or None (advances the settle counter)."""
-        reason = robot_reason if robot_reason is not None else self._failure(t_wc, robot, nearest, all_visible)
-        if reason is None:
-            if error_px <= self.success_tol_px:
-                self.settle += 1
-                if self.settle >= self.settle_steps:
-                    reason = "success"
-            else:
-                self.settle = 0
-        return reason
+    def judge(self, robot_code, hits, nearest, all_visible, error_px, settle, ops):
+        """``(code, settle)`` of a step, over columns (one row: floats; a batch: (B,) arrays).
 
-    def _failure(self, t_wc, robot, nearest, all_visible):
-        # The camera housing against the board, in the object frame.
-        c_o = t_wc if self._wMo_is_identity else (t_wc - self.wMo[:3, 3]) @ self.wMo[:3, :3]
-        if camera_housing_hits_board(c_o) or robot.collides():
-            return "collision"
-        if nearest < self.min_depth:
-            return "too_close"
-        if not all_visible and not self.allow_feature_loss:
-            return "feature_lost"
-        return None
+        In order: the robot's own reason (``joint_limit``, ``singularity``), ``collision`` (``hits``:
+        the camera housing in the board, or the arm's links), ``too_close`` (``nearest`` below
+        ``min_depth``), ``feature_lost``; with none of them, ``success`` once the error stayed within
+        ``success_tol_px`` for ``settle_steps`` steps (the counter restarts when it leaves).
+        """
+        lost = ops.not_(all_visible) & (not self.allow_feature_loss)
+        fail = ops.where(robot_code > 0, robot_code,
+                         ops.where(hits, _COLLISION, ops.where(nearest < self.min_depth, _TOO_CLOSE, ops.where(lost, _LOST, 0))))
+        ok = fail == 0
+        near = ok & (error_px <= self.success_tol_px)
+        settle = ops.where(near, settle + 1, ops.where(ok, 0, settle))
+        return ops.where(near & (settle >= self.settle_steps), _SUCCESS, fail), settle
+
+    def bonus_of(self, code, ops=FLOAT_OPS):
+        """``success_bonus`` at success, ``-failure_penalty`` at a failure, else 0 (termination codes)."""
+        return ops.where(code == _SUCCESS, self.success_bonus, ops.where(code > 0, -self.failure_penalty, 0.0))
 
     def bonus(self, termination) -> float:
-        if termination is None:
-            return 0.0
-        return self.success_bonus if termination == "success" else -self.failure_penalty
+        return self.bonus_of(CODES[termination])
+
+    def _shaped(self, total, prev):
+        """The reward without bonus, from ``sum_i |s_i - g_i|`` (and the previous potential for "progress")."""
+        if self.reward == "progress":
+            return (prev - total / self.N) * self.reward_scale
+        return total * (-self.reward_scale / self.N)
+
+    def step_reward(self, obs, prev_goal_error, code):
+        """``(reward, goal error)`` of a step on its float32 observation (one row or a batch)."""
+        total = distance_sum(obs["achieved_goal"], obs["desired_goal"], self.N)
+        ops = FLOAT_OPS if isinstance(total, float) else ARRAY_OPS
+        return self._shaped(total, prev_goal_error) + self.bonus_of(code, ops), total / self.N
 
     def compute_reward(self, achieved_goal, desired_goal, info=None):
         """Vectorised reward over the last axis ``(..., 2N)`` (see the module docstring).
@@ -153,17 +156,16 @@ class Task:
         """
         total = distance_sum(achieved_goal, desired_goal, self.N)
         infos = None if info is None else ([info] if isinstance(info, dict) else list(info))
+        prev = None
         if self.reward == "progress":
             if infos is None:
                 raise ValueError("reward='progress' needs info['previous_goal_error_px'] (the step's info)")
             prev = np.array([i["previous_goal_error_px"] for i in infos], dtype=np.float64).reshape(np.shape(total))
-            r = (prev - total / self.N) * self.reward_scale
-            r = float(r) if np.ndim(r) == 0 else r
-        else:
-            r = total * (-self.reward_scale / self.N)
+            prev = float(prev) if np.ndim(prev) == 0 else prev
+        r = self._shaped(total, prev)
         if infos is None:
             return r
         if isinstance(info, dict):
             return r + self.bonus(info.get("termination"))
-        bonus = np.array([self.bonus(i.get("termination")) for i in infos], dtype=np.float64)
-        return r + bonus.reshape(np.shape(r))
+        codes = np.array([CODES[i.get("termination")] for i in infos]).reshape(np.shape(r))
+        return r + self.bonus_of(codes, ARRAY_OPS)

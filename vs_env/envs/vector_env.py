@@ -53,42 +53,38 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from vs_env.envs.config import EnvConfig, make_camera
+from vs_env.envs.core import EpisodeState, ServoCore
+from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, batch_infos, reset_info
 from vs_env.envs.observation import ObservationLayout
 from vs_env.envs.scenarios import ScenarioSampler
-from vs_env.envs.vector_episodes import EpisodeBatch
-from vs_env.envs.task import Task, distance_sum
+from vs_env.envs.task import NAMES, Task
 from vs_env.geometry.se3 import inverse_pose
-from vs_env.geometry.projective import normalise_lines
-from vs_env.perception.sensors import FRONT_EPS, AnalyticSensor
-from vs_env.sim.kinematics import compose_poses, rotate_rows, se3_exp_batch
+from vs_env.perception.sensors import AnalyticSensor
+from vs_env.sim.kinematics import ARRAY_OPS
 from vs_env.sim.robots import FreeCamera
-from vs_env.sim.targets import camera_housing_hits_board_batch, make_target
+from vs_env.sim.targets import make_target
 
 __all__ = ["VisualServoVectorEnv"]
 
 AUTORESET_MODES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
                    "disabled": AutoresetMode.DISABLED}
+_NAMES = np.array(NAMES, dtype=object)
 
 
 class VisualServoVectorEnv(VectorEnv):
-    """B free-flying-camera visual-servoing envs in one numpy batch (see the module docstring)."""
+    """B visual-servoing envs in one numpy batch (see the module docstring)."""
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     @staticmethod
     def unsupported(cfg: EnvConfig) -> str | None:
         """Why the vector env cannot batch these settings, or None."""
-        refused = {"robot": (cfg.robot, "free"), "camera": (cfg.camera, "pinhole"), "features": (cfg.features, "analytic")}
-        for key, (value, only) in refused.items():
-            if value != only:
-                return (f"the vector env batches {key}={only!r} only, got {value!r}; use the single env "
-                        "(gymnasium.make_vec with vectorization_mode='sync' or 'async') for it")
-        if cfg.reference_limits:
-            return ("the vector env does not batch reference_limits=True (time-scaled plans differ in length); "
-                    "use vectorization_mode='sync' or 'async'")
-        if cfg.target == "nonplanar9":
-            return ("the vector env does not batch the 3-point virtual plane of target='nonplanar9'; "
-                    "use vectorization_mode='sync' or 'async'")
+        if cfg.robot != "free":
+            return (f"the vector env batches robot='free' only for now (the arm's batch comes with vs_env.sim.arm_model), "
+                    f"got {cfg.robot!r}; use the single env (gymnasium.make_vec with vectorization_mode='sync' or 'async')")
+        if cfg.features != "analytic":
+            return (f"the vector env batches features='analytic' only, got {cfg.features!r} (rendered features need a "
+                    "renderer per sub-env); use vectorization_mode='sync' or 'async'")
         return None
 
     def __init__(self, num_envs: int, autoreset_mode: str = "next_step", render_mode=None, ground_truth: bool = True,
@@ -112,37 +108,29 @@ class VisualServoVectorEnv(VectorEnv):
         self.camera = make_camera(cfg)
         self.target = make_target(cfg.target)
         self.N, self.M = self.target.n_points, self.target.n_lines
-        self.dt, self.max_episode_steps = cfg.dt, cfg.episode_steps
-        self.action_scale = cfg.action_scale
-        self.task = Task(self.N, cfg.reward, cfg.reward_scale, cfg.success_bonus, cfg.failure_penalty, cfg.success_tol_px,
-                         cfg.settle_steps, cfg.min_depth, cfg.allow_feature_loss, np.eye(4))
-        self.layout = ObservationLayout(self.camera.width, self.camera.height, self.N, self.M, cfg.dt, False, self.task.goal_key)
+        self.dt, self.action_scale = cfg.dt, cfg.action_scale
+        self.wMo = np.eye(4)
+        self.task = Task(cfg, self.N)
+        self.layout = ObservationLayout(self.camera.width, self.camera.height, self.N, self.M, cfg.dt, cfg.is_unified,
+                                        self.task.goal_key)
         self.single_observation_space = self.layout.space
         self.single_action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, B)
         self.action_space = batch_space(self.single_action_space, B)
-        self.sensor = AnalyticSensor(self.camera, self.target.points, self.target.line_ends, unified=False)
-        self.sampler = ScenarioSampler(self.camera, self.target, np.eye(4), FreeCamera(), cfg.scenario, cfg.min_depth,
-                                       cfg.max_tries, unified=False, board_side=cfg.plan_failure == "fallback")
-        K = self.camera.K
-        self._K2T, self._c = np.ascontiguousarray(K[:2, :2].T), K[:2, 2].copy()
-        self._lo, self._hi = self.sensor.lo, self.sensor.hi
+        self.sensor = AnalyticSensor(self.camera, self.target.points, self.target.line_ends, unified=cfg.is_unified)
+        self.robot = FreeCamera(num_envs=B)
+        self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, FreeCamera(), cfg.scenario, cfg.min_depth,
+                                       cfg.max_tries, cfg.is_unified, board_side=cfg.plan_failure == "fallback")
+        # The one set of rules (vs_env.envs.core), run on (B,) columns; the reset side plans in batches.
+        self.core = ServoCore(cfg, self.camera, self.sensor, self.task, self.layout, self.wMo)
+        self.maker = EpisodeMaker(cfg, self.camera, self.target, self.wMo, self.sensor, self.sampler, self.layout,
+                                  batched=True)
+        self.tables = EpisodeTables(B, self.N, self.layout.size, cfg.plan_steps + 1, ARRAY_OPS)
+        line_shape = None if not self.M else ((self.M, 3, 3) if cfg.is_unified else (self.M, 3))
+        self.state = EpisodeState.zeros((B,), self.N, line_shape)
         self._rngs = [None] * B
-        n1 = cfg.plan_steps + 1
-        self._n_plan = cfg.plan_steps
-        self._row0 = np.arange(B) * n1  # row of sub-env b's first plan instant in the flattened tables
-        self.episodes = EpisodeBatch(cfg, self.camera, self.target, self.layout, self.sensor, self.sampler, B)
-        self._wMc = np.broadcast_to(np.eye(4), (B, 4, 4)).copy()
-        self._s = np.zeros((B, self.N, 2))
-        self._vis = np.ones((B, self.N), bool)
-        self._lines = np.zeros((B, self.M, 3))
-        self._k = np.zeros(B, np.int64)
-        self._settle = np.zeros(B, np.int64)
-        self._noise = np.zeros(B)
-        self._prev_goal_error = np.zeros(B)
         self._autoreset = np.zeros(B, bool)
         self._started = False
-        self._progress = cfg.reward == "progress"
 
     # -- reset -------------------------------------------------------------------------------
 
@@ -172,30 +160,32 @@ class VisualServoVectorEnv(VectorEnv):
                 self._rngs[i], _ = seeding.np_random()
         if not self._started and not mask.all():
             raise ValueError("the first reset must reset every sub-env (reset_mask all True)")
-        self._reset_rows(np.flatnonzero(mask), [per_env[i] for i in np.flatnonzero(mask)])
+        self._reset_rows(mask, per_env)
         self._started = True
         self._autoreset[mask] = False
         return self._observe(), self._reset_infos(mask)
 
-    def _reset_rows(self, rows, options) -> None:
-        """New episodes for ``rows`` (:meth:`EpisodeBatch.draw`), then their dynamic state."""
-        for i, d in zip(rows, self.episodes.draw(rows, options, self._rngs)):
-            self._wMc[i] = inverse_pose(d["draw"].cMo)
-            self._s[i] = d["s0"]
-            self._vis[i] = self.sensor.project(self.sensor.camera_points(self._wMc[i]))[1]
-            if self.M:
-                self._lines[i] = d["l0"]
-            self._k[i], self._settle[i], self._noise[i] = 0, 0, d["req"].noise_px
-            if self._progress:
-                # The potential of the first observation, on its float32 values as the single env computes it.
-                s32 = d["s0"].reshape(-1).astype(np.float32)
-                self._prev_goal_error[i] = self.task.goal_error(
-                    {"achieved_goal": s32, "desired": self.episodes.template[i, 0, self.layout.slices["desired"]]})
+    def _reset_rows(self, mask, options) -> None:
+        """New episodes for the rows of ``mask`` (:meth:`EpisodeMaker.make`), then their state."""
+        rows = np.flatnonzero(mask)
+        eps = self.maker.make([self.maker.request(options[i]) for i in rows], [self._rngs[i] for i in rows])
+        self.maker.store(self.tables, rows, eps)
+        for i, ep in zip(rows, eps):
+            self.robot.start(ep.robot_state, self.wMo @ inverse_pose(ep.cMo), row=i)
+        start = self.core.start_state((len(rows),), np.stack([ep.s0 for ep in eps]), self.robot.wMc[rows],
+                                      None if not self.M else np.stack([ep.l0 for ep in eps]),
+                                      np.array([ep.noise_px for ep in eps]), ARRAY_OPS)
+        for j, i in enumerate(rows):
+            self.state.set_row(i, start.row(j))
+        if self.core.progress:
+            # The potential of the first observation, on its float32 values as the single env computes it.
+            e = self.task.goal_error(self._observe())
+            self.state.prev_goal_error = np.where(mask, e, self.state.prev_goal_error)
 
     def _reset_infos(self, mask) -> dict:
-        info = self.episodes.infos(mask, self.action_scale)
-        Z = rotate_rows(self.target.points[None] - self._wMc[:, None, :3, 3], self._wMc[:, :3, :3])[..., 2]
-        info["ground_truth"], info["_ground_truth"] = self._ground_truth(Z), mask.copy()
+        info = batch_infos([reset_info(ep, self.config, self.target.on_plane) if m else None
+                            for ep, m in zip(self.tables.episodes, mask)], mask)
+        info["ground_truth"], info["_ground_truth"] = self._ground_truth(), mask.copy()
         return info
 
     # -- step --------------------------------------------------------------------------------
@@ -213,25 +203,27 @@ class VisualServoVectorEnv(VectorEnv):
         restart = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
         # With autoreset disabled, an ended sub-env stays where it ended until reset (options["reset_mask"]).
         live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)
-        twist = np.clip(a, -1.0, 1.0) * self.action_scale
-        E = se3_exp_batch(twist, self.dt)
-        wMc = compose_poses(self._wMc, E)
-        self._wMc = wMc if live.all() else np.where(live[:, None, None], wMc, self._wMc)
-        self._k[live] += 1
-        reason, terminated, truncated, bonus, info = self._judge(live)
-        obs = self._observe()
-        reward = self._reward(obs, live) + bonus
+        robot_code = self.robot.move(self.core.twist(list(np.ascontiguousarray(a.T)), ARRAY_OPS), self.dt, live)
+        self.state, obs, reward, code, truncated, tracking, error = self.core.step(
+            self.state, self.tables, self.robot.wMc, robot_code, self.robot.collides(), self._rngs, live, ARRAY_OPS)
+        terminated = code > 0
+        info = {
+            "termination": _NAMES[code], "_termination": live.copy(),
+            "tracking_error_px": tracking, "_tracking_error_px": live.copy(),
+            "error_px": error, "_error_px": live.copy(),
+            "is_success": code == NAMES.index("success"), "_is_success": live.copy(),
+        }
+        if self.with_ground_truth:
+            info["ground_truth"], info["_ground_truth"] = self._ground_truth(), live.copy()
         if restart.any():
-            rows = np.flatnonzero(restart)
-            self._reset_rows(rows, [{}] * len(rows))
+            self._reset_rows(restart, [{}] * B)
             info.update(self._reset_infos(restart))
             obs = self._observe()
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            rows = np.flatnonzero(done)
             info["final_obs"], info["_final_obs"] = obs, done.copy()
             info["final_info"], info["_final_info"] = {k: v for k, v in info.items()}, done.copy()
-            self._reset_rows(rows, [{}] * len(rows))
+            self._reset_rows(done, [{}] * B)
             info.update(self._reset_infos(done))
             obs = self._observe()
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
@@ -240,110 +232,16 @@ class VisualServoVectorEnv(VectorEnv):
             self._autoreset = self._autoreset | done
         return obs, reward, terminated, truncated, info
 
-    def _reward(self, obs, live) -> np.ndarray:
-        """The single env's reward on the float32 observation rows (:meth:`vs_env.envs.task.Task.compute_reward`)."""
-        total = distance_sum(obs["achieved_goal"], obs["desired_goal"], self.N)
-        if self._progress:
-            e = total / self.N
-            r = (self._prev_goal_error - e) * self.task.reward_scale
-            self._prev_goal_error = np.where(live, e, self._prev_goal_error)
-        else:
-            r = total * (-self.task.reward_scale / self.N)
-        return np.where(live, r, 0.0)
-
-    def _judge(self, live):
-        """Measure every sub-env, then the task's rules: reasons, terminated, truncated, bonus and the step info."""
-        B = self.num_envs
-        R, t = self._wMc[:, :3, :3], self._wMc[:, :3, 3]
-        # X_c = wRc^T (X_w - t_wc), for every sub-env at once.
-        P = rotate_rows(self.target.points[None] - t[:, None, :], R)
-        Z = P[..., 2]
-        front = Z > FRONT_EPS
-        uv = self._pixels(P, front)
-        for i in np.flatnonzero(live & (self._noise > 0)):  # each sub-env's own generator, in the single env's order
-            uv[i] = self.sensor.add_noise(uv[i], self._rngs[i], self._noise[i])
-        u, v = uv[..., 0], uv[..., 1]
-        vis = front & (u >= self._lo[0]) & (u <= self._hi[0]) & (v >= self._lo[1]) & (v <= self._hi[1])
-        all_in = vis.all(axis=1)
-        # A feature that is not visible keeps its last seen value.
-        upd = live[:, None] & vis
-        self._s = np.where(upd[..., None], uv, self._s)
-        self._vis = np.where(live[:, None], vis, self._vis)
-        lines_ok = np.ones(B, bool)
-        if self.M:
-            L = rotate_rows((self.target.line_ends[None] - t[:, None, None, :]).reshape(B, -1, 3), R).reshape(B, self.M, 2, 3)
-            lines = normalise_lines(np.cross(L[:, :, 0], L[:, :, 1]) @ self.camera.K_inv)
-            self._lines = np.where(live[:, None, None], lines, self._lines)
-            E = L.reshape(B, -1, 3)
-            Ze = E[..., 2]
-            ue = self._pixels(E, Ze > FRONT_EPS)
-            lines_ok = ((Ze > FRONT_EPS) & ((ue >= self._lo) & (ue <= self._hi)).all(axis=2)).all(axis=1)
-        i = np.minimum(self._k, self._n_plan)
-        ref = np.take(self.episodes.ref.reshape(-1, self.N, 2), self._row0 + i, axis=0)
-        tracking = np.sqrt(_max_sq_distance(self._s, ref))
-        error = np.sqrt(_max_sq_distance(self._s, self.episodes.sd))
-        cfg = self.config
-        # The camera housing against the board (the free camera's target frame is the world frame).
-        hits = camera_housing_hits_board_batch(t) & live
-        close = live & ~hits & (Z.min(axis=1) < cfg.min_depth)
-        lost = live & ~hits & ~close & ~(all_in & lines_ok) & (not cfg.allow_feature_loss)
-        ok = live & ~(hits | close | lost)
-        near_goal = ok & (error <= cfg.success_tol_px)
-        self._settle = np.where(near_goal, self._settle + 1, np.where(ok, 0, self._settle))
-        success = near_goal & (self._settle >= cfg.settle_steps)
-        terminated = hits | close | lost | success
-        truncated = live & ~terminated & (self._k >= self.max_episode_steps)
-        reason = np.full(B, None, dtype=object)
-        reason[hits], reason[close], reason[lost], reason[success] = "collision", "too_close", "feature_lost", "success"
-        bonus = np.where(success, self.task.success_bonus, np.where(terminated, -self.task.failure_penalty, 0.0))
-        info = {
-            "termination": reason, "_termination": live.copy(),
-            "tracking_error_px": np.where(live, tracking, 0.0), "_tracking_error_px": live.copy(),
-            "error_px": np.where(live, error, 0.0), "_error_px": live.copy(),
-            "is_success": success, "_is_success": live.copy(),
-        }
-        if self.with_ground_truth:
-            info["ground_truth"], info["_ground_truth"] = self._ground_truth(Z), live.copy()
-        return reason, terminated, truncated, bonus, info
-
-    def _pixels(self, P, front):
-        """``u = fx x + s y + cx``, ``v = fy y + cy`` of camera-frame points (..., 3), x = X/Z (FRONT_EPS where behind)."""
-        Z = np.where(front, P[..., 2], FRONT_EPS)
-        x, y = P[..., 0] / Z, P[..., 1] / Z
-        (fx, sk), (_, fy) = self._K2T.T
-        uv = np.empty(P.shape[:-1] + (2,))
-        uv[..., 0] = x * fx + y * sk + self._c[0]
-        uv[..., 1] = x * 0.0 + y * fy + self._c[1]
-        return uv
-
-    def _ground_truth(self, Z) -> dict:
-        B = self.num_envs
-        cMw = np.zeros((B, 4, 4))
-        Rt = np.swapaxes(self._wMc[:, :3, :3], 1, 2)
-        cMw[:, :3, :3] = Rt
-        cMw[:, :3, 3] = -np.einsum("bij,bj->bi", Rt, self._wMc[:, :3, 3])
-        cMw[:, 3, 3] = 1.0
-        return {"wMc": self._wMc.copy(), "cMo": cMw, "K": np.broadcast_to(self.camera.K, (B, 3, 3)).copy(),
-                "depths": Z.copy(), "cdMo": self.episodes.cdMo.copy(), "d_star": self.episodes.d_star.copy()}
-
     def _observe(self) -> dict:
-        B = self.num_envs
-        i = np.minimum(self._k, self._n_plan)
-        buf = np.take(self.episodes.template.reshape(-1, self.layout.size), self._row0 + i, axis=0)
-        sl = self.layout.slices
-        buf[:, sl["features"]] = self._s.reshape(B, -1)
-        buf[:, sl["achieved_goal"]] = buf[:, sl["features"]]
-        buf[:, sl["visible"]] = self._vis
-        if self.M:
-            lo, hi = self.layout.bounds["lines"]
-            buf[:, sl["lines"]] = np.clip(self._lines.reshape(B, -1), lo, hi)
-        return {key: buf[:, a:c] for key, a, c in self.layout.layout}
+        return self.core.observe(self.state, self.tables, ARRAY_OPS)
+
+    def _ground_truth(self) -> dict:
+        return self.core.ground_truth(self.robot.wMc, self.state, self.tables, ARRAY_OPS)
+
+    @property
+    def _s(self) -> np.ndarray:
+        """(B, N, 2) float64 current features (tests compare them with the single env's)."""
+        return self.state.s
 
     def close_extras(self, **kwargs):
         self._started = False
-
-
-def _max_sq_distance(s: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """``max_i |s_i - g_i|^2`` over the points of (B, N, 2) arrays."""
-    du, dv = s[..., 0] - g[..., 0], s[..., 1] - g[..., 1]
-    return np.maximum.reduce(du * du + dv * dv, axis=1)

@@ -11,9 +11,10 @@
   great circles found on the sphere (:class:`~vs_env.perception.sphere.SphereFeatureDetector`),
   so lines come out as conics.
 
-Every sensor offers ``camera_points(wMc)``, ``project(P)`` (the one projection
-routine of the env), ``measure(wMc, rng, noise_px)``, ``lines(wMc)``,
-``lines_found(wMc)`` and ``end_images(wMc0, wMc_star)``. Measured pixels are clipped
+:func:`project_columns` is the one projection routine of both env shells, written over
+columns (one env: floats; a batch: (B,) arrays). Every sensor offers ``lines(wMc)``,
+``lines_found(wMc)``, ``add_noise`` and ``end_images(wMc0, wMc_star)``; the rendered one
+also ``detect(wMc)``. Measured pixels are clipped
 to the image ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``, as a real detector would report them.
 """
 
@@ -23,20 +24,64 @@ import math
 
 import numpy as np
 
+from vs_env.cameras import FOV_EPS
 from vs_env.geometry.projective import normalise_lines
+from vs_env.sim.kinematics import FLOAT_OPS, pose_columns
 
-__all__ = ["AnalyticSensor", "RenderedSensor", "FRONT_EPS", "make_sensor"]
-
-# Bare ufunc reductions: ndarray.sum/min/max go through a Python wrapper that costs as much as the work.
-_sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
+__all__ = ["AnalyticSensor", "RenderedSensor", "FRONT_EPS", "make_sensor", "project_columns"]
 
 #: A point is in front of the camera when its depth (pinhole) or ``Z + xi |X|`` (unified) exceeds
 #: this many metres (times ``|X|`` for the unified camera): the projection divides by it.
 FRONT_EPS = 1e-9
 
 
+def project_columns(pose, X, intrinsics, xi, ops):
+    """Pixels and visibility of world points through the TRUE camera, over columns (:mod:`vs_env.envs.core`).
+
+    ``pose``: the 12 entries of ``[R | t]`` of wMc (floats, or (B,) arrays with ``ops`` =
+    :data:`~vs_env.sim.kinematics.ARRAY_OPS`); ``X``: (x, y, z) world points (floats);
+    ``intrinsics``: ``(fx, s, cx, fy, cy, W - 0.5, H - 0.5)``; ``xi``: None for the pinhole camera.
+
+    ``X_c = wRc^T (X_w - t_wc)``, then ``m = (X, Y)/D`` with ``D = Z`` (pinhole) or ``D = Z + xi |X|``
+    (unified, Mei & Rives; Barreto's sphere model, docs/math.md §Central catadioptric cameras), and
+    ``u = fx m_x + s m_y + cx``, ``v = fy m_y + cy``. A point is in front when ``Z > FRONT_EPS``
+    (pinhole) or ``D > FOV_EPS |X|`` (unified; then D is pushed onto that edge, as
+    :meth:`~vs_env.cameras.UnifiedCamera.project_masked` does); visible when in front and inside
+    ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
+
+    Returns ``(u, v, Z, visible, nearest)``: per-point lists of columns, and the smallest depth Z
+    (pinhole) or distance |X| (unified) over the points, which ``too_close`` tests.
+    """
+    r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz = pose
+    fx, sk, cx, fy, cy, u_hi, v_hi = intrinsics
+    us, vs, Zs, vis = [], [], [], []
+    where, maximum, minimum, sqrt = ops.where, ops.maximum, ops.minimum, ops.sqrt
+    nearest = math.inf
+    for x, y, z in X:
+        dx, dy, dz = x - tx, y - ty, z - tz
+        Xc = r00 * dx + r10 * dy + r20 * dz
+        Yc = r01 * dx + r11 * dy + r21 * dz
+        Zc = r02 * dx + r12 * dy + r22 * dz
+        if xi is None:
+            front = Zc > FRONT_EPS
+            D, dist = maximum(Zc, FRONT_EPS), Zc  # = Zc in front, FRONT_EPS behind
+        else:
+            dist = sqrt(Xc * Xc + Yc * Yc + Zc * Zc)
+            D = Zc + xi * dist
+            front = (dist > 0.0) & (D > FOV_EPS * dist)
+            D = where(front, D, maximum(FOV_EPS * dist, 1e-300))
+        xn, yn = Xc / D, Yc / D
+        u, v = fx * xn + sk * yn + cx, fy * yn + cy
+        us.append(u)
+        vs.append(v)
+        Zs.append(Zc)
+        vis.append(front & (u >= -0.5) & (u <= u_hi) & (v >= -0.5) & (v <= v_hi))
+        nearest = minimum(nearest, dist)
+    return us, vs, Zs, vis, nearest
+
+
 class AnalyticSensor:
-    """Features projected through the true camera.
+    """Features projected through the true camera (:func:`project_columns`).
 
     Parameters: ``camera`` (the TRUE camera), ``Xw`` (N, 3) target points and
     ``Lw`` (M, 2, 3) line end points in the world frame, ``unified`` (the camera model).
@@ -49,17 +94,15 @@ class AnalyticSensor:
         self.Xw, self.Lw = np.asarray(Xw, float), np.asarray(Lw, float)
         self.N, self.M = len(self.Xw), len(self.Lw)
         K = camera.K
-        self._K2T = np.ascontiguousarray(K[:2, :2].T)
-        self._c = K[:2, 2].copy()
         self.lo = np.array([-0.5, -0.5])
         self.hi = np.array([camera.width - 0.5, camera.height - 0.5])
-        self._mid, self._half = 0.5 * (self.lo + self.hi), 0.5 * (self.hi - self.lo)
-        self._xi = float(getattr(camera, "xi", 0.0))
-        self.all_visible = np.ones(self.N, bool)
-        self.all_visible.setflags(write=False)
-        # Plain-float constants of the pinhole fast path.
-        self._intrinsics = [K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2], camera.width - 0.5, camera.height - 0.5]
-        self._Xw_list = self.Xw.tolist()
+        #: The constants of :func:`project_columns`, as plain floats.
+        # (Python floats: arithmetic on numpy scalars costs several times more, and it spreads to every result.)
+        self.intrinsics = tuple(float(x) for x in (K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2],
+                                                   camera.width - 0.5, camera.height - 0.5))
+        self.xi = float(camera.xi) if self.unified else None
+        self.Xw_list = [tuple(p) for p in self.Xw.tolist()]
+        self.ends_list = [tuple(p) for p in self.Lw.reshape(-1, 3).tolist()]
 
     # -- projection ------------------------------------------------------------------------
 
@@ -67,101 +110,51 @@ class AnalyticSensor:
         """Target points in the camera frame: ``X_c = wRc^T (X_w - t_wc)``."""
         return (self.Xw - wMc[:3, 3]) @ wMc[:3, :3]
 
-    def project(self, P):
-        """(uv, visible) of camera-frame points (N, 3) through the true camera."""
-        if self.unified:
-            return self.camera.project_masked(P)
-        Z = P[:, 2]
-        front = Z > FRONT_EPS
-        uv = (P[:, :2] / np.where(front, Z, FRONT_EPS)[:, None]) @ self._K2T + self._c
-        vis = front & ((uv >= self.lo) & (uv <= self.hi)).all(axis=1)
-        return uv, vis
+    def project(self, wMc):
+        """``(uv (N, 2), visible (N,))`` of the target points at one camera pose (:func:`project_columns`)."""
+        u, v, _, vis, _ = project_columns(pose_columns(wMc, FLOAT_OPS), self.Xw_list, self.intrinsics, self.xi, FLOAT_OPS)
+        return np.array([u, v]).T.copy(), np.array(vis)
 
     def add_noise(self, uv, rng, noise_px: float):
+        """``clip(uv + N(0, noise_px^2), image)``: Gaussian pixel noise, clipped as a detector would report it."""
         return np.minimum(np.maximum(uv + rng.normal(0.0, noise_px, uv.shape), self.lo), self.hi)
 
-    # -- per step ------------------------------------------------------------------------
-
-    def fast_points(self, wMc):
-        """The common pinhole case in plain floats: every point in front and inside the image.
-
-        For N <= 9 points a loop over floats beats a dozen numpy calls on (N, 2) arrays.
-        Returns ``(uv list [u0, v0, u1, ...], depths list, min depth)``, or None when a point
-        is behind the camera or outside the image (then :meth:`measure` handles visibility).
-        """
-        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz), _ = wMc.tolist()
-        fx, sk, cx, fy, cy, u_hi, v_hi = self._intrinsics
-        uv, depths = [], []
-        zmin = math.inf
-        for x, y, z in self._Xw_list:
-            dx, dy, dz = x - tx, y - ty, z - tz
-            Z = r02 * dx + r12 * dy + r22 * dz
-            if Z <= FRONT_EPS:
-                return None
-            xn, yn = (r00 * dx + r10 * dy + r20 * dz) / Z, (r01 * dx + r11 * dy + r21 * dz) / Z
-            u, v = fx * xn + sk * yn + cx, fy * yn + cy
-            if not (-0.5 <= u <= u_hi and -0.5 <= v <= v_hi):
-                return None
-            if Z < zmin:
-                zmin = Z
-            uv.append(u)
-            uv.append(v)
-            depths.append(Z)
-        return uv, depths, zmin
-
-    def measure(self, wMc, rng, noise_px: float):
-        """``(uv (N, 2), visible (N,), all visible, nearest distance, P (N, 3))`` at camera pose wMc.
-
-        The nearest distance is the smallest depth Z (pinhole) or ``|X|`` (unified): ``too_close``
-        tests it. Without noise, a camera that sees every point in front takes the inline projection.
-        """
-        P = self.camera_points(wMc)
-        if self.unified:
-            rho = np.sqrt(_sum(P * P, axis=1))
-            Dm = (P[:, 2] + self._xi * rho)[:, None]
-            zmin = float(_min(rho))
-            front = float(_min(Dm[:, 0] - FRONT_EPS * rho)) > 0.0
-        else:
-            Dm = P[:, 2:3]
-            zmin = float(_min(P[:, 2]))
-            front = zmin > FRONT_EPS
-        if noise_px == 0.0 and front and not self.rendered:
-            uv = (P[:, :2] / Dm) @ self._K2T + self._c
-            all_in = bool(_max(np.abs(uv - self._mid) - self._half, axis=None) <= 0.0)
-            vis = self.all_visible if all_in else self.project(P)[1]
-            return uv, vis, all_in, zmin, P
-        uv, vis = self._points(wMc, P)
-        if noise_px > 0:
-            uv = self.add_noise(uv, rng, noise_px)
-        return uv, vis, bool(vis.all()), zmin, P
-
-    def _points(self, wMc, P):
-        return self.project(P)
-
     def lines(self, wMc):
-        """Current lines (M, 3) ``(a, b, c)``, a^2 + b^2 = 1 (pinhole) or unit-Frobenius conics (M, 3, 3) (unified)."""
-        L = (self.Lw - wMc[:3, 3]) @ wMc[:3, :3]
+        """Current lines (..., M, 3) ``(a, b, c)``, a^2 + b^2 = 1 (pinhole: ``l = K^-T (X1 x X2)``) or
+        unit-Frobenius conics (..., M, 3, 3) (unified, eq. (6)), for one pose (4, 4) or a batch (B, 4, 4)."""
+        L = (self.Lw - wMc[..., None, None, :3, 3]) @ wMc[..., None, :3, :3]
+        h = np.cross(L[..., 0, :], L[..., 1, :])
         if self.unified:
-            C = self.camera.project_line(L[:, 0], L[:, 1])
-            return C / np.linalg.norm(C, axis=(1, 2), keepdims=True)
-        return normalise_lines(np.cross(L[:, 0], L[:, 1]) @ self.camera.K_inv)
+            C = self.camera.line_conic(h.reshape(-1, 3)).reshape(h.shape[:-1] + (3, 3))
+            return C / np.linalg.norm(C, axis=(-2, -1), keepdims=True)
+        return normalise_lines(h @ self.camera.K_inv)
+
+    def end_columns(self, pose, ops):
+        """Both end points of every line visible (:func:`project_columns` of the end points)."""
+        ok = True
+        for flag in project_columns(pose, self.ends_list, self.intrinsics, self.xi, ops)[3]:
+            ok = ok & flag
+        return ok
 
     def lines_found(self, wMc) -> bool:
-        """Both end points of every line visible."""
-        L = (self.Lw - wMc[:3, 3]) @ wMc[:3, :3]
-        _, vis = self.project(L.reshape(-1, 3))
-        return bool(vis.reshape(-1, 2).all(axis=1).all())
+        """Both end points of every line visible, at one camera pose."""
+        return bool(self.end_columns(pose_columns(wMc, FLOAT_OPS), FLOAT_OPS))
 
     def end_images(self, wMc0, wMc_star):
         """Noise-free ``(s0, s*, lines0, lines*, why)`` at the two ends of an episode (why: None)."""
-        s0, _ = self.project(self.camera_points(wMc0))
-        sd, _ = self.project(self.camera_points(wMc_star))
+        s0, _ = self.project(wMc0)
+        sd, _ = self.project(wMc_star)
         l0 = self.lines(wMc0) if self.M else None
         ld = self.lines(wMc_star) if self.M else None
         return s0, sd, l0, ld, None
 
     def start(self, lines0) -> None:
         """A new episode begins with these lines measured."""
+
+
+def pose_columns(wMc, FLOAT_OPS) -> list:
+    r0, r1, r2, _ = wMc.tolist()
+    return r0 + r1 + r2
 
 
 class RenderedSensor(AnalyticSensor):
@@ -192,7 +185,8 @@ class RenderedSensor(AnalyticSensor):
         self._detected_lines = (lines, lfound)
         return np.where(found[:, None], pts, 0.0), found
 
-    def _points(self, wMc, P):
+    def detect(self, wMc):
+        """``(uv (N, 2), found (N,))`` detected in the camera image at pose wMc (lines kept for :meth:`lines`)."""
         return self._detect(wMc)
 
     def lines(self, wMc):

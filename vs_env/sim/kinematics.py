@@ -1,9 +1,14 @@
-"""Small-matrix kinematics on the per-step hot path, in plain floats.
+"""Small-matrix kinematics on the per-step hot path, written over columns.
 
 ``vs_env.geometry.se3`` is the reference implementation (scipy Rotation); these
 helpers compute the same quantities without scipy's per-call overhead, because
 the free-flying camera must run tens of thousands of steps per second. The
 tests check them against ``se3`` to 1e-12.
+
+A pose is handled as the 12 entries of ``[R | t]`` (:func:`pose_columns`), each a
+plain float for one env (:data:`FLOAT_OPS`) or a (B,) array for a batch
+(:data:`ARRAY_OPS`): the SE(3) exponential, the product and the inverse are written
+once for both (:mod:`vs_env.envs.core`).
 """
 
 from __future__ import annotations
@@ -12,43 +17,113 @@ import math
 
 import numpy as np
 
-__all__ = ["twist_exp_fast", "se3_exp_batch", "rotate_rows", "compose_poses", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls"]
+__all__ = ["FLOAT_OPS", "ARRAY_OPS", "se3_exp_columns", "pose_columns", "pose_from_columns", "inverse_pose_columns", "compose_columns", "twist_exp_fast", "se3_exp_batch", "quat_to_matrix", "pose_from_pybullet", "rotation_error", "dls"]
 
 
-def twist_exp_fast(v, w, dt: float) -> np.ndarray:
-    """``exp(dt [v; w]^)`` (4, 4): the pose increment of a constant body twist held for dt.
+class _FloatOps:
+    """Column arithmetic on plain floats: one row (B = 1) of the rules, without numpy's per-call cost."""
 
-    Closed-form SE(3) exponential: ``R = exp([w dt]x)`` (Rodrigues) and
-    ``p = V (v dt)`` with the left Jacobian
-    ``V = I + (1 - cos th)/th^2 [u]x + (th - sin th)/th^3 [u]x^2``, ``u = w dt``.
+    sqrt, sin, cos = staticmethod(math.sqrt), staticmethod(math.sin), staticmethod(math.cos)
+    minimum, maximum = staticmethod(min), staticmethod(max)
+
+    @staticmethod
+    def where(c, a, b):
+        return a if c else b
+
+    @staticmethod
+    def not_(c):
+        return not c
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return hi if x > hi else lo if x < lo else x
+
+
+class _ArrayOps:
+    """Column arithmetic on (B,) arrays: the same rules over a batch."""
+
+    sqrt, sin, cos = staticmethod(np.sqrt), staticmethod(np.sin), staticmethod(np.cos)
+    minimum, maximum, where = staticmethod(np.minimum), staticmethod(np.maximum), staticmethod(np.where)
+    not_, clip = staticmethod(np.logical_not), staticmethod(np.clip)
+
+
+#: The two backends of a rule written over columns: each quantity is a float (one env) or a (B,) array (a batch).
+#: ``+ - * /`` and comparisons are Python's operators for both; ``&``, ``|`` combine booleans of both.
+FLOAT_OPS, ARRAY_OPS = _FloatOps(), _ArrayOps()
+
+
+def pose_columns(wMc: np.ndarray, ops) -> list:
+    """The 12 entries of ``[R | t]`` of a camera pose (4, 4) (floats) or of poses (B, 4, 4) ((B,) column views)."""
+    if ops is FLOAT_OPS:
+        r0, r1, r2, _ = wMc.tolist()
+        return r0 + r1 + r2
+    # One copy into contiguous columns: arithmetic on strided (B,) views costs several times more.
+    return list(np.ascontiguousarray(wMc.reshape(len(wMc), 16)[:, :12].T))
+
+
+def pose_from_columns(e, ops) -> np.ndarray:
+    """The pose (4, 4) or poses (B, 4, 4) of 12 entries ``[R | t]`` (the inverse of :func:`pose_columns`)."""
+    if ops is FLOAT_OPS:
+        return np.array([e[0:4], e[4:8], e[8:12], (0.0, 0.0, 0.0, 1.0)])
+    B = len(e[0])
+    M = np.zeros((B, 4, 4))
+    M.reshape(B, 16)[:, :12] = np.stack(e, axis=1)
+    M[:, 3, 3] = 1.0
+    return M
+
+
+def inverse_pose_columns(p) -> tuple:
+    """The 12 entries of ``[R^T | -R^T t]`` from those of ``[R | t]`` (floats or (B,) columns)."""
+    r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz = p
+    return (r00, r10, r20, -(r00 * tx + r10 * ty + r20 * tz),
+            r01, r11, r21, -(r01 * tx + r11 * ty + r21 * tz),
+            r02, r12, r22, -(r02 * tx + r12 * ty + r22 * tz))
+
+
+def compose_columns(a, e) -> tuple:
+    """The 12 entries of ``[Ra Re | Ra te + ta]`` (the pose product ``aMb bMc``) from those of both factors."""
+    a00, a01, a02, ax, a10, a11, a12, ay, a20, a21, a22, az = a
+    e00, e01, e02, ex, e10, e11, e12, ey, e20, e21, e22, ez = e
+    return (a00 * e00 + a01 * e10 + a02 * e20, a00 * e01 + a01 * e11 + a02 * e21, a00 * e02 + a01 * e12 + a02 * e22,
+            a00 * ex + a01 * ey + a02 * ez + ax,
+            a10 * e00 + a11 * e10 + a12 * e20, a10 * e01 + a11 * e11 + a12 * e21, a10 * e02 + a11 * e12 + a12 * e22,
+            a10 * ex + a11 * ey + a12 * ez + ay,
+            a20 * e00 + a21 * e10 + a22 * e20, a20 * e01 + a21 * e11 + a22 * e21, a20 * e02 + a21 * e12 + a22 * e22,
+            a20 * ex + a21 * ey + a22 * ez + az)
+
+
+def se3_exp_columns(v, w, dt: float, ops):
+    """The 12 entries (rows of ``[R | p]``) of ``exp(dt [v; w]^)``, the pose increment of a constant body twist.
+
+    ``v``, ``w``: three columns each (floats or (B,) arrays, :data:`FLOAT_OPS` / :data:`ARRAY_OPS`).
+    Closed-form SE(3) exponential: ``R = exp([w dt]x)`` (Rodrigues) and ``p = V (v dt)`` with the left Jacobian
+    ``V = I + (1 - cos th)/th^2 [u]x + (th - sin th)/th^3 [u]x^2``, ``u = w dt``; Taylor series below th^2 = 1e-16.
     Same result as :func:`vs_env.geometry.se3.twist_exp`.
     """
     vx, vy, vz = v[0] * dt, v[1] * dt, v[2] * dt
     wx, wy, wz = w[0] * dt, w[1] * dt, w[2] * dt
     th2 = wx * wx + wy * wy + wz * wz
-    if th2 < 1e-16:
-        # Taylor series: A = sin th/th, B = (1 - cos th)/th^2, C = (th - sin th)/th^3
-        A, B, C = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
-    else:
-        th = math.sqrt(th2)
-        s, c = math.sin(th), math.cos(th)
-        A, B, C = s / th, (1.0 - c) / th2, (th - s) / (th2 * th)
+    small = th2 < 1e-16
+    th2s = ops.where(small, 1.0, th2)
+    th = ops.sqrt(th2s)
+    s, c = ops.sin(th), ops.cos(th)
+    # Taylor series: A = sin th/th, B = (1 - cos th)/th^2, C = (th - sin th)/th^3
+    A = ops.where(small, 1.0 - th2 / 6.0, s / th)
+    B = ops.where(small, 0.5 - th2 / 24.0, (1.0 - c) / th2s)
+    C = ops.where(small, 1.0 / 6.0 - th2 / 120.0, (th - s) / (th2s * th))
     # [u]x^2 = u u^T - th^2 I
     xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
-    r00, r01, r02 = 1.0 - B * (yy + zz), -A * wz + B * xy, A * wy + B * xz
-    r10, r11, r12 = A * wz + B * xy, 1.0 - B * (xx + zz), -A * wx + B * yz
-    r20, r21, r22 = -A * wy + B * xz, A * wx + B * yz, 1.0 - B * (xx + yy)
     v00, v01, v02 = 1.0 - C * (yy + zz), -B * wz + C * xy, B * wy + C * xz
     v10, v11, v12 = B * wz + C * xy, 1.0 - C * (xx + zz), -B * wx + C * yz
     v20, v21, v22 = -B * wy + C * xz, B * wx + C * yz, 1.0 - C * (xx + yy)
-    return np.array(
-        [
-            [r00, r01, r02, v00 * vx + v01 * vy + v02 * vz],
-            [r10, r11, r12, v10 * vx + v11 * vy + v12 * vz],
-            [r20, r21, r22, v20 * vx + v21 * vy + v22 * vz],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
+    return (1.0 - B * (yy + zz), -A * wz + B * xy, A * wy + B * xz, v00 * vx + v01 * vy + v02 * vz,
+            A * wz + B * xy, 1.0 - B * (xx + zz), -A * wx + B * yz, v10 * vx + v11 * vy + v12 * vz,
+            -A * wy + B * xz, A * wx + B * yz, 1.0 - B * (xx + yy), v20 * vx + v21 * vy + v22 * vz)
+
+
+def twist_exp_fast(v, w, dt: float) -> np.ndarray:
+    """``exp(dt [v; w]^)`` (4, 4) of one twist (:func:`se3_exp_columns` on floats)."""
+    return pose_from_columns(se3_exp_columns(v, w, dt, FLOAT_OPS), FLOAT_OPS)
 
 
 def quat_to_matrix(q) -> list:
@@ -132,38 +207,6 @@ def dls(J: np.ndarray, twist: np.ndarray, damping: float):
 
 
 def se3_exp_batch(twist: np.ndarray, dt: float) -> np.ndarray:
-    """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6): :func:`~vs_env.sim.kinematics.twist_exp_fast`, stacked."""
-    v, w = twist[:, :3] * dt, twist[:, 3:] * dt
-    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-    th2 = wx * wx + wy * wy + wz * wz
-    small = th2 < 1e-16
-    th = np.sqrt(np.where(small, 1.0, th2))
-    s, c = np.sin(th), np.cos(th)
-    A = np.where(small, 1.0 - th2 / 6.0, s / th)
-    Bc = np.where(small, 0.5 - th2 / 24.0, (1.0 - c) / np.where(small, 1.0, th2))
-    C = np.where(small, 1.0 / 6.0 - th2 / 120.0, (th - s) / (np.where(small, 1.0, th2) * th))
-    xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
-    E = np.zeros((len(twist), 4, 4))
-    E[:, 0, 0], E[:, 0, 1], E[:, 0, 2] = 1.0 - Bc * (yy + zz), -A * wz + Bc * xy, A * wy + Bc * xz
-    E[:, 1, 0], E[:, 1, 1], E[:, 1, 2] = A * wz + Bc * xy, 1.0 - Bc * (xx + zz), -A * wx + Bc * yz
-    E[:, 2, 0], E[:, 2, 1], E[:, 2, 2] = -A * wy + Bc * xz, A * wx + Bc * yz, 1.0 - Bc * (xx + yy)
-    V = np.empty((len(twist), 3, 3))
-    V[:, 0, 0], V[:, 0, 1], V[:, 0, 2] = 1.0 - C * (yy + zz), -Bc * wz + C * xy, Bc * wy + C * xz
-    V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = Bc * wz + C * xy, 1.0 - C * (xx + zz), -Bc * wx + C * yz
-    V[:, 2, 0], V[:, 2, 1], V[:, 2, 2] = -Bc * wy + C * xz, Bc * wx + C * yz, 1.0 - C * (xx + yy)
-    E[:, :3, 3] = (V[:, :, 0] * v[:, 0:1] + V[:, :, 1] * v[:, 1:2]) + V[:, :, 2] * v[:, 2:3]
-    E[:, 3, 3] = 1.0
-    return E
-
-
-def rotate_rows(d: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """``d[b, n] @ R[b]`` for (B, N, 3) rows and (B, 3, 3) rotations, as sums of products (numpy's stacked
-    matmul of 3x3 blocks costs a BLAS call per block)."""
-    return d[..., 0:1] * R[:, None, 0] + d[..., 1:2] * R[:, None, 1] + d[..., 2:3] * R[:, None, 2]
-
-
-def compose_poses(A: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """``A[b] @ E[b]`` for stacks of (4, 4) poses."""
-    out = A[:, :, 0:1] * E[:, None, 0] + A[:, :, 1:2] * E[:, None, 1] + A[:, :, 2:3] * E[:, None, 2]
-    out += A[:, :, 3:4] * E[:, None, 3]
-    return out
+    """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6) (:func:`se3_exp_columns` on (B,) columns)."""
+    t = twist.T
+    return pose_from_columns(se3_exp_columns(t[:3], t[3:], dt, ARRAY_OPS), ARRAY_OPS)

@@ -26,13 +26,15 @@ A joint leaving its URDF position range is clamped and ends the episode
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from vs_env.geometry.se3 import inverse_pose, make_pose
-from vs_env.sim.kinematics import dls, pose_from_pybullet, rotation_error, twist_exp_fast
+from vs_env.sim.kinematics import (ARRAY_OPS, compose_columns, dls, pose_columns, pose_from_columns, pose_from_pybullet,
+                                   rotation_error, se3_exp_columns, twist_exp_fast)
 
-__all__ = ["Robot", "FreeCamera", "Arm", "ArmSpec", "ARMS", "ROBOTS"]
+__all__ = ["Robot", "FreeCamera", "RobotBatch", "Arm", "ArmSpec", "ARMS", "ROBOTS"]
 
 ROBOTS = ("xarm6", "panda", "free")
 
@@ -80,12 +82,18 @@ class Robot:
 
 
 class FreeCamera(Robot):
-    """A kinematic free-flying camera: ``wMc <- wMc exp(dt [v; w]^)``, exact for a constant twist."""
+    """A kinematic free-flying camera: ``wMc <- wMc exp(dt [v; w]^)``, exact for a constant twist.
+
+    ``FreeCamera()`` is one camera (the single env); ``FreeCamera(num_envs=B)`` is B of them, with the
+    batched protocol of the vector env (:class:`RobotBatch`): ``wMc`` (B, 4, 4), ``move``, ``collides``,
+    ``start(state, wMc0, row)`` and ``truth``.
+    """
 
     name = "free"
 
-    def __init__(self):
-        self._wMc = np.eye(4)
+    def __init__(self, num_envs: int | None = None):
+        self.num_envs = num_envs
+        self._wMc = np.eye(4) if num_envs is None else np.broadcast_to(np.eye(4), (num_envs, 4, 4)).copy()
 
     @property
     def wMc(self) -> np.ndarray:
@@ -94,8 +102,11 @@ class FreeCamera(Robot):
     def set_pose(self, wMc: np.ndarray) -> None:
         self._wMc = np.array(wMc, dtype=float)
 
-    def start(self, state: dict, wMc0: np.ndarray) -> None:
-        self.set_pose(wMc0)
+    def start(self, state: dict, wMc0: np.ndarray, row: int | None = None) -> None:
+        if row is None:
+            self.set_pose(wMc0)
+        else:
+            self._wMc[row] = wMc0
 
     def restore(self, snap: dict) -> None:
         self.set_pose(snap["wMc"])
@@ -103,6 +114,42 @@ class FreeCamera(Robot):
     def apply_twist(self, twist, dt: float):
         self._wMc = self._wMc @ twist_exp_fast(twist[:3], twist[3:], dt)
         return None
+
+    def move(self, twist_cols, dt: float, live: np.ndarray) -> np.ndarray:
+        """Batched: move the ``live`` cameras by their twists (six (B,) columns); the reason codes (0: none)."""
+        e = se3_exp_columns(twist_cols[:3], twist_cols[3:], dt, ARRAY_OPS)
+        wMc = pose_from_columns(compose_columns(pose_columns(self._wMc, ARRAY_OPS), e), ARRAY_OPS)
+        self._wMc = wMc if live.all() else np.where(live[:, None, None], wMc, self._wMc)
+        return np.zeros(self.num_envs, np.int64)
+
+    def collides(self):
+        return False if self.num_envs is None else np.zeros(self.num_envs, bool)
+
+
+class RobotBatch(Protocol):
+    """The batched robot protocol of the vector env (the free camera now; an arm batch over ``ArmModel`` next).
+
+    * ``wMc``: (B, 4, 4) camera poses;
+    * ``move(twist_cols, dt, live) -> (B,) int``: move the live rows by their camera twists (six (B,)
+      columns, camera frame); the codes of ``vs_env.envs.task.CODES`` (0, ``joint_limit``, ``singularity``);
+    * ``collides() -> (B,) bool``: the robot's own collisions (links against table and target);
+    * ``reach(wMc_star, wMc0, margin) -> (state, why)`` per row (the scenario sampler's check), and
+      ``start(state, wMc0, row)`` to put row ``row`` there;
+    * ``truth() -> dict`` of (B, ...) arrays for ``info["ground_truth"]`` (the arm's joints ``q``).
+    """
+
+    num_envs: int
+    wMc: np.ndarray
+
+    def move(self, twist_cols, dt: float, live: np.ndarray) -> np.ndarray: ...
+
+    def collides(self) -> np.ndarray: ...
+
+    def reach(self, wMc_star: np.ndarray, wMc0: np.ndarray, margin: float) -> tuple[dict, str | None]: ...
+
+    def start(self, state: dict, wMc0: np.ndarray, row: int | None = None) -> None: ...
+
+    def truth(self) -> dict: ...
 
 
 @dataclass(frozen=True)
