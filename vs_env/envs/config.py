@@ -54,9 +54,10 @@ from vs_env.cameras import PinholeCamera, UnifiedCamera, fov_intrinsics
 from vs_env.envs.scenarios import ScenarioConfig
 from vs_env.planning.timing import TIMING_LAWS
 from vs_env.sim.robots import ROBOTS
-from vs_env.sim.targets import TARGETS
+from vs_env.geometry.se3 import make_pose
+from vs_env.sim.targets import BOARD_THICKNESS, TARGETS
 
-__all__ = ["EnvConfig", "REWARDS", "PLAN_FAILURES", "make_camera"]
+__all__ = ["EnvConfig", "REWARDS", "PLAN_FAILURES", "make_camera", "target_pose", "ARM_TARGET_POSITION"]
 
 #: Reward modes (:mod:`vs_env.envs.task`).
 REWARDS = ("tracking", "goal", "progress")
@@ -185,6 +186,15 @@ class EnvConfig:
     @property
     def is_unified(self) -> bool:
         return self.camera == "unified"
+
+
+#: Where the target sits for the arms: on the table, in front of the base (world frame, m).
+ARM_TARGET_POSITION = (0.40, 0.0, BOARD_THICKNESS)
+
+
+def target_pose(cfg: EnvConfig) -> np.ndarray:
+    """wMo: the free camera flies around a target at the world origin; the arms see it on the table."""
+    return np.eye(4) if cfg.robot == "free" else make_pose(np.eye(3), ARM_TARGET_POSITION)
 
 
 def make_camera(cfg: EnvConfig):

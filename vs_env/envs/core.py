@@ -117,7 +117,7 @@ class ServoCore:
         return [ops.clip(x, -1.0, 1.0) * s for x, s in zip(a_cols, self.scale_list)]
 
     def measure(self, state: EpisodeState, wMc, rngs, live, ops, rendered=None):
-        """Project, add noise, keep the last seen values: returns ``(s, vis, all_ok, nearest, depths, lines)``.
+        """Project, add noise, keep the last seen values: ``(su, sv, vis, all_ok, nearest, Z, lines)`` (columns).
 
         ``rendered`` (single env, rendered features): ``(uv, vis)`` detected in the camera image,
         used instead of the projection (depths and nearest stay those of the true geometry).
@@ -193,10 +193,6 @@ class ServoCore:
         """The observation dict: the template row of the plan instant, with the current features written in."""
         i = ops.minimum(state.k, tables.n_plan)
         return self.layout.fill(tables.template_rows(i, ops), state.s, state.vis, state.lines)
-
-    def first_potential(self, obs) -> np.ndarray | float:
-        """The "progress" potential of a reset's observation (px, on its float32 values)."""
-        return self.task.goal_error(obs)
 
     def ground_truth(self, wMc, state: EpisodeState, tables, ops) -> dict:
         b = 0 if ops is FLOAT_OPS else slice(None)

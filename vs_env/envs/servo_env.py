@@ -12,8 +12,15 @@ observation layout     :mod:`vs_env.envs.observation`          the ``Dict`` spac
 robot                  :mod:`vs_env.sim.robots`                free camera or arm: twist, reach, ground truth
 =====================  ======================================  =========================================
 
-Data goes one way: sampler -> episode -> reference -> sensor -> task -> observation; this
-class only wires them. A reset draws a scenario, measures the initial and desired images
+The rules of an episode are written once, over a leading batch axis, and shared with the
+vector env (:mod:`vs_env.envs.vector_env`): :mod:`vs_env.envs.episodes` (reset: draw, measure,
+plan, tabulate, reset info) and :mod:`vs_env.envs.core` (step: projection, noise, visibility,
+reference look-up, task, reward, observation rows, ground truth), run here on one row in plain
+floats. What only this shell has: rendering, pickling, the PyBullet scenes (rendered features,
+the arm through :class:`~vs_env.sim.robots.Arm`). The episode state is
+:class:`~vs_env.envs.core.EpisodeState` (``env.state``); pickling saves it with the episode.
+
+A reset draws a scenario, measures the initial and desired images
 (with noise), plans the image-space reference from those two images and the ASSUMED
 camera (K-hat, d-hat*) alone, and tabulates it. A step moves the camera by the twist,
 measures, and asks the task. The observation keys are documented in
@@ -35,23 +42,21 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from vs_env.envs.config import EnvConfig, make_camera
+from vs_env.envs.config import ARM_TARGET_POSITION, EnvConfig, make_camera, target_pose
 from vs_env.envs.core import EpisodeState, ServoCore
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, reset_info
 from vs_env.envs.observation import MAX_DEPTH, ObservationLayout
 from vs_env.envs.reference import Reference
 from vs_env.envs.scenarios import ScenarioSampler
 from vs_env.envs.task import CODES, NAMES, TERMINATIONS, Task
-from vs_env.geometry.se3 import inverse_pose, make_pose
+from vs_env.geometry.se3 import inverse_pose
 from vs_env.perception.sensors import make_sensor
 from vs_env.sim.kinematics import FLOAT_OPS
 from vs_env.sim.robots import Arm, FreeCamera
-from vs_env.sim.targets import BOARD_THICKNESS, CAMERA_RADIUS, build_table, build_target_body, make_target
+from vs_env.sim.targets import CAMERA_RADIUS, build_table, build_target_body, make_target
 
-__all__ = ["VisualServoEnv", "TERMINATIONS", "MAX_DEPTH", "CAMERA_RADIUS"]
+__all__ = ["VisualServoEnv", "TERMINATIONS", "MAX_DEPTH", "CAMERA_RADIUS", "ARM_TARGET_POSITION"]
 
-#: Where the target sits for the arms: on the table, in front of the base (world frame, m).
-ARM_TARGET_POSITION = (0.40, 0.0, BOARD_THICKNESS)
 
 
 class VisualServoEnv(gym.Env):
@@ -75,7 +80,7 @@ class VisualServoEnv(gym.Env):
         self.action_scale = cfg.action_scale
         # World: the free camera flies around a target at the origin; the arms see it on a table.
         free = cfg.robot == "free"
-        self.wMo = np.eye(4) if free else make_pose(np.eye(3), ARM_TARGET_POSITION)
+        self.wMo = target_pose(cfg)
         self.task = Task(cfg, self.N)
         self.layout = ObservationLayout(self.camera.width, self.camera.height, self.N, self.M, cfg.dt, self.is_unified,
                                         self.task.goal_key)

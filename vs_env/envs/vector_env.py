@@ -1,29 +1,28 @@
-"""``VisualServoVectorEnv``: B free-flying cameras stepped as one numpy batch.
+"""``VisualServoVectorEnv``: B visual-servoing envs stepped as one numpy batch.
 
-The vector entry point of ``vs_env/FreeCamera-v0`` and ``-v1``::
+The vector entry point of ``vs_env/FreeCamera-v0``, ``-v1``, ``-v2`` (and of every ``-v2`` id)::
 
-    envs = gymnasium.make_vec("vs_env/FreeCamera-v1", num_envs=1024, vectorization_mode="vector_entry_point")
+    envs = gymnasium.make_vec("vs_env/FreeCamera-v2", num_envs=1024, vectorization_mode="vector_entry_point")
 
-It is built from the single env's parts (:mod:`vs_env.envs`): the same
-:class:`~vs_env.envs.config.EnvConfig`, one :class:`~vs_env.envs.scenarios.ScenarioSampler`
-drawing each sub-env's scenarios from that sub-env's own generator, the same
-:class:`~vs_env.perception.sensors.AnalyticSensor` constants, the
-:class:`~vs_env.envs.reference.Reference` tables (with a leading batch axis), the
-:class:`~vs_env.envs.task.Task` rules and the :class:`~vs_env.envs.observation.ObservationLayout`.
-What is batched: pose integration (the closed-form SE(3) exponential of
-:func:`vs_env.sim.kinematics.twist_exp_fast`), projection and visibility, the reference
-look-up, errors, success, failures, reward and the observation rows.
+This class is a shell: the rules of an episode live in :mod:`vs_env.envs.core` (per step: projection,
+noise, visibility, reference look-up, task, reward, observation rows, ground truth) and
+:mod:`vs_env.envs.episodes` (per reset: draw, measure, plan, tabulate, reset info), and the single
+env (:class:`~vs_env.envs.servo_env.VisualServoEnv`) runs the same functions on one row. What
+only the batch has is here: per-sub-env generators and options, masks, and Gymnasium's autoreset.
 
-Equality with the single env: after ``reset(seed=s)``, sub-env i's first episode is the
-single env's ``reset(seed=s + i)`` stepped with the same actions. The scenario, both measured
-images and every noise draw are the same numbers (each sub-env consumes its own generator in
-the single env's order); the plan comes from the batched planner
-(:func:`vs_env.planning.batch.plan_image_paths_batch`, equal to ``plan_image_path`` to 1e-9 px)
-with its rounding probe off (within ~2e-9 px), and the per-step arithmetic is numpy's batched
-form of the same formulas, so features, reference and errors agree to rounding (tested: features
-to 1e-6 px in float64, float32 observations to 1e-4 px; observed equal to the bit in the float32
-observations and to ~1e-12 px in float64), and rewards (to 1e-9), terminations and truncations are
-equal. Later episodes are reproducible from the seed.
+Batched: the free-flying camera (:class:`~vs_env.sim.robots.FreeCamera` with ``num_envs``, the
+:class:`~vs_env.sim.robots.RobotBatch` protocol); the pinhole and the unified camera; points,
+lines (pinhole) and conics (unified); ``target="nonplanar9"`` (its 3-point virtual plane is planned
+row by row at reset); ``reference_limits=True`` (plans of different durations: padded tables with
+a per-row end and time limit); noise (each sub-env's own generator). Refused with a clear error:
+arms (next: a :class:`RobotBatch` over ``vs_env.sim.arm_model.ArmModel``) and rendered features.
+
+Equality with the single env: after ``reset(seed=s)``, sub-env i is the single env's
+``reset(seed=s + i)`` stepped with the same actions, also across its later episodes (autoreset
+continues the sub-env's generator as the single env's ``reset()`` does). The scenario, both measured
+images and every noise draw are the same numbers; the plan comes from the batched planner where it
+takes the setting (equal to ``plan_image_path`` to ~2e-9 px), so features, reference and errors agree
+to rounding (tests/test_env_lockstep.py: 1e-9 relative), and terminations and truncations are equal.
 
 Autoreset (``metadata["autoreset_mode"]``, Gymnasium 1.x): ``"next_step"`` (default, as
 Gymnasium's own vector envs) resets a sub-env on the call after the one that ended it; that
@@ -38,10 +37,7 @@ benchmark's vector backend runs one episode per sub-env that way.
 
 Per-sub-env reset options: ``reset(options=...)`` takes one dict for every sub-env, or
 ``{"episodes": [dict, ...]}`` with one dict per sub-env, and ``"reset_mask"`` (B,) to reset
-only some sub-envs.
-
-Not batched, and refused with a clear error: arms (``robot`` must be ``"free"``), the
-unified camera, rendered features and the 3-point virtual plane (``nonplanar9``).
+only some sub-envs. An autoreset takes no options.
 """
 
 from __future__ import annotations
@@ -52,7 +48,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from vs_env.envs.config import EnvConfig, make_camera
+from vs_env.envs.config import EnvConfig, make_camera, target_pose
 from vs_env.envs.core import EpisodeState, ServoCore
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, batch_infos, reset_info
 from vs_env.envs.observation import ObservationLayout
@@ -69,6 +65,14 @@ __all__ = ["VisualServoVectorEnv"]
 AUTORESET_MODES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
                    "disabled": AutoresetMode.DISABLED}
 _NAMES = np.array(NAMES, dtype=object)
+
+
+def robot_batch(cfg: EnvConfig, B: int):
+    """The B camera carriers (the :class:`~vs_env.sim.robots.RobotBatch` protocol) and the one robot the
+    scenario sampler checks each row's reach with. The free camera today; the arm's batch plugs in here."""
+    if cfg.robot != "free":  # pragma: no cover - refused by unsupported() first
+        raise ValueError(VisualServoVectorEnv.unsupported(cfg))
+    return FreeCamera(num_envs=B), FreeCamera()
 
 
 class VisualServoVectorEnv(VectorEnv):
@@ -109,7 +113,7 @@ class VisualServoVectorEnv(VectorEnv):
         self.target = make_target(cfg.target)
         self.N, self.M = self.target.n_points, self.target.n_lines
         self.dt, self.action_scale = cfg.dt, cfg.action_scale
-        self.wMo = np.eye(4)
+        self.wMo = target_pose(cfg)
         self.task = Task(cfg, self.N)
         self.layout = ObservationLayout(self.camera.width, self.camera.height, self.N, self.M, cfg.dt, cfg.is_unified,
                                         self.task.goal_key)
@@ -117,9 +121,11 @@ class VisualServoVectorEnv(VectorEnv):
         self.single_action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, B)
         self.action_space = batch_space(self.single_action_space, B)
-        self.sensor = AnalyticSensor(self.camera, self.target.points, self.target.line_ends, unified=cfg.is_unified)
-        self.robot = FreeCamera(num_envs=B)
-        self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, FreeCamera(), cfg.scenario, cfg.min_depth,
+        Xw = self.target.points @ self.wMo[:3, :3].T + self.wMo[:3, 3]
+        Lw = self.target.line_ends @ self.wMo[:3, :3].T + self.wMo[:3, 3]
+        self.sensor = AnalyticSensor(self.camera, Xw, Lw, unified=cfg.is_unified)
+        self.robot, reach = robot_batch(cfg, B)
+        self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, reach, cfg.scenario, cfg.min_depth,
                                        cfg.max_tries, cfg.is_unified, board_side=cfg.plan_failure == "fallback")
         # The one set of rules (vs_env.envs.core), run on (B,) columns; the reset side plans in batches.
         self.core = ServoCore(cfg, self.camera, self.sensor, self.task, self.layout, self.wMo)
@@ -236,7 +242,9 @@ class VisualServoVectorEnv(VectorEnv):
         return self.core.observe(self.state, self.tables, ARRAY_OPS)
 
     def _ground_truth(self) -> dict:
-        return self.core.ground_truth(self.robot.wMc, self.state, self.tables, ARRAY_OPS)
+        gt = self.core.ground_truth(self.robot.wMc, self.state, self.tables, ARRAY_OPS)
+        gt.update(self.robot.truth())  # the arm's joints (B, n); nothing for the free camera
+        return gt
 
     @property
     def _s(self) -> np.ndarray:

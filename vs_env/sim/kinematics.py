@@ -44,7 +44,11 @@ class _ArrayOps:
 
     sqrt, sin, cos = staticmethod(np.sqrt), staticmethod(np.sin), staticmethod(np.cos)
     minimum, maximum, where = staticmethod(np.minimum), staticmethod(np.maximum), staticmethod(np.where)
-    not_, clip = staticmethod(np.logical_not), staticmethod(np.clip)
+    not_ = staticmethod(np.logical_not)
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return np.minimum(np.maximum(x, lo), hi)  # two ufuncs: np.clip's wrapper costs more than the work
 
 
 #: The two backends of a rule written over columns: each quantity is a float (one env) or a (B,) array (a batch).
