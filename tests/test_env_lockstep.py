@@ -123,6 +123,13 @@ def test_random_action_episodes_are_the_single_envs(env_id, kwargs, options):
     assert sum(ends.values()) >= 6, ends
 
 
+def test_a_thousand_short_episodes_are_the_single_envs():
+    """1,000 episodes of FreeCamera-v2 (5-step time limit, random twists): every reset draw, plan and reset
+    info of 20 sub-envs over 50 autoresets each equals the single env's, and so does every step."""
+    ends = run_lockstep("vs_env/FreeCamera-v2", {"time_limit": 0.05}, {}, B=20, n_steps=300, policy="random", seed=5)
+    assert sum(ends.values()) >= 1000, ends
+
+
 class _Row0(gym.Env):
     """The vector env at B = 1 seen as a single env (sub-env 0), for Gymnasium's check_environments_match."""
 

@@ -34,6 +34,11 @@ from vs_env.sim.kinematics import FLOAT_OPS
 
 __all__ = ["EpisodeMaker", "EpisodeTables", "reset_info", "batch_infos", "RESET_KEYS"]
 
+#: Plan the unified camera in batches: ``plan_image_paths_batch(..., xi=, initial_conics=, desired_conics=)``
+#: of the batched catadioptric planner; off until it lands with the distance ratios and camera path that
+#: the tables and the feasibility read (then the unified rows leave the row-by-row path).
+BATCHED_UNIFIED = False
+
 #: The reset info keys (:func:`reset_info`), besides ``ground_truth``.
 RESET_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "n_points", "on_plane", "motion",
               "plan_ok", "plan_error", "plan_feasibility")
@@ -146,8 +151,10 @@ class EpisodeMaker:
         self.sensor, self.sampler, self.layout, self.robot = sensor, sampler, layout, robot
         self.N, self.M = target.n_points, target.n_lines
         self.unified = cfg.is_unified
-        # The batched planner takes the pinhole camera, features on one plane and the nominal timing.
-        self.batched = bool(batched) and not self.unified and not cfg.reference_limits and bool(target.on_plane.all())
+        # The batched planner takes the pinhole camera, features on one plane and the nominal timing; the
+        # unified camera joins with the batched catadioptric planner (BATCHED_UNIFIED).
+        self.batched = (bool(batched) and (BATCHED_UNIFIED or not self.unified) and not cfg.reference_limits
+                        and bool(target.on_plane.all()))
         self._assumed = {}
 
     def request(self, options):
@@ -249,15 +256,16 @@ class EpisodeMaker:
 
         cfg = self.config
         K_hat = np.stack([ep.assumed.K for ep in group])
-        lines = {}
-        if self.M:
-            lines = {"initial_lines": np.stack([ep.l0 for ep in group]), "desired_lines": np.stack([ep.ld for ep in group])}
+        lines = self._lines(np.stack([ep.l0 for ep in group]), np.stack([ep.ld for ep in group])) if self.M else {}
+        if self.unified:
+            lines["xi"] = float(group[0].assumed.xi)
         # agreement_px=inf: no rounding probe; the batch then stays within ~2e-9 px of plan_image_path.
         bp = plan_image_paths_batch(np.stack([ep.s0 for ep in group]), np.stack([ep.sd for ep in group]), K_hat,
                                     on_plane=self.target.on_plane, motion=motion, timing=cfg.timing,
                                     agreement_px=float("inf"), **lines)
         d_hat = np.array([ep.d_star_hat for ep in group])
-        ref = Reference.from_path(bp, cfg.plan_steps, cfg.dt, cfg.plan_duration, d_hat[:, None, None], False, self.M > 0)
+        ref = Reference.from_path(bp, cfg.plan_steps, cfg.dt, cfg.plan_duration, d_hat[:, None, None], self.unified,
+                                  self.M > 0)
         feas = batch_feasibility(ref, bp, K_hat, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, d_hat, cfg.v_max, cfg.w_max)
         for j, (ep, error) in enumerate(zip(group, bp.reasons)):
             ep.plan_error = error

@@ -100,6 +100,24 @@ class Reference:
         return cls(t, points, np.zeros((n, N, 2)), depths, depths.copy() if unified else None, lines, plan_ok=False)
 
 
+def _in_image(P, camera, margin_px: float):
+    """Every planned point (..., T, N, 2) inside the image with ``margin_px``: (...,) bool."""
+    W, H = camera.width, camera.height
+    return np.all((P[..., 0] >= margin_px) & (P[..., 0] <= W - 1 - margin_px)
+                  & (P[..., 1] >= margin_px) & (P[..., 1] <= H - 1 - margin_px), axis=(-2, -1))
+
+
+def _camera_speeds(R, b, d_star_hat, dt: float):
+    """The camera twists between consecutive instants of a planned camera path (X = R X* + b, b in units
+    of d*), over any leading axes: ``(v, w, Rt, c)`` with ``c*Mc(t) = [R^T, -R^T d-hat* b/d*]``,
+    ``v = R_k (c_{k+1} - c_k)/dt`` and ``w`` the rotation vector of ``R_k R_{k+1}^T`` over dt."""
+    Rt = np.swapaxes(R, -1, -2)
+    c = -np.einsum("...ij,...j->...i", Rt, np.asarray(d_star_hat, float)[..., None, None] * b)
+    v = np.einsum("...ij,...j->...i", R[..., :-1, :, :], c[..., 1:, :] - c[..., :-1, :]) / dt
+    w = rotation_vectors(R[..., :-1, :, :] @ Rt[..., 1:, :, :]) / dt
+    return v, w, Rt, c
+
+
 def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, plan_duration: float,
                      d_star_hat: float, v_max: float, w_max: float, robot=None, wMc_star=None, n_ik: int = 11) -> dict:
     """What the plan asks, at its nominal duration: data for the benchmark, never a reason to redraw.
@@ -111,20 +129,12 @@ def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, 
     * ``joints_ok``: on an arm, whether IK along ``n_ik`` poses of that path (anchored at the
       desired pose ``wMc_star``) stays within the joint limits; None for the free camera.
     """
-    W, H = camera.width, camera.height
-    P = ref.points
-    in_image = bool(np.all((P[..., 0] >= margin_px) & (P[..., 0] <= W - 1 - margin_px)
-                           & (P[..., 1] >= margin_px) & (P[..., 1] <= H - 1 - margin_px)))
-    out = {"in_image": in_image, "max_v_ratio": float("nan"), "max_w_ratio": float("nan"), "joints_ok": None}
+    out = {"in_image": bool(_in_image(ref.points, camera, margin_px)), "max_v_ratio": float("nan"),
+           "max_w_ratio": float("nan"), "joints_ok": None}
     if path is None:
         return out
     R, b = path.camera_path(ref.phase)
-    # c*Mc(t) = [R^T, -R^T d-hat* b/d*]: the camera in the desired frame.
-    Rt = np.swapaxes(R, 1, 2)
-    c = -np.einsum("tij,tj->ti", Rt, d_star_hat * b)
-    # Twist between consecutive instants, in the camera frame: v = R_k (c_{k+1} - c_k)/dt, w from R_k R_{k+1}^T.
-    v = np.einsum("tij,tj->ti", R[:-1], c[1:] - c[:-1]) / dt
-    w = rotation_vectors(R[:-1] @ Rt[1:]) / dt
+    v, w, Rt, c = _camera_speeds(R, b, d_star_hat, dt)
     out["max_v_ratio"] = float(np.max(np.abs(v)) / v_max) if len(v) else 0.0
     out["max_w_ratio"] = float(np.max(np.abs(w)) / w_max) if len(w) else 0.0
     if robot is not None and wMc_star is not None:
@@ -140,26 +150,21 @@ def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, 
 
 def batch_feasibility(ref: Reference, bp, K_hat, camera, margin_px: float, dt: float, d_star_hat, v_max: float,
                       w_max: float) -> list[dict]:
-    """:func:`plan_feasibility` of a batch of plans (free camera: ``joints_ok`` None), from the batch's
-    collineation: ``H(t) = K^-1 G(t) K = R(t) + (1 - q) t0 n*^T`` with ``t0 = K^-1 e0``, so the camera
-    path is ``R = H - (1 - q) t0 n*^T`` and ``b/d* = (1 - q) t0`` (docs/math.md §Conventions).
-    The same quantities as the scalar path's ``camera_path``, to rounding."""
+    """:func:`plan_feasibility` of a batch of plans (free camera: ``joints_ok`` None). Only the camera path
+    comes from elsewhere, the batch's collineation: ``H(t) = K^-1 G(t) K = R(t) + (1 - q) t0 n*^T`` with
+    ``t0 = K^-1 e0``, so ``R = H - (1 - q) t0 n*^T`` and ``b/d* = (1 - q) t0`` (docs/math.md §Conventions),
+    the scalar path's ``camera_path`` to rounding."""
     from vs_env.planning.timing import timing_law
 
-    W, H = camera.width, camera.height
-    P = ref.points
-    in_image = np.all((P[..., 0] >= margin_px) & (P[..., 0] <= W - 1 - margin_px)
-                      & (P[..., 1] >= margin_px) & (P[..., 1] <= H - 1 - margin_px), axis=(1, 2))
+    in_image = _in_image(ref.points, camera, margin_px)
     q, _ = timing_law(bp.timing)(ref.phase)
     Kinv = np.linalg.inv(K_hat)
     Hq = Kinv[:, None] @ bp.collineation(ref.phase) @ K_hat[:, None]
-    t0 = np.einsum("bij,bj->bi", Kinv, np.nan_to_num(bp.e0)) if bp.motion != "rotation" else np.zeros((len(P), 3))
+    B = len(ref.points)
+    t0 = np.einsum("bij,bj->bi", Kinv, np.nan_to_num(bp.e0)) if bp.motion != "rotation" else np.zeros((B, 3))
     b = (1.0 - q)[None, :, None] * t0[:, None, :]
     R = Hq - b[..., :, None] * bp.n_star[:, None, None, :]
-    Rt = np.swapaxes(R, -1, -2)
-    c = -np.einsum("btij,btj->bti", Rt, np.asarray(d_star_hat, float)[:, None, None] * b)
-    v = np.einsum("btij,btj->bti", R[:, :-1], c[:, 1:] - c[:, :-1]) / dt
-    w = rotation_vectors(R[:, :-1] @ Rt[:, 1:]) / dt
+    v, w, _, _ = _camera_speeds(R, b, d_star_hat, dt)
     vmax, wmax = np.abs(v).max(axis=(1, 2)) / v_max, np.abs(w).max(axis=(1, 2)) / w_max
     return [{"in_image": bool(in_image[j]), "max_v_ratio": float(vmax[j]), "max_w_ratio": float(wmax[j]), "joints_ok": None}
-            for j in range(len(P))]
+            for j in range(B)]
