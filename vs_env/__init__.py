@@ -14,8 +14,9 @@ only in the keyword settings of :class:`vs_env.envs.servo_env.VisualServoEnv`;
 
 * ``-v2``: the ``-v1`` settings, and every id has the native vector entry point: the single env and
   the vector env run one set of rules (:mod:`vs_env.envs.core`). ``FreeCamera-v2`` equals ``-v1``
-  in results. The arms' ``-v2`` ids equal ``-v1`` today; they take the batched arm model (its
-  collision model) when it lands, and their vector entry point refuses until then.
+  in results. The arms' ``-v2`` ids run on the numpy arm model (``arm_model="numpy"``: its forward
+  kinematics and Jacobian, and link capsules instead of PyBullet's contacts) in both shells, so their
+  results differ from ``-v1`` at rounding level and where the capsules and PyBullet's hulls disagree.
 
 ``gymnasium.make_vec("vs_env/FreeCamera-v2", num_envs=B, vectorization_mode="vector_entry_point")``
 (and ``-v0``, ``-v1``) gives the numpy-batched :class:`vs_env.envs.vector_env.VisualServoVectorEnv`.
@@ -35,8 +36,9 @@ _VERSIONS = {
     0: {},
     1: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback"},
     # -v2: the -v1 settings, every id with the native vector entry point (one set of rules, vs_env.envs.core).
-    # FreeCamera-v2 equals -v1 in results; the arms' -v2 takes the batched arm model's collision model when it lands.
-    2: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback"},
+    # FreeCamera-v2 equals -v1 in results (arm_model means nothing to it); the arms' -v2 run on the numpy arm model
+    # (its kinematics and link capsules) in both shells.
+    2: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback", "arm_model": "numpy"},
 }
 
 #: id -> constructor kwargs of VisualServoEnv.
@@ -45,8 +47,9 @@ _ENV_CONFIGS = {
 }
 
 ENV_IDS = tuple(_ENV_CONFIGS)
-#: The ids whose ``vector_entry_point`` runs today (the arms' batch comes with ``vs_env.sim.arm_model``).
-VECTOR_ENV_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i)
+#: The ids whose ``vector_entry_point`` runs (FreeCamera every version; every id from -v2 on, the arms on
+#: ``vs_env.sim.arm_batch``).
+VECTOR_ENV_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i or i.endswith("-v2"))
 #: The ids registered with a ``vector_entry_point`` (FreeCamera every version; every id from -v2 on).
 _VECTOR_ENTRY_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i or i.endswith("-v2"))
 

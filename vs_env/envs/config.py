@@ -38,6 +38,13 @@ reference_limits : plan the reference with :func:`~vs_env.planning.constraints.p
     and the plan's camera twist within ``v_max``/``w_max`` (time-scaling: the episode's ``plan_duration``, in the
     reset info, may then exceed the setting, and without ``time_limit``/``max_episode_steps`` the episode lasts 1.5
     times it). Pinhole camera, point targets.
+arm_model : "pybullet" (-v0, -v1 default) | "numpy" (-v2): the arm's kinematics and collisions. "pybullet": PyBullet's
+    forward kinematics, Jacobian and contact query (:class:`~vs_env.sim.robots.Arm`). "numpy": the batched numpy
+    model (:class:`~vs_env.sim.arm_batch.ArmBatch`: the same URDF kinematics, link capsules against the table
+    and the board), one model for the single env (one row) and the vector env; with ``control="dynamic"`` PyBullet's
+    motors move the arm and the capsules check it. Ignored by the free camera.
+joint_limits : keep the arm's planned path within its joint limits and ``sigma_min >= 2 singular_threshold``
+    (default False; ``arm_model="numpy"``): see docs/environment.md, "Joint-aware plans".
 render_mode : None | "rgb_array".
 """
 
@@ -105,6 +112,8 @@ class EnvConfig:
     max_tries: int = 200
     plan_failure: str = "redraw"
     reference_limits: bool = False
+    arm_model: str = "pybullet"
+    joint_limits: bool = False
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
@@ -130,7 +139,8 @@ class EnvConfig:
         for name, choices in (("robot", ROBOTS), ("camera", ("pinhole", "unified")), ("target", TARGETS),
                               ("features", ("analytic", "rendered")), ("control", ("kinematic", "dynamic")),
                               ("reward", REWARDS), ("motion", ("general", "rotation", "translation")),
-                              ("timing", tuple(TIMING_LAWS)), ("plan_failure", PLAN_FAILURES)):
+                              ("timing", tuple(TIMING_LAWS)), ("plan_failure", PLAN_FAILURES),
+                              ("arm_model", ("pybullet", "numpy"))):
             check_choice(getattr(self, name), choices, name)
         for name in ("width", "height"):
             put(name, as_int(getattr(self, name), name, lo=1))
@@ -143,7 +153,7 @@ class EnvConfig:
             put(name, as_float(getattr(self, name), name, lo=0.0, lo_open=True))
         for name in ("noise_px", "settle_time", "reward_scale", "success_bonus", "failure_penalty"):
             put(name, as_float(getattr(self, name), name, lo=0.0))
-        for name in ("allow_feature_loss", "reference_limits"):
+        for name in ("allow_feature_loss", "reference_limits", "joint_limits"):
             put(name, as_bool(getattr(self, name), name))
         put("max_tries", as_int(self.max_tries, "max_tries", lo=1))
         put("calibration_error", calibration_error_vector(self.calibration_error, "calibration_error"))
@@ -160,6 +170,9 @@ class EnvConfig:
         seconds = self.time_limit if self.time_limit is not None else 1.5 * self.plan_duration
         if self.max_episode_steps is None and round(seconds / self.dt) < 1:
             raise ValueError(f"the episode ({seconds} s) must last at least one step of dt = {self.dt} s")
+        if self.joint_limits and (self.robot == "free" or self.arm_model != "numpy"):
+            raise ValueError("joint_limits=True checks the plan through the numpy arm model's IK: it needs an arm "
+                             f"with arm_model='numpy' (the -v2 ids), got robot={self.robot!r}, arm_model={self.arm_model!r}")
         if self.robot == "free" and self.control == "dynamic":
             raise ValueError("control='dynamic' needs an arm; the free-flying camera is kinematic")
         if self.camera == "unified" and self.target == "nonplanar9":

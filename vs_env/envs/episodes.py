@@ -266,7 +266,12 @@ class EpisodeMaker:
         d_hat = np.array([ep.d_star_hat for ep in group])
         ref = Reference.from_path(bp, cfg.plan_steps, cfg.dt, cfg.plan_duration, d_hat[:, None, None], self.unified,
                                   self.M > 0)
-        feas = batch_feasibility(ref, bp, K_hat, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, d_hat, cfg.v_max, cfg.w_max)
+        arm = {}
+        if self.robot is not None and hasattr(self.robot, "plans_joints_ok"):  # the numpy arm: one IK batch
+            arm = {"robot": self.robot, "wMc_star": np.stack([self.wMo @ inverse_pose(ep.cdMo) for ep in group]),
+                   "q_seed": np.stack([ep.robot_state["q0"] for ep in group])}
+        feas = batch_feasibility(ref, bp, K_hat, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, d_hat, cfg.v_max, cfg.w_max,
+                                 **arm)
         for j, (ep, error) in enumerate(zip(group, bp.reasons)):
             ep.plan_error = error
             ep.path = None if error is not None else (bp, j)
@@ -285,8 +290,9 @@ class EpisodeMaker:
             ep.reference = Reference.hold(ep.sd, ep.ld, steps, cfg.dt, T, ep.d_star_hat, self.unified)
         if ep.feasibility is None:
             wMc_star = self.wMo @ inverse_pose(ep.cdMo)
+            seed = ep.robot_state["q0"] if hasattr(self.robot, "plans_joints_ok") else None  # the numpy arm
             ep.feasibility = plan_feasibility(ep.reference, ep.path, self.camera, VISIBILITY_MARGIN_PX, cfg.dt, T,
-                                              ep.d_star_hat, cfg.v_max, cfg.w_max, self.robot, wMc_star)
+                                              ep.d_star_hat, cfg.v_max, cfg.w_max, self.robot, wMc_star, q_seed=seed)
 
     def max_steps(self, ep: Episode) -> int:
         """The episode's time limit: the setting's, or 1.5 plan durations of a time-scaled plan (reference_limits)."""

@@ -118,8 +118,19 @@ def _camera_speeds(R, b, d_star_hat, dt: float):
     return v, w, Rt, c
 
 
+def plan_poses(Rt, c, wMc_star, n_ik: int) -> np.ndarray:
+    """(..., n_ik, 4, 4) world camera poses ``wMc* c*Mc(t_k)`` at ``n_ik`` evenly spread instants of a planned
+    camera path (``c*Mc = [Rt | c]`` of :func:`_camera_speeds`, (..., T, 3, 3) and (..., T, 3)), anchored at the
+    desired pose ``wMc_star`` (..., 4, 4): what the arm's IK checks."""
+    idx = np.linspace(0, Rt.shape[-3] - 1, n_ik).round().astype(int)
+    cdMc = np.zeros(Rt.shape[:-3] + (n_ik, 4, 4))
+    cdMc[..., :3, :3], cdMc[..., :3, 3], cdMc[..., 3, 3] = Rt[..., idx, :, :], c[..., idx, :], 1.0
+    return np.asarray(wMc_star, float)[..., None, :, :] @ cdMc
+
+
 def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, plan_duration: float,
-                     d_star_hat: float, v_max: float, w_max: float, robot=None, wMc_star=None, n_ik: int = 11) -> dict:
+                     d_star_hat: float, v_max: float, w_max: float, robot=None, wMc_star=None, n_ik: int = 11,
+                     q_seed=None) -> dict:
     """What the plan asks, at its nominal duration: data for the benchmark, never a reason to redraw.
 
     * ``in_image``: every planned point stays inside the image with ``margin_px``;
@@ -127,7 +138,9 @@ def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, 
       control instants, from the plan's estimated camera path ``(R(t), b(t)/d*)`` (X = R X* + b)
       scaled by d-hat*, over ``v_max`` and ``w_max``;
     * ``joints_ok``: on an arm, whether IK along ``n_ik`` poses of that path (anchored at the
-      desired pose ``wMc_star``) stays within the joint limits; None for the free camera.
+      desired pose ``wMc_star``) stays within the joint limits; None for the free camera. With ``q_seed``
+      (the numpy arm model, ``arm_model="numpy"``) IK starts there and the check also asks
+      ``sigma_min >= 2 singular_threshold`` at every pose (``robot.plans_joints_ok``).
     """
     out = {"in_image": bool(_in_image(ref.points, camera, margin_px)), "max_v_ratio": float("nan"),
            "max_w_ratio": float("nan"), "joints_ok": None}
@@ -138,19 +151,24 @@ def plan_feasibility(ref: Reference, path, camera, margin_px: float, dt: float, 
     out["max_v_ratio"] = float(np.max(np.abs(v)) / v_max) if len(v) else 0.0
     out["max_w_ratio"] = float(np.max(np.abs(w)) / w_max) if len(w) else 0.0
     if robot is not None and wMc_star is not None:
-        idx = np.linspace(0, len(R) - 1, n_ik).round().astype(int)
-        poses = []
-        for k in idx:
-            cdMc = np.eye(4)
-            cdMc[:3, :3], cdMc[:3, 3] = Rt[k], c[k]
-            poses.append(wMc_star @ cdMc)
-        out["joints_ok"] = robot.follows(poses)
+        if q_seed is not None:
+            out["joints_ok"] = bool(robot.plans_joints_ok(plan_poses(Rt, c, wMc_star, n_ik)[None],
+                                                          np.asarray(q_seed, float)[None])[0])
+        else:  # PyBullet's arm (-v0, -v1), as released: IK from its current joints, limits only
+            idx = np.linspace(0, len(R) - 1, n_ik).round().astype(int)
+            poses = []
+            for k in idx:
+                cdMc = np.eye(4)
+                cdMc[:3, :3], cdMc[:3, 3] = Rt[k], c[k]
+                poses.append(wMc_star @ cdMc)
+            out["joints_ok"] = robot.follows(poses)
     return out
 
 
 def batch_feasibility(ref: Reference, bp, K_hat, camera, margin_px: float, dt: float, d_star_hat, v_max: float,
-                      w_max: float) -> list[dict]:
-    """:func:`plan_feasibility` of a batch of plans (free camera: ``joints_ok`` None). Only the camera path
+                      w_max: float, robot=None, wMc_star=None, q_seed=None, n_ik: int = 11) -> list[dict]:
+    """:func:`plan_feasibility` of a batch of plans (``joints_ok`` None for the free camera; on the numpy arm
+    ``robot.plans_joints_ok`` of every row at once, ``wMc_star`` (B, 4, 4), ``q_seed`` (B, n)). Only the camera path
     comes from elsewhere, the batch's collineation: ``H(t) = K^-1 G(t) K = R(t) + (1 - q) t0 n*^T`` with
     ``t0 = K^-1 e0``, so ``R = H - (1 - q) t0 n*^T`` and ``b/d* = (1 - q) t0`` (docs/math.md §Conventions),
     the scalar path's ``camera_path`` to rounding."""
@@ -164,7 +182,10 @@ def batch_feasibility(ref: Reference, bp, K_hat, camera, margin_px: float, dt: f
     t0 = np.einsum("bij,bj->bi", Kinv, np.nan_to_num(bp.e0)) if bp.motion != "rotation" else np.zeros((B, 3))
     b = (1.0 - q)[None, :, None] * t0[:, None, :]
     R = Hq - b[..., :, None] * bp.n_star[:, None, None, :]
-    v, w, _, _ = _camera_speeds(R, b, d_star_hat, dt)
+    v, w, Rt, c = _camera_speeds(R, b, d_star_hat, dt)
     vmax, wmax = np.abs(v).max(axis=(1, 2)) / v_max, np.abs(w).max(axis=(1, 2)) / w_max
-    return [{"in_image": bool(in_image[j]), "max_v_ratio": float(vmax[j]), "max_w_ratio": float(wmax[j]), "joints_ok": None}
-            for j in range(B)]
+    joints = [None] * B
+    if robot is not None and q_seed is not None:
+        joints = robot.plans_joints_ok(plan_poses(Rt, c, wMc_star, n_ik), q_seed).tolist()
+    return [{"in_image": bool(in_image[j]), "max_v_ratio": float(vmax[j]), "max_w_ratio": float(wmax[j]),
+             "joints_ok": joints[j]} for j in range(B)]

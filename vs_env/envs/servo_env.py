@@ -59,6 +59,18 @@ __all__ = ["VisualServoEnv", "TERMINATIONS", "MAX_DEPTH", "CAMERA_RADIUS", "ARM_
 
 
 
+def _arm(cfg: EnvConfig, sim, wMo):
+    """The single env's arm: PyBullet's (``arm_model="pybullet"``, or its motors for ``control="dynamic"``, then
+    checked by the capsules of ``"numpy"``), or the numpy model at one row (:class:`~vs_env.sim.arm_batch.ModelArm`,
+    the vector env's rules), its PyBullet body kept for the external view."""
+    body = Arm(sim, cfg.robot, cfg.control, capsules=wMo if cfg.arm_model == "numpy" else None)
+    if cfg.arm_model == "numpy" and cfg.control == "kinematic":
+        from vs_env.sim.arm_batch import ModelArm
+
+        return ModelArm(cfg.robot, wMo, body)
+    return body
+
+
 class VisualServoEnv(gym.Env):
     """Eye-in-hand visual servoing toward a desired image along a planned image-space reference."""
 
@@ -97,7 +109,7 @@ class VisualServoEnv(gym.Env):
             self.sim = self._scene(free)
         if cfg.features == "rendered" or render_mode == "rgb_array":
             self.camera_sim = self._scene(free)
-        self.robot = FreeCamera() if free else Arm(self.sim, cfg.robot, cfg.control)
+        self.robot = FreeCamera() if free else _arm(cfg, self.sim, self.wMo)
         self.sensor = make_sensor(cfg.features, self.camera, Xw, Lw, self.is_unified, self.camera_sim, self.target)
         self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, self.robot, cfg.scenario, cfg.min_depth,
                                        cfg.max_tries, self.is_unified, board_side=cfg.plan_failure == "fallback")
@@ -229,6 +241,8 @@ class VisualServoEnv(gym.Env):
 
             self._omni_renderer = getattr(self.sensor, "renderer", None) or OmniRenderer(self.camera)
         st = self.state
+        if hasattr(self.robot, "sync_body"):  # the numpy arm: pose its PyBullet body for the external view
+            self.robot.sync_body()
         return render_rgb(self.camera, self._omni_renderer, self.sim, self.camera_sim, self.robot, self.wMo, self.target,
                           st.s, self._ref.points, st.k, self._episode.sd, st.vis,
                           conics=self._ref.lines if self.is_unified and self.M else None)

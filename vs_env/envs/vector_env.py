@@ -14,8 +14,9 @@ Batched: the free-flying camera (:class:`~vs_env.sim.robots.FreeCamera` with ``n
 :class:`~vs_env.sim.robots.RobotBatch` protocol); the pinhole and the unified camera; points,
 lines (pinhole) and conics (unified); ``target="nonplanar9"`` (its 3-point virtual plane is planned
 row by row at reset); ``reference_limits=True`` (plans of different durations: padded tables with
-a per-row end and time limit); noise (each sub-env's own generator). Refused with a clear error:
-arms (next: a :class:`RobotBatch` over ``vs_env.sim.arm_model.ArmModel``) and rendered features.
+a per-row end and time limit); noise (each sub-env's own generator); the arms on their numpy model
+(``arm_model="numpy"``, the ``-v2`` ids: :class:`~vs_env.sim.arm_batch.ArmBatch`, the single env's arm at one
+row). Refused with a clear error: rendered features, ``control="dynamic"`` and ``arm_model="pybullet"``.
 
 Equality with the single env: after ``reset(seed=s)``, sub-env i is the single env's
 ``reset(seed=s + i)`` stepped with the same actions, also across its later episodes (autoreset
@@ -53,7 +54,7 @@ from vs_env.envs.core import EpisodeState, ServoCore
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, batch_infos, reset_info
 from vs_env.envs.observation import ObservationLayout
 from vs_env.envs.scenarios import ScenarioSampler
-from vs_env.envs.task import NAMES, Task
+from vs_env.envs.task import CODES, NAMES, Task
 from vs_env.geometry.se3 import inverse_pose
 from vs_env.perception.sensors import AnalyticSensor
 from vs_env.sim.kinematics import ARRAY_OPS
@@ -69,10 +70,15 @@ _NAMES = np.array(NAMES, dtype=object)
 
 def robot_batch(cfg: EnvConfig, B: int):
     """The B camera carriers (the :class:`~vs_env.sim.robots.RobotBatch` protocol) and the one robot the
-    scenario sampler checks each row's reach with. The free camera today; the arm's batch plugs in here."""
-    if cfg.robot != "free":  # pragma: no cover - refused by unsupported() first
-        raise ValueError(VisualServoVectorEnv.unsupported(cfg))
-    return FreeCamera(num_envs=B), FreeCamera()
+    scenario sampler checks each row's reach with: the free camera, or the arm on the numpy model
+    (:class:`~vs_env.sim.arm_batch.ArmBatch`, which also checks the reach)."""
+    if cfg.robot == "free":
+        return FreeCamera(num_envs=B), FreeCamera()
+    from vs_env.sim.arm_batch import ArmBatch
+    from vs_env.sim.arm_dls import REASON_NAMES
+
+    arms = ArmBatch(cfg.robot, B, target_pose(cfg), codes=[CODES[n] for n in REASON_NAMES])
+    return arms, arms
 
 
 class VisualServoVectorEnv(VectorEnv):
@@ -83,9 +89,13 @@ class VisualServoVectorEnv(VectorEnv):
     @staticmethod
     def unsupported(cfg: EnvConfig) -> str | None:
         """Why the vector env cannot batch these settings, or None."""
-        if cfg.robot != "free":
-            return (f"the vector env batches robot='free' only for now (the arm's batch comes with vs_env.sim.arm_model), "
-                    f"got {cfg.robot!r}; use the single env (gymnasium.make_vec with vectorization_mode='sync' or 'async')")
+        if cfg.robot != "free" and cfg.control != "kinematic":
+            return (f"control={cfg.control!r} runs PyBullet's motors, one arm per scene: the single env only "
+                    "(vs_env.envs.servo_env.VisualServoEnv; gymnasium.make_vec with vectorization_mode='sync' or 'async')")
+        if cfg.robot != "free" and cfg.arm_model != "numpy":
+            return (f"the vector env batches the arm on its numpy model (arm_model='numpy', the -v2 ids), got "
+                    f"arm_model={cfg.arm_model!r} (PyBullet's contacts, -v0/-v1); use the -v2 id, or the single env "
+                    "(gymnasium.make_vec with vectorization_mode='sync' or 'async')")
         if cfg.features != "analytic":
             return (f"the vector env batches features='analytic' only, got {cfg.features!r} (rendered features need a "
                     "renderer per sub-env); use vectorization_mode='sync' or 'async'")
@@ -130,7 +140,7 @@ class VisualServoVectorEnv(VectorEnv):
         # The one set of rules (vs_env.envs.core), run on (B,) columns; the reset side plans in batches.
         self.core = ServoCore(cfg, self.camera, self.sensor, self.task, self.layout, self.wMo)
         self.maker = EpisodeMaker(cfg, self.camera, self.target, self.wMo, self.sensor, self.sampler, self.layout,
-                                  batched=True)
+                                  batched=True, robot=None if cfg.robot == "free" else reach)
         self.tables = EpisodeTables(B, self.N, self.layout.size, cfg.plan_steps + 1, ARRAY_OPS)
         line_shape = None if not self.M else ((self.M, 3, 3) if cfg.is_unified else (self.M, 3))
         self.state = EpisodeState.zeros((B,), self.N, line_shape)

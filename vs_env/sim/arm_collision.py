@@ -142,16 +142,17 @@ class ArmCollision:
             _FITTED[arm.name] = _fit_arm(arm)
         self.links, self.k, self.a, self.b, self.radius = _FITTED[arm.name]
 
-    def capsules(self, q):
-        """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n)."""
-        G = self.arm.joint_frames(q)[:, self.k]  # (B, L, 4, 4)
+    def capsules(self, q, G=None):
+        """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n) (``G``: their joint
+        frames, if the caller has them)."""
+        G = (self.arm.joint_frames(q) if G is None else G)[:, self.k]  # (B, L, 4, 4)
         R, p = G[..., :3, :3], G[..., :3, 3]
         return np.sum(R * self.a[:, None, :], axis=-1) + p, np.sum(R * self.b[:, None, :], axis=-1) + p
 
-    def signed_distances(self, q):
+    def signed_distances(self, q, G=None):
         """(B, L, 2) signed distances of every capsule to the table (``[..., 0]``) and to the board (``[..., 1]``,
         +inf without a board; exact up to ``EXACT_BAND``, a lower bound beyond); negative means penetration."""
-        a, b = self.capsules(q)
+        a, b = self.capsules(q, G)
         out = np.full(a.shape[:2] + (2,), np.inf)
         out[..., 0] = np.minimum(a[..., 2], b[..., 2]) - self.table_z - self.radius
         if self.wMo is not None:
@@ -177,7 +178,8 @@ class ArmCollision:
             hits |= camera_housing_hits_board_batch((c - self.wMo[:3, 3]) @ self.wMo[:3, :3])
         return hits
 
-    def collides(self, q) -> np.ndarray:
-        """(B,) bool: any link or the housing in contact (module docstring)."""
-        links = np.min(self.signed_distances(q), axis=(1, 2)) < -CONTACT_DEPTH
-        return links | self.housing_hits(self.arm.camera_pose(q))
+    def collides(self, q, G=None, wMc=None) -> np.ndarray:
+        """(B,) bool: any link or the housing in contact (module docstring). ``G``, ``wMc``: the joint frames and
+        camera poses at ``q``, if the caller has them (the arm batch keeps its last pass's)."""
+        links = np.min(self.signed_distances(q, G), axis=(1, 2)) < -CONTACT_DEPTH
+        return links | self.housing_hits(self.arm.camera_pose(q) if wMc is None else wMc)

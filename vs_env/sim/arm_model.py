@@ -6,7 +6,7 @@ Interface (every array batched: ``q`` is (B, n), poses (B, 4, 4), twists (B, 6))
     arm.n, arm.q_lower, arm.q_upper, arm.qd_max, arm.effort, arm.home
     arm.camera_pose(q)                 # wMc (B, 4, 4): OpenCV camera axes, eMc on the flange link
     arm.camera_jacobian(q)             # (B, 6, n) world-frame [J_v; J_w] of the camera centre
-    arm.kinematics(q)                  # (wMc, J) in one pass
+    arm.kinematics(q)                  # (wMc, J) in one pass; arm.frames_kinematics(arm.joint_frames(q)) the same
     arm.joint_velocities(q, wMc, twist_c, damping, J=None) # -> qdot, sigma_min, scale, (U, gain, Vt)
     arm.twist_step(q, wMc, twist_c, dt, damping, singular_threshold, J=None, return_jacobian=False)
                                        # -> q_new, wMc_new, reason (B,) int8: REASON_NAMES[reason] [, J_new]
@@ -161,7 +161,11 @@ class ArmModel:
 
     def kinematics(self, q):
         """``(wMc, J)``: the camera pose (B, 4, 4) and its world-frame Jacobian (B, 6, n) ``[J_v; J_w]``."""
-        G = self.joint_frames(q)
+        return self.frames_kinematics(self.joint_frames(q))
+
+    def frames_kinematics(self, G):
+        """:meth:`kinematics` from the joint frames ``G`` (B, n, 4, 4) of :meth:`joint_frames` (a caller that
+        keeps them, for the collision check, saves a pass)."""
         wMc = self._camera(G)
         z, d = G[:, :, :3, 2], wMc[:, None, :3, 3] - G[:, :, :3, 3]
         J = np.empty((len(G), 6, self.n))

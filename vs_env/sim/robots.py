@@ -174,8 +174,15 @@ class Arm(Robot):
     """
 
     def __init__(self, sim, name: str = "xarm6", control: str = "kinematic", wMb=None, damping: float = 1e-3,
-                 singular_threshold: float = 5e-3):
+                 singular_threshold: float = 5e-3, capsules=None):
         self.sim, self.name, self.control = sim, name, control
+        # ``capsules``: the board pose wMo of the numpy capsule model (vs_env.sim.arm_collision) that then
+        # replaces PyBullet's contact query in collides() (arm_model="numpy"); None: PyBullet's contacts.
+        self._capsules = None
+        if capsules is not None:
+            from vs_env.sim.arm_model import ArmModel
+
+            self._capsules = ArmModel(name, wMb=wMb, wMo=capsules)
         self.spec = spec = ARMS[name]
         self.damping, self.singular_threshold = float(damping), float(singular_threshold)
         c = sim.client
@@ -344,6 +351,9 @@ class Arm(Robot):
         """Arm links (beyond the base) touching the table or the target (PyBullet's contacts, deeper than
         0.1 mm): a bool at the current joints, or (B,) bool of joint angles (B, n) (the arm is left at the
         last row)."""
+        if self._capsules is not None:
+            hits = self._capsules.collides(self.q[None] if q is None else q)
+            return bool(hits[0]) if q is None else hits
         if q is None:
             return self._touches()
         out = np.empty(len(q), bool)
