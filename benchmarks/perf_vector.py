@@ -13,7 +13,9 @@
 * ``memory_mb_B4096``: peak RSS of a process that builds B = 4,096 sub-envs and steps them.
 
 ``--env ID`` times another id with a native vector env (default ``vs_env/FreeCamera-v2``; ``-v1`` is the
-same env in results); ``--no-ppo`` skips the SB3 figures and the memory probe (the env figures alone).
+same env in results; the arms: ``vs_env/EyeInHand-v2``, ``vs_env/OmniEyeInHand-v2``); ``--no-ppo`` skips the SB3
+figures and the memory probe (the env figures alone); ``--also-single ID`` times one more single env in the same
+run (``single_env["also"]``: e.g. ``vs_env/EyeInHand-v1``, PyBullet's arm, beside the -v2 arm's numpy model).
 
 Speed is reported, never asserted: these machines are shared, so quote the ratios.
 """
@@ -33,13 +35,13 @@ __all__ = ["perf_vector"]
 ENV_ID = "vs_env/FreeCamera-v2"
 
 
-def _single(agent_name: str | None, n_steps: int) -> float:
+def _single(agent_name: str | None, n_steps: int, env_id: str | None = None) -> float:
     import gymnasium as gym
 
     import vs_env  # noqa: F401  (registers the ids)
     from controllers import make_controller
 
-    env = gym.make(ENV_ID)
+    env = gym.make(env_id or ENV_ID)
     obs, info = env.reset(seed=0)
     agent = make_controller(agent_name) if agent_name else None
     if agent:
@@ -123,7 +125,7 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
 """
 
 
-def perf_vector(quick: bool = False, env_id: str | None = None, ppo: bool = True) -> dict:
+def perf_vector(quick: bool = False, env_id: str | None = None, ppo: bool = True, also_single: str | None = None) -> dict:
     import vs_env
 
     global ENV_ID
@@ -134,6 +136,8 @@ def perf_vector(quick: bool = False, env_id: str | None = None, ppo: bool = True
     B = 256 if quick else 1024
     out = {"single_env": {"zero_actions_steps_per_s": _single(None, n_single),
                           "planned_ibvs_steps_per_s": _single("planned-ibvs", n_single // 4)}}
+    if also_single:
+        out["single_env"]["also"] = {"env_id": also_single, "zero_actions_steps_per_s": _single(None, n_single, also_single)}
     out["vector_env"] = {"zero_actions": _vector(B, None, n_vec), "planned_ibvs": _vector(B, "planned-ibvs", n_vec)}
     import gymnasium as gym
 
@@ -174,6 +178,8 @@ def table(res: dict) -> str:
          f"{v['planned_ibvs']['steps_per_s']:,.0f} steps/s ({res['ratios']['planned_ibvs_vector_over_single']:.1f}x)"),
         ("reset per env, batched / single", f"{res['reset_ms_per_env']['batched']:.3f} / {res['reset_ms_per_env']['single']:.3f} ms"),
     ]
+    if "also" in s:
+        rows.insert(1, (f"single {s['also']['env_id']}, zero actions", f"{s['also']['zero_actions_steps_per_s']:,.0f} steps/s"))
     rows += [(f"SB3 PPO on {k}", f"{x:,.0f} steps/s") for k, x in res.get("sb3_ppo_steps_per_s", {}).items()]
     if "memory_mb_B4096" in res:
         rows.append(("peak RSS at B=4096", f"{res['memory_mb_B4096']} MB"))
@@ -183,6 +189,7 @@ def table(res: dict) -> str:
 
 if __name__ == "__main__":
     env = sys.argv[sys.argv.index("--env") + 1] if "--env" in sys.argv else None
-    res = perf_vector(quick="--quick" in sys.argv, env_id=env, ppo="--no-ppo" not in sys.argv)
+    also = sys.argv[sys.argv.index("--also-single") + 1] if "--also-single" in sys.argv else None
+    res = perf_vector(quick="--quick" in sys.argv, env_id=env, ppo="--no-ppo" not in sys.argv, also_single=also)
     print(json.dumps(res, indent=2))
     print(table(res))

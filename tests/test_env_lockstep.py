@@ -188,7 +188,5 @@ def test_v2_vector_entry_points():
     assert type(venv.unwrapped).__name__ == "VisualServoVectorEnv"
     sb3 = vs_env.make_sb3_vec_env("vs_env/FreeCamera-v2", 2, seed=0)
     assert sb3.reset()["features"].shape == (2, 8)
-    for arm_id in ("vs_env/EyeInHand-v2", "vs_env/OmniEyeInHand-v2"):
+    for arm_id in ("vs_env/EyeInHand-v2", "vs_env/OmniEyeInHand-v2"):  # the arms: tests/test_arm_lockstep.py
         assert gym.spec(arm_id).vector_entry_point is not None
-        with pytest.raises(ValueError, match="robot='free' only for now"):
-            gym.make_vec(arm_id, num_envs=2, vectorization_mode="vector_entry_point")

@@ -173,6 +173,9 @@ class EnvConfig:
         if self.joint_limits and (self.robot == "free" or self.arm_model != "numpy"):
             raise ValueError("joint_limits=True checks the plan through the numpy arm model's IK: it needs an arm "
                              f"with arm_model='numpy' (the -v2 ids), got robot={self.robot!r}, arm_model={self.arm_model!r}")
+        if self.joint_limits and (self.camera != "pinhole" or self.target == "lines4" or self.reference_limits):
+            raise ValueError("joint_limits=True chooses among rigid variants of a pinhole plan of points: it takes "
+                             "camera='pinhole', a point target (square4, plane8, nonplanar9) and reference_limits=False")
         if self.robot == "free" and self.control == "dynamic":
             raise ValueError("control='dynamic' needs an arm; the free-flying camera is kinematic")
         if self.camera == "unified" and self.target == "nonplanar9":

@@ -154,7 +154,7 @@ class EpisodeMaker:
         # The batched planner takes the pinhole camera, features on one plane and the nominal timing; the
         # unified camera joins with the batched catadioptric planner (BATCHED_UNIFIED).
         self.batched = (bool(batched) and (BATCHED_UNIFIED or not self.unified) and not cfg.reference_limits
-                        and bool(target.on_plane.all()))
+                        and not cfg.joint_limits and bool(target.on_plane.all()))
         self._assumed = {}
 
     def request(self, options):
@@ -245,6 +245,12 @@ class EpisodeMaker:
             else:
                 ep.path = plan_image_path(ep.s0, ep.sd, ep.assumed, on_plane=self.target.on_plane, motion=ep.motion,
                                           timing=cfg.timing, **self._lines(ep.l0, ep.ld))
+                if cfg.joint_limits:  # the variant of the plan the arm's IK follows (vs_env.envs.joint_plans)
+                    from vs_env.envs.joint_plans import joint_aware_path
+
+                    ep.path, ep.joint_retreat = joint_aware_path(
+                        ep.path, ep.sd, self.robot, self.wMo @ inverse_pose(ep.cdMo), ep.robot_state["q0"],
+                        ep.d_star_hat, cfg.dt, VISIBILITY_MARGIN_PX, self.camera, duration=cfg.plan_duration)
         except (PlanningError, ValueError) as exc:
             ep.path, ep.plan_error = None, str(exc)
 
