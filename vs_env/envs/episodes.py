@@ -180,9 +180,12 @@ class EpisodeMaker:
         eps = [None] * len(reqs)
         pending = list(range(len(reqs)))
         while pending:
+            batch_reach = hasattr(self.sampler.robot, "reach_many") and len(pending) > 1  # the vector env's arm
+            draws = self._reached(tries, pending) if batch_reach else {}
             for j in pending:
                 while True:
-                    ep, why = self.draft(next(tries[j]), reqs[j], rngs[j])
+                    draw = draws.pop(j, None) or next(tries[j])
+                    ep, why = self.draft(draw, reqs[j], rngs[j])
                     if ep is not None:
                         break
                     tries[j].reject(why)
@@ -197,6 +200,23 @@ class EpisodeMaker:
         for ep in eps:
             self.tabulate(ep)
         return eps
+
+    def _reached(self, tries: list, rows: list) -> dict:
+        """The next draw of each row that the robot reaches, the reach of all rows checked in one batch per
+        round (rows whose draw it refuses draw again): the draws :meth:`Tries.__next__` gives row by row."""
+        out, rows = {}, list(rows)
+        while rows:
+            cand = [tries[j].candidate(reach=False) for j in rows]
+            again = []
+            for j, draw, (state, why) in zip(rows, cand, self.sampler.reach_many(cand)):
+                if why is None:
+                    draw.robot_state = state
+                    out[j] = draw
+                else:
+                    tries[j].reject(why)
+                    again.append(j)
+            rows = again
+        return out
 
     def draft(self, draw, req, rng):
         """The two measured images of a drawn scenario: ``(episode, None)``, or ``(None, why)`` when the

@@ -230,8 +230,10 @@ class ScenarioSampler:
             return "the camera housing hits the board"
         return None
 
-    def draw(self, rng, req: ResetRequest) -> tuple[Draw | None, str | None]:
-        """One candidate (consuming ``rng`` in a fixed order: desired pose, then knobs)."""
+    def draw(self, rng, req: ResetRequest, reach: bool = True) -> tuple[Draw | None, str | None]:
+        """One candidate (consuming ``rng`` in a fixed order: desired pose, then knobs). ``reach=False``: the
+        geometric checks only, ``robot_state`` None (the caller checks the reach of many draws at once,
+        :meth:`reach_many`; the reach consumes no random numbers, so the draws are the same)."""
         cdMo = req.cdMo if req.cdMo is not None else sample_desired(rng, self.cfg)
         if req.cMo is not None:
             cMo = req.cMo
@@ -244,10 +246,21 @@ class ScenarioSampler:
         why = self.feasible(cMo)
         if why is not None:
             return None, f"at the initial pose: {why}"
+        if not reach:
+            return Draw(cdMo, cMo, None), None
         state, why = self.robot.reach(self.wMo @ inverse_pose(cdMo), self.wMo @ inverse_pose(cMo), JOINT_MARGIN)
         if why is not None:
             return None, why
         return Draw(cdMo, cMo, state), None
+
+    def reach_many(self, draws: list) -> list:
+        """``(state, why)`` of the robot's reach at each draw's two poses, in one batch where the robot
+        offers ``reach_many`` (the numpy arm), else draw by draw."""
+        star = [self.wMo @ inverse_pose(d.cdMo) for d in draws]
+        init = [self.wMo @ inverse_pose(d.cMo) for d in draws]
+        if hasattr(self.robot, "reach_many"):
+            return self.robot.reach_many(np.stack(star), np.stack(init), JOINT_MARGIN)
+        return [self.robot.reach(a, b, JOINT_MARGIN) for a, b in zip(star, init)]
 
     def sample(self, rng, req: ResetRequest, realise):
         """The first candidate that the geometry allows and ``realise`` accepts (it returns (episode, why))."""
@@ -276,9 +289,13 @@ class Tries:
         return self
 
     def __next__(self) -> Draw:
+        return self.candidate()
+
+    def candidate(self, reach: bool = True) -> Draw:
+        """The next feasible draw (``reach=False``: its reach left to the caller, who rejects it if it fails)."""
         while self.budget > 0:
             self.budget -= 1
-            draw, why = self.sampler.draw(self.rng, self.req)
+            draw, why = self.sampler.draw(self.rng, self.req, reach)
             if draw is not None:
                 return draw
             self.reject(why)

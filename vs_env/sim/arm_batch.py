@@ -104,6 +104,13 @@ class ArmBatch:
             return {}, arm_ik.REACH_WHY[why[0]]
         return {"q0": q0[0], "q_star": q_star[0]}, None
 
+    def reach_many(self, wMc_star, wMc0, margin: float) -> list:
+        """:meth:`reach` of K draws in one IK batch (each row's answer is the one it gets alone,
+        :func:`vs_env.sim.arm_ik.solve_ik`): a list of ``(state, why)``."""
+        q_star, q0, why = arm_ik.reach(self.model, wMc_star, wMc0, margin)
+        return [({"q0": q0[k], "q_star": q_star[k]}, None) if not why[k] else ({}, arm_ik.REACH_WHY[why[k]])
+                for k in range(len(why))]
+
     def start(self, state: dict, wMc0=None, row: int | None = None) -> None:
         """Put row ``row`` (every row when None) at the reach's initial joints ``state["q0"]``."""
         rows = slice(None) if row is None else slice(row, row + 1)
