@@ -116,13 +116,12 @@ class ServoCore:
         """``clip(a, -1, 1) * action_scale``, per component (six columns)."""
         return [ops.clip(x, -1.0, 1.0) * s for x, s in zip(a_cols, self.scale_list)]
 
-    def measure(self, state: EpisodeState, wMc, rngs, live, ops, rendered=None):
+    def measure(self, state: EpisodeState, wMc, pose, rngs, live, ops, rendered=None):
         """Project, add noise, keep the last seen values: ``(su, sv, vis, all_ok, nearest, Z, lines)`` (columns).
 
         ``rendered`` (single env, rendered features): ``(uv, vis)`` detected in the camera image,
         used instead of the projection (depths and nearest stay those of the true geometry).
         """
-        pose = pose_columns(wMc, ops)
         u, v, Z, vis, nearest = project_columns(pose, self.sensor.Xw_list, self.sensor.intrinsics, self.sensor.xi, ops)
         N = self.N
         if rendered is not None:
@@ -160,12 +159,13 @@ class ServoCore:
         ``robot_code`` (0 or a ``task.CODES`` value) and ``robot_hits`` (the robot's own collisions) come
         from the robot's move; ``live`` masks the rows that step (a batch's ended rows hold still).
         """
-        su, sv, vis, all_ok, nearest, Z, lines = self.measure(state, wMc, rngs, live, ops, rendered)
+        pose = pose_columns(wMc, ops)
+        su, sv, vis, all_ok, nearest, Z, lines = self.measure(state, wMc, pose, rngs, live, ops, rendered)
         k = state.k + live if ops is ARRAY_OPS else state.k + 1
         i = ops.minimum(k, tables.n_plan)
-        dd_ref, dd_des = max_sq_distances(su, sv, (tables.reference_columns(i, ops), tables.desired_columns(ops)), ops)
+        dd_ref, dd_des = max_sq_distances(su, sv, (tables.reference_columns(i, ops), tables.desired), ops)
         tracking, error = ops.sqrt(dd_ref), ops.sqrt(dd_des)
-        hits = self.housing_hits(wMc, ops) | robot_hits
+        hits = self.housing_hits(pose, ops) | robot_hits
         code, settle = self.task.judge(robot_code, hits, nearest, all_ok, error, state.settle, ops)
         truncated = (code == 0) & (k >= tables.max_steps)
         new = EpisodeState(_stack_points(su, sv, ops), self._all_visible if all_ok is True else _stack_list(vis, ops),
@@ -183,16 +183,19 @@ class ServoCore:
             reward = np.where(live, reward, 0.0)
         return new, obs, reward, code, truncated, tracking, error
 
-    def housing_hits(self, wMc, ops):
-        """The camera housing against the board, in the object frame."""
-        t = wMc[..., :3, 3]
-        c_o = t if self.wMo_is_identity else (t - self.wMo[:3, 3]) @ self.wMo[:3, :3]
-        return camera_housing_hits_board(c_o) if ops is FLOAT_OPS else camera_housing_hits_board_batch(c_o)
+    def housing_hits(self, pose, ops):
+        """The camera housing against the board, in the object frame (``pose``: the columns of wMc)."""
+        t = (pose[3], pose[7], pose[11])
+        if ops is ARRAY_OPS:
+            t = np.stack(t, axis=-1)
+        if not self.wMo_is_identity:
+            t = (np.asarray(t) - self.wMo[:3, 3]) @ self.wMo[:3, :3]
+        return camera_housing_hits_board(t) if ops is FLOAT_OPS else camera_housing_hits_board_batch(t)
 
     def observe(self, state: EpisodeState, tables, ops) -> dict:
         """The observation dict: the template row of the plan instant, with the current features written in."""
         i = ops.minimum(state.k, tables.n_plan)
-        return self.layout.fill(tables.template_rows(i, ops), state.s, state.vis, state.lines)
+        return self.layout.fill(tables.template_rows(i, ops), state.s, state.vis, state.lines, state.vis is self._all_visible)
 
     def ground_truth(self, wMc, state: EpisodeState, tables, ops) -> dict:
         b = 0 if ops is FLOAT_OPS else slice(None)

@@ -90,7 +90,8 @@ class EpisodeTables:
         self.episodes = [None] * B
         self._row0 = np.arange(B) * n1
         self._des_cols = np.zeros((2, N, B))  # contiguous (B,) columns of the desired image
-        self._des = (list(self._des_cols[0]), list(self._des_cols[1]))
+        #: u and v columns of the desired image (floats for one row, else (B,) views of ``_des_cols``).
+        self.desired = (list(self._des_cols[0]), list(self._des_cols[1]))
 
     @property
     def n1(self) -> int:
@@ -117,7 +118,7 @@ class EpisodeTables:
             flat = self.ref[0, :n1].reshape(n1, -1).tolist()
             self._ref = ([r[0::2] for r in flat], [r[1::2] for r in flat])
             d = self.sd[0].reshape(-1).tolist()
-            self._des = (d[0::2], d[1::2])
+            self.desired = (d[0::2], d[1::2])
 
     # -- the reference look-up: row i = min(k, n_plan) of each row ----------------------------------
 
@@ -127,9 +128,6 @@ class EpisodeTables:
             return self._ref[0][i], self._ref[1][i]
         R = np.take(self.ref.reshape(-1, self.N * 2), self._row0 + i, axis=0).T.copy()  # contiguous columns
         return list(R[0::2]), list(R[1::2])
-
-    def desired_columns(self, ops):
-        return self._des
 
     def template_rows(self, i, ops) -> np.ndarray:
         """A fresh copy of the observation template row(s) of plan instant(s) i."""

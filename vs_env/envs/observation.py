@@ -156,18 +156,25 @@ class ObservationLayout:
                 template[..., a:c] = src
         return template
 
-    def fill(self, buf: np.ndarray, s, visible, lines=None) -> dict:
+    def fill(self, buf: np.ndarray, s, visible, lines=None, all_visible: bool = False) -> dict:
         """The observation dict: fresh template row(s) ``buf`` ((size,) or (B, size)) with the current
-        features (..., N, 2), visibility (..., N) and lines written in; the keys are views of ``buf``."""
+        features (..., N, 2), visibility (..., N) (the template holds ones: ``all_visible`` skips the
+        write) and lines written in; the keys are views of ``buf``."""
         sl = self.slices
-        one = buf.ndim == 1
-        f = s.reshape(-1) if one else s.reshape(len(buf), -1)
-        at = (lambda key: sl[key]) if one else (lambda key: (slice(None), sl[key]))  # noqa: E731
-        buf[at("features")] = f
-        buf[at("achieved_goal")] = f
-        buf[at("visible")] = visible
-        if self.M:
-            buf[at(self.lines_key)] = self.line_values(lines)
-        if one:
+        if buf.ndim == 1:
+            f = s.reshape(-1)
+            buf[sl["features"]] = f
+            buf[sl["achieved_goal"]] = f
+            if not all_visible:
+                buf[sl["visible"]] = visible
+            if self.M:
+                buf[sl[self.lines_key]] = self.line_values(lines)
             return {key: buf[a:c] for key, a, c in self.layout}
+        f = s.reshape(len(buf), -1)
+        buf[:, sl["features"]] = f
+        buf[:, sl["achieved_goal"]] = f
+        if not all_visible:
+            buf[:, sl["visible"]] = visible
+        if self.M:
+            buf[:, sl[self.lines_key]] = self.line_values(lines)
         return {key: buf[:, a:c] for key, a, c in self.layout}

@@ -68,7 +68,7 @@ def pose_columns(wMc: np.ndarray, ops) -> list:
 def pose_from_columns(e, ops) -> np.ndarray:
     """The pose (4, 4) or poses (B, 4, 4) of 12 entries ``[R | t]`` (the inverse of :func:`pose_columns`)."""
     if ops is FLOAT_OPS:
-        return np.array([e[0:4], e[4:8], e[8:12], (0.0, 0.0, 0.0, 1.0)])
+        return np.array((*e, 0.0, 0.0, 0.0, 1.0)).reshape(4, 4)
     B = len(e[0])
     M = np.zeros((B, 4, 4))
     M.reshape(B, 16)[:, :12] = np.stack(e, axis=1)
@@ -111,10 +111,9 @@ def se3_exp_columns(v, w, dt: float, ops):
     th2s = ops.where(small, 1.0, th2)
     th = ops.sqrt(th2s)
     s, c = ops.sin(th), ops.cos(th)
-    # Taylor series: A = sin th/th, B = (1 - cos th)/th^2, C = (th - sin th)/th^3
-    A = ops.where(small, 1.0 - th2 / 6.0, s / th)
-    B = ops.where(small, 0.5 - th2 / 24.0, (1.0 - c) / th2s)
-    C = ops.where(small, 1.0 / 6.0 - th2 / 120.0, (th - s) / (th2s * th))
+    # Taylor series below th^2 = 1e-16: A = sin th/th, B = (1 - cos th)/th^2, C = (th - sin th)/th^3 (one select).
+    A, B, C = ops.where(small, (1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0),
+                        (s / th, (1.0 - c) / th2s, (th - s) / (th2s * th)))
     # [u]x^2 = u u^T - th^2 I
     xx, yy, zz, xy, xz, yz = wx * wx, wy * wy, wz * wz, wx * wy, wx * wz, wy * wz
     v00, v01, v02 = 1.0 - C * (yy + zz), -B * wz + C * xy, B * wy + C * xz
