@@ -156,3 +156,22 @@ def test_the_single_v2_arm_uses_the_capsule_model_also_with_dynamic_control():
     q = env.robot.q[None] + np.array([[0.0, 1.2, 0.0, 0.0, 0.0, 0.0]])
     assert env.robot.collides(q)[0] == model.collides(q)[0]
     assert env.robot.collides() == bool(model.collides(env.robot.q[None])[0])
+
+
+def test_the_single_v2_arm_pickles_and_draws_its_pybullet_body_at_the_model_joints():
+    """Pickling continues the episode bit for bit; a rendered frame poses the PyBullet body at the model's joints,
+    where PyBullet's own forward kinematics (the oracle) gives the model's camera pose back."""
+    import pickle
+
+    env = gym.make("vs_env/EyeInHand-v2", render_mode="rgb_array").unwrapped
+    env.reset(seed=4)
+    a = np.full(6, 0.2, np.float32)
+    for _ in range(5):
+        env.step(a)
+    twin = pickle.loads(pickle.dumps(env))
+    for _ in range(5):
+        (o1, r1, *_), (o2, r2, *_) = env.step(a), twin.step(a)
+        np.testing.assert_array_equal(o1["features"], o2["features"])
+        assert r1 == r2
+    assert env.render().shape == (env.camera.height, 2 * env.camera.width, 3)
+    np.testing.assert_allclose(env.robot.body.wMc, env.robot.wMc, rtol=0, atol=1e-12)
