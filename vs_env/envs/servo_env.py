@@ -17,7 +17,8 @@ vector env (:mod:`vs_env.envs.vector_env`): :mod:`vs_env.envs.episodes` (reset: 
 plan, tabulate, reset info) and :mod:`vs_env.envs.core` (step: projection, noise, visibility,
 reference look-up, task, reward, observation rows, ground truth), run here on one row in plain
 floats. What only this shell has: rendering, pickling, the PyBullet scenes (rendered features,
-the arm through :class:`~vs_env.sim.robots.Arm`). The episode state is
+the arm through :class:`~vs_env.sim.robots.Arm`; on ``arm_model="numpy"``, the ``-v2`` ids, the arm is the
+vector env's numpy model at one row, :class:`~vs_env.sim.arm_batch.ModelArm`, its PyBullet body drawn only). The episode state is
 :class:`~vs_env.envs.core.EpisodeState` (``env.state``); pickling saves it with the episode.
 
 A reset draws a scenario, measures the initial and desired images
