@@ -18,7 +18,7 @@ import numpy as np
 
 from vs_env.sim import arm_dls, arm_ik
 from vs_env.sim.arm_model import ArmModel
-from vs_env.sim.robots import Robot
+from vs_env.sim.robots import Arm, Robot
 
 __all__ = ["ArmBatch", "ModelArm"]
 
@@ -163,20 +163,11 @@ class ModelArm(Robot):
     def reach(self, wMc_star, wMc0, margin):
         return self.batch.reach(wMc_star, wMc0, margin)
 
-    def start(self, state, wMc0=None):
-        self.batch.start(state)
-
     def set_joints(self, q) -> None:
         self.batch.start({"q0": q})
 
-    def snapshot(self):
-        return {"wMc": self.wMc.copy(), "q": self.q.copy()}
-
-    def restore(self, snap):
-        self.set_joints(snap["q"])
-
-    def truth(self):
-        return {"q": self.q.copy()}
+    # The PyBullet arm's episode-state rules, on set_joints, q and wMc (one place: vs_env.sim.robots.Arm).
+    start, snapshot, restore, truth = Arm.start, Arm.snapshot, Arm.restore, Arm.truth
 
     def plans_joints_ok(self, wMc_path, q_seed) -> np.ndarray:
         return self.batch.plans_joints_ok(wMc_path, q_seed)
