@@ -155,10 +155,8 @@ def test_reset_mask_and_per_sub_env_options():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"robot": "xarm6"}, "robot='free'"),
-    ({"camera": "unified"}, "camera='pinhole'"),
+    ({"robot": "xarm6"}, "arm_model='numpy'"),
     ({"features": "rendered"}, "features='analytic'"),
-    ({"target": "nonplanar9"}, "virtual plane"),
     ({"autoreset_mode": "never"}, "autoreset_mode"),
     ({"bogus": 1}, "unknown env kwargs"),
 ])

@@ -2,7 +2,7 @@
 
 ``python -m benchmarks.perf.vector [--quick]`` prints (and ``perf_vector()`` returns):
 
-* ``single_env``: ``FreeCamera-v1`` through ``gymnasium.make``, zero actions, resets included;
+* ``single_env``: the id (default ``FreeCamera-v2``) through ``gymnasium.make``, zero actions, resets included;
   and the same loop with ``planned-ibvs`` acting;
 * ``vector_env``: ``make_vec(..., vectorization_mode="vector_entry_point")`` at B = 1,024, zero
   actions for more than one episode length, so that every sub-env auto-resets at least once
@@ -11,6 +11,11 @@
 * ``sb3_ppo``: PPO ``MultiInputPolicy`` env steps per second (collection and updates) on
   ``make_sb3_vec_env`` with 64 and 256 sub-envs, against SB3's ``SubprocVecEnv`` of 8 single envs;
 * ``memory_mb_B4096``: peak RSS of a process that builds B = 4,096 sub-envs and steps them.
+
+``--env ID`` times another id with a native vector env (default ``vs_env/FreeCamera-v2``; ``-v1`` is the
+same env in results; the arms: ``vs_env/EyeInHand-v2``, ``vs_env/OmniEyeInHand-v2``); ``--no-ppo`` skips the SB3
+figures and the memory probe (the env figures alone); ``--also-single ID`` times one more single env in the same
+run (``single_env["also"]``: e.g. ``vs_env/EyeInHand-v1``, PyBullet's arm, beside the -v2 arm's numpy model).
 
 Speed is reported, never asserted: these machines are shared, so quote the ratios.
 """
@@ -27,16 +32,16 @@ import numpy as np
 
 __all__ = ["perf_vector"]
 
-ENV_ID = "vs_env/FreeCamera-v1"
+ENV_ID = "vs_env/FreeCamera-v2"
 
 
-def _single(agent_name: str | None, n_steps: int) -> float:
+def _single(agent_name: str | None, n_steps: int, env_id: str | None = None) -> float:
     import gymnasium as gym
 
     import vs_env  # noqa: F401  (registers the ids)
     from controllers import make_controller
 
-    env = gym.make(ENV_ID)
+    env = gym.make(env_id or ENV_ID)
     obs, info = env.reset(seed=0)
     agent = make_controller(agent_name) if agent_name else None
     if agent:
@@ -120,14 +125,19 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
 """
 
 
-def perf_vector(quick: bool = False) -> dict:
+def perf_vector(quick: bool = False, env_id: str | None = None, ppo: bool = True, also_single: str | None = None) -> dict:
     import vs_env
+
+    global ENV_ID
+    ENV_ID = env_id or ENV_ID
 
     n_single = 3000 if quick else 20000
     n_vec = 650  # longer than one episode (600 steps): every sub-env resets once
     B = 256 if quick else 1024
     out = {"single_env": {"zero_actions_steps_per_s": _single(None, n_single),
                           "planned_ibvs_steps_per_s": _single("planned-ibvs", n_single // 4)}}
+    if also_single:
+        out["single_env"]["also"] = {"env_id": also_single, "zero_actions_steps_per_s": _single(None, n_single, also_single)}
     out["vector_env"] = {"zero_actions": _vector(B, None, n_vec), "planned_ibvs": _vector(B, "planned-ibvs", n_vec)}
     import gymnasium as gym
 
@@ -140,6 +150,10 @@ def perf_vector(quick: bool = False) -> dict:
     z, p = out["vector_env"]["zero_actions"]["steps_per_s"], out["vector_env"]["planned_ibvs"]["steps_per_s"]
     out["ratios"] = {"vector_over_single": z / out["single_env"]["zero_actions_steps_per_s"],
                      "planned_ibvs_vector_over_single": p / out["single_env"]["planned_ibvs_steps_per_s"]}
+    out["env_id"] = ENV_ID
+    out["loadavg_1min"] = __import__("os").getloadavg()[0]
+    if not ppo:
+        return out
     total = 8192 if quick else 65536
     out["sb3_ppo_steps_per_s"] = {
         f"make_sb3_vec_env({n})": _ppo(lambda n=n: vs_env.make_sb3_vec_env(ENV_ID, n, seed=0), total) for n in (64, 256)
@@ -164,7 +178,9 @@ def table(res: dict) -> str:
          f"{v['planned_ibvs']['steps_per_s']:,.0f} steps/s ({res['ratios']['planned_ibvs_vector_over_single']:.1f}x)"),
         ("reset per env, batched / single", f"{res['reset_ms_per_env']['batched']:.3f} / {res['reset_ms_per_env']['single']:.3f} ms"),
     ]
-    rows += [(f"SB3 PPO on {k}", f"{x:,.0f} steps/s") for k, x in res["sb3_ppo_steps_per_s"].items()]
+    if "also" in s:
+        rows.insert(1, (f"single {s['also']['env_id']}, zero actions", f"{s['also']['zero_actions_steps_per_s']:,.0f} steps/s"))
+    rows += [(f"SB3 PPO on {k}", f"{x:,.0f} steps/s") for k, x in res.get("sb3_ppo_steps_per_s", {}).items()]
     if "memory_mb_B4096" in res:
         rows.append(("peak RSS at B=4096", f"{res['memory_mb_B4096']} MB"))
     w = max(len(a) for a, _ in rows)
@@ -172,6 +188,8 @@ def table(res: dict) -> str:
 
 
 if __name__ == "__main__":
-    res = perf_vector(quick="--quick" in sys.argv)
+    env = sys.argv[sys.argv.index("--env") + 1] if "--env" in sys.argv else None
+    also = sys.argv[sys.argv.index("--also-single") + 1] if "--also-single" in sys.argv else None
+    res = perf_vector(quick="--quick" in sys.argv, env_id=env, ppo="--no-ppo" not in sys.argv, also_single=also)
     print(json.dumps(res, indent=2))
     print(table(res))
