@@ -20,6 +20,10 @@ point's depth from its parallax, ``m_1 = (Z m_0 - b) / (Z - b_z)``
 distance ``d_c`` in the current camera, and ``d* = d_c / det H`` with H the
 normalised Euclidean homography from the desired to the current image
 (:func:`desired_plane_distance`; docs/math.md §Self-calibration from commanded rotations).
+The translation is chosen parallel to the target's plane
+(:func:`translation_along_plane`): its normal in the current camera comes from
+the homography to the desired image, decomposed with the K just estimated
+(:func:`plane_normal_candidates`), so the leg cannot carry the camera to the plane.
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ __all__ = [
     "depths_from_translation",
     "plane_from_points",
     "desired_plane_distance",
+    "plane_normal_candidates",
+    "translation_along_plane",
 ]
 
 #: Unknowns of K, in this order (the skew is given, not estimated).
@@ -242,3 +248,71 @@ def desired_plane_distance(K, d_current: float, x_star, x) -> float:
     if not det > 0:
         raise ValueError(f"the normalised homography has det {det:.3g} <= 0: the plane is not in front of both views")
     return float(d_current) / det
+
+
+def plane_normal_candidates(K, x, x_star) -> np.ndarray:
+    """(m, 3) unit normals, in the current camera, of the plane seen at pixels ``x`` now and ``x_star`` in the desired view.
+
+    The plane-induced homography ``x_star ~ G x`` (OpenCV's least-squares
+    fit) is ``K (R + t n^T / d) K^-1`` with ``n`` the plane's normal in the
+    current camera (Malis & Vargas 2007, as implemented by OpenCV's
+    ``decomposeHomographyMat``). The decomposition has up to four solutions,
+    two of them the other two with ``(t, n)`` negated. Signed so that the
+    rays ``m = K^-1 [x; 1]`` have ``sum n^T m > 0``, a normal is kept when the
+    points are in front of the plane's side in both views: ``n^T m > 0`` for
+    every ray now and ``(R n)^T m* > 0`` in the desired view (a point at depth
+    Z has ``n^T m = d / Z``). When none passes (a plane through a camera
+    centre), all are returned. Up to sign each normal appears once. Raises ValueError when no homography fits.
+    """
+    K = as_matrix(K, (3, 3), "K")
+    x = as_points(x, 2, "x", min_count=4)
+    x_star = as_points(x_star, 2, "x_star", min_count=4)
+    if x_star.shape != x.shape:
+        raise ValueError(f"x_star must be {x.shape} like x, got {x_star.shape}")
+    G, _ = cv2.findHomography(x, x_star, 0)
+    if G is None or not np.isfinite(G).all() or not abs(np.linalg.det(G)) > 1e-12 * np.linalg.norm(G) ** 3:
+        raise ValueError("the plane points do not determine a homography (collinear or coincident points?)")
+    _, rotations, _, normals = cv2.decomposeHomographyMat(G, K)
+    Kinv = np.linalg.inv(K)
+    m = np.column_stack([x, np.ones(len(x))]) @ Kinv.T
+    m_star = np.column_stack([x_star, np.ones(len(x_star))]) @ Kinv.T
+    kept, every = [], []
+    for R, n in zip(rotations, normals):
+        n = np.asarray(n, float).ravel()
+        n = n / np.linalg.norm(n)
+        c = m @ n
+        sign = 1.0 if c.sum() >= 0 else -1.0
+        n, c = sign * n, sign * c
+        c_star = m_star @ (np.asarray(R, float) @ n)  # the normal in the desired camera: R n
+        if not any(abs(float(n @ u)) > 1 - 1e-9 for u in every):
+            every.append(n)  # the same normal up to sign once
+        if np.all(c > 0) and np.all(c_star > 0) and not any(abs(float(n @ u)) > 1 - 1e-9 for u in kept):
+            kept.append(n)
+    return np.array(kept if kept else every)
+
+
+def translation_along_plane(normals, lateral_weight: float = 0.1) -> np.ndarray:
+    """Unit translation ``b`` (3,) most nearly parallel to the plane(s) of ``normals`` (m, 3), preferably lateral.
+
+    ``b`` minimises ``sum_j (n_j^T b)^2 + w b_z^2`` over unit vectors (``w`` =
+    ``lateral_weight``): the eigenvector of the smallest eigenvalue of
+    ``sum_j n_j n_j^T + w e_z e_z^T``. A move along the plane keeps the
+    camera's distance to it (``d`` changes by ``-n^T b``); the ``b_z`` term
+    prefers the image-plane directions, whose parallax is largest. With one
+    normal this is the lateral direction along the plane, ``e_z x n``
+    normalised; with two candidates (the decomposition's ambiguity), nearly
+    their common direction ``n_1 x n_2``. A fronto-parallel plane leaves every
+    lateral direction: the x axis is returned. The sign is the caller's.
+    """
+    N = np.asarray(normals, float)
+    if N.ndim != 2 or N.shape[1] != 3 or len(N) == 0 or not np.isfinite(N).all():
+        raise ValueError(f"normals must be a finite (m >= 1, 3) array, got shape {np.shape(normals)}")
+    if not (np.isfinite(lateral_weight) and lateral_weight > 0):
+        raise ValueError(f"lateral_weight must be > 0, got {lateral_weight!r}")
+    A = N.T @ N
+    A[2, 2] += lateral_weight
+    w, V = np.linalg.eigh(A)
+    if w[1] - w[0] <= 1e-9 * w[2]:
+        return np.array([1.0, 0.0, 0.0])  # no preferred direction among the lateral ones
+    b = V[:, 0]
+    return b / np.linalg.norm(b)

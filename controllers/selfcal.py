@@ -13,7 +13,9 @@ The episode starts with a short identification phase (docs/math.md
    ``findHomography`` (linear), refined by maximum likelihood on the
    reprojection error (:mod:`controllers.self_calibration`).
 2. **Translation** (``id_translation`` > 0). The camera then translates by
-   ``id_translation`` times d-hat* along its x axis; with the estimated K the
+   ``id_translation`` times d-hat* parallel to the target's plane, whose normal the
+   homography to the desired image gives with the K just estimated (the most
+   lateral such direction, toward the side with more image room); with the estimated K the
    parallax gives each point's depth, the plane through them its current
    distance, and the homography to the desired image d* (``d* = d / det H``).
 3. **Plan and track.** The estimated camera and d* replace K-hat and d-hat*
@@ -27,7 +29,7 @@ Safeguards: an estimate is kept only if its focal lengths and principal point
 are finite and positive, its principal point inside the image, and the fit's
 rms reprojection error at most ``max_rms_px``; otherwise, or when a feature
 leaves the view during the phase, the agent keeps K-hat (and d-hat*) and
-plans with them (``selfcal_report`` says what happened). When no plan can be made from the image
+plans with them; when only the depth estimate fails, it keeps the rotations' K and d-hat* (``selfcal_report`` says what happened). When no plan can be made from the image
 after the identification, the agent tracks the env's plan with the plain planned-IBVS law and
 tries again at every step.
 """
@@ -48,8 +50,10 @@ from controllers.self_calibration import (
     desired_plane_distance,
     intrinsics_from_images,
     plane_from_points,
+    plane_normal_candidates,
     refine_intrinsics,
     rotation_reprojection,
+    translation_along_plane,
 )
 from vs_env.cameras import PinholeCamera
 
@@ -142,7 +146,7 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
             return PlannedIBVS.twist(self, ctx, obs)
 
     def _schedule(self, ctx, s):
-        """The identification twists, one per step: (n_steps, 6) executed twists, rotation legs first."""
+        """The rotation legs' twists, one per step: (n_rot, 6) executed twists, about x then about y."""
         cam, scale, dt = ctx.camera, ctx.action_scale, ctx.dt
         if not isinstance(cam, PinholeCamera):
             raise ValueError("planned-ibvs-selfcal calibrates a pinhole camera (xi = 0); the assumed camera is not one")
@@ -156,17 +160,33 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
         legs = [np.array([0, 0, 0, -sign_v, 0, 0.0]), np.array([0, 0, 0, 0, sign_u, 0.0])]
         n_rot = max(2, int(math.ceil(self.id_angle / (self.id_speed * dt) - 1e-9)))
         rows = [leg * (self.id_angle / (n_rot * dt)) for leg in legs for _ in range(n_rot)]
-        n_tr = 0
-        if self.id_translation > 0:
-            dist = self.id_translation * ctx.d_star_hat
-            n_tr = max(2, int(math.ceil(dist / (self.id_translation_speed * dt) - 1e-9)))
-            speed = min(dist / (n_tr * dt), float(scale[0]))
-            # +v_x moves points toward -u: away from the nearer horizontal border again.
-            rows += [np.array([sign_u * speed, 0, 0, 0, 0, 0.0])] * n_tr
-        T = np.array(rows)
-        # What the env executes: the float32 action times the scale (act() casts to float32).
-        a = (T / scale).astype(np.float32).astype(float)
-        return a * scale, 2 * n_rot, n_tr
+        return _executed(np.array(rows), scale), 2 * n_rot
+
+    def _translation_leg(self, ctx, K, s, x_star):
+        """The translation leg's twists (n_tr, 6): along the target's plane, toward the side with more room.
+
+        The direction is :func:`~controllers.self_calibration.translation_along_plane` of the plane normals
+        that the homography to the desired image gives with the estimated K; so the leg does not approach
+        the plane, which a fixed axis did when the target was seen edge-on (docs/results/calibration_free.md).
+        Of ``+b`` and ``-b``, the one whose image motion ``-(fx b_x, fy b_y)`` leaves the features farther
+        from the image border goes.
+        """
+        cam, scale, dt = ctx.camera, ctx.action_scale, ctx.dt
+        try:
+            direction = translation_along_plane(plane_normal_candidates(K, s, x_star))
+        except ValueError:
+            direction = np.array([1.0, 0.0, 0.0])  # no homography to the desired image: the x axis
+        size = np.array([cam.width, cam.height], float)
+        flow = -direction[:2] * np.array([K[0, 0], K[1, 1]])
+        if np.linalg.norm(flow) > 0 and _room(s, -flow, size) > _room(s, flow, size):
+            direction = -direction
+        dist = self.id_translation * ctx.d_star_hat
+        n_tr = max(2, int(math.ceil(dist / (self.id_translation_speed * dt) - 1e-9)))
+        v = direction * (dist / (n_tr * dt))
+        peak = float(np.max(np.abs(v) / scale[:3]))
+        if peak > 1:  # keep the direction, slow down to the action scale
+            v = v / peak
+        return _executed(np.tile(np.concatenate([v, np.zeros(3)]), (n_tr, 1)), scale)
 
     def _identify(self, ctx: EpisodeContext, obs: dict):
         mem = ctx.memory
@@ -174,13 +194,28 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
         vis = visible_mask(obs, len(s))
         idm = mem.get("identification")
         if idm is None:
-            T, n_rot, n_tr = self._schedule(ctx, s)
-            idm = mem["identification"] = {"twists": T, "n_rot": n_rot, "n_tr": n_tr, "images": [], "k": 0}
+            T, n_rot = self._schedule(ctx, s)
+            idm = mem["identification"] = {"twists": T, "n_rot": n_rot, "n_tr": 0, "images": [], "k": 0}
         k = idm["k"]
-        point_features(obs, "desired", len(s))  # validated now, not only when the phase ends
+        x_star = point_features(obs, "desired", len(s))  # validated now, not only when the phase ends
         if not vis.all():
             return self._finish(ctx, obs, "feature lost during identification")
         idm["images"].append(s.copy())
+        if k == idm["n_rot"] and "K" not in idm:  # the rotations are done: K, then the translation leg
+            camera = mem["assumed"][0]
+            try:
+                idm["K"], idm["rms"], idm["C"] = self._estimate_K(ctx, idm, camera)
+            except ValueError as exc:
+                return self._finish(ctx, obs, f"estimate failed: {exc}")
+            K = idm["K"]
+            pp_ok = 0 <= K[0, 2] <= camera.width and 0 <= K[1, 2] <= camera.height
+            if not (idm["rms"] <= self.max_rms_px and pp_ok):
+                return self._finish(ctx, obs, f"rejected (rms {idm['rms']:.3g} px, principal point inside the "
+                                              f"image: {pp_ok})")
+            if self.id_translation > 0:
+                leg = self._translation_leg(ctx, K, s, x_star)
+                idm["twists"] = np.vstack([idm["twists"], leg])
+                idm["n_tr"] = len(leg)
         if k == len(idm["twists"]):
             return self._finish(ctx, obs, None)
         idm["k"] = k + 1
@@ -194,34 +229,35 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
         report = {"status": failure or "ok", "steps": ctx.steps, "seconds": t_id,
                   "K_assumed": camera.K.copy(), "d_star_assumed": d_star}
         if failure is None:
-            try:
-                K, rms, C, d_est = self._estimate(ctx, idm, camera, d_star, obs)
-            except ValueError as exc:
-                report["status"] = f"estimate failed: {exc}"
-            else:
-                report.update(K=K, rms_px=rms, K_covariance_unit=C, d_star=d_est)
-                pp_ok = 0 <= K[0, 2] <= camera.width and 0 <= K[1, 2] <= camera.height
-                if rms <= self.max_rms_px and pp_ok:
-                    ctx.camera = camera.with_intrinsics(K)
-                    ctx.d_star_hat = d_est if d_est is not None else d_star
-                else:
-                    report["status"] = f"rejected (rms {rms:.3g} px, principal point inside the image: {pp_ok})"
+            K = idm["K"]
+            report.update(K=K, rms_px=idm["rms"], K_covariance_unit=idm["C"], d_star=None)
+            ctx.camera = camera.with_intrinsics(K)
+            if idm["n_tr"]:
+                T, n_rot = idm["twists"], idm["n_rot"]
+                report["translation"] = T[n_rot:, :3].sum(axis=0) * ctx.dt
+                try:
+                    report["d_star"] = self._estimate_d_star(ctx, idm, obs)
+                except ValueError as exc:  # keep the rotations' K, and d-hat*
+                    report["status"] = f"K only (depth estimate failed: {exc})"
+            ctx.d_star_hat = report["d_star"] if report["d_star"] is not None else d_star
         images = idm["images"]
         report["image_motion_px"] = float(np.max(np.linalg.norm(images[-1] - images[0], axis=1))) if images else 0.0
+        report["image_path_px"] = (float(np.max(np.linalg.norm(np.diff(images, axis=0), axis=2).sum(axis=0)))
+                                   if len(images) > 1 else 0.0)
         mem["selfcal"] = report
         # The plan gets the env's whole plan duration from now on.
         mem["plan_duration"] = mem.get("plan_duration", 4.0) + t_id
         return None
 
-    def _estimate(self, ctx, idm, camera, d_star, obs):
+    def _estimate_K(self, ctx, idm, camera):
+        """(K, rms_px, C) from the rotation frames: linear, then maximum likelihood."""
         images = np.array(idm["images"])
         T, n_rot = idm["twists"], idm["n_rot"]
-        dt = ctx.dt
         # M_k = R_0k^T with R_0k the product of the executed rotations: X_k = M_k X_0.
         R = np.eye(3)
         Ms = []
         for w in T[:n_rot, 3:]:
-            R = R @ Rotation.from_rotvec(w * dt).as_matrix()
+            R = R @ Rotation.from_rotvec(w * ctx.dt).as_matrix()
             Ms.append(R.T)
         Ms = np.array(Ms)
         x0, frames = images[0], images[1:n_rot + 1]
@@ -233,18 +269,32 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
         if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
             raise ValueError("the estimated K is not a camera")
         rms = float(np.sqrt(np.mean((rotation_reprojection(K, x0, Ms) - frames) ** 2)))
-        d_est = None
-        n_tr = idm["n_tr"]
-        if n_tr:
-            b = T[n_rot:n_rot + n_tr, :3].sum(axis=0) * dt  # pure translation: the steps add up
-            xa, xb = images[n_rot], images[n_rot + n_tr]
-            Z = depths_from_translation(K, xa, xb, b)
-            if not np.all(Z > 0):
-                raise ValueError("a point's estimated depth is not positive")
-            plane = np.ones(len(Z), bool) if ctx.on_plane is None else ctx.on_plane
-            m = np.column_stack([xa, np.ones(len(xa))]) @ np.linalg.inv(K).T
-            n, d_a = plane_from_points((Z[:, None] * m)[plane])
-            d_now = d_a - float(n @ b)  # X_b = X_a - b
-            x_star = point_features(obs, "desired", len(Z))
-            d_est = desired_plane_distance(K, d_now, x_star[plane], xb[plane])
-        return K, rms, C, d_est
+        return K, rms, C
+
+    def _estimate_d_star(self, ctx, idm, obs):
+        """d* from the translation leg's parallax (docs/math.md §Self-calibration from commanded rotations)."""
+        images, K = idm["images"], idm["K"]
+        T, n_rot, n_tr = idm["twists"], idm["n_rot"], idm["n_tr"]
+        b = T[n_rot:n_rot + n_tr, :3].sum(axis=0) * ctx.dt  # pure translation: the steps add up
+        xa, xb = images[n_rot], images[n_rot + n_tr]
+        Z = depths_from_translation(K, xa, xb, b)
+        if not np.all(Z > 0):
+            raise ValueError("a point's estimated depth is not positive")
+        plane = np.ones(len(Z), bool) if ctx.on_plane is None else ctx.on_plane
+        m = np.column_stack([xa, np.ones(len(xa))]) @ np.linalg.inv(K).T
+        n, d_a = plane_from_points((Z[:, None] * m)[plane])
+        d_now = d_a - float(n @ b)  # X_b = X_a - b
+        x_star = point_features(obs, "desired", len(Z))
+        return desired_plane_distance(K, d_now, x_star[plane], xb[plane])
+
+
+def _executed(T, scale):
+    """What the env executes of twists T: the float32 action times the scale (act() casts to float32)."""
+    return (T / scale).astype(np.float32).astype(float) * scale
+
+
+def _room(s, flow, size):
+    """How far (in units of |flow|) the points s (N, 2) can move along ``flow`` before one leaves the image."""
+    with np.errstate(divide="ignore"):
+        t = np.where(flow > 0, (size - s) / flow, np.where(flow < 0, -s / flow, np.inf))
+    return float(t.min())

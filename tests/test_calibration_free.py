@@ -25,7 +25,9 @@ from controllers.self_calibration import (
     intrinsics_from_images,
     intrinsics_from_rotations,
     plane_from_points,
+    plane_normal_candidates,
     refine_intrinsics,
+    translation_along_plane,
 )
 from benchmarks.suites import get_suite
 from vs_env.cameras import fov_intrinsics
@@ -233,6 +235,90 @@ def test_selfcal_succeeds_where_planned_ibvs_fails_and_recovers_K_in_the_env():
     assert wins == {"planned-ibvs": 0, "planned-ibvs-selfcal": len(SELFCAL_EPISODES)}
 
 
+def _true_plane(K, s, depths):
+    """(n, d) of the plane through the ground-truth points depth * K^-1 [s; 1] (current camera), d >= 0."""
+    P = depths[:, None] * (np.column_stack([s, np.ones(len(s))]) @ np.linalg.inv(K).T)
+    c = P.mean(axis=0)
+    n = np.linalg.svd(P - c)[2][2]
+    return (n, float(n @ c)) if n @ c > 0 else (-n, float(-n @ c))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_plane_normal_from_the_desired_homography_and_a_translation_along_it(seed):
+    """Oracle: a known plane seen from two known poses; its normal in the current camera must be a candidate.
+
+    The pixels are exact projections (float64); OpenCV's homography fit stops its refinement at its own
+    criteria, which left the normal 5.7e-7 off (largest of these seeds, measured): 1e-5 is the bound.
+    """
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    n = Rotation.from_rotvec(axis / np.linalg.norm(axis) * rng.uniform(0.2, 0.8)).apply([0, 0, 1.0])  # tilted
+    d = rng.uniform(0.3, 0.6)
+    e1 = np.cross(n, [1.0, 0, 0]); e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    c = n * d  # the foot of the perpendicular, then points around it that project inside the image
+    P = c + 0.05 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [0.3, -0.2]]) @ np.array([e1, e2])
+    if n @ c < 0:
+        n = -n
+    R = Rotation.from_rotvec(rng.normal(size=3) * 0.1).as_matrix()  # desired camera: X* = R X + t
+    t = rng.normal(size=3) * 0.05
+
+    def proj(X):
+        p = X @ K_ENV.T
+        return p[:, :2] / p[:, 2:]
+
+    assert np.all(P[:, 2] > 0) and np.all((P @ R.T + t)[:, 2] > 0)
+    N = plane_normal_candidates(K_ENV, proj(P), proj(P @ R.T + t))
+    n_true = n if np.all(P @ n > 0) else -n
+    assert np.min(np.linalg.norm(N - n_true, axis=1)) < 1e-5
+    b = translation_along_plane(n_true[None])
+    assert abs(b @ n_true) < 1e-12 and b[2] == pytest.approx(0.0, abs=1e-12)  # along the plane, lateral
+    b2 = translation_along_plane(N)
+    assert np.linalg.norm(b2) == pytest.approx(1.0, rel=1e-12)
+    if len(N) == 1:
+        assert abs(b2 @ n_true) < 1e-5
+    np.testing.assert_array_equal(translation_along_plane(np.array([[0, 0, 1.0]])), [1.0, 0, 0])
+
+
+@pytest.mark.parametrize("suite, index", [("default@v2", 44), ("calibration@v2", 101)])
+def test_selfcal_translation_keeps_off_a_plane_seen_edge_on(suite, index):
+    """Episodes whose target is seen edge-on: the old x-axis leg reached the plane; the new one runs along it.
+
+    Oracle: the env's ground-truth depths and K at every step give the camera's distance to the target's
+    plane; the identification must leave it unchanged (pure rotations, then a translation along the plane),
+    succeed, and recover K and d*. Both episodes failed before the leg followed the plane (measured at
+    commit 744d6b2: default@v2 #44 was a controller error, calibration@v2 #101 lost a feature).
+    """
+    sui = get_suite(suite)
+    ep = sui.episodes()[index]
+    env = gym.make(sui.env_id, **sui.env_kwargs)
+    obs, info = env.reset(seed=ep.seed, options=ep.options)
+    gt = info["ground_truth"]
+    n0, d0 = _true_plane(gt["K"], obs["features"].reshape(-1, 2).astype(float), gt["depths"])
+    leg = 0.08 * info["d_star_hat"]
+    assert abs(n0[0]) * leg > d0  # the x-axis leg of the old agent would have crossed the plane
+    agent = make_controller("planned-ibvs-selfcal")
+    agent.reset(obs, info)
+    distances = []
+    while True:
+        obs, _, term, trunc, step_info = env.step(agent.act(obs))
+        gt = step_info["ground_truth"]
+        if agent.selfcal_report() is None:
+            distances.append(_true_plane(gt["K"], obs["features"].reshape(-1, 2).astype(float), gt["depths"])[1])
+        if term or trunc:
+            break
+    rep = agent.selfcal_report()
+    assert rep["status"] == "ok" and step_info["is_success"]
+    b = np.linalg.norm(rep["translation"])
+    assert b == pytest.approx(leg, rel=1e-6)  # the commanded length: float32 actions
+    # The plane distance moves by n^T b: K and the plane normal are estimated to ~1e-6 (float32 features),
+    # so |n^T b| is about 1e-6 |b|; 1e-4 |b| (4 um) is far below the 1 cm the camera had to the plane.
+    np.testing.assert_allclose(distances, d0, atol=1e-4 * b)
+    K = info["ground_truth"]["K"]
+    assert np.abs(rep["K"] - K).max() < 2e-6 * np.abs(K).max()
+    assert rep["d_star"] == pytest.approx(info["ground_truth"]["d_star"], rel=1e-4)
+
+
 def test_broyden_succeeds_where_planned_ibvs_fails():
     wins = {"planned-ibvs": 0, "ibvs-broyden": 0}
     for index in BROYDEN_EPISODES:
@@ -321,6 +407,16 @@ def test_bad_estimator_input_raises():
         desired_plane_distance(K_ENV, -1.0, x0, x0)
     with pytest.raises(ValueError, match="rotations"):
         refine_intrinsics(K_ENV, x0, frames, Ms[:2])
+    with pytest.raises(ValueError, match="x_star"):
+        plane_normal_candidates(K_ENV, x0, x0[:3])
+    with pytest.raises(ValueError, match="homography"):
+        plane_normal_candidates(K_ENV, np.zeros((4, 2)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="normals"):
+        translation_along_plane(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="normals"):
+        translation_along_plane([[np.nan, 0, 1]])
+    with pytest.raises(ValueError, match="lateral_weight"):
+        translation_along_plane([[0, 0, 1.0]], lateral_weight=0.0)
 
 
 def test_selfcal_needs_a_pinhole_assumed_camera():
