@@ -125,7 +125,13 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
         return ctx
 
     def selfcal_report(self, index: int = 0) -> dict | None:
-        """What sub-env ``index``'s identification did: status, steps, K and d* estimates (None before it ends)."""
+        """What sub-env ``index``'s identification did (None before it ends).
+
+        Keys: ``status``, ``steps``, ``seconds``, ``K_assumed``, ``d_star_assumed``; after a successful
+        rotation phase ``K``, ``rms_px``, ``K_covariance_unit``, ``d_star`` (None when not estimated) and
+        ``translation`` (the leg's executed displacement, camera frame); ``image_motion_px`` (largest net
+        feature displacement) and ``image_path_px`` (largest feature path length) over the phase.
+        """
         return self._contexts[index].memory.get("selfcal") if index < len(self._contexts) else None
 
     # -- the law -------------------------------------------------------------------------------------
