@@ -29,7 +29,7 @@ import numpy as np
 from benchmarks.run.metrics import METRICS, EpisodeRecorder, episode_metrics, plan_columns
 from benchmarks.run.results_file import DamagedResults, canonical, csv_text, load_rows, write_atomic
 from benchmarks.run.agents import ControllerSpec
-from benchmarks.run.suites import Episode, Suite
+from benchmarks.run.suites import Episode, Suite, pinned_version
 from benchmarks.run.vector_backend import CHUNK as VECTOR_CHUNK
 
 __all__ = ["run_benchmark", "run_task", "record_trajectories", "BACKENDS"]
@@ -51,7 +51,8 @@ def run_task(spec: ControllerSpec, episodes: list[Episode], env_id: str, env_kwa
 
     import vs_env  # noqa: F401  (registers the ids in a fresh worker)
 
-    env = gym.make(env_id, **env_kwargs)
+    with pinned_version():
+        env = gym.make(env_id, **env_kwargs)
     agent = spec.make()
     results = []
     try:

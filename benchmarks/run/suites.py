@@ -25,7 +25,9 @@ about +-7 points; with the v1 sizes (4-24) it was +-20 to +-40.
 
 from __future__ import annotations
 
+import warnings
 import zlib
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -134,6 +136,19 @@ _DEFAULT = (
 
 #: Every suite gives agents 10 s (2.5 plan durations): plain IBVS has no plan to finish with,
 #: and its exponential tail must not be cut off by a time limit tuned to the planner.
+@contextmanager
+def pinned_version():
+    """Make a suite's env without gymnasium's "out of date" notice.
+
+    A suite pins its env id's version on purpose (its results are that version's, and a newer
+    version of the id gets a new suite version), so the notice that a newer id exists is not
+    for its runs; it would also bury the one line that says how to resume a run.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*out of date", category=DeprecationWarning)
+        yield
+
+
 _BASE = {"time_limit": 10.0}  # seconds (gym.make would consume max_episode_steps itself)
 #: Rendered episodes of suite v2: about 10 minutes per controller at the 2.5-6 s an episode costs (measured on one core).
 RENDERED_EPISODES = 120

@@ -21,6 +21,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from benchmarks.run.metrics import EpisodeRecorder, camera_centres, episode_metrics, plan_columns, squared_norms
+from benchmarks.run.suites import pinned_version
 from controllers.base import RowByRowAgent, is_batched, row_of
 
 __all__ = ["run_task_vector", "CHUNK"]
@@ -57,7 +58,9 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
 
     t0 = time.perf_counter()
     n = len(chunk)
-    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled", **env_kwargs)
+    with pinned_version():
+        venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled",
+                            **env_kwargs)
     obs, info = venv.reset(seed=[ep.seed for ep in chunk], options={"episodes": [dict(ep.options) for ep in chunk]})
     view = SimpleNamespace(unwrapped=SimpleNamespace(config=venv.config, robot=None))
     infos0 = [row_of(info, j) for j in range(n)]
