@@ -369,10 +369,15 @@ class ServoAgent(Agent):
 
     def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
         """One sub-env's twist (6,) from its context and unbatched observation (the law on a batch of one)."""
+        return self.twist_by(type(self).twists, ctx, obs)
+
+    def twist_by(self, twists, ctx: EpisodeContext, obs: dict) -> np.ndarray:
+        """One sub-env's twist (6,) by the stacked law ``twists`` (an unbound method, e.g. ``PlannedIBVS.twists``:
+        a subclass's per-sub-env law may fall back on a base law without being dispatched back to its own)."""
         one = {k: np.asarray(v, dtype=float)[None] for k, v in obs.items()}
         stack = ContextStack([ctx])
         stack.steps[0] = ctx.steps  # the episode's acts so far: a stacked law reads its clock from the stack
-        return self.twists(stack, one)[0]
+        return twists(self, stack, one)[0]
 
     def _twists_one_by_one(self, stack: ContextStack, obs: dict) -> np.ndarray:
         T = np.empty((len(stack), 6))

@@ -149,7 +149,7 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
             # No plan from here (e.g. the translation leg took the camera past a plane seen edge-on):
             # track the env's plan with the plain law, and try again at the next step.
             ctx.memory["selfcal"].setdefault("plan_failures", []).append(str(exc))
-            return PlannedIBVS.twist(self, ctx, obs)
+            return self.twist_by(PlannedIBVS.twists, ctx, obs)
 
     def _schedule(self, ctx, s):
         """The rotation legs' twists, one per step: (n_rot, 6) executed twists, about x then about y."""
