@@ -268,7 +268,14 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
         Ms = np.array(Ms)
         x0, frames = images[0], images[1:n_rot + 1]
         skew = float(camera.K[0, 1])
-        K = intrinsics_from_images(x0, frames, Ms, skew)
+        try:
+            K = intrinsics_from_images(x0, frames, Ms, skew)
+        except ValueError:
+            # Under noise the four-point homographies can give a linear solution that is not a camera
+            # (measured at 2 px on noise@v2); the likelihood is then refined from K-hat instead.
+            if not self.refine:
+                raise
+            K = camera.K
         C = None
         if self.refine:
             K, C = refine_intrinsics(K, x0, frames, Ms, skew)

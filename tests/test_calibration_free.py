@@ -319,6 +319,26 @@ def test_selfcal_translation_keeps_off_a_plane_seen_edge_on(suite, index):
     assert rep["d_star"] == pytest.approx(info["ground_truth"]["d_star"], rel=1e-4)
 
 
+def test_selfcal_refines_from_K_hat_when_the_linear_estimate_under_noise_is_not_a_camera():
+    """noise@v2 #18 (2 px Gaussian noise): the linear K from four-point homographies has a negative focal
+    length (measured at commit 04b7372, where the agent then kept K-hat and the episode failed). Refined
+    from K-hat, each intrinsic must lie within 5 of its derived standard deviations, sigma sqrt(C_kk)
+    with the first-order covariance of refine_intrinsics (checked by Monte-Carlo above), and the episode
+    must succeed."""
+    sui = get_suite("noise@v2")
+    ep = sui.episodes()[18]
+    env = gym.make(sui.env_id, **sui.env_kwargs)
+    obs, info = env.reset(seed=ep.seed, options=ep.options)
+    agent = make_controller("planned-ibvs-selfcal")
+    ok, _ = _run(agent, env, obs, info)
+    rep = agent.selfcal_report()
+    assert rep["status"] == "ok" and ok
+    K = info["ground_truth"]["K"]
+    err = np.array([rep["K"][0, 0] - K[0, 0], rep["K"][1, 1] - K[1, 1], rep["K"][0, 2] - K[0, 2], rep["K"][1, 2] - K[1, 2]])
+    sd = ep.options["noise_px"] * np.sqrt(np.diag(rep["K_covariance_unit"]))
+    assert np.all(np.abs(err) < 5 * sd)
+
+
 def test_broyden_succeeds_where_planned_ibvs_fails():
     wins = {"planned-ibvs": 0, "ibvs-broyden": 0}
     for index in BROYDEN_EPISODES:
