@@ -260,6 +260,8 @@ def test_env_with_rendered_omni_features_passes_check_env():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # The test pins -v1 on purpose; gymnasium's notice that -v2 exists is not a check_env finding.
+        warnings.filterwarnings("ignore", message=".*is out of date", category=DeprecationWarning)
         env = _omni_env()
         try:
             check_env(env.unwrapped, skip_render_check=True)
