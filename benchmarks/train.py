@@ -302,8 +302,11 @@ def _check_env_kwargs(env_id: str, env_kwargs: dict, given: str) -> None:
     """Build the env once here: a bad keyword fails in one line, not in every SubprocVecEnv worker."""
     import gymnasium as gym
 
+    from benchmarks.run.suites import pinned_version
+
     try:
-        env = gym.make(env_id, **env_kwargs)
+        with pinned_version():  # the id given is the one to train on: no notice that a newer one exists
+            env = gym.make(env_id, **env_kwargs)
     except (TypeError, ValueError) as exc:
         # gymnasium appends the creator's kwargs to a TypeError; the user's own JSON says it better.
         msg = " ".join(str(exc).split()).split(" was raised from the environment creator")[0]

@@ -68,7 +68,7 @@ def test_numeric_runs_only_the_numeric_files(run):
     rc, out = run("--numeric", "Haswell")
     assert rc == 0, out
     log = open(os.path.join(_logdir(out), "Haswell.log")).read()
-    assert "pytest files: [tests/test_geometry.py " in log and "tests/test_controllers.py]" in log
+    assert "pytest files: [tests/test_geometry.py " in log and "tests/test_planner_batch_catadioptric.py]" in log
 
 
 @pytest.mark.parametrize("native, other", [("Haswell", "Sandybridge"), ("Zen", "Sandybridge"),
