@@ -60,6 +60,18 @@ def fallback_share(batch: int = 512, seed: int = 1) -> dict:
     return out
 
 
+def _scalar_plans(x0, xs, cam, on, t) -> None:
+    """The scalar baseline, one episode at a time: plan, then points, velocities and depth ratios at t."""
+    for x0_b, xs_b in zip(x0, xs):
+        try:
+            p = plan_image_path(x0_b, xs_b, cam, on_plane=on)
+        except (PlanningError, ValueError):
+            continue
+        p.points(t)
+        p.point_velocities(t)
+        p.depth_ratios(t)
+
+
 def run(batch: int = 1024, n_points: int = 4, n_instants: int = 401, n_scalar: int = 64, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     K = random_K(rng, skew=False)
@@ -70,14 +82,7 @@ def run(batch: int = 1024, n_points: int = 4, n_instants: int = 401, n_scalar: i
     cam = PinholeCamera(K)
 
     def scalar():
-        for b in range(n_scalar):
-            try:
-                p = plan_image_path(x0[b], xs[b], cam, on_plane=on)
-            except (PlanningError, ValueError):
-                continue
-            p.points(t)
-            p.point_velocities(t)
-            p.depth_ratios(t)
+        _scalar_plans(x0[:n_scalar], xs[:n_scalar], cam, on, t)
 
     def scalar_plan():
         for b in range(n_scalar):
@@ -124,14 +129,7 @@ def catadioptric(batch: int = 256, n_instants: int = 401, n_scalar: int = 32, xi
     cam = UnifiedCamera(K, xi)
 
     def scalar():
-        for b in range(n_scalar):
-            try:
-                p = plan_image_path(x0[b], xs[b], cam, on_plane=on)
-            except (PlanningError, ValueError):
-                continue
-            p.points(t)
-            p.point_velocities(t)
-            p.depth_ratios(t)
+        _scalar_plans(x0[:n_scalar], xs[:n_scalar], cam, on, t)
 
     def batched():
         plan_catadioptric_paths_batch(x0, xs, K, xi, on).evaluate(t)
