@@ -56,7 +56,9 @@ def _check_reset(obs, info, i, o, inf):
     _close(info["plan_duration"][i], inf["plan_duration"], "plan_duration")
     np.testing.assert_array_equal(info["assumed_camera"][i].K, inf["assumed_camera"].K)
     feas = info["plan_feasibility"][i]
-    assert feas["in_image"] == inf["plan_feasibility"]["in_image"]
+    assert set(feas) == set(inf["plan_feasibility"])
+    for key in ("in_image", "joints_ok"):
+        assert feas[key] == inf["plan_feasibility"][key], key
     for key in ("max_v_ratio", "max_w_ratio"):
         _close(feas[key], inf["plan_feasibility"][key], key)  # batched plan: same to ~1e-12
 

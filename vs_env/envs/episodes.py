@@ -7,8 +7,8 @@
    (:meth:`EpisodeMaker.draft`: the sensor's ``end_images``, then noise from the same generator);
 2. :meth:`EpisodeMaker.plan` plans them: the ONE entry point of planning at reset. Settings the
    batched planner takes (:func:`vs_env.planning.plan_image_paths_batch`) are planned in one call
-   per motion; the others (the unified camera, the 3-point virtual plane of ``nonplanar9``,
-   ``reference_limits``) row by row with the scalar planner (``plan_image_path``,
+   per motion, pinhole or unified (its ``xi=`` form); the others (the 3-point virtual plane of
+   ``nonplanar9``, ``reference_limits``, ``joint_limits``) row by row with the scalar planner (``plan_image_path``,
    ``plan_within_limits``). A refused plan is redrawn (``plan_failure="redraw"``) or replaced by
    the held-desired reference (``"fallback"``);
 3. each episode is tabulated (:class:`~vs_env.envs.reference.Reference`) into
@@ -33,11 +33,6 @@ from vs_env.planning.constraints import PlanConstraints, plan_within_limits
 from vs_env.sim.kinematics import FLOAT_OPS
 
 __all__ = ["EpisodeMaker", "EpisodeTables", "reset_info", "batch_infos", "RESET_KEYS"]
-
-#: Plan the unified camera in batches: ``plan_image_paths_batch(..., xi=, initial_conics=, desired_conics=)``
-#: of the batched catadioptric planner; off until it lands with the distance ratios and camera path that
-#: the tables and the feasibility read (then the unified rows leave the row-by-row path).
-BATCHED_UNIFIED = False
 
 #: The reset info keys (:func:`reset_info`), besides ``ground_truth``.
 RESET_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "n_points", "on_plane", "motion",
@@ -149,10 +144,10 @@ class EpisodeMaker:
         self.sensor, self.sampler, self.layout, self.robot = sensor, sampler, layout, robot
         self.N, self.M = target.n_points, target.n_lines
         self.unified = cfg.is_unified
-        # The batched planner takes the pinhole camera, features on one plane and the nominal timing; the
-        # unified camera joins with the batched catadioptric planner (BATCHED_UNIFIED).
-        self.batched = (bool(batched) and (BATCHED_UNIFIED or not self.unified) and not cfg.reference_limits
-                        and not cfg.joint_limits and bool(target.on_plane.all()))
+        # The batched planners (pinhole, and the unified camera's catadioptric one) take features on one
+        # plane and the nominal timing; the time-scaled and joint-aware plans go row by row.
+        self.batched = (bool(batched) and not cfg.reference_limits and not cfg.joint_limits
+                        and bool(target.on_plane.all()))
         self._assumed = {}
 
     def request(self, options):
@@ -273,10 +268,7 @@ class EpisodeMaker:
             ep.path, ep.plan_error = None, str(exc)
 
     def _plan_batch(self, group: list, motion: str) -> None:
-        try:  # where the planning layer exports it (its batched planners are being split out of planning/batch.py)
-            from vs_env.planning import plan_image_paths_batch
-        except ImportError:
-            from vs_env.planning.batch import plan_image_paths_batch
+        from vs_env.planning import plan_image_paths_batch
 
         cfg = self.config
         K_hat = np.stack([ep.assumed.K for ep in group])
