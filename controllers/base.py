@@ -33,7 +33,8 @@ import numpy as np
 
 from vs_env.cameras import Camera
 
-from controllers.contexts import ContextStack, EpisodeContext, split_infos
+from controllers.contexts import ContextStack, EpisodeContext, check_info_batch, split_infos
+from controllers.input_layout import InputLayout
 
 __all__ = ["Agent", "ServoAgent", "EpisodeContext", "ContextStack", "adaptive_gain", "saturate", "split_infos",
            "is_batched", "row_of", "RowByRowAgent"]
@@ -97,6 +98,8 @@ class Agent:
     name = "agent"
     #: ``act`` takes a batch ``(B, 2N)`` and returns ``(B, 6)`` (see :func:`is_batched`).
     batched = True
+    #: The observation layout of the last reset, which every act must match (:mod:`controllers.input_layout`).
+    _layout: InputLayout | None = None
 
     def __init__(self, *, camera: Camera | None = None, d_star_hat: float | None = None):
         if camera is not None and not isinstance(camera, Camera):
@@ -110,10 +113,18 @@ class Agent:
     # -- protocol ------------------------------------------------------------------
 
     def reset(self, observation, info) -> None:
-        """Start an episode (or, batched, the sub-envs whose info says they restarted)."""
+        """Start an episode (or, batched, the sub-envs whose info says they restarted).
+
+        The observation's layout is recorded for :meth:`act` to check; sub-envs that keep their
+        episode (a vector info's mask) keep its layout, so a partial reset must match it.
+        """
         obs, batched = self._as_batch(observation)
         n = len(obs["features"])
         infos = split_infos(info, n)
+        if len(self._contexts) != n or self._layout is None or all(inf is not None for inf in infos):
+            self._layout = InputLayout(obs)
+        else:
+            self._layout.check(obs, "reset")
         self._ensure_contexts(n)
         for i, inf in enumerate(infos):
             if inf is not None:
@@ -128,6 +139,8 @@ class Agent:
                 f"the agent holds {len(self._contexts)} episode contexts but got a batch of {n} observations; "
                 "call reset(observation, info) (or attach(vec_env) and use predict) first"
             )
+        if self._layout is not None:
+            self._layout.check(obs)
         actions = self._act_batch(obs).astype(np.float32)
         return actions if batched else actions[0]
 
@@ -151,6 +164,8 @@ class Agent:
             starts = np.asarray(episode_start, bool).reshape(-1)
         if len(starts) != n:
             raise ValueError(f"episode_start has {len(starts)} entries for a batch of {n} observations")
+        if fresh or starts.all():
+            self._layout = InputLayout(obs)
         infos = getattr(self._vec_env, "reset_infos", None)
         for i in np.flatnonzero(starts):
             if infos is not None and i < len(infos) and infos[i]:
@@ -281,6 +296,7 @@ class RowByRowAgent:
 
     def reset(self, observation, info) -> None:
         n = len(np.asarray(observation["features"]))
+        check_info_batch(info, n)
         if len(self.agents) != n:
             self.agents = [self._make() for _ in range(n)]
         started = np.asarray(info.get("_assumed_camera", np.ones(n, bool)), bool).reshape(-1)
@@ -288,6 +304,9 @@ class RowByRowAgent:
             self.agents[i].reset(row_of(observation, i), row_of(info, i))
 
     def act(self, observation) -> np.ndarray:
+        n = len(np.asarray(observation["features"]))
+        if n != len(self.agents):
+            raise ValueError(f"reset on a batch of {len(self.agents)}, act got {n}: call reset(observation, info) first")
         return np.stack([np.asarray(a.act(row_of(observation, i)), np.float32) for i, a in enumerate(self.agents)])
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from vs_env.cameras import Camera
 
-__all__ = ["ASSUMED_KEYS", "EpisodeContext", "ContextStack", "split_infos"]
+__all__ = ["ASSUMED_KEYS", "EpisodeContext", "ContextStack", "split_infos", "info_batch_size", "check_info_batch"]
 
 #: Keys of the reset info an agent may read. ``ground_truth`` is deliberately absent.
 ASSUMED_KEYS = ("assumed_camera", "d_star_hat", "action_scale", "dt", "plan_duration", "on_plane")
@@ -127,6 +127,7 @@ def split_infos(info, n: int) -> list[dict | None]:
             f"a batch of {n} observations needs one reset info per sub-env: a vector env's dict of arrays "
             "or a list of dicts, not a single env's info"
         )
+    check_info_batch(info, n)
     out: list[dict | None] = []
     started = np.asarray(info.get("_assumed_camera", np.ones(n, bool)), bool).reshape(-1)
     for i in range(n):
@@ -135,6 +136,30 @@ def split_infos(info, n: int) -> list[dict | None]:
             continue
         out.append({k: info[k][i] for k in ASSUMED_KEYS if k in info})
     return out
+
+
+def info_batch_size(info) -> int | None:
+    """The number of sub-envs a reset info describes: a list's length, a vector env info's array length, else None.
+
+    A vector env's info (``assumed_camera`` an object array) has one row per sub-env in every
+    assumed entry and in the ``_assumed_camera`` mask; entries of differing lengths are refused.
+    """
+    if isinstance(info, (list, tuple)):
+        return len(info)
+    if not isinstance(info, dict) or not _looks_batched(info):
+        return None
+    sizes = {k: len(info[k]) for k in (*ASSUMED_KEYS, "_assumed_camera") if k in info and np.ndim(info[k]) > 0}
+    if len(set(sizes.values())) > 1:
+        raise ValueError(f"the vector reset info's entries have different lengths: {sizes}")
+    return sizes["assumed_camera"]
+
+
+def check_info_batch(info, n: int) -> None:
+    """Refuse a reset info that describes another number of sub-envs than the observation batch ``n``."""
+    m = info_batch_size(info)
+    if m is not None and m != n:
+        raise ValueError(f"the reset info is a vector env's info for {m} sub-envs, but the observation is a batch of {n} "
+                         "(a single env's observation counts as a batch of 1): pass the info of the same reset")
 
 
 def _looks_batched(info: dict) -> bool:

@@ -23,7 +23,7 @@ from benchmarks.run.metrics import COUNTS, METRICS
 from benchmarks.run.suites import Episode
 
 __all__ = ["COLUMNS", "EXACT_COLUMNS", "ID_COLUMNS", "PLAN_COLUMNS", "FAILED_RUNS", "DamagedResults", "load_rows", "read_rows",
-           "write_atomic", "csv_text", "canonical", "format_value"]
+           "write_atomic", "csv_text", "canonical", "format_value", "check_values", "MEASURED"]
 
 ID_COLUMNS = ("controller", "episode", "label", "seed")
 #: The reset info's plan feasibility (``info["plan_ok"]``, ``info["plan_feasibility"]``); empty/NaN when
@@ -46,6 +46,10 @@ class DamagedResults(ValueError):
 _ANY_SIGN = ("min_depth_m",)  # a point behind the camera has a negative depth
 _OPTIONAL_FLAGS = ("plan_ok", "plan_in_image", "plan_joints_ok")
 _TEXT = ("label", "error")
+#: Metrics every episode that stepped has measured (finite); ``path_length_ratio`` is NaN for a pure roll and
+#: ``convergence_time_s`` for an episode that did not succeed.
+MEASURED = ("final_error_px", "max_tracking_error_px", "mean_tracking_error_px", "path_length_m", "max_retreat_m",
+            "min_depth_m", "control_effort")
 _TERMINATION = re.compile(r"[a-z][a-z_]*\Z")
 _HINT = ("run the same command with --repair to keep the valid rows and re-run the others, "
          "or start a new folder with --out")
@@ -75,11 +79,26 @@ def _check_row(row: dict, eps: list[Episode], names) -> str | None:
     ep = eps[int(row["episode"])]
     if row["seed"] != str(ep.seed) or row["label"] != ep.label:
         return f"episode {ep.index} has seed {row['seed']} / label {row['label']!r}, but this suite's is {ep.seed} / {ep.label!r}"
+    return check_values(row)
+
+
+def check_values(row: dict) -> str | None:
+    """None if the row's values (as episodes.csv spells them) have their types, ranges and consistency, else what is wrong.
+
+    Types and ranges: ``success`` and the plan flags are true/false (flags may be empty), counts are
+    non-negative integers not above ``steps``, every other number parses and is non-negative (except
+    ``min_depth_m``), ``wall_s`` is finite. Consistency: ``success`` agrees with ``termination``; an episode
+    that stepped measured its metrics (:data:`MEASURED` finite), a successful one also its convergence time
+    (only it has one); only :data:`FAILED_RUNS` end before the first step, and they, and only they, carry an
+    error text. NaN stays legitimate where the metric is undefined: ``path_length_ratio`` of a pure roll,
+    the plan ratios of an env that does not report them, every metric of a run that never stepped.
+    """
     if row["success"] not in ("true", "false"):
         return f"success = {row['success']!r} is not true or false"
     if not _TERMINATION.match(row["termination"]):
         return f"termination = {row['termination']!r} is not a termination name"
-    if (row["success"] == "true") != (row["termination"] == "success"):
+    success = row["success"] == "true"
+    if success != (row["termination"] == "success"):
         return f"success = {row['success']} contradicts termination = {row['termination']}"
     for col in _OPTIONAL_FLAGS:
         if row[col] not in ("true", "false", ""):
@@ -87,12 +106,30 @@ def _check_row(row: dict, eps: list[Episode], names) -> str | None:
     for col in COUNTS:
         if not re.fullmatch(r"\d+", row[col]):
             return f"{col} = {row[col]!r} is not a count"
+    steps = int(row["steps"])
+    for col in COUNTS:
+        if int(row[col]) > steps:
+            return f"{col} = {row[col]} exceeds steps = {steps}"
     for col in COLUMNS:
         if col in ID_COLUMNS or col in COUNTS or col in _OPTIONAL_FLAGS or col in _TEXT or col in ("success", "termination"):
             continue
         bad = _parse_float(row[col], col, nonneg=col not in _ANY_SIGN, nan_ok=col != "wall_s")
         if bad:
             return bad
+    failed = row["termination"] in FAILED_RUNS
+    if steps == 0 and not failed:
+        return (f"steps = 0 with termination = {row['termination']}: only {' and '.join(FAILED_RUNS)} "
+                "end before the first step")
+    if failed != bool(row["error"]):
+        return (f"termination = {row['termination']} with error = {row['error']!r}: "
+                f"{' and '.join(FAILED_RUNS)}, and only they, record an error text")
+    if steps > 0:
+        for col in MEASURED + (("convergence_time_s",) if success else ()):
+            if math.isnan(float(row[col])):
+                return (f"{col} is NaN in a {'successful' if success else 'measured'} episode "
+                        f"({steps} steps): it measures every metric")
+    if not success and not math.isnan(float(row["convergence_time_s"])):
+        return f"convergence_time_s = {row['convergence_time_s']} in an episode that did not succeed"
     return None
 
 
@@ -152,7 +189,7 @@ def load_rows(path: str, eps: list[Episode], names, repair: bool = False) -> tup
         row = dict(zip(COLUMNS, fields))
         bad = _check_row(row, eps, names)
         if bad:
-            problems.append((line_no, bad))
+            problems.append((line_no, f"({row['controller']}, episode {row['episode']}) {bad}"))
             continue
         key = (row["controller"], int(row["episode"]))
         if key in first_line:
@@ -229,5 +266,14 @@ def csv_text(rows: list[dict]) -> str:
 
 
 def canonical(rows: list[dict]) -> list[dict]:
-    """Every value as episodes.csv spells it, so rows read back and rows just run compare equal."""
-    return [{c: format_value(r[c]) for c in COLUMNS} for r in rows]
+    """Every value as episodes.csv spells it, so rows read back and rows just run compare equal.
+
+    The rows a run is about to write are checked here (:func:`check_values`): a row that a
+    resume would refuse is never written.
+    """
+    out = [{c: format_value(r[c]) for c in COLUMNS} for r in rows]
+    for r in out:
+        bad = check_values(r)
+        if bad:
+            raise ValueError(f"refusing to write the row of ({r['controller']}, episode {r['episode']}) to episodes.csv: {bad}")
+    return out
