@@ -15,6 +15,8 @@ import os
 import sys
 import time
 
+from benchmarks.out_paths import writable_file
+
 __all__ = ["bench_main", "compare_main", "compare_folders", "perf_main", "train_main"]
 
 
@@ -26,18 +28,6 @@ class _Parser(argparse.ArgumentParser):
 def _fail(prog: str, msg: str):
     print(f"{prog}: error: {msg}", file=sys.stderr)
     raise SystemExit(2)
-
-
-def _writable_dir(path: str) -> str:
-    try:
-        os.makedirs(path, exist_ok=True)
-        probe = os.path.join(path, ".vs-bench-write-test")
-        with open(probe, "w") as f:
-            f.write("")
-        os.remove(probe)
-    except OSError as exc:
-        raise ValueError(f"cannot write to output folder {path!r}: {exc.strerror or exc}") from None
-    return path
 
 
 def _check_writable(path: str) -> str:
@@ -208,8 +198,10 @@ def _write_timing(out: str, rows, wall: float, figures_s, load0: float) -> None:
     doc = {"run_s": wall, "figures_s": figures_s, "episodes": len(rows), "cpus": os.cpu_count(),
            "load_1min_start": load0, "load_1min_end": os.getloadavg()[0],
            "agents": {n: {"episodes": episodes[n], "episode_s_sum": s} for n, s in per_agent.items()}}
+    from vs_env._json import dump_json
+
     with open(os.path.join(out, "timing.json"), "w") as f:
-        json.dump(doc, f, indent=2)
+        dump_json(doc, f, indent=2)
 
 
 def compare_main(argv=None):
@@ -273,15 +265,16 @@ def perf_main(argv=None):
                          f"(versions of constraints.txt) in {venv_dir()}; $VS_PANDA_PYTHON overrides it")
     a = ap.parse_args(argv)
     try:
-        _writable_dir(os.path.dirname(os.path.abspath(a.out)))
+        writable_file(a.out, "--out")  # before the measurements, which take minutes
     except ValueError as exc:
         _fail("vs-perf", str(exc))
     from benchmarks.perf.main import format_table, run_all
+    from vs_env._json import dump_json, dumps_json
 
     res = run_all(quick=a.quick, panda_venv=a.panda_venv)
     with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
-    print(json.dumps(res, indent=2))
+        dump_json(res, f, indent=2)
+    print(dumps_json(res, indent=2))
     print()
     print(format_table(res))
     print(f"\nwritten to {a.out}")

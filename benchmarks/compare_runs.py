@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import sys
 
 from benchmarks.run.results_file import EXACT_COLUMNS
+from vs_env._json import dump_json
 
 __all__ = ["load_episodes", "compare", "format_report", "main"]
 
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     print(format_report(res, a.run_a, a.run_b))
     if a.json:
         with open(a.json, "w") as f:
-            json.dump(res, f, indent=1, default=str)
+            dump_json(res, f, indent=1, default=str)
     if a.bitwise and not res.get("bit_identical"):
         return 1
     return 1 if a.exact and not res.get("exact_identical") else 0

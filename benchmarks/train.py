@@ -34,6 +34,8 @@ import time
 
 import numpy as np
 
+from benchmarks.out_paths import writable_folder
+
 __all__ = ["main", "make_env", "evaluate_policy_file", "EVAL_COLUMNS"]
 
 EVAL_COLUMNS = ("steps", "wall_s", "train_wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
@@ -354,6 +356,8 @@ def _train_seeds(a, argv) -> int:
         raise ValueError(f"--seeds takes distinct non-negative integers like 0,1,2,3,4, got {a.seeds!r}")
     base = _without(argv, ("--seeds", "--seed", "--out"))
     prefix = a.out.rstrip("/\\")
+    for seed in seeds:  # every seed's folder before the first seed trains
+        writable_folder(f"{prefix}_s{seed}", "--out folder")
     for seed in seeds:
         one = [*base, "--seed", str(seed), "--out", f"{prefix}_s{seed}"]
         print(f"vs-train --seeds: seed {seed} -> {prefix}_s{seed}", file=sys.stderr)
@@ -362,6 +366,7 @@ def _train_seeds(a, argv) -> int:
 
 
 def _train(a, argv, driver: str | None = None) -> int:
+    writable_folder(a.out, "--out folder")  # before the env is built and training starts
     arch, env_kwargs = _check(a)
     import torch
     from stable_baselines3 import PPO, SAC
@@ -538,8 +543,10 @@ def _train(a, argv, driver: str | None = None) -> int:
         "policy": os.path.basename(policy),
         "policy_bytes": os.path.getsize(policy),
     }
+    from vs_env._json import dump_json
+
     with open(os.path.join(a.out, "train_meta.json"), "w") as f:
-        json.dump(doc, f, indent=2)
+        dump_json(doc, f, indent=2)
     if len(history) > 1:
         _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"])
     print(f"policy {policy} ({doc['policy_bytes'] / 1e3:.0f} kB), {doc['steps']} steps in {train_wall:.0f} s; "

@@ -144,3 +144,77 @@ def test_row_by_row_agent_refuses_another_batch_size():
         agent.act(square4(3)[0])
     with pytest.raises(ValueError, match="reset on 4 points, act got 8"):  # each row's agent checks its own layout
         agent.act(plane8(2)[0])
+
+
+# -- policy files: a damaged description is named, not a bare JSONDecodeError or AttributeError -------------
+
+
+def _policy_zip(tmp_path, name: str, members: dict) -> str:
+    """A copy of the shipped ppo policy with some members replaced (None: removed)."""
+    import zipfile
+
+    src = shipped_policies()["ppo"]
+    dst = str(tmp_path / name)
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(dst, "w") as out:
+        for n in z.namelist():
+            if n not in members:
+                out.writestr(n, z.read(n))
+        for n, data in members.items():
+            if data is not None:
+                out.writestr(n, data)
+    return dst
+
+
+@pytest.mark.parametrize("members, words", [
+    ({"vs_env_policy.json": b"{not json"}, "member 'vs_env_policy.json' is not valid JSON"),
+    ({"vs_env_policy.json": b"\xff\xfe\x00"}, "member 'vs_env_policy.json' is not valid JSON"),
+    ({"vs_env_policy.json": b"[1, 2]"}, "member 'vs_env_policy.json' must be a JSON object, got list"),
+    ({"vs_env_policy.json": None, "data": b"[1, 2]"}, "member 'data' must be a JSON object, got list"),
+    ({"vs_env_policy.json": None, "data": b"{\"policy_class\": [1]"}, "member 'data' is not valid JSON"),
+])
+def test_a_damaged_policy_file_is_a_value_error_naming_the_file(tmp_path, members, words):
+    path = _policy_zip(tmp_path, "damaged.zip", members)
+    with pytest.raises(ValueError, match=f"policy file '{path}': its {words}".replace("[", r"\[").replace("(", r"\(")):
+        LearnedAgent(path)
+
+
+def test_vs_bench_names_the_damaged_policy_file_before_any_work(tmp_path, capsys):
+    from benchmarks.cli import bench_main
+
+    path = _policy_zip(tmp_path, "damaged.zip", {"vs_env_policy.json": None, "data": b"[1, 2]"})
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        bench_main(["--controllers", path, "--episodes", "1", "--backend", "serial", "--out", str(out), "--quiet",
+                    "--no-figures"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"policy file '{path}': its member 'data' must be a JSON object, got list" in err, err
+    assert "Traceback" not in err and not out.exists()
+
+
+# -- the planner's RANSAC threshold -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("threshold", [float("nan"), float("inf"), -1.0, 0.0, "2"])
+@pytest.mark.parametrize("camera", ["pinhole", "unified"])
+def test_a_bad_ransac_threshold_is_named(camera, threshold):
+    from vs_env.planning import plan_image_path
+
+    obs, info = episode("square4", camera)
+    x0, xs = obs["features"].reshape(-1, 2), obs["desired"].reshape(-1, 2)
+    cam = info["assumed_camera"]
+    plan_image_path(x0, xs, cam, ransac=True)  # the same images plan with the default threshold
+    with pytest.raises(ValueError, match="ransac_threshold_px must be a finite real number in \\(0, inf\\]"):
+        plan_image_path(x0, xs, cam, ransac=True, ransac_threshold_px=threshold)
+
+
+def test_the_geometry_estimators_name_a_bad_ransac_threshold():
+    from vs_env.geometry.epipolar import fundamental_matrix
+    from vs_env.geometry.homography import estimate_collineation
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 400, (10, 2))
+    with pytest.raises(ValueError, match="ransac_threshold_px"):
+        estimate_collineation(x, x + 1.0, ransac=True, ransac_threshold_px=float("nan"))
+    with pytest.raises(ValueError, match="ransac_threshold_px"):
+        fundamental_matrix(x, x + 1.0, ransac=True, ransac_threshold_px=float("nan"))

@@ -13,11 +13,12 @@ and the scalar ``robots.Arm`` (PyBullet kinematics, one configuration per call):
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
 import numpy as np
+
+from vs_env._json import dumps_json
 
 __all__ = ["perf_arm_model"]
 
@@ -87,4 +88,4 @@ def perf_arm_model(sizes=(1, 64, 1024), min_time: float = 0.3) -> dict:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    print(json.dumps(perf_arm_model(), indent=2))
+    print(dumps_json(perf_arm_model(), indent=2))

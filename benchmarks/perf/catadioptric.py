@@ -11,7 +11,6 @@ rebuild each line's conic, differentiating the points by central differences.
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -20,6 +19,7 @@ from benchmarks.perf.timing import best_time
 from vs_env.cameras import UnifiedCamera
 from vs_env.planning import catadioptric_scenes as scenes
 from vs_env.planning import plan_image_path
+from vs_env._json import dumps_json
 
 __all__ = ["run"]
 
@@ -80,4 +80,4 @@ def run(n_plane: int = 60, n_off: int = 40, n_conics: int = 20, n_instants: int 
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(dumps_json(run(), indent=2))

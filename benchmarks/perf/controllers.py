@@ -19,7 +19,6 @@ For every registered controller:
 
 from __future__ import annotations
 
-import json
 import time
 
 import gymnasium
@@ -27,6 +26,7 @@ import numpy as np
 
 import vs_env  # noqa: F401  (registers the ids)
 from controllers import CONTROLLERS, make_controller
+from vs_env._json import dumps_json
 
 #: Distinct seeded episodes the batch is tiled from (each with its own calibration and depth errors).
 DISTINCT_SCENES = 32
@@ -85,4 +85,4 @@ def run(n_calls: int = 2000, batch: int = 1024, batch_calls: int = 20, seed: int
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(dumps_json(run(), indent=2))

@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 
+from vs_env._json import dumps_json
+
 __all__ = ["steps_per_second", "perf_env", "panda_reach_steps_per_second"]
 
 
@@ -159,4 +161,4 @@ def perf_env(n_steps: int = 20000, n_rendered: int = 200, quick: bool = False, w
 
 
 if __name__ == "__main__":
-    print(json.dumps(perf_env(quick="--quick" in sys.argv, panda_venv="--panda-venv" in sys.argv), indent=2))
+    print(dumps_json(perf_env(quick="--quick" in sys.argv, panda_venv="--panda-venv" in sys.argv), indent=2))

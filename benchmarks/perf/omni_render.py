@@ -21,7 +21,6 @@ and the tables as Markdown. The camera is the env's default unified camera (640x
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -32,6 +31,7 @@ from vs_env.perception import SphereFeatureDetector, pixel_solid_angles
 from vs_env.sim.omni_rendering import OmniRenderer
 from vs_env.sim.rendering import render_camera
 from vs_env.sim.targets import make_target
+from vs_env._json import dump_json
 
 __all__ = ["run", "frame_times", "accuracy", "centroid_bias"]
 
@@ -198,7 +198,7 @@ def main(argv=None):
     res = run(quick=args.quick)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(res, f, indent=2)
+            dump_json(res, f, indent=2)
     print(markdown(res))
 
 

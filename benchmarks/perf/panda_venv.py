@@ -23,6 +23,8 @@ import subprocess
 import sys
 import venv
 
+from vs_env._json import dump_json
+
 __all__ = ["PANDA_GYM", "clean_env", "panda_python", "venv_dir"]
 
 PANDA_GYM = "panda-gym==3.0.7"  # the version vs-perf's published PandaReach-v3 figure was timed with
@@ -78,7 +80,7 @@ def _create(d: str, log) -> None:
     _run([py, "-c", "import panda_gym, gymnasium; gymnasium.make('PandaReach-v3').close()"])
     freeze = subprocess.run([py, "-m", "pip", "freeze"], capture_output=True, text=True, check=True, env=clean_env()).stdout.split()
     with open(os.path.join(d, _STAMP), "w") as f:
-        json.dump({"requirement": PANDA_GYM, "constraints_sha256": _constraints_sha(), "packages": freeze}, f, indent=1)
+        dump_json({"requirement": PANDA_GYM, "constraints_sha256": _constraints_sha(), "packages": freeze}, f, indent=1)
 
 
 def panda_python(create: bool = False, cache_home: str | None = None, log=None, creator=_create) -> tuple[str | None, str]:

@@ -9,7 +9,6 @@ project the (known!) 3D points, differentiating by central differences.
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -18,6 +17,7 @@ from benchmarks.perf.timing import best_time
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
 from vs_env.planning.scenes import random_scene
+from vs_env._json import dumps_json
 
 
 def run(n_plane: int = 60, n_off: int = 40, n_instants: int = 1000, seed: int = 0) -> dict:
@@ -60,4 +60,4 @@ def run(n_plane: int = 60, n_off: int = 40, n_instants: int = 1000, seed: int = 
 
 
 if __name__ == "__main__":
-    print(json.dumps(run(), indent=2))
+    print(dumps_json(run(), indent=2))

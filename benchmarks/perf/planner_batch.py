@@ -17,7 +17,6 @@ parabolic-mirror scenes (6 plane points, 4 off the plane).
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
@@ -29,6 +28,7 @@ from vs_env.planning.batch import plan_image_paths_batch
 from vs_env.planning.catadioptric_batch import plan_catadioptric_paths_batch
 
 from vs_env.planning.scenes import batch_images, random_K, random_scene
+from vs_env._json import dumps_json
 
 
 def _scenes(rng, batch, n_plane, n_off, K=None):
@@ -164,7 +164,7 @@ def main(argv=None) -> None:
         out["catadioptric"] = catadioptric()
     if not a.no_fallback_share:
         out["fallback"] = fallback_share()
-    print(json.dumps(out, indent=2))
+    print(dumps_json(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ poses, interleaved in the same run, since the machine is shared: the ratio is th
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -27,6 +26,7 @@ from vs_env.cameras import PinholeCamera, fov_intrinsics
 from vs_env.sim.planar_renderer import PlanarSceneRenderer
 from vs_env.sim.rendering import render_camera
 from vs_env.sim.targets import make_target
+from vs_env._json import dumps_json
 
 __all__ = ["run", "poses", "unified_camera"]
 
@@ -109,7 +109,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args(argv)
     res = run(quick=args.quick)
-    print(json.dumps(res, indent=2))
+    print(dumps_json(res, indent=2))
     print(markdown(res))
 
 

@@ -22,13 +22,14 @@ Speed is reported, never asserted: these machines are shared, so quote the ratio
 
 from __future__ import annotations
 
-import json
 import resource
 import subprocess
 import sys
 import time
 
 import numpy as np
+
+from vs_env._json import dumps_json
 
 __all__ = ["perf_vector"]
 
@@ -191,5 +192,5 @@ if __name__ == "__main__":
     env = sys.argv[sys.argv.index("--env") + 1] if "--env" in sys.argv else None
     also = sys.argv[sys.argv.index("--also-single") + 1] if "--also-single" in sys.argv else None
     res = perf_vector(quick="--quick" in sys.argv, env_id=env, ppo="--no-ppo" not in sys.argv, also_single=also)
-    print(json.dumps(res, indent=2))
+    print(dumps_json(res, indent=2))
     print(table(res))

@@ -30,6 +30,8 @@ import re
 
 import numpy as np
 
+from vs_env._json import dump_json
+
 __all__ = ["main", "discover_runs", "summarise"]
 
 SUITES = ("default", "large")
@@ -124,7 +126,7 @@ def main(argv=None) -> int:
                                                   for k in SUITES}
     record["summary"] = summarise(results)
     with open(os.path.join(a.runs, "summary.json"), "w") as f:
-        json.dump(record, f, indent=2)
+        dump_json(record, f, indent=2)
     md = _markdown(record)
     with open(os.path.join(a.runs, "summary.md"), "w") as f:
         f.write(md)
@@ -155,7 +157,7 @@ def _markdown(rec) -> str:
               "| algorithm | seeds | IQM | 95% interval | best seed (on `default`) |", "|---|---|---|---|---|"]
     for algo, s in rec["summary"].items():
         ci = s["iqm_ci"]
-        ci_txt = "n/a (one seed)" if ci[0] != ci[0] else f"[{pct(ci[0])}, {pct(ci[1])}]"
+        ci_txt = "n/a (one seed)" if ci[0] is None or ci[0] != ci[0] else f"[{pct(ci[0])}, {pct(ci[1])}]"
         lines.append(f"| {algo} | {len(s['seeds'])} | {pct(s['iqm'])} | {ci_txt} | {s['best_seed']} |")
     calib = [(run, e) for run, e in rec["runs"].items() if "versus_planned_ibvs" in e]
     if calib:

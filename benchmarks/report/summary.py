@@ -10,7 +10,6 @@ comparisons of every agent against a reference agent (``planned-ibvs``).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -20,6 +19,7 @@ import numpy as np
 
 from benchmarks.run.metrics import METRICS
 from benchmarks.report.stats import compare_paired, median_interval, wilson_interval
+from vs_env._json import dump_json
 
 __all__ = ["summarise", "write_summary", "markdown_table", "write_figures", "versions", "compare_agents",
            "comparison_table", "feasibility_table", "verdict_text", "representative_episodes", "controller_colour", "REFERENCE"]
@@ -263,7 +263,7 @@ def write_summary(out_dir: str, rows: list[dict], suite: str, env_id: str, seed:
     if extra:
         doc.update(extra)
     with open(os.path.join(out_dir, "summary.json"), "w") as f:
-        json.dump(doc, f, indent=2)
+        dump_json(doc, f, indent=2)
     label = f"{suite}@v{doc['suite_version']}" if "suite_version" in doc else suite
     with open(os.path.join(out_dir, "summary.md"), "w") as f:
         f.write(summary_markdown(summary, rows, label, env_id, seed) + "\n")

@@ -31,6 +31,7 @@ from benchmarks.run.results_file import DamagedResults, canonical, csv_text, loa
 from benchmarks.run.agents import ControllerSpec
 from benchmarks.run.suites import Episode, Suite, pinned_version
 from benchmarks.run.vector_backend import CHUNK as VECTOR_CHUNK
+from vs_env._json import dumps_json
 
 __all__ = ["run_benchmark", "run_task", "record_trajectories", "BACKENDS"]
 
@@ -171,7 +172,7 @@ def run_benchmark(
         "seed": seed, "episodes": len(eps), "controllers": [s.describe() for s in specs],
         "episode_seeds": [e.seed for e in eps],
     }
-    config = json.loads(json.dumps(config))
+    config = json.loads(dumps_json(config))
     cfg_path, csv_path = os.path.join(out_dir, "run.json"), os.path.join(out_dir, "episodes.csv")
     if os.path.exists(cfg_path):
         config = _merge_config(cfg_path, config, out_dir)
@@ -181,7 +182,7 @@ def run_benchmark(
         rows, notes = load_rows(csv_path, eps, names, repair)
 
     os.makedirs(out_dir, exist_ok=True)
-    write_atomic(cfg_path, json.dumps(config, indent=2) + "\n")
+    write_atomic(cfg_path, dumps_json(config, indent=2) + "\n")
     if notes:
         backup = _free_name(csv_path + ".damaged")
         os.replace(csv_path, backup)

@@ -12,7 +12,6 @@ points (t in [0.25, 0.75]) from the true-K plan.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
@@ -23,6 +22,7 @@ from benchmarks.report.stats import wilson_interval
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
 from vs_env.planning.scenes import random_scene
+from vs_env._json import dump_json
 
 #: (label, relative errors on fx, fy, cx, cy)
 CASES = [
@@ -123,7 +123,7 @@ def main(argv=None):
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "calibration_study.json"), "w") as f:
-            json.dump(res, f, indent=2)
+            dump_json(res, f, indent=2)
         with open(os.path.join(a.out, "calibration_study.md"), "w") as f:
             f.write(md + "\n")
 

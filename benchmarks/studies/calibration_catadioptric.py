@@ -19,13 +19,13 @@ projections along the true pose path:
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from vs_env.cameras import UnifiedCamera
 from vs_env.planning import catadioptric_scenes as scenes
 from vs_env.planning import plan_image_path
+from vs_env._json import dumps_json
 
 #: (label, relative error on fx and fy, error on cx and cy in pixels, error on xi)
 CASES = [
@@ -70,4 +70,4 @@ def run(n_scenes: int = 60, seed: int = 0) -> dict:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=60)
-    print(json.dumps(run(ap.parse_args().scenes), indent=2))
+    print(dumps_json(run(ap.parse_args().scenes), indent=2))

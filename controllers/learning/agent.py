@@ -44,6 +44,7 @@ from controllers.base import Agent
 from controllers.learning.actions import ERROR_SCALE_PX, check_action, check_decision_every, check_error_scale, scale_action
 from controllers.learning.policy_input import PREPROCESSING, PREPROCESSINGS, policy_matrix
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
+from vs_env._json import dumps_json
 
 __all__ = ["LearnedAgent", "shipped_policies", "read_policy_meta", "write_policy_meta", "META_MEMBER", "POLICY_DIR"]
 
@@ -72,7 +73,7 @@ def write_policy_meta(path: str, meta: dict) -> None:
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
         for n, data in members.items():
             z.writestr(n, data)
-        z.writestr(META_MEMBER, json.dumps(meta, indent=2, sort_keys=True))
+        z.writestr(META_MEMBER, dumps_json(meta, indent=2, sort_keys=True))
 
 
 def read_policy_meta(path: str) -> dict:
@@ -83,14 +84,14 @@ def read_policy_meta(path: str) -> dict:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
             if META_MEMBER in names:
-                meta = json.loads(z.read(META_MEMBER))
+                meta = _json_member(z, META_MEMBER, path)
             elif "data" in names:
-                data = json.loads(z.read("data"))
-                module = str(data.get("policy_class", {}).get("__module__", ""))
+                policy_class = _json_member(z, "data", path).get("policy_class", {})
+                module = str(policy_class.get("__module__", "") if isinstance(policy_class, dict) else "")
                 meta = {"algo": "SAC" if ".sac." in module else "PPO", "preprocessing": "none", "residual": None}
             else:
                 raise ValueError(f"{path!r} is a zip but not a stable-baselines3 policy (no 'data' member)")
-    except zipfile.BadZipFile:
+    except (zipfile.BadZipFile, EOFError):
         raise ValueError(f"{path!r} is not a stable-baselines3 policy zip") from None
     algo = str(meta.get("algo", "")).upper()
     if algo not in ALGOS:
@@ -111,6 +112,18 @@ def read_policy_meta(path: str) -> dict:
     if meta["action"] == "error-scaled":  # files written before the scale was a setting used ERROR_SCALE_PX
         meta["error_scale_px"] = check_error_scale(meta.get("error_scale_px", ERROR_SCALE_PX))
     return meta
+
+
+def _json_member(z: zipfile.ZipFile, member: str, path: str) -> dict:
+    """The zip member ``member`` as a JSON object; ValueError naming the file and the member otherwise."""
+    try:
+        doc = json.loads(z.read(member).decode("utf-8"))
+    except (ValueError, zipfile.BadZipFile, OSError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ValueError(f"policy file {path!r}: its member {member!r} is not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"policy file {path!r}: its member {member!r} must be a JSON object, "
+                         f"got {type(doc).__name__}")
+    return doc
 
 
 class LearnedAgent(Agent):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vs_env._checks import as_points
+from vs_env._checks import as_float, as_points
 from vs_env.geometry.decomposition import parallax_coefficients
 from vs_env.geometry.homography import check_not_degenerate, conditioning_transform
 from vs_env.geometry.projective import homogeneous
@@ -38,6 +38,7 @@ def fundamental_matrix(x_star, x, ransac: bool = False, ransac_threshold_px: flo
     ``ransac=True`` first selects inliers with ``cv2.findFundamentalMat(FM_RANSAC)``.
     Returns ``(F, inliers)`` with F of unit Frobenius norm.
     """
+    ransac_threshold_px = as_float(ransac_threshold_px, "ransac_threshold_px", lo=0.0, lo_open=True)
     x_star = as_points(x_star, 2, "desired points", min_count=8)
     x = as_points(x, 2, "current points", min_count=8)
     if x_star.shape != x.shape:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vs_env._checks import as_matrix, as_points
+from vs_env._checks import as_float, as_matrix, as_points
 from vs_env.geometry.projective import homogeneous
 from vs_env.geometry.se3 import skew
 
@@ -225,6 +225,7 @@ def estimate_collineation(
     G : (3, 3), unit Frobenius norm, arbitrary sign (normalise it before use).
     inliers : (N,) bool mask of the points used.
     """
+    ransac_threshold_px = as_float(ransac_threshold_px, "ransac_threshold_px", lo=0.0, lo_open=True)
     have_points = x_star is not None and len(np.asarray(x_star)) > 0
     have_lines = lines_star is not None and len(np.asarray(lines_star)) > 0
     if have_points:

@@ -29,7 +29,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vs_env._checks import as_points
+from vs_env._checks import as_float, as_points
 from vs_env.cameras import FOV_EPS, Camera, UnifiedCamera
 from vs_env.geometry.decomposition import (
     Decomposition,
@@ -141,6 +141,7 @@ def _ransac_inliers(cam, Xs_star, Xs, x, threshold_px, seed):
 
 
 def _estimate_sphere_homography(cam, Xs_star, Xs, x, h_star, h, ransac, threshold_px, seed):
+    threshold_px = as_float(threshold_px, "ransac_threshold_px", lo=0.0, lo_open=True)
     """(H unit Frobenius, point inlier mask) from sphere points and line normals."""
     inliers = np.ones(len(x), dtype=bool)
     if ransac and len(x) >= 4:

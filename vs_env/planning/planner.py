@@ -8,6 +8,7 @@ central catadioptric cameras (with line conics) to
 
 from __future__ import annotations
 
+from vs_env._checks import as_float
 from vs_env.cameras import Camera
 from vs_env.planning.catadioptric import plan_catadioptric_path
 from vs_env.planning.common import MOTIONS, PlanningError, check_plan_inputs
@@ -69,6 +70,7 @@ def plan_image_path(
     ``collineation``, ``camera_path`` (and ``lines`` / ``conics``).
     """
     x0, xs, on_plane = check_plan_inputs(camera, initial, desired, on_plane, motion, timing)
+    ransac_threshold_px = as_float(ransac_threshold_px, "ransac_threshold_px", lo=0.0, lo_open=True)
     common = dict(ransac=ransac, ransac_threshold_px=ransac_threshold_px, normal_hint=normal_hint)
     if getattr(camera, "xi", 0.0) != 0.0 or initial_conics is not None or desired_conics is not None:
         return plan_catadioptric_path(

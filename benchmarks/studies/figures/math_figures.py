@@ -24,7 +24,6 @@ their output.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import matplotlib
@@ -36,6 +35,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from vs_env.cameras import PinholeCamera, UnifiedCamera, intrinsics  # noqa: E402
 from vs_env.planning import plan_image_path  # noqa: E402
+from vs_env._json import dumps_json  # noqa: E402
 
 W, H = 640, 480
 #: The wrong K-hat of the figure: the calibration study's "+50% / -50% on the two axes".
@@ -373,7 +373,7 @@ def main(argv=None):
     if not a.checks_only:
         res["prop3_khat"] = fig_prop3_khat(sc, os.path.join(a.out_dir, "math_prop3_khat.png"))
         res["unified_model"] = fig_unified_model(os.path.join(a.out_dir, "math_unified_model.png"))
-    print(json.dumps(res, indent=2))
+    print(dumps_json(res, indent=2))
 
 
 if __name__ == "__main__":

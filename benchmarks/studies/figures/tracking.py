@@ -19,7 +19,6 @@ miscalibrated run has not settled below 0.5 px when the episode ends.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import gymnasium
@@ -32,6 +31,7 @@ import numpy as np  # noqa: E402
 import vs_env  # noqa: F401,E402  (registers the ids)
 from controllers import make_controller  # noqa: E402
 from vs_env.geometry import exp_so3, inverse_pose, make_pose  # noqa: E402
+from vs_env._json import dumps_json  # noqa: E402
 
 ROLL_DEG = 170.0
 GAIN = 4.0
@@ -173,7 +173,7 @@ def main(argv=None) -> dict:
         }
         for label, r in results
     }
-    print(json.dumps({"figure": args.out, "cases": summary}, indent=2))
+    print(dumps_json({"figure": args.out, "cases": summary}, indent=2))
     return summary
 
 
