@@ -13,7 +13,6 @@ Output paths: vs-train and vs-perf refuse an ``--out`` they cannot write before 
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -24,9 +23,10 @@ import numpy as np
 import pytest
 
 from benchmarks.run.agents import resolve_controllers
-from benchmarks.run.results_file import COLUMNS, DamagedResults, canonical, read_rows
+from benchmarks.run.results_file import DamagedResults, canonical, read_rows
 from benchmarks.run.runner import run_benchmark
 from benchmarks.run.suites import Suite
+from test_runner_resume import _key, _set_field  # one way to damage a field, one way to compare rows
 
 SMALL = Suite(
     "test-validation", 1, "vs_env/FreeCamera-v2", "test",
@@ -51,28 +51,15 @@ def good(tmp_path_factory):
 
 
 @pytest.fixture
-def run_dir(good, tmp_path):
-    d = tmp_path / "run"
-    shutil.copytree(good, d)
-    return d
+def run_dir(good, tmp_path):  # a copy of the good run, to damage
+    shutil.copytree(good, tmp_path / "run")
+    return tmp_path / "run"
 
 
 def _line_of(d, success: bool) -> int:
     """The 1-based line number of the first successful (or failed) row."""
     rows = read_rows(str(d / "episodes.csv"))
     return 2 + next(i for i, r in enumerate(rows) if (r["success"] == "true") == success)
-
-
-def _set_field(d, line_no, col, value):
-    lines = (d / "episodes.csv").read_text().splitlines(keepends=True)
-    fields = next(csv.reader([lines[line_no - 1]]))
-    fields[COLUMNS.index(col)] = value
-    lines[line_no - 1] = ",".join(fields) + "\n"
-    (d / "episodes.csv").write_text("".join(lines))
-
-
-def _key(rows):
-    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
 def test_a_resumed_success_row_with_a_nan_final_error_is_refused_naming_the_row_and_column(run_dir, good):
