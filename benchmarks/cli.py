@@ -15,7 +15,7 @@ import os
 import sys
 import time
 
-from benchmarks.out_paths import writable_file
+from benchmarks.out_paths import check_writable_file, check_writable_folder
 
 __all__ = ["bench_main", "compare_main", "compare_folders", "perf_main", "train_main"]
 
@@ -28,22 +28,6 @@ class _Parser(argparse.ArgumentParser):
 def _fail(prog: str, msg: str):
     print(f"{prog}: error: {msg}", file=sys.stderr)
     raise SystemExit(2)
-
-
-def _check_writable(path: str) -> str:
-    """Check that ``path`` is (or can be created as) a writable folder, creating nothing."""
-    p = os.path.abspath(path)
-    probe = p
-    while not os.path.exists(probe):
-        parent = os.path.dirname(probe)
-        if parent == probe:
-            break
-        probe = parent
-    if not os.path.isdir(probe):
-        raise ValueError(f"cannot write to output folder {path!r}: {probe!r} is not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ValueError(f"cannot write to output folder {path!r}: permission denied on {probe!r}")
-    return path
 
 
 def _set_items(items) -> dict:
@@ -154,7 +138,7 @@ def _bench(a):
     raw = _set_items(a.set)
     specs = resolve_controllers(a.controllers.split(","))
     params = _typed_params(specs, raw)
-    _check_writable(a.out)
+    check_writable_folder(a.out)
     env_id = a.env or suite.env_id
     load0 = os.getloadavg()[0]
     try:
@@ -265,7 +249,7 @@ def perf_main(argv=None):
                          f"(versions of constraints.txt) in {venv_dir()}; $VS_PANDA_PYTHON overrides it")
     a = ap.parse_args(argv)
     try:
-        writable_file(a.out, "--out")  # before the measurements, which take minutes
+        check_writable_file(a.out, "--out")  # before the measurements, which take minutes
     except ValueError as exc:
         _fail("vs-perf", str(exc))
     from benchmarks.perf.main import format_table, run_all

@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from benchmarks.out_paths import writable_folder
+from benchmarks.out_paths import check_writable_folder
 
 __all__ = ["main", "make_env", "evaluate_policy_file", "EVAL_COLUMNS"]
 
@@ -357,7 +357,7 @@ def _train_seeds(a, argv) -> int:
     base = _without(argv, ("--seeds", "--seed", "--out"))
     prefix = a.out.rstrip("/\\")
     for seed in seeds:  # every seed's folder before the first seed trains
-        writable_folder(f"{prefix}_s{seed}", "--out folder")
+        check_writable_folder(f"{prefix}_s{seed}", "--out folder")
     for seed in seeds:
         one = [*base, "--seed", str(seed), "--out", f"{prefix}_s{seed}"]
         print(f"vs-train --seeds: seed {seed} -> {prefix}_s{seed}", file=sys.stderr)
@@ -366,7 +366,7 @@ def _train_seeds(a, argv) -> int:
 
 
 def _train(a, argv, driver: str | None = None) -> int:
-    writable_folder(a.out, "--out folder")  # before the env is built and training starts
+    check_writable_folder(a.out, "--out folder")  # before the env is built and training starts
     arch, env_kwargs = _check(a)
     import torch
     from stable_baselines3 import PPO, SAC

@@ -193,8 +193,8 @@ def _no_work(*args, **kwargs):
 def _bad_outs(tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
-    return {"a file": (str(a_file), "Not a directory|File exists|not a folder"),
-            "under a file": (str(a_file / "sub"), "Not a directory")}
+    return {"a file": (str(a_file), "it is a file"),
+            "under a file": (str(a_file / "sub"), f"{str(a_file)!r} is a file, not a folder")}
 
 
 @pytest.mark.parametrize("case", ["a file", "under a file"])
@@ -207,8 +207,8 @@ def test_vs_train_refuses_an_unusable_out_before_training(tmp_path, monkeypatch,
         train.main(["--steps", "1", "--out", out])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert f"cannot write to --out folder {out!r}" in err, err
-    assert any(w in err for w in words.split("|")), err
+    assert f"cannot write to --out folder {out!r}: {words}" in err, err
+    assert not os.path.exists(os.path.join(out, "")), "the check creates nothing"
 
 
 def test_vs_train_seeds_checks_every_seed_folder_first(tmp_path, monkeypatch, capsys):
