@@ -30,12 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vs_env.envs.task import Task, max_sq_distances
+from vs_env.envs.task import NAMES, Task, max_sq_distances
 from vs_env.perception.sensors import project_columns
 from vs_env.sim.kinematics import ARRAY_OPS, FLOAT_OPS, inverse_pose_columns, pose_columns, pose_from_columns
 from vs_env.sim.targets import camera_housing_hits_board, camera_housing_hits_board_batch
 
-__all__ = ["EpisodeState", "ServoCore", "ground_truth"]
+__all__ = ["EpisodeState", "ServoCore", "ground_truth", "check_action", "episode_end"]
 
 
 @dataclass(slots=True)
@@ -70,6 +70,44 @@ class EpisodeState:
         return cls(np.zeros(lead + (N, 2)), np.ones(lead + (N,), bool), np.zeros(lead + (N,)),
                    None if line_shape is None else np.zeros(lead + line_shape), np.zeros(lead, np.int64),
                    np.zeros(lead, np.int64), np.zeros(lead, np.int64), np.zeros(lead), np.zeros(lead))
+
+
+def check_action(action, shape: tuple, name: str = "action") -> np.ndarray:
+    """``action`` as a float64 array of ``shape``, finite; anything else is a ValueError naming ``name``.
+
+    Refused rather than coerced: text (numpy would parse ``"0.5"``), complex numbers (numpy would drop
+    the imaginary part), booleans, objects and ragged nests, a wrong shape, NaN or inf. Values outside
+    [-1, 1] are accepted and clipped by the step (:meth:`ServoCore.twist`), as the ``Box`` documents.
+    """
+    what = f"{name} must be a finite real array of shape {shape} (the normalised twist [v; w], clipped to [-1, 1])"
+    if isinstance(action, (str, bytes, dict)) or action is None:
+        raise ValueError(f"{what}, got {type(action).__name__} {action!r:.60}")
+    try:
+        a = np.asarray(action)
+    except (TypeError, ValueError, OverflowError) as exc:  # ragged nests
+        raise ValueError(f"{what}, got {type(action).__name__}: {exc}") from None
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{what}, got an array of dtype {a.dtype} ({type(action).__name__})")
+    if a.shape != shape:
+        raise ValueError(f"{what}, got shape {a.shape}")
+    a = a.astype(np.float64, copy=False)
+    if not np.isfinite(a).all():
+        bad = np.flatnonzero(~np.isfinite(a).reshape(-1, shape[-1]).all(axis=1)).tolist() if a.ndim > 1 else None
+        where = f" (rows {bad})" if bad is not None else ""
+        raise ValueError(f"{name} has NaN or inf values{where}: {a.tolist()!s:.200}; it must be finite (it is clipped to [-1, 1])")
+    return a
+
+
+def episode_end(state: "EpisodeState", tables) -> str | None:
+    """Why one row's episode has ended (``"terminated: success"``, ``"truncated: ..."``), or None while it runs.
+
+    The state says it: a termination code, or the step count at the time limit (the rule of :meth:`ServoCore.step`).
+    """
+    if state.code:
+        return f"terminated: {NAMES[int(state.code)]}"
+    if state.k >= tables.max_steps:
+        return f"truncated: the time limit of {int(tables.max_steps)} steps"
+    return None
 
 
 def _row(a, b):

@@ -29,7 +29,15 @@ measures, and asks the task. The observation keys are documented in
 
 Action: ``Box(-1, 1, (6,))``; the camera twist ``[v; w]`` (camera frame) is
 ``clip(action, -1, 1) * action_scale`` with ``action_scale = [v_max]*3 + [w_max]*3``
-(defaults 0.25 m/s, 1.5 rad/s). NaN or inf actions raise ``ValueError``.
+(defaults 0.25 m/s, 1.5 rad/s). An action that is not six finite real numbers (text, complex,
+booleans, another shape, NaN or inf) raises ``ValueError`` naming ``action``
+(:func:`vs_env.envs.core.check_action`).
+
+Episodes end: after a step returns ``terminated`` or ``truncated`` (the time limit is the env's own,
+``max_episode_steps``/``time_limit``), ``step`` raises ``gymnasium.error.ResetNeeded`` (as
+``OrderEnforcing`` does before the first reset) until ``reset``, so an ending reward is never
+repeated. ``gymnasium.make(id, max_episode_steps=n)`` adds gymnasium's own ``TimeLimit`` on top,
+which the env does not see: after its truncation it reports ``truncated`` at every further step.
 
 The keyword settings are the fields of :class:`~vs_env.envs.config.EnvConfig` (documented there); the
 registered ids set ``robot``, ``camera`` and, for ``-v1``, ``reward``, ``reward_scale`` and ``plan_failure``.
@@ -37,14 +45,13 @@ registered ids set ``robot``, ``camera`` and, for ``-v1``, ``reward``, ``reward_
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from vs_env.envs.config import ARM_TARGET_POSITION, EnvConfig, make_camera, target_pose
-from vs_env.envs.core import EpisodeState, ServoCore
+from vs_env.envs.core import EpisodeState, ServoCore, check_action, episode_end
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, reset_info
 from vs_env.envs.observation import MAX_DEPTH, ObservationLayout
 from vs_env.envs.reference import Reference
@@ -164,14 +171,13 @@ class VisualServoEnv(gym.Env):
 
     def step(self, action):
         if self.state is None:
-            raise RuntimeError("call reset() before step()" if not self._closed else "the env is closed")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (6,):
-            raise ValueError(f"action must have shape (6,) (the normalised twist [v; w]), got {np.shape(action)}")
-        a = a.tolist()
-        for x in a:  # six plain floats are cheaper to check one by one than through numpy
-            if not math.isfinite(x):
-                raise ValueError(f"action has NaN or inf values: {a}; it must be finite (it is clipped to [-1, 1])")
+            if self._closed:
+                raise RuntimeError("the env is closed")
+            raise ResetNeeded("call reset() before step()")
+        ended = episode_end(self.state, self.tables)
+        if ended:  # stepping on would repeat the ending reward (a success bonus farmed step after step)
+            raise ResetNeeded(f"the episode has ended ({ended}); call reset() first")
+        a = check_action(action, (6,)).tolist()
         robot_code = CODES[self.robot.apply_twist(self.core.twist(a, FLOAT_OPS), self.dt)]
         wMc = self.robot.wMc
         rendered = self.sensor.detect(wMc) if self.sensor.rendered else None

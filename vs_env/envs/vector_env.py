@@ -49,8 +49,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from vs_env._checks import as_seed
 from vs_env.envs.config import EnvConfig, make_camera, target_pose
-from vs_env.envs.core import EpisodeState, ServoCore
+from vs_env.envs.core import EpisodeState, ServoCore, check_action
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, batch_infos, reset_info
 from vs_env.envs.observation import ObservationLayout
 from vs_env.envs.scenarios import ScenarioSampler
@@ -166,11 +167,9 @@ class VisualServoVectorEnv(VectorEnv):
         else:
             per_env = [opts] * B
         if seed is not None:
-            seeds = [seed + i for i in range(B)] if isinstance(seed, (int, np.integer)) else list(seed)
-            if len(seeds) != B:
-                raise ValueError(f"seed must be an int or num_envs = {B} ints, got {len(seeds)}")
+            seeds = self._seeds(seed)
             for i in np.flatnonzero(mask):
-                self._rngs[i], _ = seeding.np_random(int(seeds[i]))
+                self._rngs[i], _ = seeding.np_random(seeds[i])
         for i in np.flatnonzero(mask):
             if self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random()
@@ -180,6 +179,16 @@ class VisualServoVectorEnv(VectorEnv):
         self._started = True
         self._autoreset[mask] = False
         return self._observe(), self._reset_infos(mask)
+
+    def _seeds(self, seed) -> list:
+        """One seed per sub-env: ``seed + i`` from one integer, or num_envs integers (each in [0, 2**32))."""
+        B = self.num_envs
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != B:
+                raise ValueError(f"seed must be an integer or num_envs = {B} integers, got {len(seed)} values")
+            return [as_seed(x, f"seed[{i}]") for i, x in enumerate(seed)]
+        first = as_seed(seed)
+        return [as_seed(first + i, f"seed + {i} (sub-env {i})") for i in range(B)]
 
     def _reset_rows(self, mask, options) -> None:
         """New episodes for the rows of ``mask`` (:meth:`EpisodeMaker.make`), then their state."""
@@ -209,13 +218,8 @@ class VisualServoVectorEnv(VectorEnv):
     def step(self, actions):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=np.float64)
         B = self.num_envs
-        if a.shape != (B, 6):
-            raise ValueError(f"actions must have shape (num_envs, 6) = ({B}, 6), got {np.shape(actions)}")
-        if not np.all(np.isfinite(a)):
-            rows = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
-            raise ValueError(f"actions of sub-envs {rows} have NaN or inf values; they must be finite (they are clipped to [-1, 1])")
+        a = check_action(actions, (B, 6), "actions")  # rows: the sub-envs
         restart = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
         # With autoreset disabled, an ended sub-env stays where it ended until reset (options["reset_mask"]).
         live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)

@@ -253,10 +253,19 @@ class Arm(Robot):
         self.set_joints(state["q0"])
 
     def snapshot(self):
-        return {"wMc": self.wMc.copy(), "q": self.q.copy()}
+        """The joints, and with ``control="dynamic"`` PyBullet's state of every movable joint (angle and
+        velocity, the fingers too): the motors integrate from the velocities, so angles alone drift."""
+        snap = {"wMc": self.wMc.copy(), "q": self.q.copy()}
+        if self.control == "dynamic":
+            snap["joint_states"] = [tuple(s[:2]) for s in self._joint_states(self.uid, self.movable)]
+        return snap
 
     def restore(self, snap):
         self.set_joints(snap["q"])
+        for j, (angle, rate) in zip(self.movable, snap.get("joint_states", ())):
+            self.sim.client.resetJointState(self.uid, j, angle, rate)
+        if "joint_states" in snap:
+            self._update_pose()
 
     def truth(self):
         return {"q": self.q.copy()}
