@@ -165,3 +165,32 @@ def test_pickling_the_dynamic_arm_mid_episode_keeps_its_joint_velocities(env_id,
                 break
     finally:
         env.close(), twin.close()
+
+
+# -- SB3's env_method("reset") on the vector adapter --------------------------------------------------
+
+def test_sb3_env_method_reset_restarts_each_indexed_sub_env_once_as_dummy_vec_env_does():
+    """Before: the whole batch was reset once per index. Oracle: SB3's DummyVecEnv over single envs (sub-env i
+    of the vector env is the single env reset with seed + i), to the float32 rounding of the observation."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    B = 3
+    venv = vs_env.make_sb3_vec_env(FREE, B, seed=10)
+    dummy = DummyVecEnv([lambda: gym.make(FREE) for _ in range(B)])
+    dummy.seed(10)
+    venv.reset(), dummy.reset()
+    kept = venv.venv.state.s[1].copy()
+    for call in ({"indices": [0, 2]}, {"indices": 2, "seed": 7}):
+        ours, theirs = venv.env_method("reset", **call), dummy.env_method("reset", **call)
+        assert len(ours) == len(theirs) == len(venv._indices(call["indices"]))
+        for (o, info), (o_d, info_d) in zip(ours, theirs):
+            for key in o_d:
+                scale = max(1.0, float(np.abs(o_d[key]).max()))
+                np.testing.assert_allclose(o[key], o_d[key], rtol=0, atol=np.finfo(np.float32).eps * scale)
+            assert info["plan_duration"] == info_d["plan_duration"]
+        assert np.array_equal(venv.venv.state.s[1], kept)  # sub-env 1 was not touched
+    assert venv.reset_infos[2]["plan_duration"] == ours[0][1]["plan_duration"]  # SB3's view of sub-env 2 refreshed
+    # Another method: called once on the shared vector env, that one answer given to every index.
+    first, second = venv.env_method("_observe", indices=[0, 1])
+    assert first is second
+    venv.close(), dummy.close()

@@ -47,8 +47,17 @@ class NativeVecEnv(VecEnv):
         raise ValueError(f"the sub-envs of a native vector env share their settings; cannot set {attr_name!r} per index")
 
     def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
-        method = getattr(self.venv, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+        """A method of the sub-envs. They are one object, so a method is called ONCE and its answer given to
+        every index (not once per index); ``"reset"`` restarts exactly the indexed sub-envs, once each
+        (:meth:`_reset_indices`, which a subclass that restarts rows provides; otherwise it is refused)."""
+        rows = self._indices(indices)
+        if method_name == "reset":
+            if not hasattr(self, "_reset_indices"):
+                raise ValueError(f"{type(self).__name__} cannot reset single sub-envs through env_method('reset'); "
+                                 "call reset() to restart the whole batch")
+            return self._reset_indices(rows, *method_args, **method_kwargs)
+        value = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [value for _ in rows]
 
     def env_is_wrapped(self, wrapper_class, indices=None):
         return [False for _ in self._indices(indices)]
@@ -69,13 +78,26 @@ class SB3VectorEnv(NativeVecEnv):
 
     def reset(self):
         seeds = getattr(self, "_seeds", [None] * self.num_envs)
-        seed = None if seeds[0] is None else [int(s) for s in seeds]
+        seed = None if seeds[0] is None else list(seeds)  # checked by the vector env (integers, not rounded)
         options = getattr(self, "_options", [{}] * self.num_envs)
         obs, info = self.venv.reset(seed=seed, options={"episodes": [dict(o or {}) for o in options]})
         self._reset_seeds()
         self._reset_options()
         self._store_reset_infos(info, np.ones(self.num_envs, bool))
         return obs
+
+    def _reset_indices(self, rows, seed=None, options=None) -> list:
+        """``env_method("reset", indices=rows, seed=..., options=...)``: one masked reset of the vector env that
+        restarts each of ``rows`` once, as SB3's ``DummyVecEnv`` calls each sub-env's ``reset(seed, options)``
+        (every indexed sub-env gets the same ``seed`` and ``options``). Returns ``[(obs_i, info_i), ...]``; the
+        observation SB3 holds from its last ``step``/``reset`` is the caller's to replace, as with ``DummyVecEnv``."""
+        mask = np.zeros(self.num_envs, bool)
+        mask[rows] = True
+        seeds = None if seed is None else [seed if m else None for m in mask]
+        obs, info = self.venv.reset(seed=seeds, options={"reset_mask": mask,
+                                                         "episodes": [dict(options or {})] * self.num_envs})
+        self._store_reset_infos(info, mask)
+        return [({k: v[i] for k, v in obs.items()}, dict(self.reset_infos[i])) for i in rows]
 
     def _store_reset_infos(self, info, mask) -> None:
         from vs_env.envs.episodes import RESET_KEYS
@@ -103,19 +125,35 @@ class SB3VectorEnv(NativeVecEnv):
         self.venv.close()
 
 
+#: What make_sb3_vec_env fixes for SB3 (a caller may repeat these values, and is refused any other).
+_FIXED = {"autoreset_mode": "same_step", "vectorization_mode": "vector_entry_point"}
+
+
 def make_sb3_vec_env(env_id: str, num_envs: int, seed: int | None = None, **env_kwargs) -> SB3VectorEnv:
     """A stable-baselines3 ``VecEnv`` over ``num_envs`` sub-envs of ``env_id``'s native vector env.
 
-    Sub-env i is seeded with ``seed + i`` at the first reset (as SB3's ``VecEnv.seed`` does).
+    Sub-env i is seeded with ``seed + i`` at the first reset (as SB3's ``VecEnv.seed`` does); ``seed`` is an
+    integer in [0, 2**32). ``autoreset_mode`` and ``vectorization_mode`` are fixed to SB3's convention
+    (``"same_step"``, ``"vector_entry_point"``): passing those values is accepted, any other is refused.
+    ``ground_truth`` (default False) is passed on, though SB3's infos never carry it.
     """
     import gymnasium as gym
 
     import vs_env
+    from vs_env._checks import as_seed
 
     if env_id not in vs_env.VECTOR_ENV_IDS:
         raise ValueError(f"{env_id!r} has no native vector env; valid: {', '.join(vs_env.VECTOR_ENV_IDS)}")
-    venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", autoreset_mode="same_step",
-                        ground_truth=False, **env_kwargs)
+    for name, value in _FIXED.items():
+        given = env_kwargs.pop(name, value)
+        if given != value:
+            raise ValueError(f"make_sb3_vec_env runs the vector env with {name}={value!r} (stable-baselines3's "
+                             f"convention), got {name}={given!r}; for another {name} use "
+                             "gymnasium.make_vec(env_id, vectorization_mode='vector_entry_point', ...)")
+    if seed is not None:
+        seed = as_seed(seed)
+    env_kwargs.setdefault("ground_truth", False)
+    venv = gym.make_vec(env_id, num_envs=num_envs, **_FIXED, **env_kwargs)
     out = SB3VectorEnv(venv)
     if seed is not None:
         out.seed(seed)

@@ -38,7 +38,10 @@ benchmark's vector backend runs one episode per sub-env that way.
 
 Per-sub-env reset options: ``reset(options=...)`` takes one dict for every sub-env, or
 ``{"episodes": [dict, ...]}`` with one dict per sub-env, and ``"reset_mask"`` (B,) to reset
-only some sub-envs. An autoreset takes no options.
+only some sub-envs. An autoreset takes no options. ``seed`` is an integer in [0, 2**32) (sub-env i
+gets ``seed + i``) or num_envs of them (``None`` for a sub-env that goes on with its generator); a
+float is refused, not rounded. Actions are checked as the single env's
+(:func:`vs_env.envs.core.check_action`, shape ``(num_envs, 6)``): a ValueError naming ``actions``.
 """
 
 from __future__ import annotations
@@ -169,7 +172,8 @@ class VisualServoVectorEnv(VectorEnv):
         if seed is not None:
             seeds = self._seeds(seed)
             for i in np.flatnonzero(mask):
-                self._rngs[i], _ = seeding.np_random(seeds[i])
+                if seeds[i] is not None:
+                    self._rngs[i], _ = seeding.np_random(seeds[i])
         for i in np.flatnonzero(mask):
             if self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random()
@@ -181,12 +185,13 @@ class VisualServoVectorEnv(VectorEnv):
         return self._observe(), self._reset_infos(mask)
 
     def _seeds(self, seed) -> list:
-        """One seed per sub-env: ``seed + i`` from one integer, or num_envs integers (each in [0, 2**32))."""
+        """One seed per sub-env: ``seed + i`` from one integer, or num_envs integers (each in [0, 2**32); None in
+        the list: that sub-env goes on with its own generator)."""
         B = self.num_envs
         if isinstance(seed, (list, tuple, np.ndarray)):
             if len(seed) != B:
                 raise ValueError(f"seed must be an integer or num_envs = {B} integers, got {len(seed)} values")
-            return [as_seed(x, f"seed[{i}]") for i, x in enumerate(seed)]
+            return [None if x is None else as_seed(x, f"seed[{i}]") for i, x in enumerate(seed)]
         first = as_seed(seed)
         return [as_seed(first + i, f"seed + {i} (sub-env {i})") for i in range(B)]
 

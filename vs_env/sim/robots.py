@@ -262,9 +262,9 @@ class Arm(Robot):
 
     def restore(self, snap):
         self.set_joints(snap["q"])
-        for j, (angle, rate) in zip(self.movable, snap.get("joint_states", ())):
-            self.sim.client.resetJointState(self.uid, j, angle, rate)
         if "joint_states" in snap:
+            for j, (angle, rate) in zip(self.movable, snap["joint_states"]):
+                self.sim.client.resetJointState(self.uid, j, angle, rate)
             self._update_pose()
 
     def truth(self):
