@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
-from gymnasium.utils.env_checker import check_env
+from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
 import vs_env  # noqa: F401
@@ -100,7 +100,7 @@ def test_the_refusal_changes_nothing_and_survives_pickling():
     twin = pickle.loads(pickle.dumps(env))
     with pytest.raises(ResetNeeded, match="terminated: success"):
         twin.step(ZERO)
-    assert gym.utils.env_checker.data_equivalence(env.reset(seed=5), twin.reset(seed=5), exact=True)
+    assert data_equivalence(env.reset(seed=5), twin.reset(seed=5), exact=True)
     env.close(), twin.close()
 
 

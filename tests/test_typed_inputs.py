@@ -3,8 +3,9 @@ is refused with a ValueError that names the parameter.
 
 Each named case below is one of the "silently wrong" or "wrong message" findings of the new-user
 probe (issue 23): it failed before the typed layer and passes after. The property tests draw
-random values for every constructor kwarg and reset option: each either builds/resets, or raises
-ValueError whose message names the parameter; any other exception fails.
+random values for every constructor kwarg, reset option and ``step`` input (single and vector env):
+each either builds/resets/steps, or raises ValueError (TypeError) whose message names the parameter;
+any other exception fails.
 
 CI runs the properties derandomized (tests/conftest.py); a long exploratory run:
 
@@ -15,14 +16,17 @@ import math
 import os
 
 import gymnasium as gym
+from gymnasium.utils.env_checker import data_equivalence
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import array_shapes, arrays
 
 import vs_env  # noqa: F401
 from vs_env._checks import as_bool, as_float, as_int, as_seed, as_vector
 from vs_env.envs.config import EnvConfig
+from vs_env.envs.core import episode_end
 
 EXAMPLES = 2_000 if os.environ.get("HYPOTHESIS_PROFILE") == "explore" else 60
 prop_settings = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -178,3 +182,99 @@ def test_any_reset_options_reset_or_raise_value_error_naming_one(options):
 
 
 _ENV = gym.make(FREE, max_tries=20)
+
+
+# -- step inputs (single and vector env), and the vector and SB3 seeds -------------------------------
+
+@pytest.mark.parametrize("action", [
+    "a", "0.5", b"\x00" * 6, ["a"] * 6, [1, "a", 2, 3, 4, 5], 1j * np.ones(6), [0.1 + 0j] * 6, [True] * 6, None, {},
+    np.zeros(5), np.zeros((1, 6)), [[0.1, 0.2], [0.3]], [np.nan] * 6, np.full(6, np.inf), [2**70] * 6, object(),
+])
+def test_bad_actions_are_refused_naming_the_action(action):
+    """Before: text raised numpy's "could not convert string to float", a complex action lost its imaginary
+    part with a ComplexWarning, booleans stepped as 0/1."""
+    env = gym.make(FREE)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="^action (must be a finite real array of shape \\(6,\\)|has NaN or inf)"):
+        env.step(action)
+    venv = gym.make_vec(FREE, num_envs=2, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    batch = [action, action] if isinstance(action, (list, np.ndarray)) else action  # two rows of the same
+    with pytest.raises(ValueError, match="^actions (must be a finite real array of shape \\(2, 6\\)|has NaN or inf)"):
+        venv.step(batch)
+
+
+def test_actions_of_any_real_dtype_step_as_their_float64_values():
+    """Oracle: the float64 action stepped by a twin env (the same seed), bit for bit."""
+    a64 = np.array([0.5, -0.25, 0.0, 1.0, -1.0, 0.125])
+    for action in (a64.astype(np.float32), a64.tolist(), np.array([1, 0, 0, 0, 0, -1], np.int8)):
+        env, twin = gym.make(FREE).unwrapped, gym.make(FREE).unwrapped
+        env.reset(seed=1), twin.reset(seed=1)
+        out, ref = env.step(action), twin.step(np.asarray(action, np.float64))
+        assert data_equivalence(out[:4], ref[:4], exact=True)
+
+
+@pytest.mark.parametrize("seed", [1.5, [1.7, 2.2], [1, 2, 3], "3", True, -1, [0, 2**32]])
+def test_vector_seeds_are_integers_not_rounded(seed):
+    """Before: ``reset(seed=[1.7, 2.2])`` seeded 1 and 2, ``seed=1.5`` raised "'float' object is not iterable"."""
+    venv = gym.make_vec(FREE, num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match="^seed"):
+        venv.reset(seed=seed)
+
+
+def test_make_sb3_vec_env_takes_sb3s_own_autoreset_mode_and_refuses_others_and_float_seeds():
+    """Before: any ``autoreset_mode`` gave "got multiple values for keyword", and ``seed=1.5`` became 1."""
+    venv = vs_env.make_sb3_vec_env(FREE, 2, seed=3, autoreset_mode="same_step", vectorization_mode="vector_entry_point")
+    assert venv.venv.autoreset_mode.value == "SameStep"
+    for kwargs, name in (({"autoreset_mode": "next_step"}, "autoreset_mode"), ({"vectorization_mode": "sync"},
+                         "vectorization_mode"), ({"seed": 1.5}, "seed"), ({"seed": -2}, "seed")):
+        with pytest.raises(ValueError, match=f"{name}"):
+            vs_env.make_sb3_vec_env(FREE, 2, **kwargs)
+
+
+_reals = st.floats(allow_nan=True, allow_infinity=True, width=64)
+_scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), _reals, st.complex_numbers(max_magnitude=2),
+                     st.text(max_size=3), st.binary(max_size=3))
+_dtypes = st.sampled_from([np.float64, np.float32, np.float16, np.int8, np.int64, np.uint8, np.bool_, np.complex128])
+
+
+def _actions(shape):
+    """Arrays of every kind, mostly of the right shape (so the values get exercised), lists and nests of anything."""
+    right = arrays(st.sampled_from([np.float64, np.float32]), shape, elements=st.floats(-3, 3, width=32))
+    return st.one_of(
+        right, right,
+        arrays(_dtypes, st.one_of(st.just(shape), array_shapes(min_dims=0, max_dims=3, max_side=7))),
+        st.lists(st.one_of(_reals, st.integers(-3, 3)), min_size=5, max_size=7),
+        st.lists(st.lists(_scalars, max_size=7), max_size=3),
+        st.lists(_scalars, max_size=7), _scalars, st.dictionaries(st.text(max_size=2), _scalars, max_size=2),
+    )
+
+
+@prop_settings
+@given(_actions((6,)))
+def test_any_action_steps_or_raises_value_error_naming_it(action):
+    env = _STEP_ENV
+    if env.state is None or episode_end(env.state, env.tables):
+        env.reset(seed=0)
+    try:
+        obs, reward, terminated, truncated, info = env.step(action)
+    except (ValueError, TypeError) as exc:
+        assert str(exc).startswith("action "), str(exc)
+        return
+    assert env.observation_space.contains(obs) and math.isfinite(reward)
+
+
+@prop_settings
+@given(_actions((2, 6)))
+def test_any_batch_of_actions_steps_or_raises_value_error_naming_it(actions):
+    try:
+        obs, reward, terminated, truncated, info = _VEC_ENV.step(actions)
+    except (ValueError, TypeError) as exc:
+        assert str(exc).startswith("actions "), str(exc)
+        return
+    assert _VEC_ENV.observation_space.contains(obs) and np.isfinite(reward).all()
+
+
+_STEP_ENV = gym.make(FREE).unwrapped
+_VEC_ENV = gym.make_vec(FREE, num_envs=2, vectorization_mode="vector_entry_point")
+_VEC_ENV.reset(seed=0)

@@ -85,6 +85,10 @@ class VisualServoEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
     def __init__(self, render_mode: str | None = None, **kwargs):
+        if render_mode == "human":  # gymnasium.make swaps it for rgb_array and shows the frames itself
+            raise ValueError("render_mode='human' is gymnasium's HumanRendering window over this env's rgb_array "
+                             "frames: use gymnasium.make(id, render_mode='human') (needs pygame: pip install "
+                             "'vs-env[human]'), or render_mode='rgb_array' and show env.render()'s frames yourself")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid choices: None, rgb_array")
         self._init_kwargs = {**kwargs, "render_mode": render_mode}
