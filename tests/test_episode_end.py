@@ -90,6 +90,8 @@ def test_gymnasiums_own_time_limit_keeps_reporting_truncated_until_the_env_itsel
 
 def test_the_refusal_changes_nothing_and_survives_pickling():
     env = VisualServoEnv(robot="free", **AT_ONCE)
+    with pytest.raises(ResetNeeded, match=r"call reset\(\) before step\(\)"):  # as gymnasium's OrderEnforcing
+        env.step(ZERO)
     env.reset(seed=4)
     env.step(ZERO)
     before = (env.state.copy(), env.np_random.bit_generator.state, env.robot.wMc.copy())

@@ -26,6 +26,7 @@ for the single env and ``(B,)`` for the vector env; the per-episode tables are
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,23 +80,28 @@ def check_action(action, shape: tuple, name: str = "action") -> np.ndarray:
     the imaginary part), booleans, objects and ragged nests, a wrong shape, NaN or inf. Values outside
     [-1, 1] are accepted and clipped by the step (:meth:`ServoCore.twist`), as the ``Box`` documents.
     """
-    what = f"{name} must be a finite real array of shape {shape} (the normalised twist [v; w], clipped to [-1, 1])"
     if isinstance(action, (str, bytes, dict)) or action is None:
-        raise ValueError(f"{what}, got {type(action).__name__} {action!r:.60}")
+        _refuse_action(name, shape, f"{type(action).__name__} {action!r:.60}")
     try:
         a = np.asarray(action)
     except (TypeError, ValueError, OverflowError) as exc:  # ragged nests
-        raise ValueError(f"{what}, got {type(action).__name__}: {exc}") from None
+        _refuse_action(name, shape, f"{type(action).__name__}: {exc}")
     if a.dtype.kind not in "iuf":
-        raise ValueError(f"{what}, got an array of dtype {a.dtype} ({type(action).__name__})")
+        _refuse_action(name, shape, f"an array of dtype {a.dtype} ({type(action).__name__})")
     if a.shape != shape:
-        raise ValueError(f"{what}, got shape {a.shape}")
+        _refuse_action(name, shape, f"shape {a.shape}")
     a = a.astype(np.float64, copy=False)
-    if not np.isfinite(a).all():
+    # One env's six floats are cheaper to check one by one than through a numpy reduction (7 us against 1).
+    if not (all(map(math.isfinite, a.tolist())) if a.ndim == 1 else np.isfinite(a).all()):
         bad = np.flatnonzero(~np.isfinite(a).reshape(-1, shape[-1]).all(axis=1)).tolist() if a.ndim > 1 else None
         where = f" (rows {bad})" if bad is not None else ""
         raise ValueError(f"{name} has NaN or inf values{where}: {a.tolist()!s:.200}; it must be finite (it is clipped to [-1, 1])")
     return a
+
+
+def _refuse_action(name: str, shape: tuple, got: str):
+    raise ValueError(f"{name} must be a finite real array of shape {shape} (the normalised twist [v; w], clipped to "
+                     f"[-1, 1]), got {got}")
 
 
 def episode_end(state: "EpisodeState", tables) -> str | None:
