@@ -196,3 +196,14 @@ def test_sb3_env_method_reset_restarts_each_indexed_sub_env_once_as_dummy_vec_en
     first, second = venv.env_method("_observe", indices=[0, 1])
     assert first is second
     venv.close(), dummy.close()
+
+
+def test_an_adapter_that_cannot_restart_single_rows_refuses_env_method_reset():
+    """The learner's vector env (its own restarts draw scenarios) is refused rather than reset once per index."""
+    from controllers.learning.vector_training_env import VectorPolicyEnv
+
+    venv = VectorPolicyEnv(FREE, 2)
+    venv.reset()
+    with pytest.raises(ValueError, match=r"cannot reset single sub-envs through env_method\('reset'\)"):
+        venv.env_method("reset", indices=[0])
+    venv.close()

@@ -200,7 +200,7 @@ def test_bad_actions_are_refused_naming_the_action(action):
     venv = gym.make_vec(FREE, num_envs=2, vectorization_mode="vector_entry_point")
     venv.reset(seed=0)
     batch = [action, action] if isinstance(action, (list, np.ndarray)) else action  # two rows of the same
-    with pytest.raises(ValueError, match="^actions (must be a finite real array of shape \\(2, 6\\)|has NaN or inf)"):
+    with pytest.raises(ValueError, match="^actions (must be a finite real array of shape \\(2, 6\\)|of sub-envs \\[0, 1\\] have NaN or inf)"):
         venv.step(batch)
 
 

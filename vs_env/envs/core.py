@@ -93,9 +93,11 @@ def check_action(action, shape: tuple, name: str = "action") -> np.ndarray:
     a = a.astype(np.float64, copy=False)
     # One env's six floats are cheaper to check one by one than through a numpy reduction (7 us against 1).
     if not (all(map(math.isfinite, a.tolist())) if a.ndim == 1 else np.isfinite(a).all()):
-        bad = np.flatnonzero(~np.isfinite(a).reshape(-1, shape[-1]).all(axis=1)).tolist() if a.ndim > 1 else None
-        where = f" (rows {bad})" if bad is not None else ""
-        raise ValueError(f"{name} has NaN or inf values{where}: {a.tolist()!s:.200}; it must be finite (it is clipped to [-1, 1])")
+        if a.ndim > 1:  # the vector env's (num_envs, 6): say which sub-envs
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
+            raise ValueError(f"{name} of sub-envs {bad} have NaN or inf values; they must be finite (they are clipped "
+                             "to [-1, 1])")
+        raise ValueError(f"{name} has NaN or inf values: {a.tolist()}; it must be finite (it is clipped to [-1, 1])")
     return a
 
 

@@ -6,6 +6,9 @@ observation in ``infos[i]["terminal_observation"]``, ``infos[i]["TimeLimit.trunc
 the time limit (not a termination) ended the episode, and ``reset_infos[i]`` (the sub-env's
 reset info: assumed camera, d-hat*, ...) refreshed whenever sub-env i restarts, so that the
 analytic agents' ``predict`` (``agent.attach(venv)``) sees every new episode.
+``env_method("reset", indices=...)`` restarts each indexed sub-env once (one masked reset of the
+batch, as SB3's ``DummyVecEnv`` resets each indexed env); any other method of the shared vector env
+is called once and its answer given to every index.
 
 The per-step infos carry ``termination``, ``is_success``, ``error_px`` and ``tracking_error_px``
 (SB3's ``Monitor``-free success logging reads ``is_success``); ground truth is left out to keep
