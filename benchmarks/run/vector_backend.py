@@ -82,9 +82,10 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
     last_term = np.full(n, None, dtype=object)
     cdMo = np.stack([r.cdMo for r in recs])
     dt = recs[0].dt
+    acted = obs  # what the agent acts on: an ended sub-env keeps the last observation it was given
     while not ended.all():
         try:
-            actions = agent.act(obs)
+            actions = agent.act(acted)
         except ValueError as exc:
             raise _BatchControllerError(str(exc)) from None
         obs, _, terminated, truncated, info = venv.step(actions)
@@ -102,6 +103,10 @@ def _run_chunk(spec, chunk, env_id, env_kwargs, keep) -> list:
         for j in np.flatnonzero(live & np.array([r.keep for r in recs])):
             recs[j].step(actions[j], row_of(obs, j), row_of(info, j))
         ended |= terminated | truncated
+        # An ended sub-env waits on its final observation, which an agent may be unable to act on (PBVS
+        # once a feature is lost): it is handed the one it last acted on instead, and its action is ignored.
+        acted = obs if not ended.any() else {k: np.where(ended.reshape((-1,) + (1,) * (np.ndim(v) - 1)), acted[k], v)
+                                             for k, v in obs.items()}
     L = np.array(live_steps)
     E, Tk, Zm, C, V = (np.array(x) for x in (err, trk, zmin, centres, vis_ok))
     for j, rec in enumerate(recs):

@@ -35,6 +35,9 @@ __all__ = [
     "accurate_decompositions",
     "check_decompositions",
     "decompose_collineation",
+    "choose_decompositions",
+    "choose_lines_only_decompositions",
+    "decompose_with_normals",
     "svd_decompositions",
     "svd_decompositions_batch",
     "epipole_from_parallax",
@@ -213,12 +216,11 @@ def check_decompositions(H, sols) -> None:
 
 
 def _decomposition_error(H, sols) -> float:
-    """Worst of ``|R^T R - I|`` and ``|R + t n^T - H| / |H|`` over the solutions (inf for NaN)."""
-    worst = 0.0
-    for c in sols:
-        err = max(np.abs(c.R.T @ c.R - np.eye(3)).max(), np.abs(c.R + np.outer(c.t, c.n) - H).max() / np.abs(H).max())
-        worst = max(worst, float(err) if np.isfinite(err) else np.inf)
-    return worst
+    """Worst of ``|R^T R - I|`` and ``|R + t n^T - H| / |H|`` over the solutions (inf for NaN): :func:`decomposition_errors` at B = 1."""
+    R4 = np.array([c.R for c in sols], float)[None]
+    t4 = np.array([c.t for c in sols], float)[None]
+    n4 = np.array([c.n for c in sols], float)[None]
+    return float(decomposition_errors(np.asarray(H, float)[None], R4, t4, n4)[0])
 
 
 def _collinearity_residual(e, G0, x_star_off, x_off) -> float:
@@ -395,15 +397,18 @@ def _opencv_guard(H, R4, t4, n4, measure):
     return cv_err, S
 
 
-def choose_decompositions(H, G0, K, m_star, m, x_star_off, x_off, hint, measure_opencv=True):
+def choose_decompositions(H, G0, K, m_star, m, x_star_off, x_off, hint, measure_opencv=True, rtol=None):
     """Batched :func:`decompose_collineation`: ``(R0, t0, n*, defer, cv_err)`` per row, (B, 3, 3), (B, 3) x 2, (B,) x 2.
 
     H (B, 3, 3) normalised, G0 = K H K^-1, m_star/m (B, n, 3) K^-1-normalised plane points,
-    x_star_off/x_off (B, k, 2) off-plane pixels (k may be 0), hint (3,) unit. The four SVD
+    x_star_off/x_off (B, k, 2) off-plane pixels (k may be 0), hint (3,) unit, or (B, 3) unit: one
+    normal hint per row (PBVS hints each sub-env with its previous normal). The four SVD
     solutions (:func:`svd_decompositions_batch`); the visibility filter of
     ``cv2.filterHomographyDecompByVisibleRefpoints`` (``n^T m* > 0`` and ``(R n)^T m > 0``,
     points rounded to float32 as the scalar planner hands them to OpenCV), else the fewest
     violations; the parallax test when decisive (``PARALLAX_DECISIVE``); the normal hint.
+    With ``rtol``, rows whose four solutions miss H or SO(3) by more than ``rtol``
+    (:func:`decomposition_errors`) are flagged ``defer`` too.
     """
     R, t, n, gap = svd_decompositions_batch(H)
     # An exact rotation (n unobservable) or a vanishing translation: the scalar planner's
@@ -418,7 +423,7 @@ def choose_decompositions(H, G0, K, m_star, m, x_star_off, x_off, hint, measure_
     visible = (d_prev > 0).all(axis=2) & (d_curr > 0).all(axis=2)  # (B, 4)
     bad = (np.einsum("bnj,bkj->bkn", m_star, n) <= 0).sum(axis=2) + (np.einsum("bnj,bkj->bkn", m, Rn) <= 0).sum(axis=2)
     cand = np.where(~visible.any(axis=1)[:, None], bad == bad.min(axis=1, keepdims=True), visible)
-    hint_dot = np.where(cand, n @ hint, -np.inf)
+    hint_dot = np.where(cand, _hint_dots(n, hint), -np.inf)
     choice = hint_dot.argmax(axis=1)
     srt = np.sort(hint_dot, axis=1)
     tie = (cand.sum(axis=1) > 1) & (np.abs(srt[:, -1] - srt[:, -2]) < DECISION_GUARD)
@@ -439,6 +444,8 @@ def choose_decompositions(H, G0, K, m_star, m, x_star_off, x_off, hint, measure_
         tie &= ~decisive
     cv_err, _ = _opencv_guard(H, R, t, n, measure_opencv)
     defer |= tie | (cv_err > OPENCV_ERROR_GUARD)
+    if rtol is not None:
+        defer |= decomposition_errors(H, R, t, n) > rtol
     rows = np.arange(len(H))
     return R[rows, choice], t[rows, choice], n[rows, choice], defer, cv_err
 
@@ -446,7 +453,7 @@ def choose_decompositions(H, G0, K, m_star, m, x_star_off, x_off, hint, measure_
 def choose_lines_only_decompositions(H, hint, measure_opencv=True):
     """Lines only (no plane point to test visibility): the solution with n* closest to the hint; as :func:`choose_decompositions`."""
     R, t, n, gap = svd_decompositions_batch(H)
-    dots = n @ hint
+    dots = _hint_dots(n, hint)
     srt = np.sort(dots, axis=1)
     cv_err, S = _opencv_guard(H, R, t, n, measure_opencv)
     # OpenCV's rotation branch gives the scalar planner R = H, t = n = 0 near S = 0.001: left to it.
@@ -454,3 +461,38 @@ def choose_lines_only_decompositions(H, hint, measure_opencv=True):
     k = dots.argmax(axis=1)
     rows = np.arange(len(H))
     return R[rows, k], t[rows, k], n[rows, k], defer, cv_err
+
+
+def _hint_dots(n, hint):
+    """(B, 4) ``n_k . hint`` for the candidates n (B, 4, 3) and one hint (3,) or one per row (B, 3)."""
+    hint = np.asarray(hint, float)
+    return n @ hint if hint.ndim == 1 else np.einsum("bkj,bj->bk", n, hint)
+
+
+def decompose_with_normals(H, n_star):
+    """``(R, t, n*)`` of B homographies ``H = R + t n*^T`` with known plane normals n* (B, 3) (in F*).
+
+    Every vector u orthogonal to n* satisfies ``H u = R u``, so two of them fix R
+    (completed by their cross product and projected onto SO(3)), and then
+    ``t = H n* - R n*``. Exact when n* is the true normal; PBVS uses it with the previous
+    step's normal where the general decomposition is ill-posed (H close to a rotation, where
+    n* is not observable and barely matters).
+    """
+    H = np.asarray(H, float)
+    n = np.asarray(n_star, float)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u1 = np.cross(n, helper)
+    u1 = u1 / np.linalg.norm(u1, axis=1, keepdims=True)
+    u2 = np.cross(n, u1)
+    a1, a2 = np.einsum("bij,bj->bi", H, u1), np.einsum("bij,bj->bi", H, u2)
+    R = project_to_so3(np.stack([a1, a2, np.cross(a1, a2)], axis=2) @ np.stack([u1, u2, n], axis=1))
+    return R, np.einsum("bij,bj->bi", H, n) - np.einsum("bij,bj->bi", R, n), n
+
+
+def decomposition_errors(H, R4, t4, n4):
+    """(B,) worst ``|R^T R - I|`` and ``|R + t n^T - H| / |H|`` over the solutions (R4 (B, k, 3, 3), t4, n4 (B, k, 3))."""
+    orth = np.abs(np.swapaxes(R4, 2, 3) @ R4 - np.eye(3)).max(axis=(1, 2, 3))
+    fit = np.abs(R4 + t4[..., :, None] * n4[..., None, :] - H[:, None]).max(axis=(1, 2, 3)) / np.abs(H).max(axis=(1, 2))
+    err = np.maximum(orth, fit)
+    return np.where(np.isfinite(err), err, np.inf)
