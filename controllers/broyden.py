@@ -38,31 +38,49 @@ import numpy as np
 from vs_env._checks import check_choice
 
 from controllers.base import EpisodeContext, ServoAgent, _check_positive
-from controllers.law_inputs import point_features, visible_mask
+from controllers.law_inputs import interaction_matrices, points, take, visibility_groups, visible
 
-__all__ = ["BroydenIBVS", "UPDATES", "REFERENCES", "broyden_update", "rls_update", "damped_pinv"]
+__all__ = ["BroydenIBVS", "JacobianEstimates", "UPDATES", "REFERENCES", "broyden_update", "rls_update", "damped_pinv"]
 
 UPDATES = ("rls", "broyden")
 REFERENCES = ("desired", "plan")
 
 
+def _apply(M, u):
+    """``M u`` over leading axes: (..., m, 6) times (..., 6)."""
+    return np.matmul(M, u[..., None])[..., 0]
+
+
 def broyden_update(B, u, ds, alpha: float = 1.0):
-    """Jägersand et al.'s rank-one secant update ``B + alpha (ds - B u) u^T / (u^T u)``."""
-    return B + alpha * np.outer(ds - B @ u, u) / float(u @ u)
+    """Jägersand et al.'s rank-one secant update ``B + alpha (ds - B u) u^T / (u^T u)``, over any leading axes."""
+    r = ds - _apply(B, u)
+    return B + alpha * (r[..., :, None] * u[..., None, :]) / np.sum(u * u, axis=-1)[..., None, None]
 
 
 def rls_update(B, P, u, ds, beta: float):
-    """Hosoda & Asada's RLS step with forgetting factor beta: ``(B, P)`` after the sample ``(u, ds)``."""
-    Pu = P @ u
-    g = Pu / (beta + float(u @ Pu))
-    return B + np.outer(ds - B @ u, g), (P - np.outer(g, Pu)) / beta
+    """Hosoda & Asada's RLS step with forgetting factor beta: ``(B, P)`` after the sample ``(u, ds)``, over any leading axes."""
+    Pu = _apply(P, u)
+    g = Pu / (beta + np.sum(u * Pu, axis=-1))[..., None]
+    r = ds - _apply(B, u)
+    return B + r[..., :, None] * g[..., None, :], (P - g[..., :, None] * Pu[..., None, :]) / beta
 
 
 def damped_pinv(B, cond_max: float):
-    """Damped least-squares inverse ``V diag(s / (s^2 + mu^2)) U^T`` with ``mu = s_max / cond_max``."""
+    """Damped least-squares inverse ``V diag(s / (s^2 + mu^2)) U^T`` with ``mu = s_max / cond_max``, over any leading axes."""
     U, s, Vt = np.linalg.svd(B, full_matrices=False)
-    mu = s[0] / cond_max
-    return (Vt.T * (s / (s * s + mu * mu))) @ U.T
+    mu = s[..., :1] / cond_max
+    return (np.swapaxes(Vt, -1, -2) * (s / (s * s + mu * mu))[..., None, :]) @ np.swapaxes(U, -1, -2)
+
+
+class JacobianEstimates:
+    """The estimator's state for b sub-envs, as arrays: ``B`` (b, 2N, 6), ``P`` (b, 6, 6), the previous
+    features and visibility, the last executed action ``u`` and the counts of updates made and refused."""
+
+    def __init__(self, b: int, n: int):
+        self.B, self.P = np.zeros((b, 2 * n, 6)), np.zeros((b, 6, 6))
+        self.s_prev, self.vis_prev = np.zeros((b, n, 2)), np.ones(b, bool)
+        self.u, self.has_u = np.zeros((b, 6)), np.zeros(b, bool)
+        self.updates, self.refused = np.zeros(b, int), np.zeros(b, int)
 
 
 class BroydenIBVS(ServoAgent):
@@ -125,62 +143,98 @@ class BroydenIBVS(ServoAgent):
     def jacobian(self, index: int = 0):
         """Sub-env ``index``'s current estimate of the pixel Jacobian L (2N, 6) (None before the first act)."""
         ctx = self._contexts[index] if index < len(self._contexts) else None
-        if ctx is None or "B" not in ctx.memory:
+        est = getattr(self._stack, "jacobians", None)
+        if est is not None:
+            return est.B[index] / (ctx.action_scale * ctx.dt)
+        if ctx is None or "estimate" not in ctx.memory:
             return None
-        return ctx.memory["B"] / (ctx.action_scale * ctx.dt)
+        return ctx.memory["estimate"].B[0] / (ctx.action_scale * ctx.dt)
 
     def observe(self, ctx: EpisodeContext, s: np.ndarray, vis: np.ndarray, Z_hat) -> None:
-        """The estimator's step: initialise B at the first call, else update it from the last action and ``s``."""
-        mem = ctx.memory
-        if "B" not in mem:
-            L = ctx.camera.interaction_matrix(s, Z_hat)
-            mem["B"] = L * (ctx.action_scale * ctx.dt)
-            mem["P"] = self.p0 * np.eye(6)
-            mem["updates"] = mem["refused"] = 0
-        elif mem.get("u") is not None and vis.all() and mem.get("vis_prev", True):
-            u = mem["u"]
-            if float(np.linalg.norm(u)) >= self.min_excitation:
-                ds = (s - mem["s_prev"]).reshape(-1)
-                B, P = mem["B"], mem["P"]
-                if self.update == "broyden":
-                    B_new, P_new = broyden_update(B, u, ds, self.alpha), P
-                else:
-                    B_new, P_new = rls_update(B, P, u, ds, self.forgetting)
-                    tr = float(np.trace(P_new))
-                    if tr > self.p_max:
-                        P_new = P_new * (self.p_max / tr)
-                sv = np.linalg.svd(B_new, compute_uv=False)
-                if np.isfinite(sv).all() and sv[-1] * self.cond_max >= sv[0]:
-                    mem["B"], mem["P"] = B_new, P_new
-                    mem["updates"] += 1
-                else:
-                    mem["refused"] += 1
-        mem["s_prev"], mem["vis_prev"] = s.copy(), bool(vis.all())
+        """One sub-env's estimator step (:meth:`observe_rows` on a batch of one, its state in ``ctx.memory``).
 
-    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        s = point_features(obs, "features")
-        n = len(s)
-        vis = visible_mask(obs, n)
+        The first call initialises B from ``L(K-hat, Z_hat)``; later ones update it from
+        ``ctx.memory["u"]`` (the last executed action) and ``s``.
+        """
+        est = ctx.memory.get("estimate")
+        start = est is None
+        if start:
+            est = ctx.memory["estimate"] = JacobianEstimates(1, len(s))
+        if ctx.memory.get("u") is not None:
+            est.u[0], est.has_u[0] = ctx.memory["u"], True
+        L0 = ctx.camera.interaction_matrix(s, Z_hat)[None] if start else None
+        self.observe_rows(est, np.array([start]), L0, (ctx.action_scale * ctx.dt)[None], np.asarray(s, float)[None],
+                          np.asarray(vis, bool)[None])
+
+    def observe_rows(self, est: JacobianEstimates, start, L0, scale_dt, s, vis) -> None:
+        """The estimator's step on b sub-envs: rows ``start`` (b,) begin at ``B = L0 diag(action_scale dt)``
+        (L0 their (k, 2N, 6) interaction matrices), the others are updated from ``est.u`` and s (b, N, 2)."""
+        if start.any():
+            est.B[start] = L0 * scale_dt[start][:, None, :]
+            est.P[start] = self.p0 * np.eye(6)
+            est.updates[start] = est.refused[start] = 0
+            est.has_u[start] = False
+        # No update without excitation, nor from a feature that is (or was) not visible: its value is held.
+        seen = vis.all(axis=1)
+        rows = np.flatnonzero(~start & est.has_u & seen & est.vis_prev)
+        rows = rows[np.linalg.norm(est.u[rows], axis=1) >= self.min_excitation]
+        if len(rows):
+            u, ds = est.u[rows], (s[rows] - est.s_prev[rows]).reshape(len(rows), -1)
+            B, P = est.B[rows], est.P[rows]
+            if self.update == "broyden":
+                B_new, P_new = broyden_update(B, u, ds, self.alpha), P
+            else:
+                B_new, P_new = rls_update(B, P, u, ds, self.forgetting)
+                tr = np.trace(P_new, axis1=1, axis2=2)
+                P_new = np.where((tr > self.p_max)[:, None, None], P_new * (self.p_max / tr)[:, None, None], P_new)
+            sv = np.linalg.svd(B_new, compute_uv=False)
+            ok = np.isfinite(sv).all(axis=1) & (sv[:, -1] * self.cond_max >= sv[:, 0])
+            est.B[rows[ok]], est.P[rows[ok]] = B_new[ok], P_new[ok]
+            est.updates[rows] += ok
+            est.refused[rows] += ~ok
+        est.s_prev, est.vis_prev = s.copy(), seen
+
+    def twists(self, stack, obs: dict) -> np.ndarray:
+        s = points(obs, "features")
+        b, n = s.shape[:2]
+        vis = visible(obs, n)
         if self.reference == "plan":
-            s_ref = point_features(obs, "reference", n)
-            ds_ref = point_features(obs, "reference_velocity", n)
+            s_ref, ds_ref = points(obs, "reference", n), points(obs, "reference_velocity", n)
         else:
-            s_ref, ds_ref = point_features(obs, "desired", n), np.zeros((n, 2))
-        self.observe(ctx, s, vis, np.full(n, ctx.d_star_hat))
-        mem = ctx.memory
-        scale, dt = ctx.action_scale, ctx.dt
-        if not vis.any():
-            return np.zeros(6)
-        rows = np.repeat(vis, 2)
-        e = (s - s_ref)[vis].reshape(-1)
-        v = -self.lam(float(np.abs(e).max())) * e + ds_ref[vis].reshape(-1)
-        u = damped_pinv(mem["B"][rows], self.cond_max) @ (v * dt)
-        return u * scale
+            s_ref, ds_ref = points(obs, "desired", n), np.zeros((b, n, 2))
+        est = getattr(stack, "jacobians", None)
+        if est is None or est.B.shape[:2] != (b, 2 * n):
+            est = stack.jacobians = JacobianEstimates(b, n)
+            start = np.ones(b, bool)
+        else:
+            start = stack.steps == 0  # a new episode: its estimate starts again from L(K-hat, d-hat*)
+        scale_dt = stack.action_scale * stack.dt[:, None]
+        L0 = None
+        if start.any():
+            rows = np.flatnonzero(start)
+            L0 = interaction_matrices(stack, rows, s[rows], np.repeat(stack.d_star_hat[rows, None], n, axis=1))
+        self.observe_rows(est, start, L0, scale_dt, s, vis)
+        T = np.zeros((b, 6))  # stays zero where no point is visible
+        for rows, cols in visibility_groups(vis):
+            sg, sg_ref = take(s, rows, cols), take(s_ref, rows, cols)
+            m = sg.shape[1]
+            if m == 0:
+                continue
+            Bg = est.B if rows is None else est.B[rows][:, np.repeat(cols, 2)]
+            e = (sg - sg_ref).reshape(len(sg), 2 * m)
+            v = -self._gains(e) * e + take(ds_ref, rows, cols).reshape(len(sg), 2 * m)
+            dt = stack.dt if rows is None else stack.dt[rows]
+            u = _apply(damped_pinv(Bg, self.cond_max), v * dt[:, None])
+            Tg = u * (stack.action_scale if rows is None else stack.action_scale[rows])
+            if rows is None:
+                return Tg
+            T[rows] = Tg
+        return T
 
     def _act_batch(self, obs: dict) -> np.ndarray:
         # The update needs the action the env executes: after the base's smooth start and saturation,
         # and act()'s cast to float32.
         actions = super()._act_batch(obs)
-        for ctx, a in zip(self._contexts, actions):
-            ctx.memory["u"] = a.astype(np.float32).astype(float)
+        est = self._stack.jacobians
+        est.u, est.has_u[:] = actions.astype(np.float32).astype(float), True
         return actions
