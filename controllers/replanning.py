@@ -58,8 +58,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from types import SimpleNamespace
+
 from controllers.base import EpisodeContext
-from controllers.ibvs import point_features, visible_mask
+from controllers.law_inputs import points, visible
+from controllers.plan_references import AgentPlan, PlanRows, rigid_references
 from controllers.planned_ibvs import PlannedIBVS
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
@@ -88,44 +91,6 @@ def _non_negative(name, value, allow_none=False):
     if not (np.isfinite(v) and v >= 0):
         raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
     return v
-
-
-class AgentPlan:
-    """One of the agent's plans: ``path`` started at ``t_start`` (s) of the episode, lasting ``T`` s.
-
-    ``reference(t)`` is what the tracking law is given at episode time t.
-    """
-
-    def __init__(self, path, t_start, T, s_start, d_star_hat):
-        self.path, self.t_start, self.T = path, float(t_start), float(T)
-        self.offset = s_start - path.points(0.0)
-        self.d_star_hat = d_star_hat
-        # The unified camera's interaction matrix takes distances |X_i|, which only its plan gives.
-        self.has_distance = not isinstance(path.camera, PinholeCamera) and hasattr(path, "distance_ratios")
-        self._last = None  # (t, reference): the law asks twice per step
-
-    def local(self, t):
-        return min(max((t - self.t_start) / self.T, 0.0), 1.0)
-
-    def _q(self, u):
-        q, dq = self.path.timing_of(np.array([u]))
-        return float(q[0]), float(dq[0])
-
-    def reference(self, t):
-        """(s_ref, ds_ref/dt in px/s, depth d-hat* rho, distance or None) at episode time t."""
-        if self._last is not None and self._last[0] == t:
-            return self._last[1]
-        u = self.local(t)
-        q, dq = self._q(u)
-        if isinstance(self.path, RigidImagePath):
-            x, v, rho = self.path.points_velocities_depths(u)
-        else:
-            x, v, rho = self.path.points(u), self.path.point_velocities(u), self.path.depth_ratios(u)
-        s = x + (1.0 - q) * self.offset
-        ds = np.zeros_like(s) if u >= 1.0 else (v - dq * self.offset) / self.T
-        dist = self.d_star_hat * self.path.distance_ratios(u) if self.has_distance else None
-        self._last = (t, (s, ds, self.d_star_hat * rho, dist))
-        return self._last[1]
 
 
 class ReplanningPlannedIBVS(PlannedIBVS):
@@ -249,11 +214,13 @@ class ReplanningPlannedIBVS(PlannedIBVS):
 
     def current_plan(self, index: int = 0) -> AgentPlan | None:
         """The plan sub-env ``index`` currently tracks (None before the first action)."""
-        return self._contexts[index].memory.get("plan") if index < len(self._contexts) else None
+        st = self._replans
+        return st.plans[index] if st is not None and index < len(st.plans) and st.has_plan[index] else None
 
     def replan_count(self, index: int = 0) -> int:
         """Re-plans made so far in sub-env ``index``'s episode (the first plan not counted)."""
-        return self._contexts[index].memory.get("replans", 0) if index < len(self._contexts) else 0
+        st = self._replans
+        return int(st.replans[index]) if st is not None and index < len(st.plans) and st.has_plan[index] else 0
 
     # -- planning ---------------------------------------------------------------------------------
 
@@ -321,89 +288,167 @@ class ReplanningPlannedIBVS(PlannedIBVS):
 
     # -- the law ----------------------------------------------------------------------------------
 
+    _replans = None
+
     def twists(self, stack, obs: dict) -> np.ndarray:
         """The tracking law of :class:`PlannedIBVS` on the whole batch, each row on its agent's own reference.
 
-        The references (and the re-plan decisions, each sub-env's own plan object) are made
-        sub-env by sub-env; the law itself, whose stacked interaction matrices and
-        pseudo-inverses are the cost of a step, runs once on the batch.
+        The references and the re-plan decisions are stacked (:meth:`references`); only the plans
+        themselves are made sub-env by sub-env, at the steps where one is due.
         """
-        refs = []
-        for i, ctx in enumerate(stack.contexts):
-            ctx.steps = int(stack.steps[i])  # this episode's acts so far, as the plan's clock
-            refs.append(self.reference_of(ctx, {k: v[i] for k, v in obs.items()}))
+        self.replan_state(stack, obs)
+        rows = np.arange(len(stack))
+        s_ref, ds_ref, Z, dist, errors = self.references(stack, obs, rows)
+        if errors:
+            raise next(iter(errors.values()))
+        return super().twists(stack, self.with_references(obs, s_ref, ds_ref, Z, dist))
+
+    @staticmethod
+    def with_references(obs, s_ref, ds_ref, Z, dist):
+        """A copy of the observation with the agent's references in place of the env's."""
         mine = dict(obs)
-        mine["reference"] = np.stack([r[0].reshape(-1) for r in refs])
-        mine["reference_velocity"] = np.stack([r[1].reshape(-1) for r in refs])
-        mine["reference_depth"] = np.stack([np.asarray(r[2], float) for r in refs])
-        if any(r[3] is not None for r in refs):
+        b = len(s_ref)
+        mine["reference"], mine["reference_velocity"] = s_ref.reshape(b, -1), ds_ref.reshape(b, -1)
+        mine["reference_depth"] = Z
+        have = ~np.isnan(dist).all(axis=1)
+        if have.any():
             # Rows without a distance (pinhole plans) keep the env's: the law reads it for unified cameras only.
-            n = mine["reference_depth"].shape[1]
-            base = np.asarray(obs.get("reference_distance", np.full((len(refs), n), np.nan)), float)
-            mine["reference_distance"] = np.stack([base[i] if r[3] is None else np.asarray(r[3], float)
-                                                   for i, r in enumerate(refs)])
-        return super().twists(stack, mine)
+            base = np.asarray(obs.get("reference_distance", np.full(Z.shape, np.nan)), float)
+            mine["reference_distance"] = np.where(have[:, None], dist, base)
+        return mine
 
-    def reference_of(self, ctx: EpisodeContext, obs: dict):
-        """One sub-env's reference ``(s_ref, ds_ref/dt, depth, distance or None)`` at this step, re-planning if due.
+    def replan_state(self, stack, obs) -> "ReplanState":
+        """The re-planning state of the batch; the rows of sub-envs that start an episode are cleared."""
+        n = np.asarray(obs["features"]).reshape(len(stack), -1).shape[1] // 2
+        st = self._replans
+        if st is None or len(st.plans) != len(stack) or st.res.shape[2] != n:
+            st = self._replans = ReplanState(len(stack), n, self.start_window)
+        else:
+            st.clear(np.flatnonzero(stack.steps == 0))
+        return st
 
-        ``obs`` is the sub-env's unbatched observation; ``ctx.steps`` its acts so far.
+    def references(self, stack, obs: dict, rows):
+        """References ``(s_ref, ds_ref/dt, Z, distance)`` of the sub-envs ``rows`` at this step, re-planning where due.
+
+        ``obs`` holds those rows only. Returns (b, N, 2), (b, N, 2), (b, N), (b, N) (NaN where a plan
+        gives no distance) and ``{j: ValueError}`` for the rows whose first plan failed (their
+        references are NaN; the next step tries again).
         """
-        mem = ctx.memory
-        s = point_features(obs, "features")
-        n = len(s)
-        s_des = point_features(obs, "desired", n)
-        vis = visible_mask(obs, n)
-        t = ctx.steps * ctx.dt
-        plan = mem.get("plan")
-        if plan is None:
-            plan = mem["plan"] = self.plan_from(ctx, s, s_des, t)
-            mem.update(t_last=t, armed=True, residuals=[], replans=0, failed=0)
-        s_ref, ds_ref, _, _ = plan.reference(t)
-        err = float(np.max(np.linalg.norm((s - s_ref)[vis], axis=1))) if vis.any() else 0.0
-        res = mem["residuals"]
-        res.append(s - s_ref)
-        if len(res) > self.start_window:
-            del res[0]
-
-        trigger = border = False
+        st = self._replans
+        s = points(obs, "features")
+        b, n = s.shape[:2]
+        s_des, vis = points(obs, "desired", n), visible(obs, n)
+        t = stack.steps[rows] * stack.dt[rows]
+        errors = {}
+        for j in np.flatnonzero(~st.has_plan[rows]):  # the episode's first plan
+            ctx = stack.contexts[rows[j]]
+            try:
+                st.start(rows[j], self.plan_from(ctx, s[j], s_des[j], t[j]), t[j], ctx)
+            except ValueError as exc:
+                errors[j] = exc
+        s_ref, ds_ref = np.full((b, n, 2), np.nan), np.full((b, n, 2), np.nan)
+        Z, dist = np.full((b, n), np.nan), np.full((b, n), np.nan)
+        live = np.flatnonzero(st.has_plan[rows])
+        if not len(live):
+            return s_ref, ds_ref, Z, dist, errors
+        g, tl, sl, vl = rows[live], t[live], s[live], vis[live]
+        r = st.evaluate(g, tl)
+        d = np.linalg.norm(sl - r[0], axis=2)
+        err = np.where(vl.any(axis=1), np.where(vl, d, -np.inf).max(axis=1), 0.0)
+        st.push_residual(g, sl - r[0])
+        trigger = np.zeros(len(g), bool)
         if self.error_high_px is not None:
-            if mem["armed"] and err > self.error_high_px:
-                trigger = True
-            elif err < self.error_low_px:
-                mem["armed"] = True
+            trigger = st.armed[g] & (err > self.error_high_px)
+            st.armed[g] |= ~trigger & (err < self.error_low_px)
+        border = np.zeros(len(g), bool)
         if self.border_px is not None:
-            near = float(image_margin_px(s[vis], ctx.camera).min()) if vis.any() else np.inf
-            if mem.get("border_armed", True) and near < self.border_px:
-                border = True
-            elif near > 1.5 * self.border_px:
-                mem["border_armed"] = True
+            cam = SimpleNamespace(width=st.width[g][:, None], height=st.height[g][:, None])
+            near = np.where(vl, image_margin_px(sl, cam), np.inf).min(axis=1)
+            border = st.border_armed[g] & (near < self.border_px)
+            st.border_armed[g] |= ~border & (near > 1.5 * self.border_px)
         # No periodic re-plan in a plan's final approach: each would push the end away (Zeno) and
         # restart near rest; a trigger still may.
-        periodic = (
-            self.replan_every > 0
-            and t - mem["t_last"] >= self.replan_every - 1e-9
-            and mem["plan_end"] - t >= self.min_duration - 1e-9
-        )
-        settled = float(np.max(np.linalg.norm(s - s_des, axis=1))) <= self.settle_px
-        if (trigger or border or periodic) and t - mem["t_last"] >= self.min_interval - 1e-9 and vis.all() and not settled:
-            start = s_ref + np.mean(res, axis=0)
+        since = tl - st.t_last[g]
+        periodic = ((self.replan_every > 0) & (since >= self.replan_every - 1e-9)
+                    & (st.plan_end[g] - tl >= self.min_duration - 1e-9))
+        settled = np.linalg.norm(sl - s_des[live], axis=2).max(axis=1) <= self.settle_px
+        due = (trigger | border | periodic) & (since >= self.min_interval - 1e-9) & vl.all(axis=1) & ~settled
+        for j in np.flatnonzero(due):
+            i, ctx = g[j], stack.contexts[g[j]]
+            start = r[0][j] + st.mean_residual(i)
             try:
-                new = self.plan_from(ctx, start, s_des, t, velocity=ds_ref)
+                new = self.plan_from(ctx, start, s_des[live[j]], tl[j], velocity=r[1][j])
             except ValueError:  # PlanningError included: keep the current plan
-                mem["failed"] += 1
+                st.failed[i] += 1
                 new = None
-            mem["t_last"] = t
+            st.t_last[i] = tl[j]
+            st.plan_end[i] = ctx.memory.get("plan_end", st.plan_end[i])
             if new is not None:
-                plan = mem["plan"] = new
-                mem["replans"] += 1
-                if trigger:
-                    mem["armed"] = False
-                if border:
-                    mem["border_armed"] = False
-                res.clear()
+                st.replace(i, new, disarm=bool(trigger[j]), border=bool(border[j]))
+        if due.any():
+            again = np.flatnonzero(due)
+            for k, a in enumerate(st.evaluate(g[again], tl[again])):
+                r[k][again] = a
+        s_ref[live], ds_ref[live], Z[live], dist[live] = r
+        return s_ref, ds_ref, Z, dist, errors
 
-        return plan.reference(t)
+
+class ReplanState:
+    """Every sub-env's re-planning state as arrays: its plan (:class:`~controllers.plan_references.PlanRows`),
+    the last re-plan time, the triggers' arming, the plan end, the residual window and the counts."""
+
+    def __init__(self, B: int, n: int, window: int):
+        self.plans: list = [None] * B
+        self.table = PlanRows(B, n)
+        self.has_plan, self.armed, self.border_armed = np.zeros(B, bool), np.ones(B, bool), np.ones(B, bool)
+        self.t_last, self.plan_end = np.zeros(B), np.zeros(B)
+        self.replans, self.failed = np.zeros(B, int), np.zeros(B, int)
+        self.width, self.height = np.zeros(B), np.zeros(B)
+        self.res, self.res_n = np.zeros((B, window, n, 2)), np.zeros(B, int)
+
+    def clear(self, rows) -> None:
+        """Rows ``rows`` start a new episode: no plan yet."""
+        self.has_plan[rows] = False
+
+    def start(self, i, plan, t, ctx) -> None:
+        """Sub-env i's first plan of the episode, made at time t."""
+        self.plans[i], self.has_plan[i] = plan, True
+        self.table.put(i, plan)
+        self.t_last[i], self.plan_end[i] = t, ctx.memory["plan_end"]
+        self.armed[i] = self.border_armed[i] = True
+        self.replans[i] = self.failed[i] = self.res_n[i] = 0
+        self.width[i], self.height[i] = ctx.camera.width, ctx.camera.height
+
+    def replace(self, i, plan, disarm: bool, border: bool) -> None:
+        """A re-plan of sub-env i: the error trigger (and the border trigger) that made it is disarmed."""
+        self.plans[i] = plan
+        self.table.put(i, plan)
+        self.replans[i] += 1
+        self.armed[i] &= not disarm
+        self.border_armed[i] &= not border
+        self.res_n[i] = 0
+
+    def push_residual(self, g, residual) -> None:
+        """The tracking residuals ``s - s_ref`` (b, N, 2) of rows g join their windows (the oldest leaves)."""
+        self.res[g] = np.concatenate([self.res[g][:, 1:], residual[:, None]], axis=1)
+        self.res_n[g] = np.minimum(self.res_n[g] + 1, self.res.shape[1])
+
+    def mean_residual(self, i) -> np.ndarray:
+        """Mean of row i's residual window (the last ``res_n`` residuals)."""
+        return self.res[i, self.res.shape[1] - self.res_n[i]:].mean(axis=0)
+
+    def evaluate(self, g, t):
+        """(s_ref, ds_ref/dt, Z, distance) of rows g at times t: the rigid plans stacked, the others one by one."""
+        b, n = len(g), self.res.shape[2]
+        s, ds, Z, dist = np.empty((b, n, 2)), np.empty((b, n, 2)), np.empty((b, n)), np.full((b, n), np.nan)
+        rig = self.table.rigid[g]
+        if rig.any():
+            s[rig], ds[rig], Z[rig] = rigid_references(self.table, g[rig], t[rig])
+        for j in np.flatnonzero(~rig):  # re-timed plans (unified cameras, depth fall-backs): their own evaluator
+            s[j], ds[j], Z[j], d = self.plans[g[j]].reference(t[j])
+            if d is not None:
+                dist[j] = d
+        return [s, ds, Z, dist]
 
 
 class ConstrainedReplanningPlannedIBVS(ReplanningPlannedIBVS):

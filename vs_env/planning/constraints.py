@@ -83,6 +83,8 @@ __all__ = [
     "PlanCheck",
     "RigidImagePath",
     "RetimedPath",
+    "rigid_path_points",
+    "rigid_path_pixels",
     "plan_within_limits",
     "check_plan",
     "start_speed_timing",
@@ -237,6 +239,34 @@ def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: 
 # -- paths ------------------------------------------------------------------------------
 
 
+def rigid_path_points(R0, r0, t0, X_star, retreat, q, dq):
+    """The rigid model at L instants q (L,) (module docstring): ``(R, b, db/dq, X, dX/dt, R r0)``.
+
+    One path at L instants (R0 (3, 3), r0, t0 (3,), X_star (N, 3), a float retreat), or L
+    paths at one instant each (R0 (L, 3, 3), r0, t0 (L, 3), X_star (L, N, 3), retreat (L,)):
+    ``R = R0 exp(q [r0])``, ``b = (1 - q) t0 + delta 4 q (1 - q) e3``, ``X = R X* + b`` (L, N, 3)
+    and ``dX/dt = q' ((R r0) x (R X*) + db/dq)``, q' = dq (per unit of normalised time).
+    """
+    retreat = np.asarray(retreat, float)
+    R = R0 @ exp_so3(q[:, None] * r0)
+    e3 = np.array([0.0, 0.0, 1.0])
+    b = (1.0 - q)[:, None] * t0 + (retreat * 4.0 * q * (1.0 - q))[:, None] * e3
+    db = -t0 + (retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * e3
+    X = np.matmul(R, np.swapaxes(X_star, -1, -2)).transpose(0, 2, 1) + b[:, None, :]  # (L, N, 3)
+    Rr = R @ r0 if np.ndim(r0) == 1 else np.matmul(R, r0[:, :, None])[..., 0]  # (L, 3)
+    # dX/dq = R [r0] X* + db/dq = (R r0) x (R X*) + db/dq
+    dX = np.cross(Rr[:, None, :], X - b[:, None, :]) + db[:, None, :]
+    return R, b, db, X, dX * dq[:, None, None], Rr
+
+
+def rigid_path_pixels(X, dX, K):
+    """K-hat pixels of points X (L, N, 3) and their velocities from dX: ``x = (K X)_12 / (K X)_3``; K (3, 3) or (L, 3, 3)."""
+    KT = np.swapaxes(K, -1, -2)
+    h, dh = X @ KT, dX @ KT
+    x = h[..., :2] / h[..., 2:3]
+    return x, (dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3]
+
+
 class RigidImagePath:
     """The K-hat image of a rigid camera path, ``x_i(t) = K-hat X_i(q(t)) / Z_i`` (module docstring).
 
@@ -287,22 +317,10 @@ class RigidImagePath:
 
     # -- the pose path per unit of q -----------------------------------------------------
 
-    def _pose_q(self, q):
-        R = self.R0 @ exp_so3(q[:, None] * self.r0)
-        e3 = np.array([0.0, 0.0, 1.0])
-        b = (1.0 - q)[:, None] * self.t0 + (self.retreat * 4.0 * q * (1.0 - q))[:, None] * e3
-        db = -self.t0 + (self.retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * e3
-        return R, b, db
-
     def _eval(self, t):
         t, scalar = check_instants(t)
         q, dq = self._law(t)
-        R, b, db = self._pose_q(q)
-        X = np.matmul(R, self.X_star.T).transpose(0, 2, 1) + b[:, None, :]  # (T, N, 3)
-        Rr = R @ self.r0  # (T, 3)
-        # dX/dq = R [r0] X* + db/dq = (R r0) x (R X*) + db/dq
-        dX = np.cross(Rr[:, None, :], X - b[:, None, :]) + db[:, None, :]
-        return scalar, q, dq, R, b, db, X, dX * dq[:, None, None], Rr
+        return (scalar, q, dq) + rigid_path_points(self.R0, self.r0, self.t0, self.X_star, self.retreat, q, dq)
 
     @staticmethod
     def _out(a, scalar):
@@ -312,16 +330,13 @@ class RigidImagePath:
 
     def points(self, t):
         """Planned pixels: (N, 2) for scalar t, (T, N, 2) for an array."""
-        scalar, *_, X, _, _ = self._eval(t)
-        h = X @ self.camera.K.T
-        return self._out(h[..., :2] / h[..., 2:3], scalar)
+        scalar, *_, X, dX, _ = self._eval(t)
+        return self._out(rigid_path_pixels(X, dX, self.camera.K)[0], scalar)
 
     def point_velocities(self, t):
         """d/dt of :meth:`points` per unit of normalised time."""
         scalar, *_, X, dX, _ = self._eval(t)
-        h, dh = X @ self.camera.K.T, dX @ self.camera.K.T
-        x = h[..., :2] / h[..., 2:3]
-        return self._out((dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3], scalar)
+        return self._out(rigid_path_pixels(X, dX, self.camera.K)[1], scalar)
 
     def depth_ratios(self, t):
         """``Z_i(t)/d*``, (N,) or (T, N)."""
@@ -331,9 +346,7 @@ class RigidImagePath:
     def points_velocities_depths(self, t):
         """:meth:`points`, :meth:`point_velocities` and :meth:`depth_ratios` from one evaluation of the path."""
         scalar, *_, X, dX, _ = self._eval(t)
-        h, dh = X @ self.camera.K.T, dX @ self.camera.K.T
-        x = h[..., :2] / h[..., 2:3]
-        v = (dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3]
+        x, v = rigid_path_pixels(X, dX, self.camera.K)
         return self._out(x, scalar), self._out(v, scalar), self._out(X[..., 2], scalar)
 
     def camera_path(self, t):
