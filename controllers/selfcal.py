@@ -136,20 +136,51 @@ class SelfCalibratingPlannedIBVS(ConstrainedReplanningPlannedIBVS):
 
     # -- the law -------------------------------------------------------------------------------------
 
-    def twist(self, ctx: EpisodeContext, obs: dict) -> np.ndarray:
-        if "selfcal" not in ctx.memory:
-            T = self._identify(ctx, obs)
-            if T is not None:
-                return T
-        if ctx.memory.get("plan") is not None:
-            return super().twist(ctx, obs)
-        try:  # the first plan, from the image after the identification
-            return super().twist(ctx, obs)
-        except ValueError as exc:
+    def twists(self, stack, obs: dict) -> np.ndarray:
+        """The identification's twists for the sub-envs still in it, the re-planned law for the others.
+
+        The identification is sub-env by sub-env (a schedule look-up per step, the estimates once per
+        episode); the references and the law of the sub-envs past it are stacked
+        (:meth:`~controllers.replanning.ReplanningPlannedIBVS.references`).
+        """
+        self.replan_state(stack, obs)
+        B = len(stack)
+        T = np.zeros((B, 6))
+        identifying = np.zeros(B, bool)
+        for i, ctx in enumerate(stack.contexts):
+            if "selfcal" in ctx.memory:
+                continue
+            ctx.steps = int(stack.steps[i])  # the identification's clock
+            Ti = self._identify(ctx, {k: v[i] for k, v in obs.items()})
+            if Ti is not None:
+                T[i], identifying[i] = Ti, True
+            else:  # the identification ended: the stack takes the estimated camera and d*
+                steps = stack.steps[i]
+                stack.set(i, ctx)
+                stack.steps[i] = steps
+        rows = np.flatnonzero(~identifying)
+        if not len(rows):
+            return T
+        sub = {k: v[rows] for k, v in obs.items()}
+        s_ref, ds_ref, Z, dist, errors = self.references(stack, sub, rows)
+        mine = self.with_references(sub, s_ref, ds_ref, Z, dist)
+        for j, exc in errors.items():
             # No plan from here (e.g. the translation leg took the camera past a plane seen edge-on):
             # track the env's plan with the plain law, and try again at the next step.
-            ctx.memory["selfcal"].setdefault("plan_failures", []).append(str(exc))
-            return self.twist_by(PlannedIBVS.twists, ctx, obs)
+            stack.contexts[rows[j]].memory["selfcal"].setdefault("plan_failures", []).append(str(exc))
+            for k in ("reference", "reference_velocity", "reference_depth", "reference_distance"):
+                if k in sub:
+                    mine[k][j] = sub[k][j]
+        # The law on the whole stack, the identifying rows given their own features as a reference (ignored).
+        full = {k: np.array(v, dtype=float) for k, v in obs.items()}
+        for k in ("reference", "reference_velocity", "reference_depth", "reference_distance"):
+            if k in mine:
+                full.setdefault(k, np.zeros((B,) + mine[k].shape[1:]))
+                full[k][rows] = mine[k]
+        full["reference"][identifying] = full["features"][identifying]
+        T_law = PlannedIBVS.twists(self, stack, full)
+        T[rows] = T_law[rows]
+        return T
 
     def _schedule(self, ctx, s):
         """The rotation legs' twists, one per step: (n_rot, 6) executed twists, about x then about y."""
