@@ -9,7 +9,9 @@ and float metrics equal to rounding (tested to 1e-6 relative).
 
 A controller that raises ``ValueError`` inside a batch (PBVS on a degenerate image, say) cannot
 say which sub-env it failed on without ending the batch: that chunk is then run by the serial
-backend (``fallback``, the runner's ``run_task``), whose rows are the reference anyway. Only ids with a native vector env are accepted.
+backend (``fallback``, the runner's ``run_task``), whose rows are the reference anyway. An ended
+sub-env waits, and the agent is handed the observation it last acted on there (its actions are ignored),
+not the final one, which it may be unable to act on (PBVS once a feature is lost). Only ids with a native vector env are accepted.
 """
 
 from __future__ import annotations
