@@ -3,7 +3,9 @@
 from vs_env.geometry.decomposition import (
     Decomposition,
     accurate_decompositions,
+    choose_decompositions,
     decompose_collineation,
+    decompose_with_normals,
     epipole_from_parallax,
     parallax_coefficients,
 )
@@ -21,7 +23,9 @@ from vs_env.geometry.se3 import exp_so3, inverse_pose, log_so3, make_pose, proje
 __all__ = [
     "Decomposition",
     "accurate_decompositions",
+    "choose_decompositions",
     "decompose_collineation",
+    "decompose_with_normals",
     "epipole_from_parallax",
     "parallax_coefficients",
     "epipole_current",
