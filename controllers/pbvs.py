@@ -78,13 +78,14 @@ def homography_poses(K, x_star, x, on_plane=None, normal_hints=(0.0, 0.0, 1.0)):
     n_plane = int(P.sum())
     G = np.empty((B, 3, 3))
     if n_plane >= MIN_PLANE_POINTS:
+        xs_P, x_P = np.ascontiguousarray(x_star[:, P]), np.ascontiguousarray(x[:, P])
         for b in range(B):  # OpenCV has no batched fit
             # OpenCV's least-squares fit (float32 inside, ~1e-7 relative) is 5x faster than the float64 DLT
             # and far more precise than a servo loop needs; the float64 DLT is for the planner's oracles.
-            Gb, _ = cv2.findHomography(x_star[b, P], x[b, P], 0)
-            if Gb is None or not np.all(np.isfinite(Gb)):
-                raise ValueError("the plane points do not determine a homography (collinear or coincident points?)")
-            G[b] = Gb
+            Gb, _ = cv2.findHomography(xs_P[b], x_P[b], 0)
+            G[b] = np.nan if Gb is None else Gb
+        if not np.isfinite(G).all():
+            raise ValueError("the plane points do not determine a homography (collinear or coincident points?)")
     elif n_plane == 3 and N >= 8:
         for b in range(B):
             # The seed's Section 8.3: the plane through 3 points, from a fundamental matrix of all points.
