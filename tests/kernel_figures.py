@@ -30,6 +30,8 @@ import tempfile
 
 import numpy as np
 
+from vs_env._json import dump_json, dumps_json
+
 #: Core types recorded by default: the SSE3/AVX/AVX2 families and AVX-512 where the CPU has it.
 KERNELS = ("Prescott", "Nehalem", "Sandybridge", "Haswell", "Zen", "SkylakeX")
 #: The two rounding families measured (docs/reproducibility.md); a record must hold one run of each.
@@ -166,7 +168,7 @@ def record(names, kernels=KERNELS) -> None:
                "cpu": _cpu_model(), "versions": versions(),
                "kernels": {ct: per_kernel[ct][n] for ct in kernels}}
         with open(record_path(n), "w") as f:
-            json.dump(rec, f, indent=1)
+            dump_json(rec, f, indent=1)
             f.write("\n")
         print(f"wrote {record_path(n)}")
 
@@ -181,6 +183,6 @@ def _cpu_model() -> str:
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     if sys.argv[1:2] == ["--measure"]:
-        print(json.dumps({n: measure(n) for n in sys.argv[2:]}))
+        print(dumps_json({n: measure(n) for n in sys.argv[2:]}))
     else:
         record(sys.argv[1:])
