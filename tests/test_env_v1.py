@@ -9,6 +9,8 @@ the plan's camera speeds, an independent route from the planner's camera path.
 
 from __future__ import annotations
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -41,29 +43,89 @@ def default_suite():
     return get_suite("default")
 
 
+def vector_returns(venv, obs, info, agent=None, action=None):
+    """Each sub-env's return and termination reason, every episode stepped to its end.
+
+    ``venv`` is a reset vector env with ``autoreset_mode="disabled"`` (an ended sub-env waits, reward 0), so
+    sub-env i is the single env's episode of its seed and options (lockstep-equal: tests/test_env_lockstep.py);
+    the rewards are summed in step order, as :func:`episode_return` sums them.
+    """
+    B = venv.num_envs
+    if agent is not None:
+        agent.reset(obs, info)
+    total, ended, term = np.zeros(B), np.zeros(B, bool), np.full(B, None, dtype=object)
+    while not ended.all():
+        a = agent.act(obs) if agent is not None else np.tile(np.asarray(action, np.float32), (B, 1))
+        obs, r, terminated, truncated, info = venv.step(a)
+        live = ~ended
+        total[live] += r[live]
+        done = live & (terminated | truncated)
+        term[done] = info["termination"][done]
+        ended |= done
+    return total, term
+
+
+def reset_suite_venv(env_id, suite, episodes):
+    """A vector env with one sub-env per suite episode (its seed, its options), reset: (venv, obs, info)."""
+    venv = gym.make_vec(env_id, num_envs=len(episodes), vectorization_mode="vector_entry_point",
+                        autoreset_mode="disabled", **suite.env_kwargs)
+    obs, info = venv.reset(seed=[ep.seed for ep in episodes], options={"episodes": [dict(ep.options) for ep in episodes]})
+    return venv, obs, info
+
+
+def policy_returns(env_id, suite, episodes, policies):
+    """``{name: (returns, terminations)}`` of each policy (a constant action or an agent name) on every episode.
+
+    The suite's episodes are drawn and planned once; each policy runs on a deep copy of that reset vector env
+    (its arrays and per-sub-env generators copied bit for bit), the same episodes a fresh reset would give.
+    """
+    venv, obs, info = reset_suite_venv(env_id, suite, episodes)
+    out = {}
+    for name, policy in policies.items():
+        copy_ = copy.deepcopy(venv)
+        if isinstance(policy, str):
+            out[name] = vector_returns(copy_, obs, info, agent=make_controller(policy))
+        else:
+            out[name] = vector_returns(copy_, obs, info, action=policy)
+    return out
+
+
 def test_progress_reward_success_beats_every_quitter_on_every_default_episode(default_suite):
     """Where an agent succeeds, its return beats every quitter's; a camera at rest earns exactly 0.
 
     Quitting from any state returns ``failure_penalty`` less than staying still there until the time
     limit (the shaping terms telescope: test_progress_reward_telescopes_to_the_goal_error_and_bonus).
+    All 200 episodes of every policy run at once on the vector env, whose sub-env i is the single env's
+    episode (tests/test_env_lockstep.py; re-checked here on one episode of each of the suite's scenarios).
     """
+    episodes = default_suite.episodes()
+    policies = {f"quit{i}": q for i, q in enumerate(QUITTERS)}
+    policies.update(idle=np.zeros(6, np.float32), **{"planned-ibvs": "planned-ibvs", "ibvs": "ibvs"})
+    res = policy_returns("vs_env/FreeCamera-v1", default_suite, episodes, policies)
+    # The single env on the first cycle of scenarios: the same reasons, and the same returns: to 1e-9 relative
+    # under a constant action; to 1e-6 under the agent (its batched act rounds its pinv differently from its
+    # single act, and the closed loop carries that: the tolerance of the vector backend's test, test_benchmark.py).
     env = gym.make("vs_env/FreeCamera-v1", **default_suite.env_kwargs)
+    for j, ep in enumerate(episodes[:len(default_suite.scenarios)]):
+        for name, policy, rel in (("quit4", QUITTERS[4], 1e-9), ("planned-ibvs", "planned-ibvs", 1e-6)):
+            agent = make_controller(policy) if isinstance(policy, str) else None
+            ret, term = episode_return(env, ep.seed, ep.options, agent=agent, action=None if agent else policy)
+            assert res[name][1][j] == term and res[name][0][j] == pytest.approx(ret, rel=rel, abs=1e-9), (name, ep.label)
     successes = {"planned-ibvs": 0, "ibvs": 0}
-    for ep in default_suite.episodes():
+    for j, ep in enumerate(episodes):
         # A roll about the optical axis keeps the features in view: only the runs that do end in a failure quit.
-        quitters = [r for r, term in (episode_return(env, ep.seed, ep.options, action=q) for q in QUITTERS)
-                    if term not in (None, "success")]
+        quitters = [res[q][0][j] for q in policies if q.startswith("quit") and res[q][1][j] not in (None, "success")]
         assert len(quitters) >= 8, ep.label
         quit_best = max(quitters)
         if ep.options.get("noise_px", 0.0) == 0.0:
-            assert episode_return(env, ep.seed, ep.options, action=np.zeros(6, np.float32)) == (0.0, None)
+            assert (res["idle"][0][j], res["idle"][1][j]) == (0.0, None), ep.label
         for name in successes:
-            ret, term = episode_return(env, ep.seed, ep.options, agent=make_controller(name))
+            ret, term = res[name][0][j], res[name][1][j]
             if term == "success":
                 successes[name] += 1
                 assert ret > quit_best, (name, ep.label)
     # The agents do succeed on many of the 200 episodes (182 and 92 measured), so the property is tested where it matters.
-    assert len(default_suite.episodes()) >= 200
+    assert len(episodes) >= 200
     assert successes["planned-ibvs"] >= 170 and successes["ibvs"] >= 80, successes
 
 

@@ -1,9 +1,11 @@
 """Killed runs lose nothing: SIGTERM and SIGKILL of vs-bench's main process, and SIGKILL of one worker,
 mid-run, on the process and Ray backends; resuming gives exactly the rows of an uninterrupted run.
 
-The agent is IBVS slowed by a sleep per step (a plug-in file written here), so that a run lasts
-long enough to be killed in the middle; its rows are IBVS's rows, deterministic. The oracle is
-an uninterrupted run of the same command (rows compared without ``wall_s``). The policy under
+The agent is IBVS slowed by a sleep per step while a "brake" file exists (a plug-in file written
+here), so that a run lasts long enough to be killed in the middle; the test releases the brake
+once the kill is done, and the rest runs at full speed. Its rows are IBVS's rows, deterministic
+whatever the speed. The oracle is an uninterrupted run of the same command, without the brake
+(rows compared without ``wall_s``). The policy under
 test is benchmarks/run/workers.py's: a dead worker's tasks run again (pool restart, or Ray's
 retries), a terminated main process kills its workers and says how to resume, a killed one
 takes its workers with it (PR_SET_PDEATHSIG).
@@ -19,18 +21,27 @@ import time
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-EPISODES = 16
+#: 2 workers: the runner cuts the run into 4 tasks (2 episodes each), so a kill after the first rows is mid-run.
+EPISODES = 8
 
 SLOW_AGENT = '''
+import os
 import time
 from controllers.ibvs import IBVS
+
+BRAKE = os.environ.get("VS_TEST_BRAKE")
 
 
 class SlowIBVS(IBVS):
     name = "slow-ibvs"
 
     def act(self, obs):
-        time.sleep(0.002)
+        global BRAKE
+        if BRAKE:
+            if os.path.exists(BRAKE):
+                time.sleep(0.002)
+            else:
+                BRAKE = None  # released for good
         return super().act(obs)
 '''
 
@@ -47,13 +58,19 @@ def _cmd(agent, out, backend):
             "--controllers", agent, "--backend", backend, "--workers", "2", "--no-figures", "--quiet", "--out", str(out)]
 
 
-def _env():
-    return dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+def _env(brake=None):
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("VS_TEST_BRAKE", None)
+    if brake is not None:
+        env["VS_TEST_BRAKE"] = str(brake)  # the workers (spawned, or Ray's) inherit it
+    return env
 
 
-def _start(cmd):
+def _start(cmd, brake):
+    """The run, slowed while the file ``brake`` exists (the test deletes it once it has killed what it kills)."""
+    brake.touch()
     # The default SIGINT/SIGTERM dispositions (a backgrounded shell would pass SIGINT ignored).
-    return subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    return subprocess.Popen(cmd, cwd=ROOT, env=_env(brake), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
@@ -136,8 +153,8 @@ def _resume_equals(agent_file, out, backend, reference):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_main_process_killed_mid_run_loses_nothing(sig, agent_file, reference, tmp_path):
-    out = tmp_path / "run"
-    proc = _start(_cmd(agent_file, out, "process"))
+    out, brake = tmp_path / "run", tmp_path / "brake"
+    proc = _start(_cmd(agent_file, out, "process"), brake)
     _wait_rows(proc, out, 1)
     workers = _descendants(proc.pid)
     assert workers, "no worker processes"
@@ -149,16 +166,18 @@ def test_main_process_killed_mid_run_loses_nothing(sig, agent_file, reference, t
     else:
         assert proc.returncode == -signal.SIGKILL
     assert _gone(workers), f"workers {_alive(workers)} outlived the main process"
+    brake.unlink()
     _resume_equals(agent_file, out, "process", reference)
 
 
 def test_a_killed_worker_is_replaced_and_the_run_completes(agent_file, reference, tmp_path):
-    out = tmp_path / "run"
-    proc = _start(_cmd(agent_file, out, "process"))
+    out, brake = tmp_path / "run", tmp_path / "brake"
+    proc = _start(_cmd(agent_file, out, "process"), brake)
     _wait_rows(proc, out, 1)
     workers = [p for p in _descendants(proc.pid) if "spawn_main" in open(f"/proc/{p}/cmdline").read()]
     assert workers
     os.kill(workers[0], signal.SIGKILL)
+    brake.unlink()  # the new pool and the surviving worker finish at full speed
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr
     assert _rows(out) == reference
@@ -167,20 +186,22 @@ def test_a_killed_worker_is_replaced_and_the_run_completes(agent_file, reference
 @pytest.mark.parametrize("what", ["main-sigterm", "worker-sigkill"])
 def test_ray_backend_survives_kills(what, agent_file, reference, tmp_path):
     pytest.importorskip("ray")
-    out = tmp_path / "run"
-    proc = _start(_cmd(agent_file, out, "ray"))
+    out, brake = tmp_path / "run", tmp_path / "brake"
+    proc = _start(_cmd(agent_file, out, "ray"), brake)
     _wait_rows(proc, out, 1)
     if what == "main-sigterm":
         proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=120)
         assert proc.returncode == 143, stderr
         assert "run the same command again to resume" in stderr, stderr
+        brake.unlink()
         _resume_equals(agent_file, out, "ray", reference)
     else:
         ray_workers = [p for p in _descendants(proc.pid)
                        if "ray::" in open(f"/proc/{p}/cmdline").read() and "run_task" in open(f"/proc/{p}/cmdline").read()]
         assert ray_workers, "no Ray worker running a task"
         os.kill(ray_workers[0], signal.SIGKILL)
+        brake.unlink()
         stdout, stderr = proc.communicate(timeout=600)
         assert proc.returncode == 0, stderr
         assert _rows(out) == reference
