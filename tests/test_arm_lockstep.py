@@ -22,8 +22,8 @@ import pytest
 
 import vs_env
 from controllers import make_controller
+from lockstep_checks import close_rows
 
-RTOL = 1e-9
 ARM_IDS = ["vs_env/EyeInHand-v2", "vs_env/OmniEyeInHand-v2"]
 #: Constant normalised twists [v; w] (camera frame): a roll (joint 6 reaches its range), a retreat, a sideways
 #: retreat and a sideways move (the arm stretches to a singularity), and advances (into the board, with a small
@@ -33,32 +33,31 @@ CONSTANT = {"limits": np.array([[0, 0, 0, 0, 0, 1], [0, 0, -1, 0, 0, 0], [-1, 0,
             "contact": np.array([[0, 0, 1, 0, 0, 0], [0.5, 0, 1, 0, 0, 0], [0, 0.5, 1, 0, 0, 0]], np.float32)}
 
 
-def _close(a, b, what):
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    scale = max(1.0, float(np.abs(b).max())) if b.size else 1.0
-    np.testing.assert_allclose(a, b, rtol=0, atol=RTOL * scale, err_msg=what)
-
-
-def _check_reset(venv, obs, info, i, o, inf):
-    for key in o:
-        np.testing.assert_allclose(obs[key][i], o[key], rtol=1e-6, atol=1e-4 * max(1.0, np.abs(o[key]).max()), err_msg=key)
-    assert info["plan_ok"][i] == inf["plan_ok"] and info["plan_error"][i] == inf["plan_error"]
-    feas, sfeas = info["plan_feasibility"][i], inf["plan_feasibility"]
-    assert feas["in_image"] == sfeas["in_image"] and feas["joints_ok"] == sfeas["joints_ok"]
-    assert isinstance(sfeas["joints_ok"], bool)  # reported for every plan on the arm
+def _check_resets(venv, obs, info, rows, resets):
+    """The vector env's reset rows ``rows`` against the single envs' ``resets`` ((obs, info) each)."""
+    if not rows:
+        return
+    for key in resets[0][0]:
+        close_rows(obs[key][rows], [o[key] for o, _ in resets], key, rows, rtol=1e-6, atol=1e-4)
+    for i, (_, inf) in zip(rows, resets):
+        assert info["plan_ok"][i] == inf["plan_ok"] and info["plan_error"][i] == inf["plan_error"]
+        feas, sfeas = info["plan_feasibility"][i], inf["plan_feasibility"]
+        assert feas["in_image"] == sfeas["in_image"] and feas["joints_ok"] == sfeas["joints_ok"]
+        assert isinstance(sfeas["joints_ok"], bool)  # reported for every plan on the arm
     for key in ("max_v_ratio", "max_w_ratio"):
-        _close(feas[key], sfeas[key], key)
-    _close(info["ground_truth"]["q"][i], inf["ground_truth"]["q"], "q at reset")
+        close_rows([info["plan_feasibility"][i][key] for i in rows],
+                   [inf["plan_feasibility"][key] for _, inf in resets], key, rows)
+    close_rows(info["ground_truth"]["q"][rows], [inf["ground_truth"]["q"] for _, inf in resets], "q at reset", rows)
     assert venv.observation_space.contains(obs)
 
 
 def run_lockstep(env_id, kwargs, B, n_steps, policy, seed):
-    """Step a vector env and B single envs together; returns the termination counts."""
+    """Step a vector env and B single envs together; returns the termination counts. Each step's rows are
+    compared over the sub-envs at once (:func:`lockstep_checks.close_rows`, each row to its own tolerance)."""
     venv = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point", **kwargs)
     singles = [gym.make(env_id, **kwargs).unwrapped for _ in range(B)]
     obs, info = venv.reset(seed=seed)
-    for i, e in enumerate(singles):
-        _check_reset(venv, obs, info, i, *e.reset(seed=seed + i))
+    _check_resets(venv, obs, info, list(range(B)), [e.reset(seed=seed + i) for i, e in enumerate(singles)])
     agent = make_controller("planned-ibvs") if policy == "planned" else None
     if agent:
         agent.reset(obs, info)
@@ -73,22 +72,28 @@ def run_lockstep(env_id, kwargs, B, n_steps, policy, seed):
         else:
             actions = rng.uniform(-1.0, 1.0, (B, 6)).astype(np.float32)
         obs, reward, terminated, truncated, info = venv.step(actions)
+        restarted, resets, rows, outs = [], [], [], []
         for i, e in enumerate(singles):
             if ended[i]:  # restarted by the vector env in this call (next-step autoreset)
-                _check_reset(venv, obs, info, i, *e.reset())
+                restarted.append(i)
+                resets.append(e.reset())
                 continue
             o, r, te, tr, inf = e.step(actions[i])
             assert (bool(terminated[i]), bool(truncated[i])) == (te, tr)
             assert info["termination"][i] == inf["termination"]
-            _close(venv.unwrapped.state.s[i], e.current_features, "features")
-            _close(reward[i], r, "reward")
-            _close(info["error_px"][i], inf["error_px"], "error_px")
-            for key in ("wMc", "cMo", "depths", "q"):
-                _close(info["ground_truth"][key][i], inf["ground_truth"][key], key)
-            for key in ("features", "reference", "visible", "phase"):
-                np.testing.assert_allclose(obs[key][i], o[key], rtol=1e-6, atol=1e-4, err_msg=key)
+            rows.append(i)
+            outs.append((o, r, inf, np.array(e.current_features, float)))
             if te or tr:
                 ends[inf["termination"] or "truncated"] += 1
+        _check_resets(venv, obs, info, restarted, resets)
+        if rows:
+            close_rows(venv.unwrapped.state.s[rows], [x[3] for x in outs], "features", rows)
+            close_rows(reward[rows], [x[1] for x in outs], "reward", rows)
+            close_rows(info["error_px"][rows], [x[2]["error_px"] for x in outs], "error_px", rows)
+            for key in ("wMc", "cMo", "depths", "q"):
+                close_rows(info["ground_truth"][key][rows], [x[2]["ground_truth"][key] for x in outs], key, rows)
+            for key in ("features", "reference", "visible", "phase"):
+                close_rows(obs[key][rows], [x[0][key] for x in outs], key, rows, rtol=1e-6, atol=1e-4, scaled=False)
         ended = terminated | truncated
         if agent and "assumed_camera" in info:
             agent.reset(obs, info)

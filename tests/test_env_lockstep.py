@@ -24,8 +24,7 @@ from gymnasium.utils.env_match import check_environments_match
 
 import vs_env  # noqa: F401  (registers the ids)
 from controllers import make_controller
-
-RTOL = 1e-9
+from lockstep_checks import close_rows
 
 # (id, kwargs, reset options): every vectorised id, target and camera, and the batched settings.
 CASES = [
@@ -41,36 +40,36 @@ CASES = [
 ]
 
 
-def _close(a, b, what):
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    scale = max(1.0, float(np.abs(b).max())) if b.size else 1.0
-    np.testing.assert_allclose(a, b, rtol=0, atol=RTOL * scale, err_msg=what)
-
-
-def _check_reset(obs, info, i, o, inf):
-    for key in o:
-        np.testing.assert_allclose(obs[key][i], o[key], rtol=1e-6, atol=1e-4 * max(1.0, np.abs(o[key]).max()), err_msg=key)
-    assert info["_plan_ok"][i] and info["plan_ok"][i] == inf["plan_ok"] and info["motion"][i] == inf["motion"]
-    assert info["plan_error"][i] == inf["plan_error"]
-    _close(info["d_star_hat"][i], inf["d_star_hat"], "d_star_hat")
-    _close(info["plan_duration"][i], inf["plan_duration"], "plan_duration")
-    np.testing.assert_array_equal(info["assumed_camera"][i].K, inf["assumed_camera"].K)
-    feas = info["plan_feasibility"][i]
-    assert set(feas) == set(inf["plan_feasibility"])
-    for key in ("in_image", "joints_ok"):
-        assert feas[key] == inf["plan_feasibility"][key], key
-    for key in ("max_v_ratio", "max_w_ratio"):
-        _close(feas[key], inf["plan_feasibility"][key], key)  # batched plan: same to ~1e-12
+def _check_resets(obs, info, rows, resets):
+    """The vector env's reset rows ``rows`` against the single envs' ``resets`` ((obs, info) each)."""
+    if not rows:
+        return
+    for key in resets[0][0]:
+        close_rows(obs[key][rows], [o[key] for o, _ in resets], key, rows, rtol=1e-6, atol=1e-4)
+    for i, (_, inf) in zip(rows, resets):
+        assert info["_plan_ok"][i] and info["plan_ok"][i] == inf["plan_ok"] and info["motion"][i] == inf["motion"]
+        assert info["plan_error"][i] == inf["plan_error"]
+        np.testing.assert_array_equal(info["assumed_camera"][i].K, inf["assumed_camera"].K)
+        feas = info["plan_feasibility"][i]
+        assert set(feas) == set(inf["plan_feasibility"])
+        for key in ("in_image", "joints_ok"):
+            assert feas[key] == inf["plan_feasibility"][key], key
+    close_rows([info["d_star_hat"][i] for i in rows], [inf["d_star_hat"] for _, inf in resets], "d_star_hat", rows)
+    close_rows([info["plan_duration"][i] for i in rows], [inf["plan_duration"] for _, inf in resets], "plan_duration",
+               rows)
+    for key in ("max_v_ratio", "max_w_ratio"):  # batched plan: same to ~1e-12
+        close_rows([info["plan_feasibility"][i][key] for i in rows],
+                   [inf["plan_feasibility"][key] for _, inf in resets], key, rows)
 
 
 def run_lockstep(env_id, kwargs, options, B, n_steps, policy, seed, until_all_ended=False, **vec_kwargs):
     """Step a vector env and B single envs together (``n_steps``, or until every sub-env ended an episode);
-    returns the termination counts."""
+    returns the termination counts. Each step's rows are compared over the sub-envs at once
+    (:func:`lockstep_checks.close_rows`, each row to its own tolerance)."""
     venv = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point", **kwargs, **vec_kwargs)
     singles = [gym.make(env_id, **kwargs).unwrapped for _ in range(B)]
     obs, info = venv.reset(seed=seed, options=options)
-    for i, e in enumerate(singles):
-        _check_reset(obs, info, i, *e.reset(seed=seed + i, options=options))
+    _check_resets(obs, info, list(range(B)), [e.reset(seed=seed + i, options=options) for i, e in enumerate(singles)])
     agent = make_controller("planned-ibvs") if policy == "planned" else None
     if agent:
         agent.reset(obs, info)
@@ -85,24 +84,30 @@ def run_lockstep(env_id, kwargs, options, B, n_steps, policy, seed, until_all_en
         else:
             actions = rng.uniform(-1.0, 1.0, (B, 6)).astype(np.float32)
         obs, reward, terminated, truncated, info = venv.step(actions)
+        restarted, resets, rows, outs = [], [], [], []
         for i, e in enumerate(singles):
             if ended[i]:  # the vector env restarted sub-env i in this call (next-step autoreset)
                 assert info["_assumed_camera"][i] and not (terminated[i] or truncated[i]) and reward[i] == 0.0
-                _check_reset(obs, info, i, *e.reset())  # an autoreset takes no options
+                restarted.append(i)
+                resets.append(e.reset())  # an autoreset takes no options
                 continue
             o, r, te, tr, inf = e.step(actions[i])
             assert (bool(terminated[i]), bool(truncated[i])) == (te, tr)
             assert info["termination"][i] == inf["termination"]
-            _close(venv.unwrapped.state.s[i], e.current_features, "features")
-            _close(reward[i], r, "reward")
-            _close(info["error_px"][i], inf["error_px"], "error_px")
-            gt, sgt = info["ground_truth"], inf["ground_truth"]
-            for key in ("wMc", "cMo", "depths"):
-                _close(gt[key][i], sgt[key], key)
-            for key in ("features", "reference", "desired", "visible", "phase"):
-                np.testing.assert_allclose(obs[key][i], o[key], rtol=1e-6, atol=1e-4, err_msg=key)
+            rows.append(i)
+            outs.append((o, r, inf, np.array(e.current_features, float)))
             if te or tr:
                 ends[inf["termination"] or "truncated"] += 1
+        _check_resets(obs, info, restarted, resets)
+        if rows:
+            close_rows(venv.unwrapped.state.s[rows], [x[3] for x in outs], "features", rows)
+            close_rows(reward[rows], [x[1] for x in outs], "reward", rows)
+            close_rows(info["error_px"][rows], [x[2]["error_px"] for x in outs], "error_px", rows)
+            gt = info["ground_truth"]
+            for key in ("wMc", "cMo", "depths"):
+                close_rows(gt[key][rows], [x[2]["ground_truth"][key] for x in outs], key, rows)
+            for key in ("features", "reference", "desired", "visible", "phase"):
+                close_rows(obs[key][rows], [x[0][key] for x in outs], key, rows, rtol=1e-6, atol=1e-4, scaled=False)
         ended = terminated | truncated
         ended_once |= ended
         if agent and "assumed_camera" in info:
