@@ -11,16 +11,21 @@
 #   tests/run_blas_kernels.sh Haswell Zen          # only these
 #   tests/run_blas_kernels.sh other-family         # the kernel family this CPU does not pick (what .ci/run uses)
 #   tests/run_blas_kernels.sh --numeric            # only the numeric test files (geometry, cameras, planners, sim, laws)
+#   tests/run_blas_kernels.sh --numeric others     # those, under every kernel but this CPU's own and other-family's
 #   PYTHON=.venv/bin/python tests/run_blas_kernels.sh
 #
 # "other-family" is Sandybridge if this CPU's own kernel is Haswell or Zen (the AVX2 family), else
 # Haswell: the two groups whose rounding differs (on an AVX-512 CPU SkylakeX rounds like Sandybridge).
+# "others" is the six core types less those whose kernel is this CPU's own or other-family's (by the kernel
+# OpenBLAS loads: Zen loads Haswell's): what .ci/run uses after its two whole-suite runs, which already ran
+# every test file under those two kernels.
 #
 # For each core type it reports:
 #   PASS     the tests ran under that kernel and passed;
 #   FAIL     the tests ran and some failed (the script then exits 1);
 #   SKIPPED  this CPU cannot execute that kernel: the probe or pytest crashed (e.g. SIGILL for
 #            AVX-512 code on a CPU without it) or exited without a pytest summary. Loud, never a pass.
+#   COVERED  ("others" only) that kernel is this CPU's own or other-family's: not run again, never a pass.
 # It also prints which kernel OpenBLAS really loaded ("requested Zen -> OpenBLAS Haswell"): an
 # unknown name silently falls back to the CPU's own kernel, and some names share kernels.
 # Exit status: 0 if every runnable kernel passed, 1 if one failed, 2 if no kernel could run.
@@ -58,17 +63,26 @@ env -u OPENBLAS_CORETYPE OPENBLAS_VERBOSE=2 "$PY" -c "$PROBE" >"$native_log" 2>&
 native=$(loaded_cores "$native_log")
 echo "OpenBLAS kernels of this CPU: ${native:-unknown (numpy is not on a DYNAMIC_ARCH OpenBLAS: OPENBLAS_CORETYPE has no effect)}"
 if [[ ",$native," == *,Haswell,* || ",$native," == *,Zen,* ]]; then other=Sandybridge; else other=Haswell; fi
-for i in "${!CORES[@]}"; do
-  if [ "${CORES[$i]}" = other-family ]; then
-    CORES[$i]=$other
+covered=""  # with "others": the kernels not to run again (this CPU's own and other-family's)
+expanded=()
+for ct in "${CORES[@]}"; do
+  if [ "$ct" = other-family ]; then
+    expanded+=("$other")
     echo "other-family: $other"
+  elif [ "$ct" = others ]; then
+    expanded+=(Prescott Nehalem Sandybridge Haswell Zen SkylakeX)
+    covered=",$native,$other,"
+    echo "others: every core type whose kernel is neither ${native:-unknown} (this CPU's own) nor $other"
+  else
+    expanded+=("$ct")
   fi
 done
+CORES=("${expanded[@]}")
 if [ ${#FILES[@]} -gt 0 ]; then echo "tests: ${FILES[*]}"; else echo "tests: the whole suite"; fi
 echo "logs:  $LOGDIR"
 
 declare -a RESULTS
-n_pass=0 n_fail=0 n_skip=0
+n_pass=0 n_fail=0 n_skip=0 n_covered=0
 for ct in "${CORES[@]}"; do
   probe_log="$LOGDIR/$ct.probe" test_log="$LOGDIR/$ct.log"
   OPENBLAS_CORETYPE=$ct OPENBLAS_VERBOSE=2 "$PY" -c "$PROBE" >"$probe_log" 2>&1
@@ -78,6 +92,10 @@ for ct in "${CORES[@]}"; do
     echo "!!! SKIPPED $ct: this CPU cannot run it (numpy probe: $(signal_name $rc)); last lines:"
     tail -n 3 "$probe_log" | sed 's/^/!!!   /'
     RESULTS+=("SKIPPED  $ct  (probe $(signal_name $rc))"); n_skip=$((n_skip + 1)); continue
+  fi
+  if [ -n "$covered" ] && [ -n "$loaded" ] && [[ "$covered" == *",$loaded,"* ]]; then
+    echo "--- $ct: requested OPENBLAS_CORETYPE=$ct -> OpenBLAS $loaded: COVERED (this CPU's own or other-family's kernel)"
+    RESULTS+=("COVERED  $ct -> $loaded  (run under that kernel already)"); n_covered=$((n_covered + 1)); continue
   fi
   note=""
   if [ -n "$native" ] && [ "$loaded" = "$native" ] && [ "$ct" != "$native" ]; then
@@ -105,7 +123,9 @@ for ct in "${CORES[@]}"; do
 done
 
 echo
-echo "BLAS kernels: $n_pass passed, $n_fail failed, $n_skip skipped"
+covered_note=""
+if [ $n_covered -gt 0 ]; then covered_note=", $n_covered covered"; fi
+echo "BLAS kernels: $n_pass passed, $n_fail failed, $n_skip skipped$covered_note"
 printf '  %s\n' "${RESULTS[@]}"
 if [ $n_fail -gt 0 ]; then exit 1; fi
 if [ $n_pass -eq 0 ]; then echo "no kernel could run: nothing was checked"; exit 2; fi

@@ -107,3 +107,15 @@ def test_an_unknown_name_is_reported_as_the_cpus_own_kernel(run):
     rc, out = run("Bogus")
     assert rc == 0, out
     assert "requested OPENBLAS_CORETYPE=Bogus -> OpenBLAS SkylakeX (the CPU's own kernel: an alias or an unknown name)" in out
+
+
+def test_others_runs_every_kernel_but_the_cpus_own_and_the_other_familys(run):
+    """What .ci/run asks after its two whole-suite runs: Zen loads Haswell's kernel, so on a Haswell CPU it is covered."""
+    rc, out = run("--numeric", "others", native="Haswell")
+    assert rc == 0, out
+    assert "BLAS kernels: 3 passed, 0 failed, 0 skipped, 3 covered" in out
+    for ct, loaded in (("Sandybridge", "Sandybridge"), ("Haswell", "Haswell"), ("Zen", "Haswell")):
+        assert f"COVERED  {ct} -> {loaded}" in out
+        assert not os.path.exists(os.path.join(_logdir(out), f"{ct}.log"))
+    for ct in ("Prescott", "Nehalem", "SkylakeX"):
+        assert f"PASS     {ct} -> {ct}" in out
