@@ -161,10 +161,12 @@ print(h.hexdigest())
 @pytest.mark.parametrize("env_id, kwargs", [("vs_env/FreeCamera-v0", {}), ("vs_env/EyeInHand-v0", {}),
                                             ("vs_env/FreeCamera-v0", {"features": "rendered", "width": 160, "height": 120})])
 def test_same_seed_bit_identical_in_separate_processes(env_id, kwargs):
-    digests = [
-        subprocess.run([sys.executable, "-c", _SCRIPT.format(env_id=env_id, kwargs=kwargs)], capture_output=True, text=True, check=True).stdout.split()[-1]
-        for _ in range(2)
-    ]  # the last line: PyBullet prints its argv on connecting
+    # The two processes run at once (each its own interpreter, as one after the other would be).
+    procs = [subprocess.Popen([sys.executable, "-c", _SCRIPT.format(env_id=env_id, kwargs=kwargs)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err for _, err in outs]
+    digests = [out.split()[-1] for out, _ in outs]  # the last line: PyBullet prints its argv on connecting
     assert digests[0] == digests[1] and len(digests[0]) == 64
 
 
