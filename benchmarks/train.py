@@ -13,8 +13,9 @@ wrong K-hat and d-hat*, noise), ``--no-randomize`` keeps the env's own sampler.
 wall time; the steps reached are recorded.
 
 Every ``--eval-every`` steps the current policy is saved under ``OUT/checkpoints/``
-and run by the benchmark runner on the ``default`` suite's episodes (free camera,
-serial backend); ``OUT/eval.csv`` gets one row per evaluation (success rate,
+and run by the benchmark runner (serial backend) on the suite of the training env's camera
+(:func:`eval_target`: ``default`` for the free camera, ``arm`` for the eye-in-hand arm, run on
+the training id); ``OUT/eval.csv`` gets one row per evaluation (success rate,
 final and tracking errors). At the end ``OUT/policy.zip`` (with its description
 member, see :mod:`controllers.learning.agent`), ``OUT/train_meta.json`` (exact command,
 seed, package versions, wall time, last evaluation) and ``OUT/learning_curve.png``.
@@ -34,7 +35,7 @@ import time
 
 import numpy as np
 
-__all__ = ["main", "make_env", "evaluate_policy_file", "EVAL_COLUMNS"]
+__all__ = ["main", "make_env", "evaluate_policy_file", "eval_target", "EVAL_COLUMNS"]
 
 EVAL_COLUMNS = ("steps", "wall_s", "train_wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
                 "mean_tracking_error_px_median", "max_tracking_error_px_median")
@@ -64,7 +65,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=2, help="parallel envs; > 1 uses SubprocVecEnv (default: 2)")
     ap.add_argument("--vector", type=int, default=0, metavar="N",
                     help="train on N sub-envs of the native vector env in this process (VectorPolicyEnv) "
-                         "instead of --n-envs single envs (free-camera ids)")
+                         "instead of --n-envs single envs (vs_env.VECTOR_ENV_IDS: the free camera, every -v2 id)")
     ap.add_argument("--action", default=None,
                     help="twist | error-scaled: a policy acting alone outputs the normalised twist, or a twist scaled "
                          "by the goal error (default: error-scaled; a residual policy composes on planned-ibvs)")
@@ -107,8 +108,9 @@ def _parser() -> argparse.ArgumentParser:
                          "replaces the loaded policy's, default: kept)")
     ap.add_argument("--time-budget", type=float, default=None,
                     help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
-    ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the default suite (0: only at the end)")
-    ap.add_argument("--eval-episodes", type=int, default=20, help="default-suite episodes per evaluation (default: 20)")
+    ap.add_argument("--eval-every", type=int, default=0,
+                    help="evaluate every N steps on the env's suite: default, or arm for the arm (0: only at the end)")
+    ap.add_argument("--eval-episodes", type=int, default=20, help="suite episodes per evaluation (default: 20)")
     ap.add_argument("--eval-backend", default="serial",
                     help="serial | vector: the benchmark runner's backend for the evaluations (default: serial)")
     ap.add_argument("--env-kwargs", default="{}", help="JSON dict of extra env kwargs")
@@ -144,8 +146,17 @@ class _EnvFactory:
         return make_env(*self.args)
 
 
-def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy", backend: str = "serial") -> dict:
-    """Run a policy file on the default suite's first ``episodes`` episodes (free camera) -> summary row.
+def eval_target(env_id: str) -> tuple[str, str | None]:
+    """``(suite, env override)`` evaluating a policy trained on ``env_id``: the free camera runs ``default`` on the
+    suite's own id, as every free-camera result so far; an arm runs its camera's newest suite (``arm``, ``omni``) on
+    the training id (e.g. ``arm@v2``, made on ``EyeInHand-v1``'s PyBullet arm, on the ``-v2`` numpy arm trained on)."""
+    family = env_id.split("/")[-1].rsplit("-v", 1)[0]
+    return {"FreeCamera": ("default", None), "EyeInHand": ("arm", env_id), "OmniEyeInHand": ("omni", env_id)}[family]
+
+
+def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy", backend: str = "serial",
+                         env_id: str = "vs_env/FreeCamera-v1") -> dict:
+    """Run a policy file on the first ``episodes`` episodes of ``env_id``'s suite (:func:`eval_target`) -> summary row.
 
     ``backend="vector"`` runs them as one batch (the agent acts on it at once); the outcomes equal
     the serial runner's to rounding (tests/test_benchmark.py)."""
@@ -153,10 +164,9 @@ def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "po
     from benchmarks.run.runner import run_benchmark
     from benchmarks.run.suites import get_suite
 
-    suite = get_suite("default")
-    # The suite's own id (-v1 for the v2 suites), as vs-bench runs it.
-    rows = run_benchmark(suite, [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes, seed=0,
-                         backend=backend, progress=False)
+    suite, env = eval_target(env_id)
+    rows = run_benchmark(get_suite(suite), [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes,
+                         seed=0, backend=backend, env_id=env, progress=False)
     f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     succ = np.array([r["success"] == "true" for r in rows])
     return {
@@ -240,8 +250,10 @@ def _check(a):
         raise ValueError(f"--env-kwargs must be a JSON object, got {a.env_kwargs!r}")
     if not (math.isfinite(a.lr) and a.lr > 0):
         raise ValueError(f"--lr must be a positive number, got {a.lr}")
+    from controllers.learning.actions import ERROR_SCALE_PX, check_action, check_decision_every, check_error_scale
+    from controllers.learning.policy_input import LATEST, check_preprocessing
     from controllers.learning.residual import check_bound, check_mode
-    from controllers.learning.actions import check_decision_every
+    from controllers.learning.shaping import check_shaping
 
     if a.residual is not None:
         check_mode(a.residual)
@@ -249,20 +261,13 @@ def _check(a):
         a.residual_bound = 0.3 if a.residual == "additive" else 2.0
     check_bound(a.residual_bound)
     check_decision_every(a.decision_every)
-    from controllers.learning.actions import check_action
-    from controllers.learning.policy_input import LATEST, check_preprocessing
-
     a.preprocessing = check_preprocessing(a.preprocessing or LATEST)
-    from controllers.learning.shaping import check_shaping
-
     check_shaping(a.shaping)
     if not (math.isfinite(a.shaping_scale) and a.shaping_scale > 0):
         raise ValueError(f"--shaping-scale must be a positive number, got {a.shaping_scale}")
     if a.action is None:
         a.action = "twist" if a.residual else "error-scaled"
     check_action(a.action)
-    from controllers.learning.actions import ERROR_SCALE_PX, check_error_scale
-
     if a.error_scale_px is not None and a.action != "error-scaled":
         raise ValueError("--error-scale-px is the scale of --action error-scaled")
     a.error_scale_px = check_error_scale(ERROR_SCALE_PX if a.error_scale_px is None else a.error_scale_px)
@@ -286,11 +291,8 @@ def _check(a):
             raise ValueError(f"--init {a.init!r}: no such file")
     if a.vector < 0:
         raise ValueError(f"--vector must be >= 0 sub-envs, got {a.vector}")
-    if a.vector:
-        import vs_env
-
-        if a.env not in vs_env.VECTOR_ENV_IDS:
-            raise ValueError(f"--vector needs an id with a native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)}), got {a.env!r}")
+    if a.vector and a.env not in vs_env.VECTOR_ENV_IDS:
+        raise ValueError(f"--vector needs an id with a native vector env ({', '.join(vs_env.VECTOR_ENV_IDS)}), got {a.env!r}")
     if not 0.0 < a.gamma <= 1.0:
         raise ValueError(f"--gamma must be in (0, 1], got {a.gamma}")
     env_kwargs = {**({"reward": a.reward} if a.reward else {}), **kw}
@@ -432,7 +434,7 @@ def _train(a, argv, driver: str | None = None) -> int:
         model.save(ck)
         write_policy_meta(ck, {**meta, "steps": steps})
         res = evaluate_policy_file(ck, os.path.join(a.out, "eval", f"step_{steps:09d}"), a.eval_episodes,
-                                   backend=a.eval_backend)
+                                   backend=a.eval_backend, env_id=a.env)
         wall = t0 - t_start  # when the evaluation started: the curve's time axis leaves this evaluation out
         row = {"steps": steps, "wall_s": round(wall, 2), "train_wall_s": round(wall - eval_wall[0], 2), **res}
         history.append(row)
@@ -532,6 +534,7 @@ def _train(a, argv, driver: str | None = None) -> int:
         "wall_time_s": round(train_wall, 1),
         "eval_wall_time_s": round(eval_wall[0], 1),
         "eval_backend": a.eval_backend,
+        "eval_suite": dict(zip(("suite", "env_id"), eval_target(a.env))),
         "cpu_count": os.cpu_count(),
         "versions": _versions(),
         "final_eval": final,
@@ -541,9 +544,9 @@ def _train(a, argv, driver: str | None = None) -> int:
     with open(os.path.join(a.out, "train_meta.json"), "w") as f:
         json.dump(doc, f, indent=2)
     if len(history) > 1:
-        _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"])
+        _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"], eval_target(a.env)[0])
     print(f"policy {policy} ({doc['policy_bytes'] / 1e3:.0f} kB), {doc['steps']} steps in {train_wall:.0f} s; "
-          f"default suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
+          f"{eval_target(a.env)[0]} suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
           f"final error median {final['final_error_px_median']:.3g} px")
     return 0
 
@@ -574,7 +577,7 @@ def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
     return hist[-1]["env_steps"]
 
 
-def _plot(history, path, title):
+def _plot(history, path, title, suite="default"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -584,7 +587,7 @@ def _plot(history, path, title):
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(steps, [r["success_rate"] for r in history], "o-")
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("success rate, default suite")
+    ax.set_ylabel(f"success rate, {suite} suite")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title, fontsize=7)
     ax.grid(alpha=0.3)
