@@ -32,14 +32,18 @@ import platform
 import shlex
 import sys
 import time
+from functools import partial
 
 import numpy as np
+
+from benchmarks.out_paths import check_writable_folder
 
 __all__ = ["main", "make_env", "evaluate_policy_file", "eval_target", "EVAL_COLUMNS"]
 
 EVAL_COLUMNS = ("steps", "wall_s", "train_wall_s", "episodes", "success_rate", "final_error_px_median", "final_error_px_mean",
                 "mean_tracking_error_px_median", "max_tracking_error_px_median")
 ALGOS = ("ppo", "sac", "bc")
+V1 = "vs_env/FreeCamera-v1"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -49,7 +53,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="vs-train", description="Train a stable-baselines3 policy on a vs_env id.")
-    ap.add_argument("--env", default="vs_env/FreeCamera-v1", help="env id (default: vs_env/FreeCamera-v1)")
+    ap.add_argument("--env", default=V1, help=f"env id (default: {V1})")
     ap.add_argument("--algo", default="ppo",
                     help="ppo | sac | bc (behaviour cloning of planned-ibvs then DAgger rounds; needs --vector) (default: ppo)")
     ap.add_argument("--dagger-rounds", type=int, default=6, help="bc: DAgger rounds after the cloning round (default: 6)")
@@ -108,8 +112,7 @@ def _parser() -> argparse.ArgumentParser:
                          "replaces the loaded policy's, default: kept)")
     ap.add_argument("--time-budget", type=float, default=None,
                     help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
-    ap.add_argument("--eval-every", type=int, default=0,
-                    help="evaluate every N steps on the env's suite: default, or arm for the arm (0: only at the end)")
+    ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the env's suite: default, or arm for the arm (0: at the end)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="suite episodes per evaluation (default: 20)")
     ap.add_argument("--eval-backend", default="serial",
                     help="serial | vector: the benchmark runner's backend for the evaluations (default: serial)")
@@ -136,16 +139,6 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
                           error_scale_px=error_scale_px)
 
 
-class _EnvFactory:
-    """Picklable env constructor for SubprocVecEnv."""
-
-    def __init__(self, *args):
-        self.args = args
-
-    def __call__(self):
-        return make_env(*self.args)
-
-
 def eval_target(env_id: str) -> tuple[str, str | None]:
     """``(suite, env override)`` evaluating a policy trained on ``env_id``: the free camera runs ``default`` on the
     suite's own id, as every free-camera result so far; an arm runs its camera's newest suite (``arm``, ``omni``) on
@@ -154,8 +147,7 @@ def eval_target(env_id: str) -> tuple[str, str | None]:
     return {"FreeCamera": ("default", None), "EyeInHand": ("arm", env_id), "OmniEyeInHand": ("omni", env_id)}[family]
 
 
-def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy", backend: str = "serial",
-                         env_id: str = "vs_env/FreeCamera-v1") -> dict:
+def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "policy", backend: str = "serial", env_id: str = V1) -> dict:
     """Run a policy file on the first ``episodes`` episodes of ``env_id``'s suite (:func:`eval_target`) -> summary row.
 
     ``backend="vector"`` runs them as one batch (the agent acts on it at once); the outcomes equal
@@ -165,8 +157,7 @@ def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "po
     from benchmarks.run.suites import get_suite
 
     suite, env = eval_target(env_id)
-    rows = run_benchmark(get_suite(suite), [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes,
-                         seed=0, backend=backend, env_id=env, progress=False)
+    rows = run_benchmark(get_suite(suite), [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes, 0, backend, env_id=env, progress=False)
     f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     succ = np.array([r["success"] == "true" for r in rows])
     return {
@@ -356,6 +347,8 @@ def _train_seeds(a, argv) -> int:
         raise ValueError(f"--seeds takes distinct non-negative integers like 0,1,2,3,4, got {a.seeds!r}")
     base = _without(argv, ("--seeds", "--seed", "--out"))
     prefix = a.out.rstrip("/\\")
+    for seed in seeds:  # every seed's folder before the first seed trains
+        check_writable_folder(f"{prefix}_s{seed}", "--out folder")
     for seed in seeds:
         one = [*base, "--seed", str(seed), "--out", f"{prefix}_s{seed}"]
         print(f"vs-train --seeds: seed {seed} -> {prefix}_s{seed}", file=sys.stderr)
@@ -364,6 +357,7 @@ def _train_seeds(a, argv) -> int:
 
 
 def _train(a, argv, driver: str | None = None) -> int:
+    check_writable_folder(a.out, "--out folder")  # before the env is built and training starts
     arch, env_kwargs = _check(a)
     import torch
     from stable_baselines3 import PPO, SAC
@@ -372,6 +366,7 @@ def _train(a, argv, driver: str | None = None) -> int:
     from tqdm import tqdm
 
     from controllers.learning.agent import write_policy_meta
+    from vs_env._json import dump_json
     # Two shared cores: one torch thread, the envs in their own processes.
     torch.set_num_threads(1)
     os.makedirs(a.out, exist_ok=True)
@@ -387,8 +382,9 @@ def _train(a, argv, driver: str | None = None) -> int:
                                   "factor": a.curriculum_factor, "window": a.curriculum_window})
         a.n_envs = a.vector
     else:
-        factories = [_EnvFactory(a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every,
-                                 a.preprocessing, a.action, a.shaping, a.shaping_scale, a.error_scale_px)
+        # A partial of a module-level function pickles into the SubprocVecEnv workers.
+        factories = [partial(make_env, a.env, env_kwargs, a.residual, a.residual_bound, randomize, a.decision_every,
+                             a.preprocessing, a.action, a.shaping, a.shaping_scale, a.error_scale_px)
                      for _ in range(a.n_envs)]
         vec = SubprocVecEnv(factories, start_method="spawn") if a.n_envs > 1 else DummyVecEnv(factories)
     vec.seed(a.seed)
@@ -542,7 +538,7 @@ def _train(a, argv, driver: str | None = None) -> int:
         "policy_bytes": os.path.getsize(policy),
     }
     with open(os.path.join(a.out, "train_meta.json"), "w") as f:
-        json.dump(doc, f, indent=2)
+        dump_json(doc, f, indent=2)
     if len(history) > 1:
         _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"], eval_target(a.env)[0])
     print(f"policy {policy} ({doc['policy_bytes'] / 1e3:.0f} kB), {doc['steps']} steps in {train_wall:.0f} s; "
