@@ -1,8 +1,8 @@
 """The learner's env on the native vector env: B sub-envs as one stable-baselines3 ``VecEnv``.
 
 :class:`VectorPolicyEnv` is :class:`controllers.learning.training_env.ServoPolicyEnv` over
-:class:`~vs_env.envs.randomizer.ScenarioRandomizer`, for B free cameras stepped as one numpy
-batch (:class:`~vs_env.envs.vector_env.VisualServoVectorEnv`):
+:class:`~vs_env.envs.randomizer.ScenarioRandomizer`, for B free cameras or arms (every ``-v2`` id) stepped as
+one numpy batch (:class:`~vs_env.envs.vector_env.VisualServoVectorEnv`):
 
 * **the same input and actions**: :func:`controllers.learning.policy_input.policy_matrix` (row b is
   :func:`policy_vector` of sub-env b), the residual on the batched planned-ibvs parts, the
