@@ -156,7 +156,7 @@ def test_reset_mask_and_per_sub_env_options():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"robot": "xarm6"}, "arm_model='numpy'"),
-    ({"features": "rendered"}, "features='analytic'"),
+    ({"features": "rendered"}, "renderer='planar'"),
     ({"autoreset_mode": "never"}, "autoreset_mode"),
     ({"bogus": 1}, "unknown env kwargs"),
 ])

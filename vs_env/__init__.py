@@ -18,6 +18,11 @@ only in the keyword settings of :class:`vs_env.envs.servo_env.VisualServoEnv`;
   kinematics and Jacobian, and link capsules instead of PyBullet's contacts) in both shells, so their
   results differ from ``-v1`` at rounding level and where the capsules and PyBullet's hulls disagree.
 
+* ``-v3``: the ``-v2`` settings with the planar renderer (``renderer="planar"``,
+  :class:`vs_env.sim.planar_renderer.PlanarSceneRenderer`): ``features="rendered"`` and ``observation="pixels"``
+  draw the camera's planar scene by ray-plane intersection, and the vector env renders its whole batch
+  (docs/rendering.md). With analytic features and feature observations ``-v3`` equals ``-v2``.
+
 ``gymnasium.make_vec("vs_env/FreeCamera-v2", num_envs=B, vectorization_mode="vector_entry_point")``
 (and ``-v0``, ``-v1``) gives the numpy-batched :class:`vs_env.envs.vector_env.VisualServoVectorEnv`.
 """
@@ -39,6 +44,9 @@ _VERSIONS = {
     # FreeCamera-v2 equals -v1 in results (arm_model means nothing to it); the arms' -v2 run on the numpy arm model
     # (its kinematics and link capsules) in both shells.
     2: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback", "arm_model": "numpy"},
+    # -v3: the -v2 settings with the planar renderer (renderer="planar"): rendered features and pixel observations,
+    # in the single and the vector env. Analytic features give -v2's results.
+    3: {"reward": "progress", "reward_scale": 0.1, "plan_failure": "fallback", "arm_model": "numpy", "renderer": "planar"},
 }
 
 #: id -> constructor kwargs of VisualServoEnv.
@@ -49,9 +57,9 @@ _ENV_CONFIGS = {
 ENV_IDS = tuple(_ENV_CONFIGS)
 #: The ids whose ``vector_entry_point`` runs (FreeCamera every version; every id from -v2 on, the arms on
 #: ``vs_env.sim.arm_batch``).
-VECTOR_ENV_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i or i.endswith("-v2"))
+VECTOR_ENV_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i or int(i.rsplit("-v", 1)[1]) >= 2)
 #: The ids registered with a ``vector_entry_point`` (FreeCamera every version; every id from -v2 on).
-_VECTOR_ENTRY_IDS = tuple(i for i in ENV_IDS if "FreeCamera" in i or i.endswith("-v2"))
+_VECTOR_ENTRY_IDS = VECTOR_ENV_IDS
 
 for _env_id, _kwargs in _ENV_CONFIGS.items():
     if _env_id not in _gym.registry:

@@ -14,8 +14,24 @@ K : (3, 3) true intrinsics; default from ``fov_deg`` and the image size (:func:`
 fov_deg : vertical field of view of the default K: 60° pinhole, 120° unified.
 width, height : image size, default 640x480.  xi : mirror parameter of the unified camera (default 0.8).
 target : "square4" (default) | "plane8" | "nonplanar9" | "lines4".
-features : "analytic" (projection + optional noise, default) | "rendered" (TinyRenderer + blob detection; for the
-    unified camera a cube map remapped through the model, detection on the sphere).
+features : "analytic" (projection + optional noise, default) | "rendered" (a rendered camera image + blob detection,
+    :mod:`vs_env.perception.sensors`; for the unified camera the discs' centres and the bars' great circles are found
+    on the sphere).
+renderer : what draws the camera's image: "pybullet" (-v0 to -v2 default: TinyRenderer, for the unified camera a cube
+    map remapped through the model) | "planar" (-v3: :class:`~vs_env.sim.planar_renderer.PlanarSceneRenderer`, the
+    exact ray-plane renderer of the planar scene, batched in the vector env; docs/rendering.md). The external
+    ``rgb_array`` view (with the arm) is TinyRenderer's either way.
+observation : "features" (default: the ``Dict`` of :mod:`vs_env.envs.observation`) | "pixels" (the same ``Dict``
+    with the camera image added: ``"image"`` and ``"desired_image"``, uint8 ``Box(0, 255, (h, w, 3))``, drawn by the
+    planar renderer; needs ``renderer="planar"``).
+image_size : ``(width, height)`` of the pixel observation's images (default (84, 84)); None: the camera's size.
+image_supersample : rays per pixel side of the pixel observation's images (default 2, a box filter; 1 point-samples).
+distortion : OpenCV's ``(k1, k2, p1, p2, k3)`` of the TRUE pinhole camera (default None: none; docs/math.md §Ray-plane
+    rendering and lens distortion): the features, the rendered images and the measured initial and desired images
+    are in distorted pixels.
+distortion_hat : the ASSUMED camera's ``(k1, k2, p1, p2, k3)`` (default None: the true ``distortion``, a calibrated
+    lens; zeros: the agent ignores the distortion). A wrong estimate is a calibration error, as K-hat is: the plan is
+    computed on the images undistorted with it (:mod:`vs_env.envs.episodes`), and the agents undistort with it.
 control : "kinematic" (default) | "dynamic" (velocity motors + stepSimulation; arms only).
 dt : control period (s), default 0.01.  plan_duration : T (s) of the reference, default 4.
 max_episode_steps : the env's own step limit, default ``round(1.5 T / dt)`` (600). ``gymnasium.make(id,
@@ -58,6 +74,7 @@ import numpy as np
 
 from vs_env._checks import as_bool, as_float, as_int, as_matrix, check_choice
 from vs_env.cameras import PinholeCamera, UnifiedCamera, fov_intrinsics
+from vs_env.geometry.distortion import as_distortion
 from vs_env.envs.options import calibration_error_vector
 from vs_env.envs.scenarios import ScenarioConfig
 from vs_env.planning.timing import TIMING_LAWS
@@ -65,12 +82,15 @@ from vs_env.sim.robots import ROBOTS
 from vs_env.geometry.se3 import make_pose
 from vs_env.sim.targets import BOARD_THICKNESS, TARGETS
 
-__all__ = ["EnvConfig", "REWARDS", "PLAN_FAILURES", "make_camera", "target_pose", "ARM_TARGET_POSITION"]
+__all__ = ["EnvConfig", "REWARDS", "PLAN_FAILURES", "RENDERERS", "OBSERVATIONS", "make_camera", "assumed_distortion", "target_pose", "ARM_TARGET_POSITION"]
 
 #: Reward modes (:mod:`vs_env.envs.task`).
 REWARDS = ("tracking", "goal", "progress")
 #: What a reset does when the plan fails under the assumed camera (:mod:`vs_env.envs.scenarios`).
 PLAN_FAILURES = ("redraw", "fallback")
+#: What draws the camera image (``renderer``) and what an observation holds (``observation``).
+RENDERERS = ("pybullet", "planar")
+OBSERVATIONS = ("features", "pixels")
 #: Default vertical fields of view (deg) of the default K.
 DEFAULT_FOV_DEG = {"pinhole": 60.0, "unified": 120.0}
 
@@ -114,6 +134,12 @@ class EnvConfig:
     reference_limits: bool = False
     arm_model: str = "pybullet"
     joint_limits: bool = False
+    renderer: str = "pybullet"
+    observation: str = "features"
+    image_size: tuple | None = (84, 84)
+    image_supersample: int = 2
+    distortion: object = None
+    distortion_hat: object = None
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> "EnvConfig":
@@ -140,7 +166,8 @@ class EnvConfig:
                               ("features", ("analytic", "rendered")), ("control", ("kinematic", "dynamic")),
                               ("reward", REWARDS), ("motion", ("general", "rotation", "translation")),
                               ("timing", tuple(TIMING_LAWS)), ("plan_failure", PLAN_FAILURES),
-                              ("arm_model", ("pybullet", "numpy"))):
+                              ("arm_model", ("pybullet", "numpy")), ("renderer", RENDERERS),
+                              ("observation", OBSERVATIONS)):
             check_choice(getattr(self, name), choices, name)
         for name in ("width", "height"):
             put(name, as_int(getattr(self, name), name, lo=1))
@@ -156,6 +183,7 @@ class EnvConfig:
         for name in ("allow_feature_loss", "reference_limits", "joint_limits"):
             put(name, as_bool(getattr(self, name), name))
         put("max_tries", as_int(self.max_tries, "max_tries", lo=1))
+        self._validate_images()
         put("calibration_error", calibration_error_vector(self.calibration_error, "calibration_error"))
         if self.max_episode_steps is not None:
             put("max_episode_steps", as_int(self.max_episode_steps, "max_episode_steps", lo=1))
@@ -186,6 +214,39 @@ class EnvConfig:
         if self.reference_limits and (self.camera != "pinhole" or self.target == "lines4"):
             raise ValueError("reference_limits=True plans with plan_within_limits, which takes a pinhole camera and "
                              "point targets (square4, plane8, nonplanar9)")
+
+    def _validate_images(self) -> None:
+        """The renderer, the pixel observation and the lens distortion (their fields and their conflicts)."""
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        if self.image_size is not None:
+            size = self.image_size
+            if isinstance(size, (str, bytes)) or np.ndim(size) != 1 or len(size) != 2:
+                raise ValueError(f"image_size must be (width, height) or None (the camera's size), got {size!r}")
+            put("image_size", (as_int(size[0], "image_size[0]", lo=1), as_int(size[1], "image_size[1]", lo=1)))
+        put("image_supersample", as_int(self.image_supersample, "image_supersample", lo=1, hi=8))
+        put("distortion", as_distortion(self.distortion, "distortion"))
+        if self.distortion_hat is not None:
+            # Explicit zeros are kept as zeros: "the agent assumes no distortion", unlike None ("the true one").
+            d_hat = as_distortion(self.distortion_hat, "distortion_hat")
+            put("distortion_hat", np.zeros(5) if d_hat is None else d_hat)
+        if self.observation == "pixels" and self.renderer != "planar":
+            raise ValueError("observation='pixels' draws its images with the planar renderer: it needs renderer='planar' "
+                             "(the -v3 ids)")
+        distorted = self.distortion is not None or (self.distortion_hat is not None and self.distortion_hat.any())
+        if distorted:
+            if self.camera != "pinhole":
+                raise ValueError("distortion and distortion_hat are the pinhole camera's radial-tangential model; "
+                                 f"camera={self.camera!r} takes none")
+            if self.target == "lines4":
+                raise ValueError("a distorted camera images lines as curves: distortion needs a point target "
+                                 "(square4, plane8, nonplanar9)")
+            if self.reference_limits or self.joint_limits:
+                raise ValueError("reference_limits and joint_limits plan with the undistorted camera: they take no distortion")
+            if self.features == "rendered" and self.renderer != "planar":
+                raise ValueError("TinyRenderer draws no lens distortion: rendered features with distortion need "
+                                 "renderer='planar'")
 
     # -- derived ---------------------------------------------------------------------------
 
@@ -248,5 +309,11 @@ def make_camera(cfg: EnvConfig):
             K[0, 0] = K[1, 1] = 0.5 * height * (np.cos(half) + cfg.xi) / np.sin(half)
     if cfg.is_unified:
         return UnifiedCamera(K, cfg.xi, width, height)
-    return PinholeCamera(K, width, height)
+    return PinholeCamera(K, width, height, cfg.distortion)
+
+
+def assumed_distortion(cfg: EnvConfig):
+    """The assumed camera's distortion: ``distortion_hat``, or the true one when it is None (None: no distortion)."""
+    d = cfg.distortion if cfg.distortion_hat is None else cfg.distortion_hat
+    return None if d is None or not np.any(d) else d
 

@@ -119,15 +119,17 @@ class ServoCore:
     def measure(self, state: EpisodeState, wMc, pose, rngs, live, ops, rendered=None):
         """Project, add noise, keep the last seen values: ``(su, sv, vis, all_ok, nearest, Z, lines)`` (columns).
 
-        ``rendered`` (single env, rendered features): ``(uv, vis)`` detected in the camera image,
+        ``rendered`` (rendered features): ``(uv, vis)`` detected in the camera image(s),
         used instead of the projection (depths and nearest stay those of the true geometry).
         """
         u, v, Z, vis, nearest = project_columns(pose, self.sensor.Xw_list, self.sensor.intrinsics, self.sensor.xi, ops)
         N = self.N
-        if rendered is not None:
+        if rendered is not None:  # (N, 2) and (N,) for one env; (B, N, 2) and (B, N) for a batch
             uv, vis_arr = rendered
-            u, v = uv[:, 0].tolist(), uv[:, 1].tolist()
-            vis = vis_arr.tolist()
+            if ops is FLOAT_OPS:
+                u, v, vis = uv[:, 0].tolist(), uv[:, 1].tolist(), vis_arr.tolist()
+            else:
+                u, v, vis = list(uv[..., 0].T), list(uv[..., 1].T), list(vis_arr.T)
         noisy = state.noise > 0 if ops is FLOAT_OPS else np.flatnonzero(live & (state.noise > 0))
         if ops is FLOAT_OPS and noisy:
             uv = self.sensor.add_noise(np.array([u, v]).T, rngs, state.noise)

@@ -47,6 +47,7 @@ from vs_env.envs.config import ARM_TARGET_POSITION, EnvConfig, make_camera, targ
 from vs_env.envs.core import EpisodeState, ServoCore
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, reset_info
 from vs_env.envs.observation import MAX_DEPTH, ObservationLayout
+from vs_env.envs.pixels import PixelObservation
 from vs_env.envs.reference import Reference
 from vs_env.envs.scenarios import ScenarioSampler
 from vs_env.envs.task import CODES, NAMES, TERMINATIONS, Task
@@ -108,10 +109,15 @@ class VisualServoEnv(gym.Env):
         self.sim = self.camera_sim = None
         if not free or render_mode == "rgb_array":
             self.sim = self._scene(free)
-        if cfg.features == "rendered" or render_mode == "rgb_array":
+        if (cfg.features == "rendered" and cfg.renderer == "pybullet") or render_mode == "rgb_array":
             self.camera_sim = self._scene(free)
         self.robot = FreeCamera() if free else _arm(cfg, self.sim, self.wMo)
-        self.sensor = make_sensor(cfg.features, self.camera, Xw, Lw, self.is_unified, self.camera_sim, self.target)
+        self.sensor = make_sensor(cfg.features, self.camera, Xw, Lw, self.is_unified, self.camera_sim, self.target,
+                                  renderer=cfg.renderer, wMo=self.wMo, table=not free)
+        # observation="pixels": the camera images drawn into the observation (vs_env.envs.pixels).
+        self.pixels = PixelObservation(cfg, self.camera, self.target, self.wMo, 1) if cfg.observation == "pixels" else None
+        if self.pixels is not None:
+            self.observation_space = self.pixels.space(self.layout.space)
         self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, self.robot, cfg.scenario, cfg.min_depth,
                                        cfg.max_tries, self.is_unified, board_side=cfg.plan_failure == "fallback")
         # The one set of rules, run on one row (plain floats); the reset side plans with the scalar planner.
@@ -140,7 +146,7 @@ class VisualServoEnv(gym.Env):
         super().reset(seed=seed)
         (episode,) = self.maker.make([self.maker.request(options)], [self.np_random])
         self._start(episode)
-        return self._observe(first=True), self._reset_info()
+        return self._with_images(self._observe(first=True)), self._reset_info()
 
     def _start(self, ep) -> None:
         """Tabulate the episode, put the robot at its initial pose and start the state."""
@@ -154,6 +160,8 @@ class VisualServoEnv(gym.Env):
         if self.sensor.rendered:
             self.state.vis = np.ones(self.N, bool)
         self.sensor.start(ep.l0)
+        if self.pixels is not None:
+            self.pixels.start([0], self.wMo @ inverse_pose(ep.cdMo)[None])
 
     def _reset_info(self) -> dict:
         info = reset_info(self._episode, self.config, self.target.on_plane)
@@ -182,7 +190,13 @@ class VisualServoEnv(gym.Env):
                 "is_success": code == CODES["success"], "ground_truth": self._ground_truth()}
         if self.core.progress:
             info["previous_goal_error_px"] = prev
-        return obs, float(reward), code > 0, bool(truncated), info
+        return self._with_images(obs), float(reward), code > 0, bool(truncated), info
+
+    def _with_images(self, obs: dict) -> dict:
+        """The observation with the camera images added (``observation="pixels"``), else as it is."""
+        if self.pixels is None:
+            return obs
+        return self.pixels.add(obs, self.robot.wMc[None], single=True)
 
     def compute_reward(self, achieved_goal, desired_goal, info=None):
         """Vectorised reward over the last axis ``(..., 2N)`` (:meth:`vs_env.envs.task.Task.compute_reward`)."""

@@ -16,7 +16,9 @@ lines (pinhole) and conics (unified); ``target="nonplanar9"`` (its 3-point virtu
 row by row at reset); ``reference_limits=True`` (plans of different durations: padded tables with
 a per-row end and time limit); noise (each sub-env's own generator); the arms on their numpy model
 (``arm_model="numpy"``, the ``-v2`` ids: :class:`~vs_env.sim.arm_batch.ArmBatch`, the single env's arm at one
-row). Refused with a clear error: rendered features, ``control="dynamic"`` and ``arm_model="pybullet"``.
+row); rendered features and pixel observations on the planar renderer (``renderer="planar"``, the ``-v3`` ids:
+one :class:`~vs_env.sim.planar_renderer.PlanarSceneRenderer` call per step for the batch, then the detector per
+frame). Refused with a clear error: TinyRenderer's rendered features, ``control="dynamic"`` and ``arm_model="pybullet"``.
 
 Equality with the single env: after ``reset(seed=s)``, sub-env i is the single env's
 ``reset(seed=s + i)`` stepped with the same actions, also across its later episodes (autoreset
@@ -56,7 +58,8 @@ from vs_env.envs.observation import ObservationLayout
 from vs_env.envs.scenarios import ScenarioSampler
 from vs_env.envs.task import CODES, NAMES, Task
 from vs_env.geometry.se3 import inverse_pose
-from vs_env.perception.sensors import AnalyticSensor
+from vs_env.envs.pixels import PixelObservation
+from vs_env.perception.sensors import make_sensor
 from vs_env.sim.kinematics import ARRAY_OPS
 from vs_env.sim.robots import FreeCamera
 from vs_env.sim.targets import make_target
@@ -96,9 +99,10 @@ class VisualServoVectorEnv(VectorEnv):
             return (f"the vector env batches the arm on its numpy model (arm_model='numpy', the -v2 ids), got "
                     f"arm_model={cfg.arm_model!r} (PyBullet's contacts, -v0/-v1); use the -v2 id, or the single env "
                     "(gymnasium.make_vec with vectorization_mode='sync' or 'async')")
-        if cfg.features != "analytic":
-            return (f"the vector env batches features='analytic' only, got {cfg.features!r} (rendered features need a "
-                    "renderer per sub-env); use vectorization_mode='sync' or 'async'")
+        if cfg.features == "rendered" and cfg.renderer != "planar":
+            return ("the vector env renders the batch with the planar renderer: features='rendered' needs "
+                    f"renderer='planar' (the -v3 ids), got renderer={cfg.renderer!r} (TinyRenderer, one scene per "
+                    "sub-env); use vectorization_mode='sync' or 'async'")
         return None
 
     def __init__(self, num_envs: int, autoreset_mode: str = "next_step", render_mode=None, ground_truth: bool = True,
@@ -133,7 +137,16 @@ class VisualServoVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, B)
         Xw = self.target.points @ self.wMo[:3, :3].T + self.wMo[:3, 3]
         Lw = self.target.line_ends @ self.wMo[:3, :3].T + self.wMo[:3, 3]
-        self.sensor = AnalyticSensor(self.camera, Xw, Lw, unified=cfg.is_unified)
+        self.sensor = make_sensor(cfg.features, self.camera, Xw, Lw, cfg.is_unified, target=self.target,
+                                  renderer=cfg.renderer, wMo=self.wMo, table=cfg.robot != "free")
+        line_shape = None if not self.M else ((self.M, 3, 3) if cfg.is_unified else (self.M, 3))
+        if self.sensor.rendered:
+            self.sensor.start_batch(B, line_shape)
+        # observation="pixels": the batch's camera images, drawn in one call per step (vs_env.envs.pixels).
+        self.pixels = PixelObservation(cfg, self.camera, self.target, self.wMo, B) if cfg.observation == "pixels" else None
+        if self.pixels is not None:
+            self.single_observation_space = self.pixels.space(self.layout.space)
+            self.observation_space = batch_space(self.single_observation_space, B)
         self.robot, reach = robot_batch(cfg, B)
         self.sampler = ScenarioSampler(self.camera, self.target, self.wMo, reach, cfg.scenario, cfg.min_depth,
                                        cfg.max_tries, cfg.is_unified, board_side=cfg.plan_failure == "fallback")
@@ -142,7 +155,6 @@ class VisualServoVectorEnv(VectorEnv):
         self.maker = EpisodeMaker(cfg, self.camera, self.target, self.wMo, self.sensor, self.sampler, self.layout,
                                   batched=True, robot=None if cfg.robot == "free" else reach)
         self.tables = EpisodeTables(B, self.N, self.layout.size, cfg.plan_steps + 1, ARRAY_OPS)
-        line_shape = None if not self.M else ((self.M, 3, 3) if cfg.is_unified else (self.M, 3))
         self.state = EpisodeState.zeros((B,), self.N, line_shape)
         self._rngs = [None] * B
         self._autoreset = np.zeros(B, bool)
@@ -179,7 +191,7 @@ class VisualServoVectorEnv(VectorEnv):
         self._reset_rows(mask, per_env)
         self._started = True
         self._autoreset[mask] = False
-        return self._observe(), self._reset_infos(mask)
+        return self._with_images(self._observe()), self._reset_infos(mask)
 
     def _reset_rows(self, mask, options) -> None:
         """New episodes for the rows of ``mask`` (:meth:`EpisodeMaker.make`), then their state."""
@@ -193,6 +205,11 @@ class VisualServoVectorEnv(VectorEnv):
                                       np.array([ep.noise_px for ep in eps]), ARRAY_OPS)
         for j, i in enumerate(rows):
             self.state.set_row(i, start.row(j))
+        if self.sensor.rendered:  # the initial image, in which every feature was detected (EpisodeMaker.draft)
+            self.state.vis[rows] = True
+            self.sensor.start(None if not self.M else np.stack([ep.l0 for ep in eps]), rows)
+        if self.pixels is not None:
+            self.pixels.start(rows, np.stack([self.wMo @ inverse_pose(ep.cdMo) for ep in eps]))
         if self.core.progress:
             # The potential of the first observation, on its float32 values as the single env computes it.
             e = self.task.goal_error(self._observe())
@@ -220,8 +237,10 @@ class VisualServoVectorEnv(VectorEnv):
         # With autoreset disabled, an ended sub-env stays where it ended until reset (options["reset_mask"]).
         live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)
         robot_code = self.robot.move(self.core.twist(list(np.ascontiguousarray(a.T)), ARRAY_OPS), self.dt, live)
+        rendered = self.sensor.detect(self.robot.wMc, rows=live) if self.sensor.rendered else None
         self.state, obs, reward, code, truncated, tracking, error = self.core.step(
-            self.state, self.tables, self.robot.wMc, robot_code, self.robot.collides(), self._rngs, live, ARRAY_OPS)
+            self.state, self.tables, self.robot.wMc, robot_code, self.robot.collides(), self._rngs, live, ARRAY_OPS,
+            rendered)
         terminated = code > 0
         info = {
             "termination": _NAMES[code], "_termination": live.copy(),
@@ -237,7 +256,7 @@ class VisualServoVectorEnv(VectorEnv):
             obs = self._observe()
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            info["final_obs"], info["_final_obs"] = obs, done.copy()
+            info["final_obs"], info["_final_obs"] = self._with_images(obs), done.copy()
             info["final_info"], info["_final_info"] = {k: v for k, v in info.items()}, done.copy()
             self._reset_rows(done, [{}] * B)
             info.update(self._reset_infos(done))
@@ -246,10 +265,14 @@ class VisualServoVectorEnv(VectorEnv):
             self._autoreset = done
         elif self.autoreset_mode == AutoresetMode.DISABLED:
             self._autoreset = self._autoreset | done
-        return obs, reward, terminated, truncated, info
+        return self._with_images(obs), reward, terminated, truncated, info
 
     def _observe(self) -> dict:
         return self.core.observe(self.state, self.tables, ARRAY_OPS)
+
+    def _with_images(self, obs: dict) -> dict:
+        """The observation with the batch's camera images added (``observation="pixels"``), else as it is."""
+        return obs if self.pixels is None else self.pixels.add(obs, self.robot.wMc)
 
     def _ground_truth(self) -> dict:
         gt = self.core.ground_truth(self.robot.wMc, self.state, self.tables, ARRAY_OPS)

@@ -158,71 +158,139 @@ def pose_columns(wMc, FLOAT_OPS) -> list:
 
 
 class RenderedSensor(AnalyticSensor):
-    """Features detected in the TinyRenderer image of the camera's own scene (``camera_sim``).
+    """Features detected in the rendered image of the camera's own scene, for one pose or a batch.
 
+    The image comes from the planar renderer (``planar``: a
+    :class:`~vs_env.sim.planar_renderer.PlanarSceneRenderer`, one call for a whole batch), or from
+    PyBullet's TinyRenderer drawing ``camera_sim`` (``omni``: the unified camera's cube-map renderer).
+    ``detector`` finds the discs and bars in it (:mod:`vs_env.perception.blobs`, :mod:`~vs_env.perception.sphere`).
     A feature that is not detected is reported invisible; an undetected line keeps its last value.
+    A camera the planar renderer cannot draw (not above the scene's highest surface) sees nothing.
     """
 
     rendered = True
 
-    def __init__(self, camera, Xw, Lw, unified, camera_sim, detector, renderer=None):
+    def __init__(self, camera, Xw, Lw, unified, detector, camera_sim=None, omni=None, planar=None):
         super().__init__(camera, Xw, Lw, unified)
-        self.camera_sim, self.detector = camera_sim, detector
-        self.renderer = renderer  # the unified camera's cube-map renderer; None for TinyRenderer's pinhole image
+        self.camera_sim, self.detector, self.planar = camera_sim, detector, planar
+        self.renderer = omni  # the unified camera's cube-map renderer (None for TinyRenderer's pinhole image)
         self._detected_lines = (None, np.ones(0, bool))
         self._last_lines = None
 
     def image(self, wMc) -> np.ndarray:
         """The camera's rendered (H, W, 3) image at pose wMc."""
+        if self.planar is not None:
+            return self.planar.render(wMc)
         if self.renderer is not None:
             return self.renderer.render(self.camera_sim, wMc)
         from vs_env.sim.rendering import render_camera
 
         return render_camera(self.camera_sim, self.camera.K, self.camera.width, self.camera.height, wMc)
 
-    def _detect(self, wMc):
-        pts, found, lines, lfound = self.detector.detect(self.image(wMc))
-        self._detected_lines = (lines, lfound)
-        return np.where(found[:, None], pts, 0.0), found
+    def images(self, wMc) -> tuple[np.ndarray, np.ndarray]:
+        """``(images (B, H, W, 3), drawn (B,))`` at the (B, 4, 4) poses; a frame not drawn is black."""
+        wMc = np.asarray(wMc, float)
+        if self.planar is None:
+            return np.stack([self.image(M) for M in wMc]), np.ones(len(wMc), bool)
+        drawn = self.planar.drawable(wMc)
+        out = np.zeros((len(wMc), self.camera.height, self.camera.width, 3), np.uint8)
+        if drawn.any():
+            out[drawn] = self.planar.render(wMc[drawn])
+        return out, drawn
 
-    def detect(self, wMc):
-        """``(uv (N, 2), found (N,))`` detected in the camera image at pose wMc (lines kept for :meth:`lines`)."""
-        return self._detect(wMc)
+    def detect_images(self, images, drawn=None):
+        """``(uv (B, N, 2), found (B, N), lines (B, M, ...), lines_found (B, M))`` in B images (0 where not found)."""
+        found_all = [self.detector.detect(img) for img in images]
+        pts = np.stack([f[0] for f in found_all])
+        found = np.stack([f[1] for f in found_all])
+        lines = np.stack([f[2] for f in found_all])
+        lfound = np.stack([f[3] for f in found_all])
+        if drawn is not None:
+            found &= drawn[:, None]
+            lfound &= drawn[:, None]
+        return np.where(found[..., None], pts, 0.0), found, lines, lfound
+
+    def _detect_poses(self, wMc, rows=None):
+        single = np.ndim(wMc) == 2
+        wMc = np.asarray(wMc, float)[None] if single else np.asarray(wMc, float)
+        if rows is not None and not rows.all():  # only these rows: the others see nothing
+            out = self._empty(len(wMc))
+            if rows.any():
+                for a, b in zip(out, self.detect_images(*self.images(wMc[rows]))):
+                    a[rows] = b
+            return out
+        out = self.detect_images(*self.images(wMc))
+        return tuple(a[0] for a in out) if single else out
+
+    def _empty(self, B: int):
+        line = (3, 3) if self.unified else (3,)
+        return (np.zeros((B, self.N, 2)), np.zeros((B, self.N), bool), np.full((B, self.M) + line, np.nan),
+                np.zeros((B, self.M), bool))
+
+    def detect(self, wMc, rows=None):
+        """``(uv (..., N, 2), found (..., N))`` detected at one pose (4, 4) or a batch (B, 4, 4) (``rows``: a (B,)
+        mask of the poses to render, the others detect nothing); the lines are kept for :meth:`lines` and
+        :meth:`lines_found`."""
+        uv, found, lines, lfound = self._detect_poses(wMc, rows)
+        self._detected_lines = (lines, lfound)
+        return uv, found
 
     def lines(self, wMc):
         lines, found = self._detected_lines
         if not found.all():
-            lines = np.where(found.reshape((-1,) + (1,) * (lines.ndim - 1)), lines, self._last_lines)
+            keep = found.reshape(found.shape + (1,) * (lines.ndim - found.ndim))
+            lines = np.where(keep, lines, self._last_lines)
         self._last_lines = lines
         return lines
 
-    def lines_found(self, wMc) -> bool:
-        return bool(self._detected_lines[1].all())
+    def lines_found(self, wMc):
+        """Every line detected: a bool for one pose, (B,) for a batch."""
+        found = self._detected_lines[1]
+        return bool(found.all()) if found.ndim == 1 else found.all(axis=1)
 
     def end_images(self, wMc0, wMc_star):
-        s0, vis0 = self._detect(wMc0)
-        l0, lvis0 = self._detected_lines
-        sd, visd = self._detect(wMc_star)
-        ld, lvisd = self._detected_lines
+        s0, vis0, l0, lvis0 = self._detect_poses(wMc0)
+        sd, visd, ld, lvisd = self._detect_poses(wMc_star)
         if not (vis0.all() and visd.all() and lvis0.all() and lvisd.all()):
             return s0, sd, None, None, "a feature is not detected in the rendered initial or desired image"
         return s0, sd, (l0 if self.M else None), (ld if self.M else None), None
 
-    def start(self, lines0) -> None:
-        self._last_lines = None if lines0 is None else lines0.copy()
+    def start(self, lines0, rows=None) -> None:
+        """A new episode begins with these lines measured (``rows``: those rows of a batch's memory)."""
+        if rows is None:
+            self._last_lines = None if lines0 is None else lines0.copy()
+        elif lines0 is not None:
+            self._last_lines[rows] = lines0
+
+    def start_batch(self, B: int, line_shape) -> None:
+        """Line memory for a batch of B rows (the vector env)."""
+        self._last_lines = None if line_shape is None else np.zeros((B,) + tuple(line_shape))
 
 
-def make_sensor(kind: str, camera, Xw, Lw, unified: bool, camera_sim=None, target=None):
-    """``"analytic"`` or ``"rendered"`` (needs the camera's scene and the target's hues)."""
+def make_sensor(kind: str, camera, Xw, Lw, unified: bool, camera_sim=None, target=None, renderer: str = "pybullet",
+                wMo=None, table: bool = False):
+    """``"analytic"`` or ``"rendered"`` (needs the target's hues, and the camera's scene (``renderer="pybullet"``)
+    or the target's pose and whether the table is drawn (``"planar"``))."""
     if kind == "analytic":
         return AnalyticSensor(camera, Xw, Lw, unified)
     point_hues, line_hues = target.hues[: target.n_points], target.hues[target.n_points:]
     if unified:
         from vs_env.perception.sphere import SphereFeatureDetector
+
+        detector = SphereFeatureDetector(camera, point_hues, line_hues)
+    else:
+        from vs_env.perception.blobs import ColourFeatureDetector
+
+        detector = ColourFeatureDetector(point_hues, line_hues)
+    if renderer == "planar":
+        from vs_env.sim.planar_renderer import PlanarSceneRenderer
+
+        # Decals (walls=False): the blobs' centroids carry no wall parallax (docs/rendering.md, "The wall bias").
+        planar = PlanarSceneRenderer(camera, target, wMo, table=table, walls=False)
+        return RenderedSensor(camera, Xw, Lw, unified, detector, planar=planar)
+    omni = None
+    if unified:
         from vs_env.sim.omni_rendering import OmniRenderer
 
-        return RenderedSensor(camera, Xw, Lw, unified, camera_sim, SphereFeatureDetector(camera, point_hues, line_hues),
-                              renderer=OmniRenderer(camera))
-    from vs_env.perception.blobs import ColourFeatureDetector
-
-    return RenderedSensor(camera, Xw, Lw, unified, camera_sim, ColourFeatureDetector(point_hues, line_hues))
+        omni = OmniRenderer(camera)
+    return RenderedSensor(camera, Xw, Lw, unified, detector, camera_sim=camera_sim, omni=omni)

@@ -176,6 +176,14 @@ class PlanarSceneRenderer:
                 j.result()
         return out[0] if single else out
 
+    def drawable(self, wMc) -> np.ndarray:
+        """(B,) bool: which of the (B, 4, 4) world poses :meth:`render` draws (the camera above the highest surface)."""
+        wMc = np.asarray(wMc, dtype=float)
+        if wMc.ndim != 3 or wMc.shape[1:] != (4, 4):
+            raise ValueError(f"wMc must be a (B, 4, 4) batch of poses, got shape {wMc.shape}")
+        height = (self._oMw @ wMc)[:, 2, 3]  # the camera's z in the object frame, as render computes it
+        return np.isfinite(wMc).all(axis=(1, 2)) & (height - self.scene.top > 0.0)
+
     # -- a batch ------------------------------------------------------------------------
 
     def _homographies(self, oMc: np.ndarray):
