@@ -34,6 +34,7 @@ import numpy as np
 from vs_env.cameras import Camera
 
 from controllers.contexts import ContextStack, EpisodeContext, split_infos
+from controllers.law_inputs import undistorted
 
 __all__ = ["Agent", "ServoAgent", "EpisodeContext", "ContextStack", "adaptive_gain", "saturate", "split_infos",
            "is_batched", "row_of", "RowByRowAgent"]
@@ -128,7 +129,7 @@ class Agent:
                 f"the agent holds {len(self._contexts)} episode contexts but got a batch of {n} observations; "
                 "call reset(observation, info) (or attach(vec_env) and use predict) first"
             )
-        actions = self._act_batch(obs).astype(np.float32)
+        actions = self._act_batch(undistorted(obs, self._contexts)).astype(np.float32)
         return actions if batched else actions[0]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -236,7 +237,8 @@ class Agent:
 
     def _restart(self, ctx: EpisodeContext) -> EpisodeContext:
         return EpisodeContext(
-            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane
+            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane,
+            distortion=ctx.distortion,
         )
 
     @staticmethod

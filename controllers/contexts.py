@@ -37,6 +37,15 @@ class EpisodeContext:
     steps: int = 0
     #: Agent-specific memory (e.g. PBVS's previous plane normal, a policy's held output).
     memory: dict = field(default_factory=dict)
+    #: The assumed lens distortion ``(k1, k2, p1, p2, k3)`` (None: none). A distorted assumed camera is split at
+    #: construction: ``camera`` becomes its undistorted twin (K-hat alone), and the agent works on the ideal
+    #: pixels :func:`controllers.law_inputs.undistorted` makes of each observation with this model.
+    distortion: np.ndarray | None = None
+
+    def __post_init__(self):
+        d = getattr(self.camera, "distortion", None)
+        if d is not None:
+            self.distortion, self.camera = d, self.camera.with_distortion(None)
 
     @property
     def ready(self) -> bool:
@@ -68,6 +77,8 @@ class ContextStack:
         self.steps = np.zeros(n, np.int64)
         self.first_twist = np.zeros((n, 6))
         self.has_first = np.zeros(n, bool)
+        #: Rows whose assumed camera has lens distortion (their observations are undistorted first).
+        self.distorted = np.zeros(n, bool)
         self._all = None
         for i, ctx in enumerate(contexts):
             self.set(i, ctx)
@@ -101,6 +112,7 @@ class ContextStack:
         if ctx.action_scale is not None:
             self.action_scale[i] = ctx.action_scale
         self.dt[i] = ctx.dt
+        self.distorted[i] = ctx.distortion is not None
         self.steps[i] = 0
         self.has_first[i] = False
         self.first_twist[i] = 0.0

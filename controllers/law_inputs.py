@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from vs_env.geometry.distortion import ideal_pixel_velocities, ideal_pixels
+
 from controllers.contexts import ContextStack
 
-__all__ = ["PINV_RTOL", "pinv", "points", "visible", "depths", "visibility_groups", "take", "interaction_matrices",
+__all__ = ["PINV_RTOL", "PIXEL_KEYS", "undistorted", "pinv", "points", "visible", "depths", "visibility_groups", "take", "interaction_matrices",
            "point_features", "visible_mask"]
 
 #: Singular values below this fraction of the largest are dropped by :func:`pinv`:
@@ -44,6 +46,37 @@ def pinv(L: np.ndarray) -> np.ndarray:
     large = s > PINV_RTOL * s.max(axis=-1, keepdims=True)
     s_inv = np.divide(1.0, s, where=large, out=np.zeros_like(s))
     return np.matmul(vt.swapaxes(-1, -2), s_inv[..., None] * u.swapaxes(-1, -2))
+
+
+#: Observation entries in pixels, which an agent with an assumed lens distortion undistorts (:func:`undistorted`).
+PIXEL_KEYS = ("features", "reference", "desired", "achieved_goal", "desired_goal")
+
+
+def undistorted(obs: dict, contexts) -> dict:
+    """A batched observation (B, ...) in the ideal pixels of the assumed cameras: the one place agents undistort.
+
+    Rows whose context holds a lens distortion d-hat (:class:`~controllers.contexts.EpisodeContext`) get
+    ``x_u = K-hat d-hat^-1(K-hat^-1 x)`` for every entry of :data:`PIXEL_KEYS` and
+    ``dx_u/dt = K_2 J_d(m_u)^-1 K_2^-1 dx/dt`` for ``reference_velocity``
+    (:mod:`vs_env.geometry.distortion`); the others, and an observation without such rows, are returned as they are.
+    """
+    rows = [i for i, ctx in enumerate(contexts) if ctx.distortion is not None]
+    if not rows:
+        return obs
+    out = dict(obs)
+    for key in PIXEL_KEYS + ("reference_velocity",):
+        if key in obs:
+            out[key] = np.array(obs[key], dtype=float)
+    for i in rows:
+        K, d = contexts[i].camera.K, contexts[i].distortion
+        if "reference_velocity" in obs and "reference" in obs:
+            ref = np.asarray(obs["reference"][i], float).reshape(-1, 2)
+            vel = np.asarray(obs["reference_velocity"][i], float).reshape(-1, 2)
+            out["reference_velocity"][i] = ideal_pixel_velocities(ref, vel, K, d).reshape(-1)
+        for key in PIXEL_KEYS:
+            if key in obs:
+                out[key][i] = ideal_pixels(np.asarray(obs[key][i], float).reshape(-1, 2), K, d)[0].reshape(-1)
+    return out
 
 
 def points(obs: dict, key: str, n: int | None = None) -> np.ndarray:

@@ -5,7 +5,8 @@
 1. each row's scenario is drawn from the TRUE geometry with that row's own generator
    (:class:`~vs_env.envs.scenarios.ScenarioSampler`), and its two images are measured
    (:meth:`EpisodeMaker.draft`: the sensor's ``end_images``, then noise from the same generator);
-2. :meth:`EpisodeMaker.plan` plans them: the ONE entry point of planning at reset. Settings the
+2. :meth:`EpisodeMaker.plan` plans them (with lens distortion, on the images undistorted with the assumed
+   model d-hat, and the reference is mapped back through d-hat into the image's pixels): the ONE entry point of planning at reset. Settings the
    batched planner takes (:func:`vs_env.planning.plan_image_paths_batch`) are planned in one call
    per motion; the others (the unified camera, the 3-point virtual plane of ``nonplanar9``,
    ``reference_limits``) row by row with the scalar planner (``plan_image_path``,
@@ -24,9 +25,11 @@ import math
 
 import numpy as np
 
+from vs_env.envs.config import assumed_distortion
 from vs_env.envs.options import calibrated_K, parse_options
 from vs_env.envs.reference import Reference, batch_feasibility, plan_feasibility
 from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, Episode
+from vs_env.geometry.distortion import distorted_pixel_velocities, distorted_pixels, ideal_pixels
 from vs_env.geometry.se3 import inverse_pose
 from vs_env.planning import PlanningError, plan_image_path
 from vs_env.planning.constraints import PlanConstraints, plan_within_limits
@@ -151,8 +154,10 @@ class EpisodeMaker:
         self.unified = cfg.is_unified
         # The batched planner takes the pinhole camera, features on one plane and the nominal timing; the
         # unified camera joins with the batched catadioptric planner (BATCHED_UNIFIED).
+        #: The assumed lens distortion (d-hat; None: none): the plan is computed on the images undistorted with it.
+        self.distortion_hat = None if self.unified else assumed_distortion(cfg)
         self.batched = (bool(batched) and (BATCHED_UNIFIED or not self.unified) and not cfg.reference_limits
-                        and not cfg.joint_limits and bool(target.on_plane.all()))
+                        and not cfg.joint_limits and bool(target.on_plane.all()) and self.distortion_hat is None)
         self._assumed = {}
 
     def request(self, options):
@@ -166,7 +171,10 @@ class EpisodeMaker:
         key = tuple(np.asarray(err, float).tolist())
         cam = self._assumed.get(key)
         if cam is None:
-            cam = self._assumed[key] = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
+            cam = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
+            if not self.unified:  # the assumed lens: d-hat, not the true camera's distortion
+                cam = cam.with_distortion(self.distortion_hat)
+            self._assumed[key] = cam
         return cam
 
     # -- the reset of some rows --------------------------------------------------------------------
@@ -260,6 +268,15 @@ class EpisodeMaker:
                 ep.path = plan_within_limits(ep.s0, ep.sd, ep.assumed, self.target.on_plane, ep.motion, cfg.timing,
                                              constraints=limits, d_star_hat=ep.d_star_hat)
                 ep.plan_duration = float(ep.path.duration)
+            elif self.distortion_hat is not None:  # plan on the images undistorted with d-hat, with the ideal K-hat
+                K_hat, d_hat = ep.assumed.K, self.distortion_hat
+                s0, ok0 = ideal_pixels(ep.s0, K_hat, d_hat)
+                sd, okd = ideal_pixels(ep.sd, K_hat, d_hat)
+                if not (ok0.all() and okd.all()):
+                    raise ValueError("a measured point lies beyond the assumed distortion model's fold: it cannot be "
+                                     "undistorted")
+                ep.path = plan_image_path(s0, sd, ep.assumed.with_distortion(None), on_plane=self.target.on_plane,
+                                          motion=ep.motion, timing=cfg.timing)
             else:
                 ep.path = plan_image_path(ep.s0, ep.sd, ep.assumed, on_plane=self.target.on_plane, motion=ep.motion,
                                           timing=cfg.timing, **self._lines(ep.l0, ep.ld))
@@ -310,6 +327,10 @@ class EpisodeMaker:
         steps = cfg.plan_steps if T == cfg.plan_duration else int(math.ceil(T / cfg.dt - 1e-9))
         if ep.path is not None:
             ep.reference = Reference.from_path(ep.path, steps, cfg.dt, T, ep.d_star_hat, self.unified, self.M > 0)
+            if self.distortion_hat is not None:  # the plan of the ideal image, seen in the image: through d-hat
+                ref, K_hat = ep.reference, ep.assumed.K
+                ref.velocities = distorted_pixel_velocities(ref.points, ref.velocities, K_hat, self.distortion_hat)
+                ref.points = distorted_pixels(ref.points, K_hat, self.distortion_hat)
         else:
             ep.reference = Reference.hold(ep.sd, ep.ld, steps, cfg.dt, T, ep.d_star_hat, self.unified)
         if ep.feasibility is None:

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_distortion", "distort", "distortion_jacobian", "undistort", "undistort_masked", "UNDISTORT_TOL"]
+__all__ = ["as_distortion", "distort", "distort_columns", "distortion_jacobian", "undistort", "undistort_masked",
+           "ideal_pixels", "distorted_pixels", "distorted_pixel_velocities", "ideal_pixel_velocities", "UNDISTORT_TOL"]
 
 #: Newton stops when |distort(x) - x_d| (normalised units) is below this.
 UNDISTORT_TOL = 1e-12
@@ -56,13 +57,54 @@ def distort(xy, distortion) -> np.ndarray:
     xy = np.asarray(xy, dtype=float)
     if distortion is None:
         return xy.copy()
+    return np.stack(distort_columns(xy[..., 0], xy[..., 1], distortion), axis=-1)
+
+
+def distort_columns(x, y, distortion):
+    """:func:`distort` of columns: ``(x_d, y_d)`` of x and y given as floats or arrays of one shape (the env's
+    per-step projection, :func:`vs_env.perception.sensors.project_columns`, runs on plain floats)."""
     k1, k2, p1, p2, k3 = distortion
-    x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return np.stack([xd, yd], axis=-1)
+    return (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+
+
+def ideal_pixels(uv, K, distortion) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 2) pixels of a distorted camera -> ``(ideal pixels K [d^-1(K^-1 x)], ok)``: the pixels the same camera
+    without distortion would see (the image an undistorting agent works on). ``ok`` as :func:`undistort_masked`."""
+    uv = np.asarray(uv, dtype=float)
+    m, ok = undistort_masked(_normalised(uv, K), distortion)
+    return m @ K[:2, :2].T + K[:2, 2], ok
+
+
+def distorted_pixels(uv_ideal, K, distortion) -> np.ndarray:
+    """The inverse of :func:`ideal_pixels`: ``K [d(K^-1 x_u)]``."""
+    return distort(_normalised(np.asarray(uv_ideal, dtype=float), K), distortion) @ K[:2, :2].T + K[:2, 2]
+
+
+def distorted_pixel_velocities(uv_ideal, velocities, K, distortion) -> np.ndarray:
+    """Pixel velocities of the distorted image from the ideal image's: ``K_2 J_d(m) K_2^-1 dx_u/dt`` at
+    ``m = K^-1 x_u`` (the chain rule through x = K d(m))."""
+    K2 = K[:2, :2]
+    m = _normalised(np.asarray(uv_ideal, dtype=float), K)
+    dm = np.linalg.solve(K2, np.asarray(velocities, dtype=float)[..., None])
+    return (K2 @ (distortion_jacobian(m, distortion) @ dm))[..., 0]
+
+
+def ideal_pixel_velocities(uv, velocities, K, distortion) -> np.ndarray:
+    """The inverse of :func:`distorted_pixel_velocities` at distorted pixels uv: ``K_2 J_d(m)^-1 K_2^-1 dx/dt``."""
+    K2 = K[:2, :2]
+    m, _ = undistort_masked(_normalised(np.asarray(uv, dtype=float), K), distortion)
+    dm = np.linalg.solve(K2, np.asarray(velocities, dtype=float)[..., None])
+    return (K2 @ np.linalg.solve(distortion_jacobian(m, distortion), dm))[..., 0]
+
+
+def _normalised(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 2) pixels -> (..., 2) normalised coordinates ``K^-1 [u, v, 1]`` (K upper triangular)."""
+    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return np.stack([x, y], axis=-1)
 
 
 def distortion_jacobian(xy, distortion) -> np.ndarray:

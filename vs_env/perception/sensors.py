@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from vs_env.cameras import FOV_EPS
+from vs_env.geometry.distortion import distort_columns
 from vs_env.geometry.projective import normalise_lines
 from vs_env.sim.kinematics import FLOAT_OPS, pose_columns
 
@@ -40,11 +41,14 @@ def project_columns(pose, X, intrinsics, xi, ops):
 
     ``pose``: the 12 entries of ``[R | t]`` of wMc (floats, or (B,) arrays with ``ops`` =
     :data:`~vs_env.sim.kinematics.ARRAY_OPS`); ``X``: (x, y, z) world points (floats);
-    ``intrinsics``: ``(fx, s, cx, fy, cy, W - 0.5, H - 0.5)``; ``xi``: None for the pinhole camera.
+    ``intrinsics``: ``(fx, s, cx, fy, cy, W - 0.5, H - 0.5)``, then ``(k1, k2, p1, p2, k3)`` for a distorted
+    pinhole camera; ``xi``: None for the pinhole camera.
 
     ``X_c = wRc^T (X_w - t_wc)``, then ``m = (X, Y)/D`` with ``D = Z`` (pinhole) or ``D = Z + xi |X|``
     (unified, Mei & Rives; Barreto's sphere model, docs/math.md §Central catadioptric cameras), and
-    ``u = fx m_x + s m_y + cx``, ``v = fy m_y + cy``. A point is in front when ``Z > FRONT_EPS``
+    ``u = fx m_x + s m_y + cx``, ``v = fy m_y + cy`` (with distortion, m is first distorted:
+    :func:`~vs_env.geometry.distortion.distort_columns`, OpenCV's model, docs/math.md §Ray-plane rendering and
+    lens distortion). A point is in front when ``Z > FRONT_EPS``
     (pinhole) or ``D > FOV_EPS |X|`` (unified; then D is pushed onto that edge, as
     :meth:`~vs_env.cameras.UnifiedCamera.project_masked` does); visible when in front and inside
     ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
@@ -53,7 +57,8 @@ def project_columns(pose, X, intrinsics, xi, ops):
     (pinhole) or distance |X| (unified) over the points, which ``too_close`` tests.
     """
     r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz = pose
-    fx, sk, cx, fy, cy, u_hi, v_hi = intrinsics
+    fx, sk, cx, fy, cy, u_hi, v_hi = intrinsics[:7]
+    lens = intrinsics[7:] or None  # a distorted pinhole camera: (k1, k2, p1, p2, k3) follow
     us, vs, Zs, vis = [], [], [], []
     where, maximum, minimum, sqrt = ops.where, ops.maximum, ops.minimum, ops.sqrt
     nearest = math.inf
@@ -71,6 +76,8 @@ def project_columns(pose, X, intrinsics, xi, ops):
             front = (dist > 0.0) & (D > FOV_EPS * dist)
             D = where(front, D, maximum(FOV_EPS * dist, 1e-300))
         xn, yn = Xc / D, Yc / D
+        if lens is not None:  # behind the camera: the centre, invisible (no overflow of the polynomial)
+            xn, yn = distort_columns(where(front, xn, 0.0), where(front, yn, 0.0), lens)
         u, v = fx * xn + sk * yn + cx, fy * yn + cy
         us.append(u)
         vs.append(v)
@@ -98,8 +105,10 @@ class AnalyticSensor:
         self.hi = np.array([camera.width - 0.5, camera.height - 0.5])
         #: The constants of :func:`project_columns`, as plain floats.
         # (Python floats: arithmetic on numpy scalars costs several times more, and it spreads to every result.)
+        dist = getattr(camera, "distortion", None)
         self.intrinsics = tuple(float(x) for x in (K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2],
-                                                   camera.width - 0.5, camera.height - 0.5))
+                                                   camera.width - 0.5, camera.height - 0.5,
+                                                   *(() if dist is None else dist)))
         self.xi = float(camera.xi) if self.unified else None
         self.Xw_list = [tuple(p) for p in self.Xw.tolist()]
         self.ends_list = [tuple(p) for p in self.Lw.reshape(-1, 3).tolist()]
