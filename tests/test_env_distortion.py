@@ -127,3 +127,38 @@ def test_vector_env_with_distortion_is_the_single_env():
 def test_bad_distortion_settings_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         gym.make("vs_env/FreeCamera-v3", **kwargs)
+
+
+def test_distortion_hat_reset_option_sets_the_episodes_assumed_lens():
+    env = gym.make("vs_env/FreeCamera-v3", distortion=D)
+    _, info = env.reset(seed=0, options={"distortion_hat": (0.1, 0, 0, 0, 0)})
+    np.testing.assert_array_equal(info["assumed_camera"].distortion, (0.1, 0, 0, 0, 0))
+    _, info = env.reset(seed=0, options={"distortion_hat": (0, 0, 0, 0, 0)})
+    assert info["assumed_camera"].distortion is None
+    _, info = env.reset(seed=0)
+    np.testing.assert_array_equal(info["assumed_camera"].distortion, D)
+    with pytest.raises(ValueError, match="distortion_hat"):
+        env.reset(options={"distortion_hat": (1.0, 2.0)})
+    # A batch mixing rows planned by the batched planner (no d-hat) and row by row (d-hat): each row is the single env's.
+    opts = [{"distortion_hat": (0, 0, 0, 0, 0)}, {}, {"distortion_hat": (-0.2, 0.0, 0.0, 0.0, 0.0)}]
+    venv = gym.make_vec("vs_env/FreeCamera-v3", num_envs=3, vectorization_mode="vector_entry_point", distortion=D)
+    obs, _ = venv.reset(seed=7, options={"episodes": opts})
+    for i, o in enumerate(opts):
+        single, _ = env.reset(seed=7 + i, options=o)
+        for key in ("features", "reference", "reference_velocity", "desired"):
+            np.testing.assert_allclose(obs[key][i], single[key], rtol=1e-6, atol=1e-4, err_msg=key)
+
+
+def test_distortion_suite_episodes_reset():
+    """Every scenario of the distortion suite is a valid reset of its env (d-hat per episode in the reset info)."""
+    from benchmarks.run.suites import get_suite, pinned_version
+
+    suite = get_suite("distortion@v1")
+    with pinned_version():
+        env = gym.make(suite.env_id, **suite.env_kwargs)
+    assert suite.n_default % len(suite.scenarios) == 0
+    for ep in suite.episodes(len(suite.scenarios)):
+        _, info = env.reset(seed=ep.seed, options=ep.options)
+        want = ep.options["distortion_hat"]
+        got = info["assumed_camera"].distortion
+        assert (got is None and not np.any(want)) or np.array_equal(got, want), ep.label

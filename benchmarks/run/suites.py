@@ -219,6 +219,33 @@ SUITES: dict[str, Suite] = {}
 for _s in sorted(_V1 + _V2, key=lambda s: s.version):
     SUITES[_s.name] = _s
 
+# -- Rendering on the planar renderer and lens distortion (issue 25) ----------------------------------------------
+# rendered@v3 / omni-rendered@v3: v2's designs on the -v3 ids (the planar renderer, batched by the vector backend),
+# sized for statistics now that a rendered episode costs little more than an analytic one.
+# distortion@v1: a strong barrel lens (k1 = -0.3, the limit of the range the issue asks for; its fold lies outside
+# the 60° field of view) with the assumed lens d-hat exact, 10% and 30% wrong, and ignored (zeros), per episode.
+_LENS = (-0.3, 0.09, 0.0005, -0.0005, 0.0)
+_DISTORTION = tuple(
+    (f"{lab}, d-hat {name}", {**opts, "distortion_hat": tuple(f * k for k in _LENS)})
+    for f, name in ((1.0, "exact"), (0.9, "-10%"), (0.7, "-30%"), (0.0, "ignored"))
+    for lab, opts in (_roll(90), _roll(160), _large(60), _large(100), _large(140))
+)
+_RENDERING = (
+    Suite("rendered", 3, "vs_env/FreeCamera-v3", "features detected in 320x240 images of the planar renderer",
+          (_roll(90), _roll(160), _large(60), _large(100)),
+          env_kwargs={"features": "rendered", "width": 320, "height": 240}, default_episodes=200),
+    Suite("omni-rendered", 3, "vs_env/OmniEyeInHand-v3",
+          "the unified camera with features detected in 320x240 images of the planar renderer",
+          tuple(_large(d, 0.05) for d in (60, 90, 120, 150)),
+          env_kwargs={"features": "rendered", "target": "lines4", "width": 320, "height": 240}, default_episodes=200),
+    Suite("distortion", 1, "vs_env/FreeCamera-v3", "a barrel lens (k1 = -0.3) with the assumed lens exact, 10% or 30% "
+          "wrong, or ignored", _DISTORTION, env_kwargs={"distortion": _LENS}, default_episodes=200),
+)
+for _s in _RENDERING:
+    SUITE_VERSIONS[_s.key] = _s
+    if _s.version >= SUITES.get(_s.name, _s).version:
+        SUITES[_s.name] = _s
+
 
 def get_suite(name: str) -> Suite:
     """A suite by name (its newest version) or by ``name@vN``; ValueError names the choices."""

@@ -71,6 +71,11 @@ def batch_infos(dicts: list, mask: np.ndarray) -> dict:
     return out
 
 
+def _lens(ep: Episode):
+    """The episode's assumed lens distortion (d-hat), None without one."""
+    return getattr(ep.assumed, "distortion", None)
+
+
 class EpisodeTables:
     """Per-episode tables of B rows (B = 1 for the single env): padded along the plan instants.
 
@@ -157,7 +162,7 @@ class EpisodeMaker:
         #: The assumed lens distortion (d-hat; None: none): the plan is computed on the images undistorted with it.
         self.distortion_hat = None if self.unified else assumed_distortion(cfg)
         self.batched = (bool(batched) and (BATCHED_UNIFIED or not self.unified) and not cfg.reference_limits
-                        and not cfg.joint_limits and bool(target.on_plane.all()) and self.distortion_hat is None)
+                        and not cfg.joint_limits and bool(target.on_plane.all()))
         self._assumed = {}
 
     def request(self, options):
@@ -166,14 +171,18 @@ class EpisodeMaker:
                              calibration_error=cfg.calibration_error, depth_error=cfg.depth_error,
                              max_noise_px=0.25 * max(self.camera.width, self.camera.height))
 
-    def assumed_camera(self, err):
-        """The assumed camera (K-hat) of a calibration error, built once per distinct error."""
-        key = tuple(np.asarray(err, float).tolist())
+    def assumed_camera(self, err, distortion_hat=None):
+        """The assumed camera (K-hat, and d-hat: ``distortion_hat``, None for the env's) of a calibration error,
+        built once per distinct pair."""
+        if distortion_hat is not None and self.unified:
+            raise ValueError("options['distortion_hat'] is the pinhole camera's lens model; the unified camera takes none")
+        d_hat = self.distortion_hat if distortion_hat is None else (distortion_hat if np.any(distortion_hat) else None)
+        key = (tuple(np.asarray(err, float).tolist()), None if d_hat is None else tuple(d_hat.tolist()))
         cam = self._assumed.get(key)
         if cam is None:
             cam = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
             if not self.unified:  # the assumed lens: d-hat, not the true camera's distortion
-                cam = cam.with_distortion(self.distortion_hat)
+                cam = cam.with_distortion(d_hat)
             self._assumed[key] = cam
         return cam
 
@@ -236,7 +245,7 @@ class EpisodeMaker:
             sd = self.sensor.add_noise(sd, rng, req.noise_px)
         # The true desired plane distance d*, and d-hat*.
         d_star = self.target.plane_distance(draw.cdMo) if self.target.on_plane.sum() >= 3 else float(draw.cdMo[2, 3])
-        return Episode(draw.cdMo, draw.cMo, draw.robot_state, req.noise_px, self.assumed_camera(req.calibration_error),
+        return Episode(draw.cdMo, draw.cMo, draw.robot_state, req.noise_px, self.assumed_camera(req.calibration_error, req.distortion_hat),
                        req.depth_factor, req.motion, s0, sd, l0, ld, None, None, d_star, req.depth_factor * d_star,
                        plan_duration=self.config.plan_duration), None
 
@@ -246,11 +255,13 @@ class EpisodeMaker:
         The one planning entry point of both shells: the batched planner for the settings it takes,
         the scalar planner row by row for the others (the module docstring).
         """
+        # An assumed lens distortion is planned row by row, on the images undistorted with it (:meth:`_plan_one`).
+        lens = [_lens(ep) is not None for ep in eps]
         if self.batched:
-            for motion in sorted({ep.motion for ep in eps}):
-                self._plan_batch([ep for ep in eps if ep.motion == motion], motion)
-        else:
-            for ep in eps:
+            for motion in sorted({ep.motion for ep, d in zip(eps, lens) if not d}):
+                self._plan_batch([ep for ep, d in zip(eps, lens) if not d and ep.motion == motion], motion)
+        for ep, d in zip(eps, lens):
+            if d or not self.batched:
                 self._plan_one(ep)
         return [ep.plan_error for ep in eps]
 
@@ -268,8 +279,8 @@ class EpisodeMaker:
                 ep.path = plan_within_limits(ep.s0, ep.sd, ep.assumed, self.target.on_plane, ep.motion, cfg.timing,
                                              constraints=limits, d_star_hat=ep.d_star_hat)
                 ep.plan_duration = float(ep.path.duration)
-            elif self.distortion_hat is not None:  # plan on the images undistorted with d-hat, with the ideal K-hat
-                K_hat, d_hat = ep.assumed.K, self.distortion_hat
+            elif _lens(ep) is not None:  # plan on the images undistorted with d-hat, with the ideal K-hat
+                K_hat, d_hat = ep.assumed.K, _lens(ep)
                 s0, ok0 = ideal_pixels(ep.s0, K_hat, d_hat)
                 sd, okd = ideal_pixels(ep.sd, K_hat, d_hat)
                 if not (ok0.all() and okd.all()):
@@ -327,10 +338,10 @@ class EpisodeMaker:
         steps = cfg.plan_steps if T == cfg.plan_duration else int(math.ceil(T / cfg.dt - 1e-9))
         if ep.path is not None:
             ep.reference = Reference.from_path(ep.path, steps, cfg.dt, T, ep.d_star_hat, self.unified, self.M > 0)
-            if self.distortion_hat is not None:  # the plan of the ideal image, seen in the image: through d-hat
-                ref, K_hat = ep.reference, ep.assumed.K
-                ref.velocities = distorted_pixel_velocities(ref.points, ref.velocities, K_hat, self.distortion_hat)
-                ref.points = distorted_pixels(ref.points, K_hat, self.distortion_hat)
+            if _lens(ep) is not None:  # the plan of the ideal image, seen in the image: through d-hat
+                ref, K_hat, d_hat = ep.reference, ep.assumed.K, _lens(ep)
+                ref.velocities = distorted_pixel_velocities(ref.points, ref.velocities, K_hat, d_hat)
+                ref.points = distorted_pixels(ref.points, K_hat, d_hat)
         else:
             ep.reference = Reference.hold(ep.sd, ep.ld, steps, cfg.dt, T, ep.d_star_hat, self.unified)
         if ep.feasibility is None:

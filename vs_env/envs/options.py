@@ -5,7 +5,8 @@ desired/initial camera; both given = one candidate, checked, not redrawn), ``rot
 angle or a (low, high) range within [0, 180]), ``axis`` (in F*), ``translation`` (a magnitude or a
 3-vector in F*, at most ``MAX_TRANSLATION``), ``calibration_error`` (relative errors of
 (fx, fy, cx, cy), > -1), ``depth_error`` (the factor d-hat*/d*), ``noise_px`` (at most a quarter of
-the image), ``motion`` and ``target`` (must be the env's).
+the image), ``distortion_hat`` (the assumed lens's ``(k1, k2, p1, p2, k3)`` for this episode, pinhole camera;
+zeros: assumed distortion-free; absent: the env's ``distortion_hat``), ``motion`` and ``target`` (must be the env's).
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ MAX_TRANSLATION = 1.0
 #: Largest relative calibration error (+1,000%): beyond it K-hat is a different camera, not a miscalibrated one.
 MAX_CALIBRATION_ERROR = 10.0
 OPTION_KEYS = frozenset(
-    {"cdMo", "cMo", "rotation_deg", "axis", "translation", "calibration_error", "depth_error", "noise_px", "motion", "target"}
+    {"cdMo", "cMo", "rotation_deg", "axis", "translation", "calibration_error", "depth_error", "noise_px", "motion", "target",
+     "distortion_hat"}
 )
 
 
@@ -67,6 +69,7 @@ class ResetRequest:
     rotation_deg: object = None
     axis: object = None
     translation: object = None
+    distortion_hat: np.ndarray | None = None  # (5,) the episode's assumed lens (zeros: none); None: the env's
 
     @property
     def explicit(self) -> bool:
@@ -108,6 +111,11 @@ def parse_options(opts: dict | None, *, target_name: str, motion: str, noise_px:
         if key in opts:
             setattr(req, key, rigid_pose(opts[key], f"options['{key}']"))
     req.rotation_deg, req.translation = opts.get("rotation_deg"), opts.get("translation")
+    if opts.get("distortion_hat") is not None:
+        from vs_env.geometry.distortion import as_distortion
+
+        d_hat = as_distortion(opts["distortion_hat"], "options['distortion_hat']")
+        req.distortion_hat = np.zeros(5) if d_hat is None else d_hat
     if opts.get("axis") is not None:
         axis = as_vector(opts["axis"], "options['axis']", (3,))
         if not np.any(axis):
