@@ -6,7 +6,10 @@ a Markdown table. Cases (issue 25's targets):
 * 84x84 RGB, pinhole, batched (B = 256): the pixel-observation size;
 * 320x240 pinhole (B = 64);
 * 320x240 unified (xi = 0.8, 120 degrees, B = 32), against today's cube map of TinyRenderer faces;
-* supersampling cost at 84x84 (s = 2, 3).
+* supersampling cost at 84x84 (s = 2, 3);
+* ``--env``: pixel observations through the vector env (``EyeInHand-v3``, ``observation="pixels"``,
+  B = 64, zero twists): frames/s at 84x84 (supersample 1 and the default 2) and at the camera's 320x240,
+  beside the same vector env's steps/s without images.
 
 The scene is the arm env's (plane8 on the table); the poses look at the board from 0.25-0.45 m,
 tilted up to about 35 degrees. Each planar figure is measured with 1 and 2 threads; TinyRenderer
@@ -28,7 +31,7 @@ from vs_env.sim.planar_renderer import PlanarSceneRenderer
 from vs_env.sim.rendering import render_camera
 from vs_env.sim.targets import make_target
 
-__all__ = ["run", "poses", "unified_camera"]
+__all__ = ["run", "run_env", "poses", "unified_camera"]
 
 def _fps(fn, frames: int, repeat: int) -> float:
     """Best of ``repeat`` runs (the least disturbed by other processes), frames per second."""
@@ -89,6 +92,41 @@ def run(quick: bool = False) -> dict:
     return res
 
 
+def _env_steps(B: int, steps: int, repeat: int, **kwargs) -> float:
+    """Sub-env steps/s of the vector EyeInHand-v3 (zero twists; an ended sub-env restarts, next-step autoreset)."""
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401  (registers the ids)
+
+    venv = gym.make_vec("vs_env/EyeInHand-v3", num_envs=B, vectorization_mode="vector_entry_point", ground_truth=False,
+                        width=320, height=240, **kwargs)
+    venv.reset(seed=0)
+    a = np.zeros((B, 6), np.float32)
+
+    def go():
+        for _ in range(steps):
+            venv.step(a)
+
+    fps = _fps(go, B * steps, repeat)
+    venv.close()
+    return fps
+
+
+def run_env(quick: bool = False) -> dict:
+    """Pixel observations through the vector env (module docstring)."""
+    import os
+
+    B, steps, repeat = 64, (5 if quick else 20), (2 if quick else 3)
+    res = {"load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(), "batch": B}
+    res["features_only_steps_per_s"] = _env_steps(B, steps, repeat)
+    res["pixels_84x84_supersample_1_frames_per_s"] = _env_steps(B, steps, repeat, observation="pixels", image_supersample=1)
+    res["pixels_84x84_supersample_2_frames_per_s"] = _env_steps(B, steps, repeat, observation="pixels")
+    res["pixels_320x240_frames_per_s"] = _env_steps(B, steps, repeat, observation="pixels", image_size=None,
+                                                    image_supersample=1)
+    res["rendered_features_320x240_steps_per_s"] = _env_steps(B, steps, repeat, features="rendered")
+    return res
+
+
 def markdown(res: dict) -> str:
     rows = ["| case | batch | planar, 1 thread | planar, 2 threads | TinyRenderer | ratio (2 threads) |",
             "|---|---|---|---|---|---|"]
@@ -107,7 +145,11 @@ def markdown(res: dict) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--env", action="store_true", help="pixel observations through the vector env (run_env)")
     args = ap.parse_args(argv)
+    if args.env:
+        print(json.dumps(run_env(quick=args.quick), indent=2))
+        return
     res = run(quick=args.quick)
     print(json.dumps(res, indent=2))
     print(markdown(res))
