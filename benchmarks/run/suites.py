@@ -221,7 +221,9 @@ for _s in sorted(_V1 + _V2, key=lambda s: s.version):
 
 # -- Rendering on the planar renderer and lens distortion (issue 25) ----------------------------------------------
 # rendered@v3 / omni-rendered@v3: v2's designs on the -v3 ids (the planar renderer, batched by the vector backend),
-# sized for statistics now that a rendered episode costs little more than an analytic one.
+# sized for statistics. omni-rendered@v3 renders at 640x480: at v2's 320x240 the 8 mm discs of lines4 image at
+# about 1.3 px radius from 0.6 m and their masks fall under the detector's 4-pixel minimum (docs/rendering.md, "The
+# omni feature losses"); on the first 8 episodes planned-ibvs ended 3 feature_lost at 320x240 and none at 640x480.
 # distortion@v1: a strong barrel lens (k1 = -0.3, the limit of the range the issue asks for; its fold lies outside
 # the 60° field of view) with the assumed lens d-hat exact, 10% and 30% wrong, and ignored (zeros), per episode.
 _LENS = (-0.3, 0.09, 0.0005, -0.0005, 0.0)
@@ -235,9 +237,9 @@ _RENDERING = (
           (_roll(90), _roll(160), _large(60), _large(100)),
           env_kwargs={"features": "rendered", "width": 320, "height": 240}, default_episodes=200),
     Suite("omni-rendered", 3, "vs_env/OmniEyeInHand-v3",
-          "the unified camera with features detected in 320x240 images of the planar renderer",
+          "the unified camera with features detected in 640x480 images of the planar renderer",
           tuple(_large(d, 0.05) for d in (60, 90, 120, 150)),
-          env_kwargs={"features": "rendered", "target": "lines4", "width": 320, "height": 240}, default_episodes=200),
+          env_kwargs={"features": "rendered", "target": "lines4", "width": 640, "height": 480}, default_episodes=200),
     Suite("distortion", 1, "vs_env/FreeCamera-v3", "a barrel lens (k1 = -0.3) with the assumed lens exact, 10% or 30% "
           "wrong, or ignored", _DISTORTION, env_kwargs={"distortion": _LENS}, default_episodes=200),
 )
