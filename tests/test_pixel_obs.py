@@ -161,3 +161,22 @@ def test_pixel_settings_are_checked():
         gym.make("vs_env/FreeCamera-v3", observation="pixels", image_supersample=0)
     with pytest.raises(ValueError, match="observation"):
         gym.make("vs_env/FreeCamera-v3", observation="image")
+
+
+def test_pixel_episodes_are_deterministic_and_survive_pickling():
+    import pickle
+
+    kw = {"observation": "pixels", "features": "rendered", **SMALL}
+    a, b = gym.make("vs_env/EyeInHand-v3", **kw).unwrapped, gym.make("vs_env/EyeInHand-v3", **kw).unwrapped
+    oa, _ = a.reset(seed=9)
+    ob, _ = b.reset(seed=9)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        act = rng.uniform(-0.2, 0.2, 6).astype(np.float32)
+        oa, ob = a.step(act)[0], b.step(act)[0]
+    c = pickle.loads(pickle.dumps(a))
+    act = np.full(6, 0.1, np.float32)
+    oa, oc = a.step(act)[0], c.step(act)[0]
+    for key in oa:
+        np.testing.assert_array_equal(oa[key], oc[key], err_msg=key)
+    np.testing.assert_array_equal(b.step(act)[0]["image"], oa["image"])

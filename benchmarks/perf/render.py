@@ -9,7 +9,8 @@ a Markdown table. Cases (issue 25's targets):
 * supersampling cost at 84x84 (s = 2, 3);
 * ``--env``: pixel observations through the vector env (``EyeInHand-v3``, ``observation="pixels"``,
   B = 64, zero twists): frames/s at 84x84 (supersample 1 and the default 2) and at the camera's 320x240,
-  beside the same vector env's steps/s without images.
+  beside the same vector env's steps/s without images, and rendered features (320x240) beside today's
+  rendered mode (the single ``EyeInHand-v2``, TinyRenderer) in the same run.
 
 The scene is the arm env's (plane8 on the table); the poses look at the board from 0.25-0.45 m,
 tilted up to about 35 degrees. Each planar figure is measured with 1 and 2 threads; TinyRenderer
@@ -124,7 +125,29 @@ def run_env(quick: bool = False) -> dict:
     res["pixels_320x240_frames_per_s"] = _env_steps(B, steps, repeat, observation="pixels", image_size=None,
                                                     image_supersample=1)
     res["rendered_features_320x240_steps_per_s"] = _env_steps(B, steps, repeat, features="rendered")
+    res["tinyrenderer_single_env_320x240_steps_per_s"] = _tinyrenderer_env_steps(4 * steps, repeat)
     return res
+
+
+def _tinyrenderer_env_steps(steps: int, repeat: int) -> float:
+    """The baseline in the same run: today's rendered mode, the single EyeInHand-v2 (TinyRenderer), steps/s."""
+    import gymnasium as gym
+
+    from benchmarks.run.suites import pinned_version
+
+    with pinned_version():
+        env = gym.make("vs_env/EyeInHand-v2", features="rendered", width=320, height=240).unwrapped
+    env.reset(seed=0)
+    a = np.zeros(6, np.float32)
+
+    def go():
+        for _ in range(steps):
+            if any(env.step(a)[2:4]):
+                env.reset()
+
+    fps = _fps(go, steps, repeat)
+    env.close()
+    return fps
 
 
 def markdown(res: dict) -> str:
