@@ -15,6 +15,8 @@ import os
 import sys
 import time
 
+from benchmarks.out_paths import check_writable_file, check_writable_folder
+
 __all__ = ["bench_main", "compare_main", "compare_folders", "perf_main", "train_main"]
 
 
@@ -26,34 +28,6 @@ class _Parser(argparse.ArgumentParser):
 def _fail(prog: str, msg: str):
     print(f"{prog}: error: {msg}", file=sys.stderr)
     raise SystemExit(2)
-
-
-def _writable_dir(path: str) -> str:
-    try:
-        os.makedirs(path, exist_ok=True)
-        probe = os.path.join(path, ".vs-bench-write-test")
-        with open(probe, "w") as f:
-            f.write("")
-        os.remove(probe)
-    except OSError as exc:
-        raise ValueError(f"cannot write to output folder {path!r}: {exc.strerror or exc}") from None
-    return path
-
-
-def _check_writable(path: str) -> str:
-    """Check that ``path`` is (or can be created as) a writable folder, creating nothing."""
-    p = os.path.abspath(path)
-    probe = p
-    while not os.path.exists(probe):
-        parent = os.path.dirname(probe)
-        if parent == probe:
-            break
-        probe = parent
-    if not os.path.isdir(probe):
-        raise ValueError(f"cannot write to output folder {path!r}: {probe!r} is not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ValueError(f"cannot write to output folder {path!r}: permission denied on {probe!r}")
-    return path
 
 
 def _set_items(items) -> dict:
@@ -164,7 +138,7 @@ def _bench(a):
     raw = _set_items(a.set)
     specs = resolve_controllers(a.controllers.split(","))
     params = _typed_params(specs, raw)
-    _check_writable(a.out)
+    check_writable_folder(a.out)
     env_id = a.env or suite.env_id
     load0 = os.getloadavg()[0]
     try:
@@ -208,8 +182,10 @@ def _write_timing(out: str, rows, wall: float, figures_s, load0: float) -> None:
     doc = {"run_s": wall, "figures_s": figures_s, "episodes": len(rows), "cpus": os.cpu_count(),
            "load_1min_start": load0, "load_1min_end": os.getloadavg()[0],
            "agents": {n: {"episodes": episodes[n], "episode_s_sum": s} for n, s in per_agent.items()}}
+    from vs_env._json import dump_json
+
     with open(os.path.join(out, "timing.json"), "w") as f:
-        json.dump(doc, f, indent=2)
+        dump_json(doc, f, indent=2)
 
 
 def compare_main(argv=None):
@@ -273,15 +249,16 @@ def perf_main(argv=None):
                          f"(versions of constraints.txt) in {venv_dir()}; $VS_PANDA_PYTHON overrides it")
     a = ap.parse_args(argv)
     try:
-        _writable_dir(os.path.dirname(os.path.abspath(a.out)))
+        check_writable_file(a.out, "--out")  # before the measurements, which take minutes
     except ValueError as exc:
         _fail("vs-perf", str(exc))
     from benchmarks.perf.main import format_table, run_all
+    from vs_env._json import dump_json, dumps_json
 
     res = run_all(quick=a.quick, panda_venv=a.panda_venv)
     with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
-    print(json.dumps(res, indent=2))
+        dump_json(res, f, indent=2)
+    print(dumps_json(res, indent=2))
     print()
     print(format_table(res))
     print(f"\nwritten to {a.out}")

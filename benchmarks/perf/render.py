@@ -21,7 +21,6 @@ poses, interleaved in the same run, since the machine is shared: the ratio is th
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -31,6 +30,7 @@ from vs_env.cameras import PinholeCamera, fov_intrinsics
 from vs_env.sim.planar_renderer import PlanarSceneRenderer
 from vs_env.sim.rendering import render_camera
 from vs_env.sim.targets import make_target
+from vs_env._json import dumps_json
 
 __all__ = ["run", "run_env", "poses", "unified_camera"]
 
@@ -174,7 +174,7 @@ def main(argv=None):
         print(json.dumps(run_env(quick=args.quick), indent=2))
         return
     res = run(quick=args.quick)
-    print(json.dumps(res, indent=2))
+    print(dumps_json(res, indent=2))
     print(markdown(res))
 
 

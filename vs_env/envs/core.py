@@ -26,16 +26,17 @@ for the single env and ``(B,)`` for the vector env; the per-episode tables are
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from vs_env.envs.task import Task, max_sq_distances
+from vs_env.envs.task import NAMES, Task, max_sq_distances
 from vs_env.perception.sensors import project_columns
 from vs_env.sim.kinematics import ARRAY_OPS, FLOAT_OPS, inverse_pose_columns, pose_columns, pose_from_columns
 from vs_env.sim.targets import camera_housing_hits_board, camera_housing_hits_board_batch
 
-__all__ = ["EpisodeState", "ServoCore", "ground_truth"]
+__all__ = ["EpisodeState", "ServoCore", "ground_truth", "check_action", "episode_end"]
 
 
 @dataclass(slots=True)
@@ -70,6 +71,51 @@ class EpisodeState:
         return cls(np.zeros(lead + (N, 2)), np.ones(lead + (N,), bool), np.zeros(lead + (N,)),
                    None if line_shape is None else np.zeros(lead + line_shape), np.zeros(lead, np.int64),
                    np.zeros(lead, np.int64), np.zeros(lead, np.int64), np.zeros(lead), np.zeros(lead))
+
+
+def check_action(action, shape: tuple, name: str = "action") -> np.ndarray:
+    """``action`` as a float64 array of ``shape``, finite; anything else is a ValueError naming ``name``.
+
+    Refused rather than coerced: text (numpy would parse ``"0.5"``), complex numbers (numpy would drop
+    the imaginary part), booleans, objects and ragged nests, a wrong shape, NaN or inf. Values outside
+    [-1, 1] are accepted and clipped by the step (:meth:`ServoCore.twist`), as the ``Box`` documents.
+    """
+    if isinstance(action, (str, bytes, dict)) or action is None:
+        _refuse_action(name, shape, f"{type(action).__name__} {action!r:.60}")
+    try:
+        a = np.asarray(action)
+    except (TypeError, ValueError, OverflowError) as exc:  # ragged nests
+        _refuse_action(name, shape, f"{type(action).__name__}: {exc}")
+    if a.dtype.kind not in "iuf":
+        _refuse_action(name, shape, f"an array of dtype {a.dtype} ({type(action).__name__})")
+    if a.shape != shape:
+        _refuse_action(name, shape, f"shape {a.shape}")
+    a = a.astype(np.float64, copy=False)
+    # One env's six floats are cheaper to check one by one than through a numpy reduction (7 us against 1).
+    if not (all(map(math.isfinite, a.tolist())) if a.ndim == 1 else np.isfinite(a).all()):
+        if a.ndim > 1:  # the vector env's (num_envs, 6): say which sub-envs
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
+            raise ValueError(f"{name} of sub-envs {bad} have NaN or inf values; they must be finite (they are clipped "
+                             "to [-1, 1])")
+        raise ValueError(f"{name} has NaN or inf values: {a.tolist()}; it must be finite (it is clipped to [-1, 1])")
+    return a
+
+
+def _refuse_action(name: str, shape: tuple, got: str):
+    raise ValueError(f"{name} must be a finite real array of shape {shape} (the normalised twist [v; w], clipped to "
+                     f"[-1, 1]), got {got}")
+
+
+def episode_end(state: "EpisodeState", tables) -> str | None:
+    """Why one row's episode has ended (``"terminated: success"``, ``"truncated: ..."``), or None while it runs.
+
+    The state says it: a termination code, or the step count at the time limit (the rule of :meth:`ServoCore.step`).
+    """
+    if state.code:
+        return f"terminated: {NAMES[int(state.code)]}"
+    if state.k >= tables.max_steps:
+        return f"truncated: the time limit of {int(tables.max_steps)} steps"
+    return None
 
 
 def _row(a, b):

@@ -40,7 +40,10 @@ benchmark's vector backend runs one episode per sub-env that way.
 
 Per-sub-env reset options: ``reset(options=...)`` takes one dict for every sub-env, or
 ``{"episodes": [dict, ...]}`` with one dict per sub-env, and ``"reset_mask"`` (B,) to reset
-only some sub-envs. An autoreset takes no options.
+only some sub-envs. An autoreset takes no options. ``seed`` is an integer in [0, 2**32) (sub-env i
+gets ``seed + i``) or num_envs of them (``None`` for a sub-env that goes on with its generator); a
+float is refused, not rounded. Actions are checked as the single env's
+(:func:`vs_env.envs.core.check_action`, shape ``(num_envs, 6)``): a ValueError naming ``actions``.
 """
 
 from __future__ import annotations
@@ -51,8 +54,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from vs_env._checks import as_seed
 from vs_env.envs.config import EnvConfig, make_camera, target_pose
-from vs_env.envs.core import EpisodeState, ServoCore
+from vs_env.envs.core import EpisodeState, ServoCore, check_action
 from vs_env.envs.episodes import EpisodeMaker, EpisodeTables, batch_infos, reset_info
 from vs_env.envs.observation import ObservationLayout
 from vs_env.envs.scenarios import ScenarioSampler
@@ -178,11 +182,10 @@ class VisualServoVectorEnv(VectorEnv):
         else:
             per_env = [opts] * B
         if seed is not None:
-            seeds = [seed + i for i in range(B)] if isinstance(seed, (int, np.integer)) else list(seed)
-            if len(seeds) != B:
-                raise ValueError(f"seed must be an int or num_envs = {B} ints, got {len(seeds)}")
+            seeds = self._seeds(seed)
             for i in np.flatnonzero(mask):
-                self._rngs[i], _ = seeding.np_random(int(seeds[i]))
+                if seeds[i] is not None:
+                    self._rngs[i], _ = seeding.np_random(seeds[i])
         for i in np.flatnonzero(mask):
             if self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random()
@@ -192,6 +195,17 @@ class VisualServoVectorEnv(VectorEnv):
         self._started = True
         self._autoreset[mask] = False
         return self._with_images(self._observe()), self._reset_infos(mask)
+
+    def _seeds(self, seed) -> list:
+        """One seed per sub-env: ``seed + i`` from one integer, or num_envs integers (each in [0, 2**32); None in
+        the list: that sub-env goes on with its own generator)."""
+        B = self.num_envs
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != B:
+                raise ValueError(f"seed must be an integer or num_envs = {B} integers, got {len(seed)} values")
+            return [None if x is None else as_seed(x, f"seed[{i}]") for i, x in enumerate(seed)]
+        first = as_seed(seed)
+        return [as_seed(first + i, f"seed + {i} (sub-env {i})") for i in range(B)]
 
     def _reset_rows(self, mask, options) -> None:
         """New episodes for the rows of ``mask`` (:meth:`EpisodeMaker.make`), then their state."""
@@ -226,13 +240,8 @@ class VisualServoVectorEnv(VectorEnv):
     def step(self, actions):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=np.float64)
         B = self.num_envs
-        if a.shape != (B, 6):
-            raise ValueError(f"actions must have shape (num_envs, 6) = ({B}, 6), got {np.shape(actions)}")
-        if not np.all(np.isfinite(a)):
-            rows = np.flatnonzero(~np.isfinite(a).all(axis=1)).tolist()
-            raise ValueError(f"actions of sub-envs {rows} have NaN or inf values; they must be finite (they are clipped to [-1, 1])")
+        a = check_action(actions, (B, 6), "actions")  # rows: the sub-envs
         restart = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(B, bool)
         # With autoreset disabled, an ended sub-env stays where it ended until reset (options["reset_mask"]).
         live = ~restart & ~(self._autoreset if self.autoreset_mode == AutoresetMode.DISABLED else restart)
