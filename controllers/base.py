@@ -35,6 +35,7 @@ from vs_env.cameras import Camera
 
 from controllers.contexts import ContextStack, EpisodeContext, check_info_batch, split_infos
 from controllers.input_layout import InputLayout
+from controllers.law_inputs import undistorted
 
 __all__ = ["Agent", "ServoAgent", "EpisodeContext", "ContextStack", "adaptive_gain", "saturate", "split_infos",
            "is_batched", "row_of", "RowByRowAgent"]
@@ -141,7 +142,7 @@ class Agent:
             )
         if self._layout is not None:
             self._layout.check(obs)
-        actions = self._act_batch(obs).astype(np.float32)
+        actions = self._act_batch(undistorted(obs, self._contexts)).astype(np.float32)
         return actions if batched else actions[0]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -251,7 +252,8 @@ class Agent:
 
     def _restart(self, ctx: EpisodeContext) -> EpisodeContext:
         return EpisodeContext(
-            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane
+            camera=ctx.camera, d_star_hat=ctx.d_star_hat, action_scale=ctx.action_scale, dt=ctx.dt, on_plane=ctx.on_plane,
+            distortion=ctx.distortion,
         )
 
     @staticmethod

@@ -5,7 +5,8 @@
 1. each row's scenario is drawn from the TRUE geometry with that row's own generator
    (:class:`~vs_env.envs.scenarios.ScenarioSampler`), and its two images are measured
    (:meth:`EpisodeMaker.draft`: the sensor's ``end_images``, then noise from the same generator);
-2. :meth:`EpisodeMaker.plan` plans them: the ONE entry point of planning at reset. Settings the
+2. :meth:`EpisodeMaker.plan` plans them (with lens distortion, on the images undistorted with the assumed
+   model d-hat, and the reference is mapped back through d-hat into the image's pixels): the ONE entry point of planning at reset. Settings the
    batched planner takes (:func:`vs_env.planning.plan_image_paths_batch`) are planned in one call
    per motion, pinhole or unified (its ``xi=`` form); the others (the 3-point virtual plane of
    ``nonplanar9``, ``reference_limits``, ``joint_limits``) row by row with the scalar planner (``plan_image_path``,
@@ -24,9 +25,11 @@ import math
 
 import numpy as np
 
+from vs_env.envs.config import assumed_distortion
 from vs_env.envs.options import calibrated_K, parse_options
 from vs_env.envs.reference import Reference, batch_feasibility, plan_feasibility
 from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, Episode
+from vs_env.geometry.distortion import distorted_pixel_velocities, distorted_pixels, ideal_pixels
 from vs_env.geometry.se3 import inverse_pose
 from vs_env.planning import PlanningError, plan_image_path
 from vs_env.planning.constraints import PlanConstraints, plan_within_limits
@@ -61,6 +64,11 @@ def batch_infos(dicts: list, mask: np.ndarray) -> dict:
             values[i] = dicts[i][key]
         out[key], out["_" + key] = values, mask.copy()
     return out
+
+
+def _lens(ep: Episode):
+    """The episode's assumed lens distortion (d-hat), None without one."""
+    return getattr(ep.assumed, "distortion", None)
 
 
 class EpisodeTables:
@@ -144,6 +152,8 @@ class EpisodeMaker:
         self.sensor, self.sampler, self.layout, self.robot = sensor, sampler, layout, robot
         self.N, self.M = target.n_points, target.n_lines
         self.unified = cfg.is_unified
+        #: The assumed lens distortion (d-hat; None: none): the plan is computed on the images undistorted with it.
+        self.distortion_hat = None if self.unified else assumed_distortion(cfg)
         # The batched planners (pinhole, and the unified camera's catadioptric one) take features on one
         # plane and the nominal timing; the time-scaled and joint-aware plans go row by row.
         self.batched = (bool(batched) and not cfg.reference_limits and not cfg.joint_limits
@@ -156,12 +166,19 @@ class EpisodeMaker:
                              calibration_error=cfg.calibration_error, depth_error=cfg.depth_error,
                              max_noise_px=0.25 * max(self.camera.width, self.camera.height))
 
-    def assumed_camera(self, err):
-        """The assumed camera (K-hat) of a calibration error, built once per distinct error."""
-        key = tuple(np.asarray(err, float).tolist())
+    def assumed_camera(self, err, distortion_hat=None):
+        """The assumed camera (K-hat, and d-hat: ``distortion_hat``, None for the env's) of a calibration error,
+        built once per distinct pair."""
+        if distortion_hat is not None and self.unified:
+            raise ValueError("options['distortion_hat'] is the pinhole camera's lens model; the unified camera takes none")
+        d_hat = self.distortion_hat if distortion_hat is None else (distortion_hat if np.any(distortion_hat) else None)
+        key = (tuple(np.asarray(err, float).tolist()), None if d_hat is None else tuple(d_hat.tolist()))
         cam = self._assumed.get(key)
         if cam is None:
-            cam = self._assumed[key] = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
+            cam = self.camera.with_intrinsics(calibrated_K(self.camera.K, err))
+            if not self.unified:  # the assumed lens: d-hat, not the true camera's distortion
+                cam = cam.with_distortion(d_hat)
+            self._assumed[key] = cam
         return cam
 
     # -- the reset of some rows --------------------------------------------------------------------
@@ -223,7 +240,7 @@ class EpisodeMaker:
             sd = self.sensor.add_noise(sd, rng, req.noise_px)
         # The true desired plane distance d*, and d-hat*.
         d_star = self.target.plane_distance(draw.cdMo) if self.target.on_plane.sum() >= 3 else float(draw.cdMo[2, 3])
-        return Episode(draw.cdMo, draw.cMo, draw.robot_state, req.noise_px, self.assumed_camera(req.calibration_error),
+        return Episode(draw.cdMo, draw.cMo, draw.robot_state, req.noise_px, self.assumed_camera(req.calibration_error, req.distortion_hat),
                        req.depth_factor, req.motion, s0, sd, l0, ld, None, None, d_star, req.depth_factor * d_star,
                        plan_duration=self.config.plan_duration), None
 
@@ -233,11 +250,13 @@ class EpisodeMaker:
         The one planning entry point of both shells: the batched planner for the settings it takes,
         the scalar planner row by row for the others (the module docstring).
         """
+        # An assumed lens distortion is planned row by row, on the images undistorted with it (:meth:`_plan_one`).
+        lens = [_lens(ep) is not None for ep in eps]
         if self.batched:
-            for motion in sorted({ep.motion for ep in eps}):
-                self._plan_batch([ep for ep in eps if ep.motion == motion], motion)
-        else:
-            for ep in eps:
+            for motion in sorted({ep.motion for ep, d in zip(eps, lens) if not d}):
+                self._plan_batch([ep for ep, d in zip(eps, lens) if not d and ep.motion == motion], motion)
+        for ep, d in zip(eps, lens):
+            if d or not self.batched:
                 self._plan_one(ep)
         return [ep.plan_error for ep in eps]
 
@@ -255,6 +274,15 @@ class EpisodeMaker:
                 ep.path = plan_within_limits(ep.s0, ep.sd, ep.assumed, self.target.on_plane, ep.motion, cfg.timing,
                                              constraints=limits, d_star_hat=ep.d_star_hat)
                 ep.plan_duration = float(ep.path.duration)
+            elif _lens(ep) is not None:  # plan on the images undistorted with d-hat, with the ideal K-hat
+                K_hat, d_hat = ep.assumed.K, _lens(ep)
+                s0, ok0 = ideal_pixels(ep.s0, K_hat, d_hat)
+                sd, okd = ideal_pixels(ep.sd, K_hat, d_hat)
+                if not (ok0.all() and okd.all()):
+                    raise ValueError("a measured point lies beyond the assumed distortion model's fold: it cannot be "
+                                     "undistorted")
+                ep.path = plan_image_path(s0, sd, ep.assumed.with_distortion(None), on_plane=self.target.on_plane,
+                                          motion=ep.motion, timing=cfg.timing)
             else:
                 ep.path = plan_image_path(ep.s0, ep.sd, ep.assumed, on_plane=self.target.on_plane, motion=ep.motion,
                                           timing=cfg.timing, **self._lines(ep.l0, ep.ld))
@@ -302,6 +330,10 @@ class EpisodeMaker:
         steps = cfg.plan_steps if T == cfg.plan_duration else int(math.ceil(T / cfg.dt - 1e-9))
         if ep.path is not None:
             ep.reference = Reference.from_path(ep.path, steps, cfg.dt, T, ep.d_star_hat, self.unified, self.M > 0)
+            if _lens(ep) is not None:  # the plan of the ideal image, seen in the image: through d-hat
+                ref, K_hat, d_hat = ep.reference, ep.assumed.K, _lens(ep)
+                ref.velocities = distorted_pixel_velocities(ref.points, ref.velocities, K_hat, d_hat)
+                ref.points = distorted_pixels(ref.points, K_hat, d_hat)
         else:
             ep.reference = Reference.hold(ep.sd, ep.ld, steps, cfg.dt, T, ep.d_star_hat, self.unified)
         if ep.feasibility is None:
