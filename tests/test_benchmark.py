@@ -408,3 +408,49 @@ def test_vs_bench_compare_reads_finished_runs(tmp_path):
     bad = subprocess.run([sys.executable, "-c", "from benchmarks.cli import bench_main; bench_main()", "compare",
                           "ibvs", "pbvs", "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "'pbvs' is not in the run" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("key", ["arm@v3", "omni@v3", "arm-joints@v3"])
+def test_suites_v3_run_on_the_v2_ids_and_every_scenario_resets_on_the_vector_backend(key):
+    import gymnasium as gym
+
+    import vs_env
+    from benchmarks.run.suites import pinned_version
+
+    s = get_suite(key)
+    assert s is get_suite(key.split("@")[0]) and s.version == 3
+    assert s.env_id.endswith("-v2") and s.env_id in vs_env.VECTOR_ENV_IDS, key
+    # The v3 suites are v2's scenarios at 200 episodes (every scenario the same weight).
+    v2 = get_suite(("omni" if key.startswith("omni") else "arm") + "@v2")
+    assert s.scenarios == v2.scenarios and s.n_default == 200 and s.n_default % len(s.scenarios) == 0
+    # One episode of every scenario, reset as the vector backend resets them. Oracles: the true poses of the
+    # reset (ground truth) are displaced by the scenario's rotation (scipy's angle of cdMo cMo^-1), and each
+    # sub-env equals the single env reset with its own seed.
+    from scipy.spatial.transform import Rotation
+    eps = s.episodes(len(s.scenarios))
+    with pinned_version():
+        venv = gym.make_vec(s.env_id, num_envs=len(eps), vectorization_mode="vector_entry_point",
+                            autoreset_mode="disabled", **s.env_kwargs)
+        single = gym.make(s.env_id, **s.env_kwargs)
+    obs, info = venv.reset(seed=[e.seed for e in eps], options={"episodes": [dict(e.options) for e in eps]})
+    assert venv.unwrapped.config.joint_limits == s.env_kwargs.get("joint_limits", False)
+    for j, e in enumerate(eps):
+        o1, i1 = single.reset(seed=e.seed, options=dict(e.options))
+        assert np.array_equal(obs["features"][j], o1["features"]), (key, e.label)
+        gt = info["ground_truth"]
+        cdMc = gt["cdMo"][j] @ np.linalg.inv(gt["cMo"][j])
+        assert np.degrees(Rotation.from_matrix(cdMc[:3, :3]).magnitude()) == pytest.approx(
+            e.options["rotation_deg"], rel=1e-9), (key, e.label)
+        assert np.allclose(gt["q"][j], i1["ground_truth"]["q"], rtol=0, atol=1e-9)
+        assert info["plan_feasibility"][j]["joints_ok"] == i1["plan_feasibility"]["joints_ok"] is not None
+    venv.close()
+    single.close()
+
+
+def test_arm_joints_runs_the_very_episodes_of_arm_v3():
+    arm, joints = get_suite("arm@v3"), get_suite("arm-joints@v3")
+    a, b = arm.episodes(), joints.episodes()
+    assert [(e.seed, e.label, e.options) for e in a] == [(e.seed, e.label, e.options) for e in b]
+    assert joints.env_kwargs == {**arm.env_kwargs, "joint_limits": True}
+    # Every other suite draws its seeds with its own name: no two suites share an episode by accident.
+    assert get_suite("omni@v3").episodes(5)[0].seed != a[0].seed

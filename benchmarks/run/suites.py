@@ -57,6 +57,9 @@ class Suite:
     scenarios: tuple  # of (label, reset options)
     env_kwargs: dict = field(default_factory=dict)
     default_episodes: int | None = None
+    #: The suite name the episode seeds are drawn with (default: ``name``); a variant of a suite that changes only
+    #: an env setting names the suite it varies, so that both run the very same episodes (paired rows).
+    seed_name: str | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "env_kwargs", {**_BASE, **self.env_kwargs})
@@ -81,7 +84,7 @@ class Suite:
         out = []
         for i in range(n):
             label, opts = self.scenarios[i % len(self.scenarios)]
-            out.append(Episode(self.name, i, episode_seed(self.name, self.version, i, seed), dict(opts), label))
+            out.append(Episode(self.name, i, episode_seed(self.seed_name or self.name, self.version, i, seed), dict(opts), label))
         return out
 
 
@@ -212,11 +215,26 @@ _V2 = (
           env_kwargs={"features": "rendered", "target": "lines4", "width": 320, "height": 240}, default_episodes=20),
 )
 
+# Version 3 of the arm and omni suites (issue 22): arm@v2's and omni@v2's scenarios on the -v2 ids (the batched
+# numpy arm model with link capsules, so results differ from -v1's PyBullet arm), 200 episodes each, sized for
+# the vector backend. arm-joints@v3 is arm@v3 with joint-aware plans (the env kwarg joint_limits=True, see
+# vs_env.envs.joint_plans) on arm@v3's very episodes (seed_name="arm": same seeds, same scenarios), so its rows
+# pair with arm@v3's episode for episode and the effect of the option is a paired comparison.
+_V2_BY_KEY = {s.key: s for s in _V2}
+_V3 = (
+    Suite("arm", 3, "vs_env/EyeInHand-v2", "the xArm6 eye-in-hand (numpy arm model): rolls and general motions",
+          _V2_BY_KEY["arm@v2"].scenarios, default_episodes=200),
+    Suite("omni", 3, "vs_env/OmniEyeInHand-v2", "the unified (catadioptric) camera on the arm, very large motions",
+          _V2_BY_KEY["omni@v2"].scenarios, default_episodes=200),
+    Suite("arm-joints", 3, "vs_env/EyeInHand-v2", "arm@v3's episodes with joint-aware plans (joint_limits=True)",
+          _V2_BY_KEY["arm@v2"].scenarios, env_kwargs={"joint_limits": True}, default_episodes=200, seed_name="arm"),
+)
+
 #: Every version of every suite, by "name@vN".
-SUITE_VERSIONS: dict[str, Suite] = {s.key: s for s in _V1 + _V2}
+SUITE_VERSIONS: dict[str, Suite] = {s.key: s for s in _V1 + _V2 + _V3}
 #: The newest version of each suite, by name.
 SUITES: dict[str, Suite] = {}
-for _s in sorted(_V1 + _V2, key=lambda s: s.version):
+for _s in sorted(_V1 + _V2 + _V3, key=lambda s: s.version):
     SUITES[_s.name] = _s
 
 
