@@ -1,297 +1,15 @@
-"""Camera models: projection, lifting and the point interaction matrix in pixels.
-
-Conventions (docs/math.md §Conventions): camera axes follow OpenCV (x right,
-y down, z forward); pixels are homogeneous ``x = K m``; the camera twist is
-``[v; w]`` expressed in the camera frame.
-
-One class per model on a small base, in the manner of the Machine Vision
-Toolbox: :class:`PinholeCamera` (perspective) and :class:`UnifiedCamera`
-(central catadioptric, Geyer/Barreto unified model with parameter xi).
-"""
+"""The central catadioptric camera, unified model (Geyer & Daniilidis; Barreto) with mirror parameter xi."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from vs_env._checks import as_points
-from vs_env.geometry.distortion import as_distortion, distort, distortion_jacobian, undistort
-from vs_env.geometry.projective import homogeneous, normalise_lines
+from vs_env.cameras.base import Camera, _depths, _finite_image, _stack_rows
 from vs_env.geometry.se3 import skew as _skew
 
-# homogeneous and normalise_lines live in vs_env.geometry.projective; re-exported here for users.
-__all__ = ["Camera", "PinholeCamera", "UnifiedCamera", "intrinsics", "fov_intrinsics", "homogeneous", "normalise_lines"]
+__all__ = ["UnifiedCamera", "FOV_EPS", "EQUATOR_EPS", "DEGENERATE_RTOL"]
 
-
-def intrinsics(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
-    """The upper-triangular intrinsic matrix K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]."""
-    return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-
-def fov_intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
-    """K of a square-pixel camera with vertical field of view ``fovy_deg``.
-
-    The principal point is the image centre in OpenCV's pixel convention
-    (pixel centres at integer coordinates), ``c = (W/2 - 1/2, H/2 - 1/2)``,
-    which is what an OpenGL projection with that field of view renders.
-    """
-    if not 0.0 < fovy_deg < 180.0:
-        raise ValueError(f"fovy_deg must be in (0, 180), got {fovy_deg}")
-    f = 0.5 * height / np.tan(np.radians(fovy_deg) / 2.0)
-    return intrinsics(f, f, width / 2.0 - 0.5, height / 2.0 - 0.5)
-
-
-#: Measured pixels more than this many focal lengths from the principal point (|K^-1 x|, a
-#: ray 89.94° off the optical axis) are refused by :meth:`Camera.check_pixels`.
-MAX_NORMALISED = 1e3
-
-
-class Camera:
-    """Base of the camera models: intrinsics, image size and pixel helpers.
-
-    Parameters
-    ----------
-    K : (3, 3) array
-        Intrinsic matrix; finite, invertible, with positive fx and fy and last row ``[0, 0, 1]``.
-    width, height : int
-        Image size in pixels; features outside ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``
-        are outside the image.
-    """
-
-    def __init__(self, K, width: int = 640, height: int = 480):
-        K = np.array(K, dtype=float)
-        if K.shape != (3, 3):
-            raise ValueError(f"K must be a (3, 3) matrix, got shape {K.shape}")
-        if not np.all(np.isfinite(K)):
-            raise ValueError("K must be finite (no NaN or inf)")
-        if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-12):
-            raise ValueError(f"K's last row must be [0, 0, 1], got {K[2].tolist()}")
-        if abs(np.linalg.det(K)) < 1e-12 or np.linalg.cond(K) > 1e12:
-            raise ValueError("K is singular: fx and fy must be non-zero")
-        if not (K[0, 0] > 0.0 and K[1, 1] > 0.0):
-            raise ValueError(
-                f"K's focal lengths must be positive (fx = {K[0, 0]:g}, fy = {K[1, 1]:g}); a negative one "
-                "mirrors the image, which these camera models do not describe"
-            )
-        if int(width) <= 0 or int(height) <= 0:
-            raise ValueError(f"image size must be positive, got {width}x{height}")
-        self.K = K
-        self.K_inv = np.linalg.inv(K)
-        self.width = int(width)
-        self.height = int(height)
-
-    # -- pixel helpers ---------------------------------------------------------------
-
-    @property
-    def K2(self) -> np.ndarray:
-        """Top-left 2x2 block of K: maps normalised-coordinate rates to pixel rates."""
-        return self.K[:2, :2]
-
-    @property
-    def principal_point(self) -> np.ndarray:
-        return self.K[:2, 2].copy()
-
-    def normalised(self, uv) -> np.ndarray:
-        """(N, 2) pixels -> (N, 3) normalised homogeneous coordinates ``m = K^-1 [u, v, 1]``."""
-        uv = as_points(uv, 2, "uv")
-        return homogeneous(uv) @ self.K_inv.T
-
-    def check_pixels(self, uv, name: str = "pixels") -> np.ndarray:
-        """Validated (N, 2) measured pixels: finite, and within ``MAX_NORMALISED`` focal lengths of the principal point.
-
-        A measured feature lies in (or near) the image; a pixel at ``|K^-1 x| > MAX_NORMALISED``
-        is a ray within 0.06° of the image plane, where the planner's linear algebra no longer
-        holds (wrong units, or a scale error upstream).
-        """
-        uv = as_points(uv, 2, name)
-        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 px overflows to inf: refused below
-            m = uv @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
-            r = np.hypot(m[:, 0], m[:, 1])
-        r = np.where(np.isfinite(r), r, np.inf)
-        if np.any(r > MAX_NORMALISED):
-            i = int(np.argmax(r))
-            raise ValueError(
-                f"{name}: row {i} {uv[i].tolist()} is {r[i]:.3g} focal lengths from the principal point "
-                f"(more than MAX_NORMALISED = {MAX_NORMALISED:g}, a ray 89.94° off the optical axis); "
-                "pixels must be measured in this camera's image (check their units and scale)"
-            )
-        return uv
-
-    def in_image(self, uv) -> np.ndarray:
-        """(N,) bool: the pixel lies inside the image rectangle."""
-        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
-        return (
-            np.isfinite(uv).all(axis=1)
-            & (uv[:, 0] >= -0.5)
-            & (uv[:, 0] <= self.width - 0.5)
-            & (uv[:, 1] >= -0.5)
-            & (uv[:, 1] <= self.height - 0.5)
-        )
-
-    def with_intrinsics(self, K) -> "Camera":
-        """A copy of this camera with other intrinsics (for a miscalibrated estimate K-hat)."""
-        raise NotImplementedError
-
-    def __repr__(self) -> str:
-        fx, fy = self.K[0, 0], self.K[1, 1]
-        cx, cy = self.K[0, 2], self.K[1, 2]
-        return f"{type(self).__name__}(fx={fx:.6g}, fy={fy:.6g}, cx={cx:.6g}, cy={cy:.6g}, {self.width}x{self.height})"
-
-    # Cameras are compared by value, so that pickled copies and env infos compare equal.
-    def __eq__(self, other) -> bool:
-        return (
-            type(self) is type(other)
-            and np.array_equal(self.K, other.K)
-            and (self.width, self.height) == (other.width, other.height)
-            and getattr(self, "xi", None) == getattr(other, "xi", None)
-            and _same_distortion(getattr(self, "distortion", None), getattr(other, "distortion", None))
-        )
-
-    __hash__ = None
-
-
-class PinholeCamera(Camera):
-    """Perspective camera: ``x = K m`` with ``m = X / Z`` (docs/math.md §Conventions).
-
-    ``distortion`` (optional) is OpenCV's ``(k1, k2, p1, p2, k3)``: then ``x = K d(m)`` with
-    d the radial-tangential model of :mod:`vs_env.geometry.distortion` (docs/math.md §Ray-plane
-    rendering and lens distortion); :meth:`lift` undoes it. None or all zeros: no distortion (bit-identical results).
-    """
-
-    xi = 0.0
-
-    def __init__(self, K, width: int = 640, height: int = 480, distortion=None):
-        super().__init__(K, width, height)
-        self.distortion = as_distortion(distortion)
-
-    def _pixels(self, m2: np.ndarray) -> np.ndarray:
-        """Pixels of (N, 2) undistorted normalised points: ``K d(m)``."""
-        if self.distortion is not None:
-            m2 = distort(m2, self.distortion)
-        return m2 @ self.K2.T + self.K[:2, 2]
-
-    def project(self, P) -> np.ndarray:
-        """(N, 3) points in the camera frame -> (N, 2) pixels.
-
-        Raises ``ValueError`` if a point is at or behind the camera plane (Z <= 0):
-        its perspective image does not exist. Use :meth:`project_masked` to get a
-        visibility mask instead.
-        """
-        P = as_points(P, 3, "P")
-        if np.any(P[:, 2] <= 0.0):
-            bad = np.flatnonzero(P[:, 2] <= 0.0).tolist()
-            raise ValueError(f"points {bad} are at or behind the camera (Z <= 0); a pinhole camera cannot see them")
-        with np.errstate(over="ignore", invalid="ignore"):
-            uv = self._pixels(P[:, :2] / P[:, 2:3])
-        return _finite_image(uv)
-
-    def project_masked(self, P) -> tuple[np.ndarray, np.ndarray]:
-        """Projection that never raises on geometry: ``(uv, visible)``.
-
-        ``visible[i]`` is False when point i is behind the camera (Z <= 1e-9) or
-        outside the image; its ``uv`` is then still finite (the projection of the
-        point pushed just in front of the camera) so downstream arrays stay finite.
-        """
-        P = as_points(P, 3, "P")
-        Z = P[:, 2]
-        in_front = Z > 1e-9
-        Zc = np.where(in_front, Z, 1e-9)
-        with np.errstate(over="ignore", invalid="ignore"):  # distortion of a huge m: clipped below
-            uv = self._pixels(P[:, :2] / Zc[:, None])
-        uv = np.clip(np.nan_to_num(uv, nan=1e6), -1e6, 1e6)
-        return uv, in_front & self.in_image(uv)
-
-    def lift(self, uv) -> np.ndarray:
-        """(N, 2) pixels -> (N, 3) normalised points ``[x, y, 1] = K^-1 [u, v, 1]`` (then undistorted).
-
-        With distortion, ``(x, y) = d^-1(K^-1 x)`` by Newton's method
-        (:func:`vs_env.geometry.distortion.undistort`); ValueError beyond the model's fold.
-        """
-        m = self.normalised(uv)
-        if self.distortion is not None:
-            m[:, :2] = undistort(m[:, :2], self.distortion, "pixels")
-        return m
-
-    def interaction_matrix(self, uv, Z) -> np.ndarray:
-        """Pixel interaction matrix ``L_px = K_2x2 L(m, Z)``, shape (2N, 6).
-
-        ``L(m, Z)`` is the classical point Jacobian for normalised coordinates
-        (Mezouar & Chaumette, Section 8, after Espiau et al.):
-
-            [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
-            [   0   -1/Z   y/Z  1 + y^2     -x y      -x ]
-
-        with ``(x, y) = K^-1 (u, v)``. docs/math.md §Interaction matrix and control notes the
-        seed's L is for normalised coordinates: using it on pixel errors scales
-        the gain by about f, hence the ``K_2x2`` factor. Rows ``2i`` and ``2i+1``
-        belong to point i; the twist is ``[v; w]`` in the camera frame.
-        """
-        m = self.lift(uv)
-        Z = _depths(Z, len(m))
-        L = normalised_point_jacobian(m[:, 0], m[:, 1], Z)
-        if self.distortion is not None:  # the chain rule through d: K_2x2 (dd/dm) L(m, Z)
-            L = distortion_jacobian(m[:, :2], self.distortion) @ L
-        return _stack_rows(np.einsum("ij,njk->nik", self.K2, L))
-
-    def with_intrinsics(self, K) -> "PinholeCamera":
-        """A copy with other intrinsics and the same distortion."""
-        return PinholeCamera(K, self.width, self.height, self.distortion)
-
-    def with_distortion(self, distortion) -> "PinholeCamera":
-        """A copy with other distortion coefficients (an assumed camera's estimate)."""
-        return PinholeCamera(self.K, self.width, self.height, distortion)
-
-    def __repr__(self) -> str:
-        r = super().__repr__()
-        return r if self.distortion is None else r[:-1] + f", distortion={self.distortion.tolist()})"
-
-    def project_line(self, P1, P2) -> np.ndarray:
-        """Image lines through the projections of 3D points P1[i], P2[i]: (M, 3), unit (a, b).
-
-        The line is ``l ∝ K^-T (P1 x P2)``: the normal of the interpretation plane
-        mapped to pixels (Hadj-Abdelkader et al., eqs. 7-8 with xi = 0).
-        """
-        if self.distortion is not None:
-            raise ValueError("a distorted camera images 3D lines as curves; project_line needs distortion=None")
-        P1 = as_points(P1, 3, "P1")
-        P2 = as_points(P2, 3, "P2")
-        if len(P1) != len(P2):
-            raise ValueError(f"P1 and P2 must hold as many points, got {len(P1)} and {len(P2)}")
-        h = np.cross(P1, P2)
-        return normalise_lines(h @ self.K_inv)
-
-
-# -- shared helpers ---------------------------------------------------------------------
-
-
-def normalised_point_jacobian(x, y, Z) -> np.ndarray:
-    """(N, 2, 6) interaction matrices of normalised points (x, y) at depth Z."""
-    x, y, Z = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(Z, float))
-    iZ = 1.0 / Z
-    zero = np.zeros_like(x)
-    row_x = np.stack([-iZ, zero, x * iZ, x * y, -(1.0 + x * x), y], axis=-1)
-    row_y = np.stack([zero, -iZ, y * iZ, 1.0 + y * y, -x * y, -x], axis=-1)
-    return np.stack([row_x, row_y], axis=-2)
-
-
-def _stack_rows(J: np.ndarray) -> np.ndarray:
-    """(N, 2, 6) per-point blocks -> (2N, 6) with rows 2i, 2i+1 for point i."""
-    return J.reshape(-1, J.shape[-1])
-
-
-def _depths(Z, n: int) -> np.ndarray:
-    Z = np.asarray(Z, dtype=float)
-    if Z.ndim == 0:
-        Z = np.full(n, float(Z))
-    if Z.shape != (n,):
-        raise ValueError(f"Z must be a scalar or hold one depth per point ({n}), got shape {Z.shape}")
-    if not np.all(np.isfinite(Z)):
-        raise ValueError("depths Z must be finite")
-    if np.any(np.abs(Z) < 1e-12):
-        raise ValueError("a depth Z is zero: the interaction matrix is undefined there")
-    return Z
-
-
-# -- central catadioptric cameras ---------------------------------------------------------
 
 #: A point is inside the unified model's field of view when ``Z + xi |X| > FOV_EPS |X|``,
 #: i.e. its unit-sphere point has ``z_s > -xi`` (with this margin): there the
@@ -574,10 +292,6 @@ class UnifiedCamera(Camera):
         return C
 
 
-def _same_distortion(a, b) -> bool:
-    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
-
-
 def _unit_scale(P: np.ndarray) -> np.ndarray:
     """Rows of P with |coordinates| beyond [1e-150, 1e150] rescaled to max 1 (their images are
     scale-invariant) so that |X| neither overflows nor underflows; other rows are kept as they are."""
@@ -588,17 +302,6 @@ def _unit_scale(P: np.ndarray) -> np.ndarray:
     P = P.copy()
     P[far] /= s[far, None]
     return P
-
-
-def _finite_image(uv: np.ndarray) -> np.ndarray:
-    """uv, or ValueError where a point's image is beyond the float range (a ray at grazing angle)."""
-    bad = ~np.isfinite(uv).all(axis=1)
-    if bad.any():
-        raise ValueError(
-            f"points {np.flatnonzero(bad).tolist()} project beyond the float range (|X/Z| too large): "
-            "they are practically in the camera's Z = 0 plane; such points have no usable image"
-        )
-    return uv
 
 
 def _as_conics(conic, name: str) -> np.ndarray:
@@ -619,4 +322,3 @@ def _as_conics(conic, name: str) -> np.ndarray:
     if np.any(np.linalg.norm(C - np.swapaxes(C, 1, 2), axis=(1, 2)) > 1e-9 * nrm):
         raise ValueError(f"{name}: conic matrices must be symmetric")
     return 0.5 * (C + np.swapaxes(C, 1, 2))
-
