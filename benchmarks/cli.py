@@ -88,13 +88,14 @@ def bench_main(argv=None):
     if argv[:1] == ["compare"]:
         return compare_main(argv[1:])
     from benchmarks.run.runner import BACKENDS
-    from benchmarks.run.suites import SUITES
+    from benchmarks.run.suites import MAIN_JOB, SUITES
 
     ap = _Parser(prog="vs-bench", description="Benchmark servo agents on a fixed, seeded suite of episodes. "
                  "`vs-bench compare A B --out DIR...` compares two agents of finished runs.")
-    ap.add_argument("--suite", default="default",
-                    help=f"one of: {', '.join(SUITES)} (newest version; default: default), or NAME@vN for an older "
-                         "version, e.g. default@v1 to reproduce results made with it")
+    ap.add_argument("--suite", default=None,
+                    help=f"one of: {', '.join(SUITES)} (newest version), or NAME@vN for an older version, e.g. "
+                         "default@v1 to reproduce results made with it; default: the main job, "
+                         + " and ".join(f"{n} into {os.path.join('OUT', sub) if sub else 'OUT'}/" for n, sub in MAIN_JOB))
     ap.add_argument("--controllers", default="all",
                     help="comma-separated agents: registered names, SB3 policy .zip paths, plug-ins pkg.module:Class or "
                          "path/agent.py:Class or an installed entry point's name, each optionally label=...; "
@@ -131,23 +132,23 @@ def bench_main(argv=None):
         _fail("vs-bench", str(exc).splitlines()[0])
     except (KeyboardInterrupt, Terminated) as exc:
         print(f"vs-bench: {'interrupted' if isinstance(exc, KeyboardInterrupt) else 'terminated'}; the finished episodes "
-              f"are saved in {os.path.join(a.out, 'episodes.csv')}: run the same command again to resume", file=sys.stderr)
+              f"are saved in {os.path.join(getattr(a, 'running_out', a.out), 'episodes.csv')}: run the same command again "
+              "to resume", file=sys.stderr)
         raise SystemExit(130 if isinstance(exc, KeyboardInterrupt) else 143) from None
 
 
 def _bench(a):
     import vs_env
-    from benchmarks.evaluation import evaluate_all
-    from benchmarks.report.summary import write_figures, write_summary
     from benchmarks.run.agents import describe_agents, resolve_controllers
-    from benchmarks.run.runner import BACKENDS, record_trajectories
-    from benchmarks.run.suites import get_suite
+    from benchmarks.run.runner import BACKENDS
+    from benchmarks.run.suites import MAIN_JOB, get_suite
 
     if a.list:
         given = [] if a.controllers == "all" else [c for c in a.controllers.split(",") if c.strip()]
         print(describe_agents(given))
         return 0
-    suite = get_suite(a.suite)
+    suites = [(get_suite(a.suite), a.out)] if a.suite is not None else \
+        [(get_suite(n), os.path.join(a.out, sub) if sub else a.out) for n, sub in MAIN_JOB]
     if a.backend not in BACKENDS + ("auto",):
         raise ValueError(f"unknown backend {a.backend!r}; valid choices: {', '.join(BACKENDS)}, auto")
     if a.env is not None and a.env not in vs_env.ENV_IDS:
@@ -160,39 +161,57 @@ def _bench(a):
         from benchmarks.run.workers import check_ray_address
 
         check_ray_address(a.address)  # before anything is written
-    suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes or --seed before anything runs
+    if a.env is not None and a.suite is None:
+        raise ValueError(f"--env overrides one suite's env id: give --suite too (the main job runs "
+                         f"{' and '.join(n for n, _ in MAIN_JOB)}, each on its own id)")
+    for suite, _ in suites:
+        suite.episodes(a.episodes, a.seed)  # refuses a bad --episodes or --seed before anything runs
     raw = _set_items(a.set)
     specs = resolve_controllers(a.controllers.split(","))
     params = _typed_params(specs, raw)
     _check_writable(a.out)
+    t0 = time.perf_counter()
+    for suite, out in suites:
+        a.running_out = out
+        _bench_suite(a, suite, out, specs, params)
+    if len(suites) > 1:
+        print(f"\nthe main job: {' and '.join(s.key for s, _ in suites)} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _bench_suite(a, suite, out, specs, params) -> None:
+    """One suite's run into ``out`` (resumed if ``out`` holds an earlier run of it): summary, figures, timing."""
+    from benchmarks.evaluation import evaluate_all
+    from benchmarks.report.summary import write_figures, write_summary
+    from benchmarks.run.runner import record_trajectories
+
     env_id = a.env or suite.env_id
     load0 = os.getloadavg()[0]
     try:
         run = evaluate_all(specs, suite, a.episodes, a.backend, a.seed, workers=a.workers, env_id=env_id, params=params,
-                           out=a.out, ray_address=a.address, progress=not a.quiet, repair=a.repair)
+                           out=out, ray_address=a.address, progress=not a.quiet, repair=a.repair)
     except ConnectionError:
         raise  # a Ray connection, not the output folder
     except OSError as exc:
-        raise ValueError(f"cannot write to output folder {a.out!r}: {exc.strerror or exc}") from None
+        raise ValueError(f"cannot write to output folder {out!r}: {exc.strerror or exc}") from None
     rows, specs, wall = run.rows, run.specs, run.wall_s
     n_eps = len(suite.episodes(a.episodes, a.seed))
-    doc = write_summary(a.out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
+    doc = write_summary(out, rows, suite.name, env_id, a.seed, extra={"suite_version": suite.version, "wall_s": wall})
     written = ["summary.json", "summary.md", "episodes.csv", "timing.json"]
     if not a.no_figures:
         from benchmarks.report.summary import representative_episodes
 
         t1 = time.perf_counter()
         trajs = record_trajectories(specs, representative_episodes(rows), suite, n_eps, a.seed, env_id)
-        paths = write_figures(a.out, rows, doc["controllers"], trajs, f"suite {suite.key} on {env_id}")
+        paths = write_figures(out, rows, doc["controllers"], trajs, f"suite {suite.key} on {env_id}")
         written += [os.path.basename(p) for p in paths]
         wall_fig = time.perf_counter() - t1
     from benchmarks.report.summary import summary_markdown
 
-    _write_timing(a.out, rows, wall, None if a.no_figures else wall_fig, load0)
+    _write_timing(out, rows, wall, None if a.no_figures else wall_fig, load0)
     print(summary_markdown(doc["controllers"], rows, suite.key, env_id, a.seed))
     figs = "" if a.no_figures else f", figures {wall_fig:.1f} s"
-    print(f"\n{len(rows)} episodes in {wall:.1f} s{figs}; results in {a.out}/ ({', '.join(written)})")
-    return 0
+    print(f"\n{len(rows)} episodes in {wall:.1f} s{figs}; results in {out}/ ({', '.join(written)})")
 
 
 def _write_timing(out: str, rows, wall: float, figures_s, load0: float) -> None:

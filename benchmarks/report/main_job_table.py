@@ -1,12 +1,14 @@
-"""The README's benchmark table is the main job's table: written from ``docs/results/default/summary.json``.
+"""The README's benchmark tables are the main job's tables: written from ``docs/results/default/``.
 
-    vs-bench --out docs/results/default                 # the main job (every agent, the default suite)
-    python -m benchmarks.report.main_job_table          # README.md's table from its summary.json
-    python -m benchmarks.report.main_job_table --check  # exit 1 if README.md's table is not that table
+    vs-bench --out docs/results/default                 # the main job: default suite into OUT/, arm into OUT/arm/
+    python -m benchmarks.report.main_job_table          # README.md's two tables from their summary.json
+    python -m benchmarks.report.main_job_table --check  # exit 1 if a README table is not its run's table
 
-The table is :func:`benchmarks.report.summary.markdown_table` of the run's summary, the first
-table of its ``summary.md``, between the README's markers ``<!-- main-job-table -->`` and
-``<!-- /main-job-table -->``. ``tests/test_readme_table.py`` checks that they agree.
+Each table is :func:`benchmarks.report.summary.markdown_table` of one suite's summary, the first
+table of its ``summary.md``, between the README's markers: the default suite's (``OUT/summary.json``)
+between ``<!-- main-job-table -->`` and ``<!-- /main-job-table -->``, the arm's
+(``OUT/arm/summary.json``) between ``<!-- main-job-table arm -->`` and ``<!-- /main-job-table arm -->``
+(the folders of :data:`benchmarks.run.suites.MAIN_JOB`). ``tests/test_readme_table.py`` checks that they agree.
 """
 
 from __future__ import annotations
@@ -17,14 +19,26 @@ import os
 import sys
 
 from benchmarks.report.summary import markdown_table
+from benchmarks.run.suites import MAIN_JOB
 
-__all__ = ["table_from_summary", "readme_table", "replace_table", "BEGIN", "END", "SUMMARY", "README"]
+__all__ = ["table_from_summary", "readme_table", "replace_table", "markers", "BEGIN", "END", "BLOCKS", "OUT",
+           "SUMMARY", "README"]
 
 BEGIN, END = "<!-- main-job-table -->", "<!-- /main-job-table -->"
 _ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-#: Where the main job writes (README's first command) and the README the table goes into.
-SUMMARY = os.path.join(_ROOT, "docs", "results", "default", "summary.json")
+#: The committed main-job run (README's tables come from it) and the README the tables go into.
+OUT = os.path.join(_ROOT, "docs", "results", "default")
+SUMMARY = os.path.join(OUT, "summary.json")
 README = os.path.join(_ROOT, "README.md")
+#: The README's blocks, one per suite of the main job, each named by the sub-folder of OUT its summary.json is in
+#: ("" is the default suite's, in OUT itself).
+BLOCKS = tuple(sub for _, sub in MAIN_JOB)
+
+
+def markers(block: str = "") -> tuple[str, str]:
+    """The begin and end markers of a README block (``block`` "" is the default suite's table)."""
+    tag = f"main-job-table {block}".strip()
+    return f"<!-- {tag} -->", f"<!-- /{tag} -->"
 
 
 def table_from_summary(doc: dict) -> str:
@@ -33,40 +47,47 @@ def table_from_summary(doc: dict) -> str:
     return markdown_table(doc["controllers"], suite, doc["env_id"], doc["seed"])
 
 
-def readme_table(text: str) -> str:
-    """The table between the markers of a README's text (ValueError if the markers are missing)."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"the README needs one {BEGIN} ... {END} block")
-    return text[text.index(BEGIN) + len(BEGIN): text.index(END)].strip("\n")
+def readme_table(text: str, block: str = "") -> str:
+    """The table between a block's markers in a README's text (ValueError if the markers are missing)."""
+    begin, end = markers(block)
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f"the README needs one {begin} ... {end} block")
+    return text[text.index(begin) + len(begin): text.index(end)].strip("\n")
 
 
-def replace_table(text: str, table: str) -> str:
-    readme_table(text)  # checks the markers
-    return text[: text.index(BEGIN) + len(BEGIN)] + "\n" + table + "\n" + text[text.index(END):]
+def replace_table(text: str, table: str, block: str = "") -> str:
+    readme_table(text, block)  # checks the markers
+    begin, end = markers(block)
+    return text[: text.index(begin) + len(begin)] + "\n" + table + "\n" + text[text.index(end):]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.report.main_job_table", description=__doc__.splitlines()[0])
-    ap.add_argument("--summary", default=SUMMARY, help="the main job's summary.json (default: docs/results/default/)")
-    ap.add_argument("--readme", default=README, help="the README to write the table into (default: README.md)")
-    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if the README's table differs")
+    ap.add_argument("--out", default=OUT, help="the main job's output folder (default: docs/results/default/)")
+    ap.add_argument("--readme", default=README, help="the README to write the tables into (default: README.md)")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a README table differs")
     a = ap.parse_args(argv)
     try:
-        with open(a.summary, encoding="utf-8") as f:
-            table = table_from_summary(json.load(f))
         with open(a.readme, encoding="utf-8") as f:
             text = f.read()
-        current = readme_table(text)
+        tables = {}
+        for block in BLOCKS:
+            with open(os.path.join(a.out, block, "summary.json"), encoding="utf-8") as f:
+                tables[block] = table_from_summary(json.load(f))
+            readme_table(text, block)
     except (OSError, ValueError, KeyError) as exc:
         print(f"main_job_table: error: {exc}", file=sys.stderr)
         return 2
     if a.check:
-        same = current == table
-        print("the README's table is the main job's" if same else f"the README's table differs from {a.summary}")
-        return 0 if same else 1
+        differ = [os.path.join(a.out, block, "summary.json") for block in BLOCKS
+                  if readme_table(text, block) != tables[block]]
+        print(f"the README's tables differ from {', '.join(differ)}" if differ else "the README's tables are the main job's")
+        return 1 if differ else 0
+    for block, table in tables.items():
+        text = replace_table(text, table, block)
     with open(a.readme, "w", encoding="utf-8") as f:
-        f.write(replace_table(text, table))
-    print(f"{a.readme}: table written from {a.summary}")
+        f.write(text)
+    print(f"{a.readme}: {len(tables)} tables written from {a.out}")
     return 0
 
 

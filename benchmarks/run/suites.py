@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Suite", "Episode", "SUITES", "SUITE_VERSIONS", "get_suite", "episode_seed", "check_seed", "SEED_LIMIT"]
+__all__ = ["Suite", "Episode", "SUITES", "SUITE_VERSIONS", "MAIN_JOB", "get_suite", "episode_seed", "check_seed",
+           "SEED_LIMIT"]
 
 ROLL = (0.0, 0.0, 1.0)
 
@@ -229,6 +230,10 @@ _V3 = (
     Suite("arm-joints", 3, "vs_env/EyeInHand-v2", "arm@v3's episodes with joint-aware plans (joint_limits=True)",
           _V2_BY_KEY["arm@v2"].scenarios, env_kwargs={"joint_limits": True}, default_episodes=200, seed_name="arm"),
 )
+
+#: The main job (``vs-bench`` without ``--suite``): each suite (its newest version) and its folder under ``--out``;
+#: the default suite writes into OUT itself (the README's first table), the arm into OUT/arm/ (its second).
+MAIN_JOB = (("default", ""), ("arm", "arm"))
 
 #: Every version of every suite, by "name@vN".
 SUITE_VERSIONS: dict[str, Suite] = {s.key: s for s in _V1 + _V2 + _V3}
