@@ -35,9 +35,10 @@ README = os.path.join(_ROOT, "README.md")
 BLOCKS = tuple(sub for _, sub in MAIN_JOB)
 
 
-def markers(block: str = "") -> tuple[str, str]:
-    """The begin and end markers of a README block (``block`` "" is the default suite's table)."""
-    tag = f"main-job-table {block}".strip()
+def markers(block: str = "", kind: str = "main-job-table") -> tuple[str, str]:
+    """The begin and end markers of a generated block of a Markdown page (``block`` "" is the README's default-suite
+    table; other pages name their blocks with their own ``kind``)."""
+    tag = f"{kind} {block}".strip()
     return f"<!-- {tag} -->", f"<!-- /{tag} -->"
 
 
@@ -47,17 +48,17 @@ def table_from_summary(doc: dict) -> str:
     return markdown_table(doc["controllers"], suite, doc["env_id"], doc["seed"])
 
 
-def readme_table(text: str, block: str = "") -> str:
+def readme_table(text: str, block: str = "", kind: str = "main-job-table") -> str:
     """The table between a block's markers in a README's text (ValueError if the markers are missing)."""
-    begin, end = markers(block)
+    begin, end = markers(block, kind)
     if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
         raise ValueError(f"the README needs one {begin} ... {end} block")
     return text[text.index(begin) + len(begin): text.index(end)].strip("\n")
 
 
-def replace_table(text: str, table: str, block: str = "") -> str:
-    readme_table(text, block)  # checks the markers
-    begin, end = markers(block)
+def replace_table(text: str, table: str, block: str = "", kind: str = "main-job-table") -> str:
+    readme_table(text, block, kind)  # checks the markers
+    begin, end = markers(block, kind)
     return text[: text.index(begin) + len(begin)] + "\n" + table + "\n" + text[text.index(end):]
 
 

@@ -1,0 +1,128 @@
+"""The arm and omnidirectional results page: arm@v3, omni@v3 and arm-joints@v3 side by side, written into the
+generated blocks of ``docs/results/arm_omni.md`` (the prose around them is kept).
+
+    vs-bench --out docs/results/default                                     # the main job: default + arm@v3
+    vs-bench --suite omni@v3 --out docs/results/omni_v3 --backend vector
+    vs-bench --suite arm-joints@v3 --out docs/results/arm_joints_v3 --backend vector \\
+        --controllers planned-ibvs,planned-ibvs-replan,planned-ibvs-replan-limits,planned-ibvs-selfcal
+    python -m benchmarks.studies.arm_omni                                   # the page's tables
+
+Blocks (``<!-- arm-omni NAME -->`` ... ``<!-- /arm-omni NAME -->``):
+
+* ``overview``: every agent's successes on the free camera (default@v2, the suite the learned policies were
+  trained for), the arm (arm@v3) and the omnidirectional arm (omni@v3), with Wilson 95% intervals;
+* ``arm`` and ``omni``: each run's summary table, plan feasibility and paired comparisons against planned-ibvs
+  (:func:`benchmarks.report.summary.summary_markdown`, the run's own summary.md);
+* ``joints``: each agent with and without joint-aware plans on the same 200 episodes (arm-joints@v3 uses arm@v3's
+  seeds): successes (McNemar), and the episodes ended by ``joint_limit`` or ``singularity``, paired.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from benchmarks.report.main_job_table import replace_table
+from benchmarks.report.stats import mcnemar_exact
+from benchmarks.report.summary import compare_agents, summarise, summary_markdown, verdict_text
+from benchmarks.run.results_file import read_rows
+
+__all__ = ["overview_table", "joints_table", "main"]
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+_RES = os.path.join(_ROOT, "docs", "results")
+PAGE = os.path.join(_RES, "arm_omni.md")
+RUNS = {"free": os.path.join(_RES, "default"), "arm": os.path.join(_RES, "default", "arm"),
+        "omni": os.path.join(_RES, "omni_v3"), "joints": os.path.join(_RES, "arm_joints_v3")}
+#: The terminations a joint-aware plan is meant to avoid.
+ARM_FAILURES = ("joint_limit", "singularity")
+
+
+def _load(folder: str):
+    """(run, rows) of a vs-bench folder; ``run["controllers"]`` is the summary of the rows it holds (so that an
+    unfinished run reports what it has: the summary of its finished agents, as summary.json would hold them)."""
+    with open(os.path.join(folder, "run.json")) as f:
+        run = json.load(f)
+    rows = read_rows(os.path.join(folder, "episodes.csv"))
+    return {**run, "controllers": summarise(rows)}, rows
+
+
+def _cell(e: dict | None) -> str:
+    if e is None:
+        return "not run"
+    lo, hi = e["success_ci"]
+    k = round(e["success_rate"] * e["episodes"])
+    return f"{k}/{e['episodes']} [{100 * lo:.0f}%, {100 * hi:.0f}%]"
+
+
+def overview_table(docs: dict) -> str:
+    """Markdown: successes / episodes [Wilson 95%] of every agent of any run, one column per run."""
+    names = list(dict.fromkeys(n for d in docs.values() for n in d["controllers"]))
+    head = [f"`{d['suite']}@v{d['suite_version']}` ({d['env_id'].split('/')[-1]})" for d in docs.values()]
+    lines = ["| agent | " + " | ".join(head) + " |", "|---" * (len(docs) + 1) + "|"]
+    for n in names:
+        lines.append(f"| `{n}` | " + " | ".join(_cell(d["controllers"].get(n)) for d in docs.values()) + " |")
+    return "\n".join(lines)
+
+
+def _ended(rows, name, kinds) -> np.ndarray:
+    return np.array([r["termination"] in kinds for r in sorted((r for r in rows if r["controller"] == name),
+                                                                key=lambda r: int(r["episode"]))], bool)
+
+
+def joints_table(arm_rows, joint_rows) -> str:
+    """Markdown: every agent of the joint-aware run against itself on arm@v3's very episodes."""
+    names = list(dict.fromkeys(r["controller"] for r in joint_rows))
+    lines = ["Without = arm@v3 (the plan as planned), with = arm-joints@v3 (joint-aware plan), the same episodes. "
+             "McNemar's exact test, b = episodes where only the joint-aware plan succeeded (or, in the paired "
+             "failure column, where only the plan as planned ended on `joint_limit` or `singularity`), c = the "
+             "reverse.", "", "| agent | episodes | successes without / with | McNemar b / c, p | joint_limit without / with | "
+             "singularity without / with | joint_limit or singularity: paired b / c, p | plans within the joints "
+             "(`plan_joints_ok`) without / with | verdict |", "|---|---|---|---|---|---|---|---|---|"]
+    for n in names:
+        plain, aware = f"{n} (plan as planned)", f"{n} (joint-aware plan)"
+        both = {r["episode"] for r in arm_rows if r["controller"] == n} & \
+            {r["episode"] for r in joint_rows if r["controller"] == n}
+        rows = [{**r, "controller": plain} for r in arm_rows if r["controller"] == n and r["episode"] in both] + \
+               [{**r, "controller": aware} for r in joint_rows if r["controller"] == n and r["episode"] in both]
+        c = compare_agents(rows, aware, plain)
+        s = c["success"]
+        count = {k: (int(_ended(rows, plain, (k,)).sum()), int(_ended(rows, aware, (k,)).sum())) for k in ARM_FAILURES}
+        fail = mcnemar_exact(~_ended(rows, aware, ARM_FAILURES), ~_ended(rows, plain, ARM_FAILURES))
+        ok = [sum(r["plan_joints_ok"] == "true" for r in rows if r["controller"] == m) for m in (plain, aware)]
+        lines.append(f"| `{n}` | {c['episodes']} | {c['successes_b']} / {c['successes_a']} | {s['b']} / {s['c']}, "
+                     f"{s['p_value']:.2g} | {count['joint_limit'][0]} / {count['joint_limit'][1]} | "
+                     f"{count['singularity'][0]} / {count['singularity'][1]} | {fail['b']} / {fail['c']}, "
+                     f"{fail['p_value']:.2g} | {ok[0]} / {ok[1]} | {verdict_text(c, 'joint-aware', 'as planned')} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.studies.arm_omni", description=__doc__.splitlines()[0])
+    for k, v in RUNS.items():
+        ap.add_argument(f"--{k}", default=v, help=f"the {k} run's folder (default: {os.path.relpath(v, _ROOT)})")
+    ap.add_argument("--page", default=PAGE)
+    a = ap.parse_args(argv)
+    runs = {k: _load(getattr(a, k)) for k in RUNS}
+    blocks = {"overview": overview_table({k: runs[k][0] for k in ("free", "arm", "omni")})}
+    for k in ("arm", "omni"):
+        doc, rows = runs[k]
+        blocks[k] = summary_markdown(doc["controllers"], rows, f"{doc['suite']}@v{doc['suite_version']}", doc["env_id"],
+                                     doc["seed"])
+    blocks["joints"] = joints_table(runs["arm"][1], runs["joints"][1])
+    with open(a.page, encoding="utf-8") as f:
+        text = f.read()
+    for name, table in blocks.items():
+        text = replace_table(text, table, name, kind="arm-omni")
+    with open(a.page, "w", encoding="utf-8") as f:
+        f.write(text)
+    print(f"{a.page}: {len(blocks)} blocks written")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
