@@ -454,3 +454,18 @@ def test_arm_joints_runs_the_very_episodes_of_arm_v3():
     assert joints.env_kwargs == {**arm.env_kwargs, "joint_limits": True}
     # Every other suite draws its seeds with its own name: no two suites share an episode by accident.
     assert get_suite("omni@v3").episodes(5)[0].seed != a[0].seed
+
+
+def test_run_json_records_a_shipped_policy_relative_to_the_checkout():
+    """A committed run (docs/results/default/) resumes from any clone: run.json names a shipped policy by its
+    path inside the checkout, which is the very file the agent loads."""
+    import os
+
+    from benchmarks.run import agents
+
+    spec = resolve_controllers(["ppo"])[0]
+    d = spec.describe()
+    assert not os.path.isabs(d["path"]) and d["path"] == "controllers/policies/ppo.zip"
+    assert os.path.samefile(os.path.join(agents._ROOT, d["path"]), spec.path)
+    # A file outside the checkout keeps its path as given.
+    assert agents._portable("/elsewhere/policy.zip") == "/elsewhere/policy.zip"

@@ -91,7 +91,7 @@ class ControllerSpec:
 
     def describe(self) -> dict:
         """The spec as JSON for ``run.json`` (an object by its type's import path)."""
-        d = {"name": self.name, "kind": self.kind, "params": dict(self.params), "path": self.path}
+        d = {"name": self.name, "kind": self.kind, "params": dict(self.params), "path": _portable(self.path)}
         ref = self.ref
         if self.kind == "object":
             t = self.obj if callable(self.obj) else type(self.obj)
@@ -99,6 +99,18 @@ class ControllerSpec:
         if ref is not None and not (self.kind == "registered" and ref == self.name):
             d["ref"] = ref
         return d
+
+
+#: The checkout's root: a shipped policy is recorded relative to it, so that a run resumes from any clone.
+_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _portable(path):
+    """``path`` relative to the checkout when it is inside it (the shipped policies), else as given."""
+    if not path:
+        return path
+    full = os.path.abspath(path)
+    return os.path.relpath(full, _ROOT) if full.startswith(_ROOT + os.sep) else path
 
 
 def _shipped() -> dict:

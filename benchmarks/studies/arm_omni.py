@@ -14,7 +14,8 @@ Blocks (``<!-- arm-omni NAME -->`` ... ``<!-- /arm-omni NAME -->``):
 * ``arm`` and ``omni``: each run's summary table, plan feasibility and paired comparisons against planned-ibvs
   (:func:`benchmarks.report.summary.summary_markdown`, the run's own summary.md);
 * ``joints``: each agent with and without joint-aware plans on the same 200 episodes (arm-joints@v3 uses arm@v3's
-  seeds): successes (McNemar), and the episodes ended by ``joint_limit`` or ``singularity``, paired.
+  seeds): successes (McNemar), and the episodes ended by ``joint_limit`` or ``singularity``, paired;
+* ``timing``: each agent's seconds (the sum of its episodes' ``wall_s``) and episodes per run.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from benchmarks.report.stats import mcnemar_exact
 from benchmarks.report.summary import compare_agents, summarise, summary_markdown, verdict_text
 from benchmarks.run.results_file import read_rows
 
-__all__ = ["overview_table", "joints_table", "main"]
+__all__ = ["overview_table", "joints_table", "timing_table", "main"]
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _RES = os.path.join(_ROOT, "docs", "results")
@@ -66,6 +67,20 @@ def overview_table(docs: dict) -> str:
     lines = ["| agent | " + " | ".join(head) + " |", "|---" * (len(docs) + 1) + "|"]
     for n in names:
         lines.append(f"| `{n}` | " + " | ".join(_cell(d["controllers"].get(n)) for d in docs.values()) + " |")
+    return "\n".join(lines)
+
+
+def timing_table(runs: dict) -> str:
+    """Markdown: each agent's summed episode ``wall_s`` per run (on the vector backend, its chunks' wall time)."""
+    names = list(dict.fromkeys(r["controller"] for _, rows in runs.values() for r in rows))
+    head = [f"`{d['suite']}@v{d['suite_version']}`" for d, _ in runs.values()]
+    lines = ["| agent | " + " | ".join(head) + " |", "|---" * (len(runs) + 1) + "|"]
+    for n in names:
+        cells = []
+        for _, rows in runs.values():
+            w = [float(r["wall_s"]) for r in rows if r["controller"] == n]
+            cells.append(f"{sum(w):.0f} s ({len(w)})" if w else "not run")
+        lines.append(f"| `{n}` | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -114,6 +129,7 @@ def main(argv=None) -> int:
         blocks[k] = summary_markdown(doc["controllers"], rows, f"{doc['suite']}@v{doc['suite_version']}", doc["env_id"],
                                      doc["seed"])
     blocks["joints"] = joints_table(runs["arm"][1], runs["joints"][1])
+    blocks["timing"] = timing_table({k: runs[k] for k in ("arm", "omni", "joints")})
     with open(a.page, encoding="utf-8") as f:
         text = f.read()
     for name, table in blocks.items():
