@@ -133,7 +133,7 @@ def transfer_table(free_rows, arm_rows) -> str:
     """Markdown: every agent on arm@v3's episodes on the free camera against the same episodes on the arm."""
     return paired_table(free_rows, arm_rows, "free camera", "arm",
                         "Each pair of cells is arm@v3's episodes run on the free camera (`--env vs_env/FreeCamera-v2`: "
-                        "the same scenarios and seeds, no arm) / on the arm (`EyeInHand-v2`).",
+                        "the same scenarios and seeds, no arm, so its joint columns are 0) / on the arm (`EyeInHand-v2`).",
                         names=list(dict.fromkeys(r["controller"] for r in arm_rows)))
 
 
