@@ -21,6 +21,10 @@ Version 2 is sized for statistics (issue 11): 200+ episodes on the free camera,
 what an episode costs (about 10 minutes per controller on one core, never fewer
 than 20). With 200 episodes a Wilson 95% interval on a success rate near 50% is
 about +-7 points; with the v1 sizes (4-24) it was +-20 to +-40.
+
+Version 3 of ``arm`` and ``omni`` (issue 22) runs their v2 scenarios on the ``-v2`` ids (the batched numpy arm)
+at 200 episodes, sized for the vector backend; ``arm-joints@v3`` is ``arm@v3`` with joint-aware plans, on the same
+episodes (``seed_name``). The main job (:data:`MAIN_JOB`) runs ``default`` and ``arm``.
 """
 
 from __future__ import annotations
