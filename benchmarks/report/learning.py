@@ -39,14 +39,25 @@ RUN_NAME = re.compile(r"^(?P<algo>[a-z0-9-]+)_s(?P<seed>\d+)$")
 
 
 def discover_runs(root: str) -> dict:
-    """{algo: {seed: run folder}} of the folders ``<algo>_s<seed>`` under ``root`` that hold a policy."""
+    """{algo: {seed: run folder}} of the folders ``<algo>_s<seed>`` under ``root`` that hold a policy trained on
+    the free camera: the report's suites are free-camera suites, so a policy trained on another id (the arm's
+    ``residual-arm_s0``, evaluated on its own camera's suite, docs/learning.md "On the arm") is left out."""
     out = {}
     for name in sorted(os.listdir(root)):
         m = RUN_NAME.match(name)
         path = os.path.join(root, name)
-        if m and os.path.isfile(os.path.join(path, "policy.zip")):
+        if m and os.path.isfile(os.path.join(path, "policy.zip")) and _free_camera_run(path):
             out.setdefault(m["algo"], {})[int(m["seed"])] = path
     return out
+
+
+def _free_camera_run(path: str) -> bool:
+    try:
+        with open(os.path.join(path, "train_meta.json")) as f:
+            env_id = json.load(f).get("env_id", "")
+    except (OSError, ValueError):
+        return True  # no readable record: main() reports it
+    return env_id.startswith("vs_env/FreeCamera")
 
 
 def _rows(suite_name, spec, out_dir, episodes, backend):
