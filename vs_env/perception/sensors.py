@@ -161,11 +161,6 @@ class AnalyticSensor:
         """A new episode begins with these lines measured."""
 
 
-def pose_columns(wMc, FLOAT_OPS) -> list:
-    r0, r1, r2, _ = wMc.tolist()
-    return r0 + r1 + r2
-
-
 class RenderedSensor(AnalyticSensor):
     """Features detected in the rendered image of the camera's own scene, for one pose or a batch.
 
