@@ -36,3 +36,39 @@ def close_rows(a, b, what, rows, rtol=0.0, atol=RTOL, scaled=True):
         j = bad[0]
         np.testing.assert_allclose(a[j], b[j], rtol=rtol, atol=tol[j], err_msg=f"{what}, sub-env {rows[j]}")
         raise AssertionError(f"{what}, sub-env {rows[j]}: {a[j]} != {b[j]}")
+
+
+def step_singles(venv, singles, actions, step, ended, ends, gt_keys, obs_keys, restart_check=None):
+    """Step every single env with its sub-env's action and compare one vector step's rows with them.
+
+    ``step`` is the vector env's ``(obs, reward, terminated, truncated, info)``; ``ended`` marks the sub-envs
+    the vector env restarted in this call (next-step autoreset): their single envs are reset instead (an
+    autoreset takes no options), and ``restart_check(i)`` runs first. Terminations and reasons are exact; the
+    features, rewards, errors, ground truth (``gt_keys``) and observation entries (``obs_keys``) are close.
+    Counts each ended episode in ``ends``; returns ``(restarted, resets)`` for the caller's reset check.
+    """
+    obs, reward, terminated, truncated, info = step
+    restarted, resets, rows, outs = [], [], [], []
+    for i, e in enumerate(singles):
+        if ended[i]:
+            if restart_check is not None:
+                restart_check(i)
+            restarted.append(i)
+            resets.append(e.reset())
+            continue
+        o, r, te, tr, inf = e.step(actions[i])
+        assert (bool(terminated[i]), bool(truncated[i])) == (te, tr)
+        assert info["termination"][i] == inf["termination"]
+        rows.append(i)
+        outs.append((o, r, inf, np.array(e.current_features, float)))
+        if te or tr:
+            ends[inf["termination"] or "truncated"] += 1
+    if rows:
+        close_rows(venv.unwrapped.state.s[rows], [x[3] for x in outs], "features", rows)
+        close_rows(reward[rows], [x[1] for x in outs], "reward", rows)
+        close_rows(info["error_px"][rows], [x[2]["error_px"] for x in outs], "error_px", rows)
+        for key in gt_keys:
+            close_rows(info["ground_truth"][key][rows], [x[2]["ground_truth"][key] for x in outs], key, rows)
+        for key in obs_keys:
+            close_rows(obs[key][rows], [x[0][key] for x in outs], key, rows, rtol=1e-6, atol=1e-4, scaled=False)
+    return restarted, resets

@@ -22,7 +22,7 @@ import pytest
 
 import vs_env
 from controllers import make_controller
-from lockstep_checks import close_rows
+from lockstep_checks import close_rows, step_singles
 
 ARM_IDS = ["vs_env/EyeInHand-v2", "vs_env/OmniEyeInHand-v2"]
 #: Constant normalised twists [v; w] (camera frame): a roll (joint 6 reaches its range), a retreat, a sideways
@@ -71,29 +71,11 @@ def run_lockstep(env_id, kwargs, B, n_steps, policy, seed):
             actions = CONSTANT[policy][np.arange(B) % len(CONSTANT[policy])]
         else:
             actions = rng.uniform(-1.0, 1.0, (B, 6)).astype(np.float32)
-        obs, reward, terminated, truncated, info = venv.step(actions)
-        restarted, resets, rows, outs = [], [], [], []
-        for i, e in enumerate(singles):
-            if ended[i]:  # restarted by the vector env in this call (next-step autoreset)
-                restarted.append(i)
-                resets.append(e.reset())
-                continue
-            o, r, te, tr, inf = e.step(actions[i])
-            assert (bool(terminated[i]), bool(truncated[i])) == (te, tr)
-            assert info["termination"][i] == inf["termination"]
-            rows.append(i)
-            outs.append((o, r, inf, np.array(e.current_features, float)))
-            if te or tr:
-                ends[inf["termination"] or "truncated"] += 1
+        step = venv.step(actions)
+        obs, reward, terminated, truncated, info = step
+        restarted, resets = step_singles(venv, singles, actions, step, ended, ends, ("wMc", "cMo", "depths", "q"),
+                                         ("features", "reference", "visible", "phase"))
         _check_resets(venv, obs, info, restarted, resets)
-        if rows:
-            close_rows(venv.unwrapped.state.s[rows], [x[3] for x in outs], "features", rows)
-            close_rows(reward[rows], [x[1] for x in outs], "reward", rows)
-            close_rows(info["error_px"][rows], [x[2]["error_px"] for x in outs], "error_px", rows)
-            for key in ("wMc", "cMo", "depths", "q"):
-                close_rows(info["ground_truth"][key][rows], [x[2]["ground_truth"][key] for x in outs], key, rows)
-            for key in ("features", "reference", "visible", "phase"):
-                close_rows(obs[key][rows], [x[0][key] for x in outs], key, rows, rtol=1e-6, atol=1e-4, scaled=False)
         ended = terminated | truncated
         if agent and "assumed_camera" in info:
             agent.reset(obs, info)

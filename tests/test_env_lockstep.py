@@ -24,7 +24,7 @@ from gymnasium.utils.env_match import check_environments_match
 
 import vs_env  # noqa: F401  (registers the ids)
 from controllers import make_controller
-from lockstep_checks import close_rows
+from lockstep_checks import close_rows, step_singles
 
 # (id, kwargs, reset options): every vectorised id, target and camera, and the batched settings.
 CASES = [
@@ -83,31 +83,15 @@ def run_lockstep(env_id, kwargs, options, B, n_steps, policy, seed, until_all_en
             actions = np.clip(agent.act(obs), -1, 1).astype(np.float32)
         else:
             actions = rng.uniform(-1.0, 1.0, (B, 6)).astype(np.float32)
-        obs, reward, terminated, truncated, info = venv.step(actions)
-        restarted, resets, rows, outs = [], [], [], []
-        for i, e in enumerate(singles):
-            if ended[i]:  # the vector env restarted sub-env i in this call (next-step autoreset)
-                assert info["_assumed_camera"][i] and not (terminated[i] or truncated[i]) and reward[i] == 0.0
-                restarted.append(i)
-                resets.append(e.reset())  # an autoreset takes no options
-                continue
-            o, r, te, tr, inf = e.step(actions[i])
-            assert (bool(terminated[i]), bool(truncated[i])) == (te, tr)
-            assert info["termination"][i] == inf["termination"]
-            rows.append(i)
-            outs.append((o, r, inf, np.array(e.current_features, float)))
-            if te or tr:
-                ends[inf["termination"] or "truncated"] += 1
+        step = venv.step(actions)
+        obs, reward, terminated, truncated, info = step
+
+        def restart_check(i):  # the vector env restarted sub-env i in this call: a fresh episode, no reward
+            assert info["_assumed_camera"][i] and not (terminated[i] or truncated[i]) and reward[i] == 0.0
+
+        restarted, resets = step_singles(venv, singles, actions, step, ended, ends, ("wMc", "cMo", "depths"),
+                                         ("features", "reference", "desired", "visible", "phase"), restart_check)
         _check_resets(obs, info, restarted, resets)
-        if rows:
-            close_rows(venv.unwrapped.state.s[rows], [x[3] for x in outs], "features", rows)
-            close_rows(reward[rows], [x[1] for x in outs], "reward", rows)
-            close_rows(info["error_px"][rows], [x[2]["error_px"] for x in outs], "error_px", rows)
-            gt = info["ground_truth"]
-            for key in ("wMc", "cMo", "depths"):
-                close_rows(gt[key][rows], [x[2]["ground_truth"][key] for x in outs], key, rows)
-            for key in ("features", "reference", "desired", "visible", "phase"):
-                close_rows(obs[key][rows], [x[0][key] for x in outs], key, rows, rtol=1e-6, atol=1e-4, scaled=False)
         ended = terminated | truncated
         ended_once |= ended
         if agent and "assumed_camera" in info:
