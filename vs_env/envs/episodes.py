@@ -6,8 +6,8 @@
    (:class:`~vs_env.envs.scenarios.ScenarioSampler`), and its two images are measured
    (:meth:`EpisodeMaker.draft`: the sensor's ``end_images``, then noise from the same generator);
 2. :meth:`EpisodeMaker.plan` plans them (with lens distortion, on the images undistorted with the assumed
-   model d-hat, and the reference is mapped back through d-hat into the image's pixels): the ONE entry point of planning at reset. Settings the
-   batched planner takes (:func:`vs_env.planning.plan_image_paths_batch`) are planned in one call
+   model d-hat, and the reference is mapped back through d-hat into the image's pixels): the ONE entry
+   point of planning at reset. Settings the batched planner takes (:func:`vs_env.planning.plan_image_paths_batch`) are planned in one call
    per motion, pinhole or unified (its ``xi=`` form); the others (the 3-point virtual plane of
    ``nonplanar9``, ``reference_limits``, ``joint_limits``) row by row with the scalar planner (``plan_image_path``,
    ``plan_within_limits``). A refused plan is redrawn (``plan_failure="redraw"``) or replaced by
