@@ -84,7 +84,10 @@ __all__ = [
     "RigidImagePath",
     "RetimedPath",
     "rigid_path_points",
+    "rigid_rotations",
+    "rigid_offsets",
     "rigid_path_pixels",
+    "rigid_twists",
     "plan_within_limits",
     "check_plan",
     "start_speed_timing",
@@ -213,30 +216,44 @@ def image_margin_px(points, camera: Camera) -> np.ndarray:
 def required_margin_px(path, margin_px: float) -> float:
     """The margin a plan can be held to: ``min(margin_px, margin at t = 0, margin at t = 1)``.
 
-    The ends are fixed (the measured and the desired image): a plan that starts
-    (or must end) nearer the border than the margin is asked never to come
-    nearer than its ends, less a hundredth of a pixel for the rounding of the ends.
+    :func:`~vs_env.planning.limits_batch.required_margins` of the plan's ends.
     """
+    from vs_env.planning.limits_batch import required_margins
+
     ends = float(image_margin_px(path.points(np.array([0.0, 1.0])), path.camera).min())
-    return min(float(margin_px), ends - 1e-2)
+    return float(required_margins(float(margin_px), ends))
 
 
 def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: float | None = None) -> PlanCheck:
-    """Check a :class:`RigidImagePath` against ``constraints`` at ``duration`` (default: the path's)."""
+    """Check a :class:`RigidImagePath` against ``constraints`` at ``duration`` (default: the path's).
+
+    :func:`~vs_env.planning.limits_batch.check_rows` at B = 1.
+    """
+    from vs_env.planning.limits_batch import ConstraintRows, RigidRows, check_rows
+
     T = float(path.duration if duration is None else duration)
-    t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-    margin = float(image_margin_px(path.points(t), path.camera).min())
-    v, w = path.twists(t, d_star_hat)  # per unit of normalised time
-    peak_v = float(np.abs(v).max()) / T
-    peak_w = float(np.abs(w).max()) / T
-    c = constraints
-    in_image = c.image_margin_px is None or margin >= required_margin_px(path, c.image_margin_px)
-    # Relative slack of a few ulps: a time-scaled plan meets its limit with equality.
-    speed_ok = (c.v_max is None or peak_v <= c.v_max * (1 + 1e-12)) and (c.w_max is None or peak_w <= c.w_max * (1 + 1e-12))
-    return PlanCheck(margin, peak_v, peak_w, T, bool(in_image), bool(speed_ok))
+    return check_rows(RigidRows.of_paths([path]), ConstraintRows.of(constraints, 1), [float(d_star_hat)], [T]).check(0)
 
 
 # -- paths ------------------------------------------------------------------------------
+
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+def rigid_rotations(R0, r0, q):
+    """``R(q) = R0 exp(q [r0])`` and ``R(q) r0`` at L instants q (shapes as :func:`rigid_path_points`)."""
+    R = R0 @ exp_so3(q[:, None] * r0)
+    Rr = R @ r0 if np.ndim(r0) == 1 else np.matmul(R, r0[:, :, None])[..., 0]  # (L, 3)
+    return R, Rr
+
+
+def rigid_offsets(t0, retreat, q):
+    """``b = (1 - q) t0 + delta 4 q (1 - q) e3`` and ``db/dq`` at L instants q, (L, 3) each."""
+    retreat = np.asarray(retreat, float)
+    b = (1.0 - q)[:, None] * t0 + (retreat * 4.0 * q * (1.0 - q))[:, None] * E3
+    db = -t0 + (retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * E3
+    return b, db
 
 
 def rigid_path_points(R0, r0, t0, X_star, retreat, q, dq):
@@ -247,16 +264,12 @@ def rigid_path_points(R0, r0, t0, X_star, retreat, q, dq):
     ``R = R0 exp(q [r0])``, ``b = (1 - q) t0 + delta 4 q (1 - q) e3``, ``X = R X* + b`` (L, N, 3)
     and ``dX/dt = q' ((R r0) x (R X*) + db/dq)``, q' = dq (per unit of normalised time).
     """
-    retreat = np.asarray(retreat, float)
-    R = R0 @ exp_so3(q[:, None] * r0)
-    e3 = np.array([0.0, 0.0, 1.0])
-    b = (1.0 - q)[:, None] * t0 + (retreat * 4.0 * q * (1.0 - q))[:, None] * e3
-    db = -t0 + (retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * e3
-    X = np.matmul(R, np.swapaxes(X_star, -1, -2)).transpose(0, 2, 1) + b[:, None, :]  # (L, N, 3)
-    Rr = R @ r0 if np.ndim(r0) == 1 else np.matmul(R, r0[:, :, None])[..., 0]  # (L, 3)
+    R, Rr = rigid_rotations(R0, r0, q)
+    b, db = rigid_offsets(t0, retreat, q)
+    RX = np.matmul(R, np.swapaxes(X_star, -1, -2)).transpose(0, 2, 1)  # (L, N, 3)
     # dX/dq = R [r0] X* + db/dq = (R r0) x (R X*) + db/dq
-    dX = np.cross(Rr[:, None, :], X - b[:, None, :]) + db[:, None, :]
-    return R, b, db, X, dX * dq[:, None, None], Rr
+    dX = np.cross(Rr[:, None, :], RX) + db[:, None, :]
+    return R, b, db, RX + b[:, None, :], dX * dq[:, None, None], Rr
 
 
 def rigid_path_pixels(X, dX, K):
@@ -265,6 +278,11 @@ def rigid_path_pixels(X, dX, K):
     h, dh = X @ KT, dX @ KT
     x = h[..., :2] / h[..., 2:3]
     return x, (dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3]
+
+
+def rigid_twists(dq, Rr, b, db, d_star_hat):
+    """Body twist per unit of normalised time: ``w = -q' R r0``, ``v = d-hat* q' ((R r0) x b - db/dq)``."""
+    return d_star_hat * dq * (np.cross(Rr, b) - db), -dq * Rr
 
 
 class RigidImagePath:
@@ -361,8 +379,7 @@ class RigidImagePath:
         divide by the duration for m/s and rad/s.
         """
         scalar, q, dq, R, b, db, X, dX, Rr = self._eval(t)
-        w = -dq[:, None] * Rr
-        v = float(d_star_hat) * dq[:, None] * (np.cross(Rr, b) - db)
+        v, w = rigid_twists(dq[:, None], Rr, b, db, float(d_star_hat))
         return self._out(v, scalar), self._out(w, scalar)
 
     @classmethod
@@ -380,19 +397,18 @@ class RigidImagePath:
         half = float(law(np.array([0.5]))[0][0])
         if abs(half - 0.5) > 1e-12:
             raise ValueError(f"the plan's timing law {path.timing!r} does not pass q = 1/2 at t = 1/2")
+        from vs_env.planning.limits_batch import REBUILD_INSTANTS, rebuild_misses, rebuild_rows
+
         R0, t0 = path.camera_path(0.0)
         Rh, _ = path.camera_path(0.5)
-        # Half the rotation is below 90°, so its log is unambiguous even when R0 is near 180°.
-        r0 = 2.0 * log_so3(R0.T @ Rh)
-        X_star = path.depth_ratios(1.0)[:, None] * (homogeneous(desired) @ camera.K_inv.T)
-        rigid = cls(camera, R0, t0, X_star, timing=path.timing, duration=duration, r0=r0)
-        t = np.linspace(0.0, 1.0, 21)
-        miss = float(np.abs(rigid.points(t) - path.points(t)).max())
-        scale = max(camera.width, camera.height)
-        if not miss <= REBUILD_TOL * scale:
+        rows = rebuild_rows(camera.K[None], [(camera.width, camera.height)], R0[None], Rh[None], t0[None],
+                            path.depth_ratios(1.0)[None], np.asarray(desired, float)[None], path.timing, duration)
+        bad, miss = rebuild_misses(rows, path.points(np.linspace(0.0, 1.0, REBUILD_INSTANTS))[None])
+        if bad[0]:
             raise ValueError(
-                f"the plan is not the image of a rigid motion under its own model (the rebuild misses it by {miss:.3g} px)"
+                f"the plan is not the image of a rigid motion under its own model (the rebuild misses it by {miss[0]:.3g} px)"
             )
+        rigid = rows.path(0, camera)
         return rigid if timing is None else rigid.with_changes(timing=timing)
 
 
@@ -489,36 +505,14 @@ def plan_within_limits(
         raise ValueError(f"d_star_hat must be a positive number (m), got {d_star_hat!r}") from None
     if not (np.isfinite(d_star_hat) and d_star_hat > 0):
         raise ValueError(f"d_star_hat must be a positive number (m), got {d_star_hat!r}")
+    from vs_env.planning.limits_batch import ConstraintRows, RigidRows, limit_rows
+
     xs = as_points(desired, 2, "desired points")
     base_timing = timing if isinstance(timing, str) else "min_acceleration"
     plain = plan_image_path(initial, xs, camera, on_plane=on_plane, motion=motion, timing=base_timing, **plan_kwargs)
     rigid = RigidImagePath.from_plan(plain, xs, timing=timing, duration=constraints.duration)
-    before = check_plan(rigid, constraints, d_star_hat)
-
-    c = constraints
-    if c.image_margin_px is not None and not before.in_image and c.max_retreat > 0:
-        t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-        best, best_margin = rigid, before.margin_px
-        need = required_margin_px(rigid, c.image_margin_px)
-        for delta in np.linspace(0.0, c.max_retreat, int(c.retreat_steps))[1:]:
-            trial = rigid.with_changes(retreat=float(delta))
-            m = float(image_margin_px(trial.points(t), camera).min())
-            if m >= need:
-                best, best_margin = trial, m
-                break
-            if m > best_margin:
-                best, best_margin = trial, m
-        rigid = best
-
-    T = c.duration
-    if c.v_max is not None or c.w_max is not None:
-        t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-        v, w = rigid.twists(t, d_star_hat)
-        if c.v_max is not None:
-            T = max(T, float(np.abs(v).max()) / c.v_max)
-        if c.w_max is not None:
-            T = max(T, float(np.abs(w).max()) / c.w_max)
-    rigid = rigid.with_changes(duration=T)
-    after = check_plan(rigid, constraints, d_star_hat)
+    # Steps 2-3, the one implementation over rows (vs_env.planning.limits_batch) at B = 1.
+    rows, b_rows, a_rows = limit_rows(RigidRows.of_paths([rigid]), ConstraintRows.of(constraints, 1), [d_star_hat])
+    rigid, before, after = rows.path(0, camera), b_rows.check(0), a_rows.check(0)
     rigid.check_before, rigid.check_after, rigid.feasible = before, after, after.ok
     return rigid
