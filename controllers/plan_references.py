@@ -22,6 +22,7 @@ import numpy as np
 
 from vs_env.cameras import PinholeCamera
 from vs_env.planning.constraints import RigidImagePath, _StartSpeedTiming, rigid_path_pixels, rigid_path_points
+from vs_env.planning.limits_batch import ENERGY, START_SPEED, RigidRows
 
 __all__ = ["AgentPlan", "PlanRows", "rigid_references"]
 
@@ -41,9 +42,9 @@ class AgentPlan:
     ``reference(t)`` is what the tracking law is given at episode time t.
     """
 
-    def __init__(self, path, t_start, T, s_start, d_star_hat):
+    def __init__(self, path, t_start, T, s_start, d_star_hat, offset=None):
         self.path, self.t_start, self.T = path, float(t_start), float(T)
-        self.offset = s_start - path.points(0.0)
+        self.offset = s_start - path.points(0.0) if offset is None else np.asarray(offset, float)
         self.d_star_hat = d_star_hat
         # The unified camera's interaction matrix takes distances |X_i|, which only its plan gives.
         self.has_distance = not isinstance(path.camera, PinholeCamera) and hasattr(path, "distance_ratios")
@@ -84,13 +85,26 @@ class PlanRows:
     def put(self, i: int, plan: AgentPlan) -> None:
         """Row i holds ``plan`` from now on."""
         self.rigid[i] = plan.rigid
-        if not plan.rigid:
-            return
-        p = plan.path
-        self.R0[i], self.r0[i], self.t0[i], self.X_star[i], self.K[i] = p.R0, p.r0, p.t0, p.X_star, p.camera.K
-        self.retreat[i] = p.retreat
-        self.energy[i], self.v0[i] = _law_of(p.timing)
-        self.offset[i], self.t_start[i], self.T[i], self.d_star[i] = plan.offset, plan.t_start, plan.T, plan.d_star_hat
+        if plan.rigid:
+            self.put_rows(np.array([i]), RigidRows.of_paths([plan.path]), plan.offset[None],
+                          [plan.t_start], [plan.T], [plan.d_star_hat])
+
+    def put_rows(self, idx, rows: RigidRows, offset, t_start, T, d_star) -> None:
+        """Rows ``idx`` hold the rigid plans ``rows`` (start-speed or min-energy laws) from now on."""
+        if not np.isin(rows.law, (ENERGY, START_SPEED)).all():
+            raise ValueError("the stacked references know the min_energy and start-speed laws only")
+        self.rigid[idx] = True
+        self.R0[idx], self.r0[idx], self.t0[idx], self.X_star[idx], self.K[idx] = rows.R0, rows.r0, rows.t0, rows.X_star, rows.K
+        self.retreat[idx], self.energy[idx], self.v0[idx] = rows.retreat, rows.law == ENERGY, rows.v0
+        self.offset[idx], self.t_start[idx], self.T[idx], self.d_star[idx] = offset, t_start, T, d_star
+
+    def plan(self, i: int, camera) -> AgentPlan:
+        """Row i's rigid plan as an :class:`AgentPlan` on ``camera`` (for inspection)."""
+        timing = "min_energy" if self.energy[i] else _StartSpeedTiming(float(self.v0[i]))
+        # Copies: the row is overwritten by the next plan, the AgentPlan keeps this one.
+        path = RigidImagePath(camera, self.R0[i].copy(), self.t0[i].copy(), self.X_star[i].copy(), timing=timing,
+                              retreat=float(self.retreat[i]), duration=float(self.T[i]), r0=self.r0[i].copy())
+        return AgentPlan(path, self.t_start[i], self.T[i], None, float(self.d_star[i]), offset=self.offset[i].copy())
 
 
 def rigid_references(rows: PlanRows, idx, t):

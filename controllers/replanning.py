@@ -66,14 +66,8 @@ from controllers.plan_references import AgentPlan, PlanRows, rigid_references
 from controllers.planned_ibvs import PlannedIBVS
 from vs_env.cameras import PinholeCamera
 from vs_env.planning import plan_image_path
-from vs_env.planning.constraints import (
-    PlanConstraints,
-    RetimedPath,
-    RigidImagePath,
-    image_margin_px,
-    plan_within_limits,
-    start_speed_timing,
-)
+from vs_env.planning.constraints import PlanConstraints, RetimedPath, image_margin_px, start_speed_timing
+from vs_env.planning.limits_batch import ENERGY, START_SPEED, RigidRows, plan_within_limits_batch, rigid_plans_batch
 
 __all__ = ["ReplanningPlannedIBVS", "ConstrainedReplanningPlannedIBVS", "AgentPlan", "TIMINGS"]
 
@@ -215,7 +209,7 @@ class ReplanningPlannedIBVS(PlannedIBVS):
     def current_plan(self, index: int = 0) -> AgentPlan | None:
         """The plan sub-env ``index`` currently tracks (None before the first action)."""
         st = self._replans
-        return st.plans[index] if st is not None and index < len(st.plans) and st.has_plan[index] else None
+        return st.plan(index) if st is not None and index < len(st.plans) and st.has_plan[index] else None
 
     def replan_count(self, index: int = 0) -> int:
         """Re-plans made so far in sub-env ``index``'s episode (the first plan not counted)."""
@@ -224,54 +218,98 @@ class ReplanningPlannedIBVS(PlannedIBVS):
 
     # -- planning ---------------------------------------------------------------------------------
 
-    def plan_from(self, ctx: EpisodeContext, s_start, s_desired, t: float, velocity=None):
-        """The agent's plan from ``s_start`` (N, 2) to ``s_desired`` at episode time t (s).
+    def plan_rows(self, stack, idx, s_start, s_desired, t, velocity=None):
+        """The agent's plans for sub-envs ``idx`` (b,) from ``s_start`` (b, N, 2) to ``s_desired`` at episode times t (b,).
 
-        ``velocity`` (N, 2, px/s) is the reference velocity to continue (None: start from rest).
-        Returns the plan object whose ``reference(t)`` gives the agent's reference.
+        ``velocity`` (b, N, 2, px/s) is the reference velocity each plan continues (None: the episode's
+        first plans, from rest). The pinhole plans are made together
+        (:func:`~vs_env.planning.limits_batch.plan_within_limits_batch`, or
+        :func:`~vs_env.planning.limits_batch.rigid_plans_batch` without limits); the rows they cannot
+        rebuild as rigid paths, and the other cameras' rows, are planned one by one and re-timed.
+        The plans go into the agent's state (:class:`ReplanState`). Returns ``{j: ValueError}``
+        for the rows that got no plan.
         """
-        end = ctx.memory.get("plan_end", ctx.memory.get("plan_duration", 4.0))
-        T = self.duration if self.duration is not None else end - t
-        T = max(T, self.min_duration)
-        cam = ctx.camera
-        on_plane = ctx.on_plane
-        first = velocity is None and "plan_end" not in ctx.memory
-        geometry = None
-        if isinstance(cam, PinholeCamera):
-            speed = self.limit_speed and first
-            if self.keep_in_image or speed:
-                scale = ctx.action_scale * self.speed_fraction
-                c = PlanConstraints(
-                    image_margin_px=self.image_margin_px if self.keep_in_image else None,
-                    v_max=float(scale[:3].min()) if speed else None,
-                    w_max=float(scale[3:].min()) if speed else None,
-                    duration=T,
-                )
-                try:
-                    geometry = plan_within_limits(s_start, s_desired, cam, on_plane=on_plane,
-                                                  timing=start_speed_timing(0.0), constraints=c, d_star_hat=ctx.d_star_hat)
-                except ValueError:  # not a rigid-motion plan (depth fall-back): plan without the limits
-                    geometry = None
+        st = self._replans
+        b = len(idx)
+        first = velocity is None
+        ctxs = [stack.contexts[i] for i in idx]
+        end = np.array([c.memory.get("plan_duration", 4.0) for c in ctxs]) if first else st.plan_end[idx]
+        T = np.full(b, self.duration) if self.duration is not None else end - t
+        T = np.maximum(T, self.min_duration)
+        pinhole = np.array([isinstance(c.camera, PinholeCamera) for c in ctxs], bool)
+        speed = self.limit_speed and first
+        rigid = np.zeros(b, bool)
+        rows = None
+        if pinhole.any():
+            rows = RigidRows(*(np.zeros((b,) + sh) for sh in ((3, 3), (2,), (3, 3), (3,), (3,), s_start.shape[1:2] + (3,))),
+                             np.zeros(b, int), np.zeros(b), np.zeros(b), T.copy())
+            for key in {None if c.on_plane is None else tuple(np.asarray(c.on_plane, bool)) for c in ctxs}:
+                m = np.flatnonzero(pinhole & np.array([(None if c.on_plane is None else tuple(np.asarray(c.on_plane, bool)))
+                                                       == key for c in ctxs]))
+                if not len(m):
+                    continue
+                on_plane = None if key is None else np.array(key)
+                cams = [ctxs[j].camera for j in m]
+                if self.keep_in_image or speed:
+                    scale = stack.action_scale[idx[m]] * self.speed_fraction
+                    cs = [PlanConstraints(image_margin_px=self.image_margin_px if self.keep_in_image else None,
+                                          v_max=float(sc[:3].min()) if speed else None,
+                                          w_max=float(sc[3:].min()) if speed else None, duration=float(Tj))
+                          for sc, Tj in zip(scale, T[m])]
+                    got, _, _ = plan_within_limits_batch(s_start[m], s_desired[m], cams, on_plane,
+                                                         timing=start_speed_timing(0.0), constraints=cs,
+                                                         d_star_hat=stack.d_star_hat[idx[m]])
+                    ok = m[got.ok]
+                    T[ok] = np.minimum(got.rows.duration[got.ok], np.maximum(self.max_duration, T[ok]))
                 else:
-                    T = min(geometry.duration, max(self.max_duration, T))
-                    geometry = geometry.with_changes(timing="min_energy")
-            else:
-                base = plan_image_path(s_start, s_desired, cam, on_plane=on_plane, timing="min_energy")
-                try:
-                    geometry = RigidImagePath.from_plan(base, s_desired)
-                except ValueError:
-                    geometry = None
-        if geometry is None:
-            base = plan_image_path(s_start, s_desired, cam, on_plane=on_plane, timing="min_energy")
-            geometry = RetimedPath(base, "min_energy")
-        # Every plan ends at the episode's plan end; one made later (a trigger) moves that end.
-        ctx.memory["plan_end"] = t + T
+                    got = rigid_plans_batch(s_start[m], s_desired[m], cams, on_plane, timing="min_energy")
+                    ok = m[got.ok]
+                rows.put(ok, got.rows.take(got.ok))
+                rigid[ok] = True
+        failed = {}
+        plans = {}
+        for j in np.flatnonzero(~rigid):  # re-timed plans: other cameras, and rows without a rigid rebuild
+            try:
+                plans[j] = self._retimed_plan(ctxs[j], s_start[j], s_desired[j], t[j], T[j],
+                                              None if first else velocity[j])
+            except ValueError as exc:  # PlanningError included
+                failed[j] = exc
+        if rigid.any():
+            r = np.flatnonzero(rigid)
+            geo = rows.take(r).replace(law=np.full(len(r), ENERGY), v0=np.zeros(len(r)))
+            code, v0 = self._start_speeds(geo, None if first else velocity[r], T[r])
+            geo = geo.replace(law=code, v0=v0, duration=T[r])
+            offset = s_start[r] - geo.pixels(np.array([0.0]))[0][:, 0]
+            st.table.put_rows(idx[r], geo, offset, t[r], T[r], stack.d_star_hat[idx[r]])
+            for k, i in enumerate(idx[r]):
+                st.plans[i] = None  # made on demand by current_plan
+                st.cameras[i] = ctxs[r[k]].camera
+        for j, plan in plans.items():
+            st.plans[idx[j]] = plan
+            st.table.put(idx[j], plan)
+        done = np.array([j not in failed for j in range(b)], bool)
+        st.plan_end[idx[done]] = t[done] + T[done]
+        return failed
+
+    def _start_speeds(self, geometry, velocity, T):
+        """Laws (codes, v0) of rigid plans whose geometry has q = t: the start speed continues ``velocity`` (module docstring)."""
+        b = len(geometry)
+        if self.timing == "min_energy":
+            return np.full(b, ENERGY), np.zeros(b)
+        if self.timing == "min_acceleration" or velocity is None:
+            return np.full(b, START_SPEED), np.zeros(b)
+        P0 = geometry.pixels(np.array([0.0]))[1][:, 0]  # px per unit of q (q = t here)
+        den = np.sum(P0 * P0, axis=(1, 2))
+        k = np.sum(P0 * velocity, axis=(1, 2)) / np.where(den > 0, den, 1.0)  # dq/ds (1/s)
+        v0 = np.where(den > 0, np.clip(k * T, 0.0, 1.5 if self.limit_speed else 3.0), 0.0)
+        return np.full(b, START_SPEED), v0
+
+    def _retimed_plan(self, ctx, s_start, s_desired, t, T, velocity):
+        """One re-timed plan (:class:`~vs_env.planning.constraints.RetimedPath`): a unified camera, or no rigid rebuild."""
+        base = plan_image_path(s_start, s_desired, ctx.camera, on_plane=ctx.on_plane, timing="min_energy")
+        geometry = RetimedPath(base, "min_energy")
         law = self._timing_for(geometry, velocity, T)
-        if isinstance(geometry, RigidImagePath):
-            path = geometry.with_changes(timing=law, duration=T)
-        else:
-            path = RetimedPath(geometry.base, law, duration=T)
-        return AgentPlan(path, t, T, np.asarray(s_start, float), ctx.d_star_hat)
+        return AgentPlan(RetimedPath(geometry.base, law, duration=T), t, T, np.asarray(s_start, float), ctx.d_star_hat)
 
     def _timing_for(self, geometry, velocity, T):
         if self.timing == "min_energy":
@@ -340,12 +378,11 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         s_des, vis = points(obs, "desired", n), visible(obs, n)
         t = stack.steps[rows] * stack.dt[rows]
         errors = {}
-        for j in np.flatnonzero(~st.has_plan[rows]):  # the episode's first plan
-            ctx = stack.contexts[rows[j]]
-            try:
-                st.start(rows[j], self.plan_from(ctx, s[j], s_des[j], t[j]), t[j], ctx)
-            except ValueError as exc:
-                errors[j] = exc
+        new = np.flatnonzero(~st.has_plan[rows])  # the episode's first plans
+        if len(new):
+            failed = self.plan_rows(stack, rows[new], s[new], s_des[new], t[new])
+            errors = {int(new[j]): exc for j, exc in failed.items()}
+            st.start(rows[np.setdiff1d(new, list(errors), assume_unique=True)], t[np.setdiff1d(new, list(errors))], stack)
         s_ref, ds_ref = np.full((b, n, 2), np.nan), np.full((b, n, 2), np.nan)
         Z, dist = np.full((b, n), np.nan), np.full((b, n), np.nan)
         live = np.flatnonzero(st.has_plan[rows])
@@ -373,19 +410,14 @@ class ReplanningPlannedIBVS(PlannedIBVS):
                     & (st.plan_end[g] - tl >= self.min_duration - 1e-9))
         settled = np.linalg.norm(sl - s_des[live], axis=2).max(axis=1) <= self.settle_px
         due = (trigger | border | periodic) & (since >= self.min_interval - 1e-9) & vl.all(axis=1) & ~settled
-        for j in np.flatnonzero(due):
-            i, ctx = g[j], stack.contexts[g[j]]
-            start = r[0][j] + st.mean_residual(i)
-            try:
-                new = self.plan_from(ctx, start, s_des[live[j]], tl[j], velocity=r[1][j])
-            except ValueError:  # PlanningError included: keep the current plan
-                st.failed[i] += 1
-                new = None
-            st.t_last[i] = tl[j]
-            st.plan_end[i] = ctx.memory.get("plan_end", st.plan_end[i])
-            if new is not None:
-                st.replace(i, new, disarm=bool(trigger[j]), border=bool(border[j]))
         if due.any():
+            d = np.flatnonzero(due)
+            start = r[0][d] + st.mean_residuals(g[d])
+            failed = self.plan_rows(stack, g[d], start, s_des[live[d]], tl[d], velocity=r[1][d])
+            bad = np.array([k in failed for k in range(len(d))], bool)
+            st.failed[g[d[bad]]] += 1  # a plan that fails (PlanningError included) keeps the current plan
+            st.t_last[g[d]] = tl[d]
+            st.replaced(g[d[~bad]], disarm=trigger[d[~bad]], border=border[d[~bad]])
             again = np.flatnonzero(due)
             for k, a in enumerate(st.evaluate(g[again], tl[again])):
                 r[k][again] = a
@@ -399,6 +431,7 @@ class ReplanState:
 
     def __init__(self, B: int, n: int, window: int):
         self.plans: list = [None] * B
+        self.cameras: list = [None] * B
         self.table = PlanRows(B, n)
         self.has_plan, self.armed, self.border_armed = np.zeros(B, bool), np.ones(B, bool), np.ones(B, bool)
         self.t_last, self.plan_end = np.zeros(B), np.zeros(B)
@@ -410,32 +443,38 @@ class ReplanState:
         """Rows ``rows`` start a new episode: no plan yet."""
         self.has_plan[rows] = False
 
-    def start(self, i, plan, t, ctx) -> None:
-        """Sub-env i's first plan of the episode, made at time t."""
-        self.plans[i], self.has_plan[i] = plan, True
-        self.table.put(i, plan)
-        self.t_last[i], self.plan_end[i] = t, ctx.memory["plan_end"]
-        self.armed[i] = self.border_armed[i] = True
-        self.replans[i] = self.failed[i] = self.res_n[i] = 0
-        self.width[i], self.height[i] = ctx.camera.width, ctx.camera.height
+    def plan(self, i) -> AgentPlan:
+        """Sub-env i's current plan (the stacked rigid ones made into an AgentPlan on demand, then kept)."""
+        if self.plans[i] is None and self.table.rigid[i]:
+            self.plans[i] = self.table.plan(i, self.cameras[i])
+        return self.plans[i]
 
-    def replace(self, i, plan, disarm: bool, border: bool) -> None:
-        """A re-plan of sub-env i: the error trigger (and the border trigger) that made it is disarmed."""
-        self.plans[i] = plan
-        self.table.put(i, plan)
-        self.replans[i] += 1
-        self.armed[i] &= not disarm
-        self.border_armed[i] &= not border
-        self.res_n[i] = 0
+    def start(self, rows, t, stack) -> None:
+        """Sub-envs ``rows`` got their first plan of the episode at times t (their plan end is already set)."""
+        self.has_plan[rows] = True
+        self.t_last[rows] = t
+        self.armed[rows] = self.border_armed[rows] = True
+        self.replans[rows] = self.failed[rows] = self.res_n[rows] = 0
+        for i in rows:
+            self.width[i], self.height[i] = stack.contexts[i].camera.width, stack.contexts[i].camera.height
+
+    def replaced(self, rows, disarm, border) -> None:
+        """Re-plans of sub-envs ``rows``: the error trigger (and the border trigger) that made each is disarmed."""
+        self.replans[rows] += 1
+        self.armed[rows] &= ~np.asarray(disarm, bool)
+        self.border_armed[rows] &= ~np.asarray(border, bool)
+        self.res_n[rows] = 0
 
     def push_residual(self, g, residual) -> None:
         """The tracking residuals ``s - s_ref`` (b, N, 2) of rows g join their windows (the oldest leaves)."""
         self.res[g] = np.concatenate([self.res[g][:, 1:], residual[:, None]], axis=1)
         self.res_n[g] = np.minimum(self.res_n[g] + 1, self.res.shape[1])
 
-    def mean_residual(self, i) -> np.ndarray:
-        """Mean of row i's residual window (the last ``res_n`` residuals)."""
-        return self.res[i, self.res.shape[1] - self.res_n[i]:].mean(axis=0)
+    def mean_residuals(self, g) -> np.ndarray:
+        """Mean of rows g's residual windows (each over its last ``res_n`` residuals), (b, N, 2)."""
+        w = self.res.shape[1]
+        keep = np.arange(w)[None, :] >= (w - self.res_n[g])[:, None]  # (b, w)
+        return np.where(keep[:, :, None, None], self.res[g], 0.0).sum(axis=1) / np.maximum(self.res_n[g], 1)[:, None, None]
 
     def evaluate(self, g, t):
         """(s_ref, ds_ref/dt, Z, distance) of rows g at times t: the rigid plans stacked, the others one by one."""
@@ -445,7 +484,7 @@ class ReplanState:
         if rig.any():
             s[rig], ds[rig], Z[rig] = rigid_references(self.table, g[rig], t[rig])
         for j in np.flatnonzero(~rig):  # re-timed plans (unified cameras, depth fall-backs): their own evaluator
-            s[j], ds[j], Z[j], d = self.plans[g[j]].reference(t[j])
+            s[j], ds[j], Z[j], d = self.plan(g[j]).reference(t[j])
             if d is not None:
                 dist[j] = d
         return [s, ds, Z, dist]

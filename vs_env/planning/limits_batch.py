@@ -174,15 +174,24 @@ class RigidRows:
         return np.repeat(a, T, axis=0)
 
     def rotated(self, t):
-        """``(q, K-hat R(q) X*)`` (B, T), (B, T, N, 3): what a retreat leaves unchanged (for :meth:`margins`)."""
+        """What a retreat leaves unchanged, for :meth:`margins` and :meth:`twists`: ``(q, dq, R r0, K-hat R(q) X*)``.
+
+        Shapes (B, T), (B, T), (B*T, 3), (B, T, N, 3).
+        """
         from vs_env.planning.constraints import rigid_rotations
 
-        q, _ = self.timing(t)
+        q, dq = self.timing(t)
         B, T = q.shape
-        R, _ = rigid_rotations(self._flat(self.R0, T), self._flat(self.r0, T), q.reshape(-1))
+        R, Rr = rigid_rotations(self._flat(self.R0, T), self._flat(self.r0, T), q.reshape(-1))
         KR = np.matmul(self._flat(self.K, T), R)
         KRX = np.matmul(KR, np.swapaxes(self._flat(self.X_star, T), -1, -2)).transpose(0, 2, 1)
-        return q, KRX.reshape((B, T) + KRX.shape[1:])
+        return q, dq, Rr, KRX.reshape((B, T) + KRX.shape[1:])
+
+    def take_rotated(self, rotated, rows):
+        """The part of :meth:`rotated` of rows ``rows`` (indices)."""
+        q, dq, Rr, KRX = rotated
+        T = q.shape[1]
+        return q[rows], dq[rows], Rr.reshape(len(q), T, 3)[rows].reshape(-1, 3), KRX[rows]
 
     def margins(self, t, retreat=None, rotated=None):
         """Signed distances (px) of the planned points to the image border, (B, T, N).
@@ -193,7 +202,7 @@ class RigidRows:
         """
         from vs_env.planning.constraints import image_margin_px, rigid_offsets
 
-        q, KRX = self.rotated(t) if rotated is None else rotated
+        q, _, _, KRX = self.rotated(t) if rotated is None else rotated
         B, T = q.shape
         delta = self.retreat if retreat is None else np.broadcast_to(np.asarray(retreat, float), (B,))
         b, _ = rigid_offsets(self._flat(self.t0, T), self._flat(delta, T), q.reshape(-1))
@@ -203,15 +212,16 @@ class RigidRows:
         cam = SimpleNamespace(width=self.size[:, 0, None, None], height=self.size[:, 1, None, None])
         return image_margin_px(x, cam)
 
-    def twists(self, t, d_star_hat):
-        """Body twists ``(v, w)`` (B, T, 3) per unit of normalised time (d_star_hat (B,) scales v)."""
-        from vs_env.planning.constraints import rigid_offsets, rigid_rotations, rigid_twists
+    def twists(self, t, d_star_hat, rotated=None):
+        """Body twists ``(v, w)`` (B, T, 3) per unit of normalised time (d_star_hat (B,) scales v).
 
-        q, dq = self.timing(t)
+        ``rotated``: :meth:`rotated` of these rows at t, if already made.
+        """
+        from vs_env.planning.constraints import rigid_offsets, rigid_twists
+
+        q, dq, Rr, _ = self.rotated(t) if rotated is None else rotated
         B, T = q.shape
-        qf = q.reshape(-1)
-        _, Rr = rigid_rotations(self._flat(self.R0, T), self._flat(self.r0, T), qf)
-        b, db = rigid_offsets(self._flat(self.t0, T), self._flat(self.retreat, T), qf)
+        b, db = rigid_offsets(self._flat(self.t0, T), self._flat(self.retreat, T), q.reshape(-1))
         v, w = rigid_twists(dq.reshape(-1, 1), Rr, b, db, self._flat(np.asarray(d_star_hat, float), T)[:, None])
         return v.reshape(B, T, 3), w.reshape(B, T, 3)
 
@@ -288,8 +298,8 @@ def _checks(margin, need, pv, pw, T, c: ConstraintRows) -> RowChecks:
     return RowChecks(margin, pv / T, pw / T, T, in_image, speed_ok)
 
 
-def _peaks(rows: RigidRows, t, d_star):
-    v, w = rows.twists(t, d_star)
+def _peaks(rows: RigidRows, t, d_star, rotated=None):
+    v, w = rows.twists(t, d_star, rotated)
     return np.abs(v).max(axis=(1, 2)), np.abs(w).max(axis=(1, 2))
 
 
@@ -298,9 +308,10 @@ def check_rows(rows: RigidRows, c: ConstraintRows, d_star_hat, duration=None) ->
     from vs_env.planning.constraints import CHECK_INSTANTS
 
     t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-    m = rows.margins(t)
+    rotated = rows.rotated(t)
+    m = rows.margins(t, rotated=rotated)
     margin, ends = m.min(axis=(1, 2)), m[:, [0, -1]].min(axis=(1, 2))
-    pv, pw = _peaks(rows, t, d_star_hat)
+    pv, pw = _peaks(rows, t, d_star_hat, rotated)
     T = rows.duration if duration is None else np.asarray(duration, float)
     return _checks(margin, required_margins(c.margin_px, ends), pv, pw, T, c)
 
@@ -330,7 +341,7 @@ def limit_rows(rows: RigidRows, c: ConstraintRows, d_star_hat):
     m = rows.margins(t, rotated=rotated)
     margin, ends = m.min(axis=(1, 2)), m[:, [0, -1]].min(axis=(1, 2))
     need = required_margins(c.margin_px, ends)  # the ends do not move with a retreat
-    pv, pw = _peaks(rows, t, d_star)
+    pv, pw = _peaks(rows, t, d_star, rotated)
     before = _checks(margin, need, pv, pw, c.duration, c)
 
     # Visibility: the smallest retreat on the grid that keeps every point inside, else the largest margin.
@@ -342,7 +353,7 @@ def limit_rows(rows: RigidRows, c: ConstraintRows, d_star_hat):
         if not len(live):
             break
         delta = grid[live, k]
-        mk = rows.take(live).margins(t, retreat=delta, rotated=(rotated[0][live], rotated[1][live])).min(axis=(1, 2))
+        mk = rows.take(live).margins(t, retreat=delta, rotated=rows.take_rotated(rotated, live)).min(axis=(1, 2))
         found, better = mk >= need[live], mk > best_margin[live]
         take = found | better
         best[live[take]], best_margin[live[take]] = delta[take], mk[take]
@@ -350,7 +361,8 @@ def limit_rows(rows: RigidRows, c: ConstraintRows, d_star_hat):
     moved = best != rows.retreat
     rows.retreat[:] = best
     if moved.any():
-        pv[moved], pw[moved] = _peaks(rows.take(moved), t, d_star[moved])
+        m_rows = np.flatnonzero(moved)
+        pv[m_rows], pw[m_rows] = _peaks(rows.take(m_rows), t, d_star[m_rows], rows.take_rotated(rotated, m_rows))
 
     # Speed: the shortest duration that respects both limits.
     T = c.duration.copy()
@@ -414,7 +426,7 @@ class RigidPlans:
 
 
 def _as_cameras(camera, B):
-    cams = [camera] * B if isinstance(camera, PinholeCamera) else list(camera)
+    cams = list(camera) if isinstance(camera, (list, tuple)) else [camera] * B
     if len(cams) != B or not all(isinstance(c, PinholeCamera) for c in cams):
         raise ValueError(f"camera must be a PinholeCamera (K-hat) or a sequence of {B} of them")
     return np.stack([c.K for c in cams]), np.array([(c.width, c.height) for c in cams], float)
@@ -435,6 +447,7 @@ def rigid_plans_batch(initial, desired, camera, on_plane=None, motion: str = "ge
     x0, xs = as_batch(initial, 2, "initial points"), as_batch(desired, 2, "desired points")
     B, N = xs.shape[:2]
     K, size = _as_cameras(camera, B)
+    law_code(timing)  # ValueError naming a bad law before anything is planned
     base = timing if isinstance(timing, str) else "min_acceleration"
     bp = plan_image_paths_batch(x0, xs, K, on_plane, motion, base, agreement_px=agreement_px, **plan_kwargs)
     planned = bp.ok.copy()
