@@ -144,13 +144,25 @@ def _bench(a):
     specs = resolve_controllers(a.controllers.split(","))
     params = _typed_params(specs, raw)
     check_writable_folder(a.out)
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
     for suite, out in suites:
         a.running_out = out
         _bench_suite(a, suite, out, specs, params)
     if len(suites) > 1:
-        print(f"\nthe main job: {' and '.join(s.key for s, _ in suites)} in {time.perf_counter() - t0:.1f} s")
+        wall = time.perf_counter() - t0
+        _write_main_job(a.out, suites, wall, load0)
+        print(f"\nthe main job: {' and '.join(s.key for s, _ in suites)} in {wall:.1f} s")
     return 0
+
+
+def _write_main_job(out: str, suites, wall: float, load0: float) -> None:
+    """``OUT/main_job.json``: the whole main job's wall time (every half, figures included) and the load."""
+    from vs_env._json import dump_json
+
+    doc = {"wall_s": wall, "suites": [[s.key, os.path.relpath(o, out)] for s, o in suites], "cpus": os.cpu_count(),
+           "load_1min_start": load0, "load_1min_end": os.getloadavg()[0]}
+    with open(os.path.join(out, "main_job.json"), "w") as f:
+        dump_json(doc, f, indent=2)
 
 
 def _bench_suite(a, suite, out, specs, params) -> None:

@@ -1,12 +1,15 @@
-"""The main job's time: its wall time, its figures' and every agent's seconds per 200 episodes, with the load.
+"""The main job's time: its wall time, each half's figures and every agent's seconds per 200 episodes, with the load.
 
-    vs-bench --out OUT                          # the main job writes OUT/timing.json
-    python -m benchmarks.perf.main_job OUT      # the Markdown table of docs/performance.md
+    vs-bench --out OUT                          # the main job writes OUT/main_job.json and a timing.json per half
+    python -m benchmarks.perf.main_job OUT      # the Markdown tables of docs/performance.md, both halves
+    python -m benchmarks.perf.main_job OUT/arm  # one half (any vs-bench --out folder with a timing.json)
 
 An agent's time is the sum of its episodes' ``wall_s``: on the vector backend a chunk's wall
 time (env creation, reset and every step) shared by its episodes, on the others each episode's
 own. With two workers, two agents run at a time, so each one's time includes the other's
-competition for the cores; the run's wall time is what a user waits.
+competition for the cores; the run's wall time is what a user waits. ``main_job.json`` holds
+the whole main job's wall time (both halves, figures included), which the halves do not add up
+to exactly (summaries, the second half's start).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import json
 import os
 import sys
 
-__all__ = ["timing_table", "main"]
+__all__ = ["timing_table", "main_job_tables", "main"]
 
 
 def timing_table(doc: dict, per: int = 200) -> str:
@@ -35,18 +38,39 @@ def timing_table(doc: dict, per: int = 200) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.perf.main_job", description=__doc__.splitlines()[0])
-    ap.add_argument("out", help="a vs-bench --out folder (with timing.json)")
-    a = ap.parse_args(argv)
-    path = os.path.join(a.out, "timing.json")
+def _read(path: str) -> dict:
     try:
         with open(path) as f:
-            doc = json.load(f)
+            return json.load(f)
     except (OSError, ValueError) as exc:
-        print(f"main_job: error: cannot read {path}: {exc}", file=sys.stderr)
+        raise ValueError(f"cannot read {path}: {exc}") from None
+
+
+def main_job_tables(out: str, per: int = 200) -> str:
+    """Markdown for a main-job folder: one table per half (``main_job.json``'s suites), then the whole wall time."""
+    job = _read(os.path.join(out, "main_job.json"))
+    parts = []
+    for key, sub in job["suites"]:
+        parts += [f"**{key}** (`{os.path.join('OUT', sub) if sub != '.' else 'OUT'}/`)", "",
+                  timing_table(_read(os.path.join(out, sub, "timing.json")), per), ""]
+    parts.append(f"The main job ({' and '.join(k for k, _ in job['suites'])}, figures included): {job['wall_s']:.1f} s; "
+                 f"{job['cpus']} cores, 1-minute load average {job['load_1min_start']:.1f} at the start and "
+                 f"{job['load_1min_end']:.1f} at the end.")
+    return "\n".join(parts)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.perf.main_job", description=__doc__.splitlines()[0])
+    ap.add_argument("out", help="a vs-bench --out folder: the main job's (with main_job.json) or one suite's (timing.json)")
+    a = ap.parse_args(argv)
+    try:
+        if os.path.exists(os.path.join(a.out, "main_job.json")):
+            print(main_job_tables(a.out))
+        else:
+            print(timing_table(_read(os.path.join(a.out, "timing.json"))))
+    except (ValueError, KeyError) as exc:
+        print(f"main_job: error: {exc}", file=sys.stderr)
         return 2
-    print(timing_table(doc))
     return 0
 
 
