@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vs_env.cameras import PinholeCamera, UnifiedCamera
-from vs_env.planning.constraints import PlanConstraints, plan_within_limits, start_speed_timing
+from vs_env.planning.constraints import PlanConstraints, RigidImagePath, plan_within_limits, start_speed_timing
 from vs_env.planning.limits_batch import plan_within_limits_batch, rigid_plans_batch
 from vs_env.planning.scenes import random_scene
 
@@ -69,7 +69,7 @@ def test_every_row_keeps_its_constraints_on_the_projected_poses():
     assert after.ok.all()
     t = np.linspace(1e-3, 1 - 1e-3, 1201)
     for b, sc in enumerate(scs):
-        path = plans.rows.path(b)
+        path = RigidImagePath.of_row(plans.rows, b)
         R, bb = path.camera_path(T_GRID)
         X = np.einsum("tij,nj->tni", R, sc.Xs / sc.d_star) + bb[:, None, :]
         u = (X / X[..., 2:3]) @ sc.K.T

@@ -68,14 +68,37 @@ the planning layer, which sits below ``sim``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from vs_env._checks import as_points
-from vs_env.cameras import Camera, PinholeCamera, homogeneous
-from vs_env.geometry.se3 import exp_so3, log_so3
+from vs_env.cameras import Camera, PinholeCamera
+from vs_env.geometry.se3 import log_so3
+from vs_env.planning.limits_batch import (
+    REBUILD_INSTANTS,
+    ConstraintRows,
+    RigidRows,
+    check_rows,
+    law_of,
+    limit_rows,
+    rebuild_misses,
+    rebuild_rows,
+    required_margins,
+)
 from vs_env.planning.planner import plan_image_path
+from vs_env.planning.rigid_model import (  # noqa: F401 - the rigid model's primitives, re-exported
+    CHECK_INSTANTS,
+    REBUILD_TOL,
+    PlanCheck,
+    PlanConstraints,
+    _StartSpeedTiming,
+    image_margin_px,
+    rigid_offsets,
+    rigid_path_pixels,
+    rigid_path_points,
+    rigid_rotations,
+    rigid_twists,
+    start_speed_timing,
+)
 from vs_env.planning.timing import check_instants, timing_law
 
 __all__ = [
@@ -95,122 +118,10 @@ __all__ = [
     "required_margin_px",
 ]
 
-#: Instants of the dense grid on which margins and speed peaks are measured.
-CHECK_INSTANTS = 2001
-#: A rebuilt rigid path must reproduce the plan's pixels to this fraction of the image size.
-REBUILD_TOL = 1e-7
-
-
-# -- timing ----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _StartSpeedTiming:
-    v0: float
-
-    def __call__(self, t):
-        t = np.asarray(t, float)
-        v0 = self.v0
-        q = v0 * t + (3.0 - 2.0 * v0) * t**2 + (v0 - 2.0) * t**3
-        dq = (1.0 - t) * (v0 + (6.0 - 3.0 * v0) * t)
-        return q, dq
-
-
-def start_speed_timing(v0: float):
-    """The cubic timing law that starts at ``q'(0) = v0`` and stops at t = 1 (module docstring).
-
-    ``v0`` is per unit of normalised time, in [0, 3] (beyond 3 the law would
-    overshoot q = 1 and come back). Returns ``t -> (q, dq/dt)``, like
-    :func:`~vs_env.planning.timing.timing_law`.
-    """
-    try:
-        v0 = float(v0)
-    except (TypeError, ValueError):
-        raise ValueError(f"v0 (the start speed dq/dt) must be a number, got {v0!r}") from None
-    if not (np.isfinite(v0) and 0.0 <= v0 <= 3.0):
-        raise ValueError(f"the start speed v0 = dq/dt(0) must lie in [0, 3] for a monotone law, got {v0}")
-    return _StartSpeedTiming(v0)
-
-
 def _as_timing(timing):
     if callable(timing):
         return timing
     return timing_law(timing)
-
-
-# -- constraints and checks ---------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PlanConstraints:
-    """Limits a plan must respect (None switches a check off).
-
-    Attributes
-    ----------
-    image_margin_px : every planned point keeps this distance (px) from the image border; default 20.
-    v_max, w_max : per-component limits of the camera twist (m/s, rad/s); default None (unchecked).
-    duration : the nominal duration T (s); time-scaling only ever lengthens it. Default 4.
-    max_retreat : largest retreat delta tried, in units of d* (default 2).
-    retreat_steps : number of retreat values on the grid [0, max_retreat] (default 41).
-    """
-
-    image_margin_px: float | None = 20.0
-    v_max: float | None = None
-    w_max: float | None = None
-    duration: float = 4.0
-    max_retreat: float = 2.0
-    retreat_steps: int = 41
-
-    def __post_init__(self):
-        def number(name, allow_zero, allow_none, what):
-            v = getattr(self, name)
-            if v is None and allow_none:
-                return
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                x = np.nan
-            if not (np.isfinite(x) and (x > 0 or (allow_zero and x == 0))):
-                raise ValueError(f"{name} must be {what}, got {v!r}")
-
-        number("image_margin_px", True, True, "a finite number of pixels >= 0, or None")
-        number("v_max", False, True, "a positive finite speed (m/s), or None")
-        number("w_max", False, True, "a positive finite angular speed (rad/s), or None")
-        number("duration", False, False, "a positive number of seconds")
-        number("max_retreat", True, False, "a finite number >= 0 (units of d*)")
-        if not isinstance(self.retreat_steps, (int, np.integer)) or self.retreat_steps < 1:
-            raise ValueError(f"retreat_steps must be an integer >= 1, got {self.retreat_steps!r}")
-
-
-@dataclass(frozen=True)
-class PlanCheck:
-    """What a plan does against the constraints, at a given duration.
-
-    ``margin_px`` is the smallest distance of a planned point to the image
-    border (negative outside); ``peak_v``/``peak_w`` the largest twist
-    components (m/s, rad/s) at ``duration``.
-    """
-
-    margin_px: float
-    peak_v: float
-    peak_w: float
-    duration: float
-    in_image: bool
-    speed_ok: bool
-
-    @property
-    def ok(self) -> bool:
-        return self.in_image and self.speed_ok
-
-
-def image_margin_px(points, camera: Camera) -> np.ndarray:
-    """Signed distance (px) of pixels (..., 2) to the border of ``camera``'s image (negative outside).
-
-    The image spans ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` (pixel centres at integers).
-    """
-    p = np.asarray(points, float)
-    u, v = p[..., 0], p[..., 1]
-    return np.minimum.reduce([u + 0.5, camera.width - 0.5 - u, v + 0.5, camera.height - 0.5 - v])
 
 
 def required_margin_px(path, margin_px: float) -> float:
@@ -218,8 +129,6 @@ def required_margin_px(path, margin_px: float) -> float:
 
     :func:`~vs_env.planning.limits_batch.required_margins` of the plan's ends.
     """
-    from vs_env.planning.limits_batch import required_margins
-
     ends = float(image_margin_px(path.points(np.array([0.0, 1.0])), path.camera).min())
     return float(required_margins(float(margin_px), ends))
 
@@ -229,60 +138,8 @@ def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: 
 
     :func:`~vs_env.planning.limits_batch.check_rows` at B = 1.
     """
-    from vs_env.planning.limits_batch import ConstraintRows, RigidRows, check_rows
-
     T = float(path.duration if duration is None else duration)
     return check_rows(RigidRows.of_paths([path]), ConstraintRows.of(constraints, 1), [float(d_star_hat)], [T]).check(0)
-
-
-# -- paths ------------------------------------------------------------------------------
-
-
-E3 = np.array([0.0, 0.0, 1.0])
-
-
-def rigid_rotations(R0, r0, q):
-    """``R(q) = R0 exp(q [r0])`` and ``R(q) r0`` at L instants q (shapes as :func:`rigid_path_points`)."""
-    R = R0 @ exp_so3(q[:, None] * r0)
-    Rr = R @ r0 if np.ndim(r0) == 1 else np.matmul(R, r0[:, :, None])[..., 0]  # (L, 3)
-    return R, Rr
-
-
-def rigid_offsets(t0, retreat, q):
-    """``b = (1 - q) t0 + delta 4 q (1 - q) e3`` and ``db/dq`` at L instants q, (L, 3) each."""
-    retreat = np.asarray(retreat, float)
-    b = (1.0 - q)[:, None] * t0 + (retreat * 4.0 * q * (1.0 - q))[:, None] * E3
-    db = -t0 + (retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * E3
-    return b, db
-
-
-def rigid_path_points(R0, r0, t0, X_star, retreat, q, dq):
-    """The rigid model at L instants q (L,) (module docstring): ``(R, b, db/dq, X, dX/dt, R r0)``.
-
-    One path at L instants (R0 (3, 3), r0, t0 (3,), X_star (N, 3), a float retreat), or L
-    paths at one instant each (R0 (L, 3, 3), r0, t0 (L, 3), X_star (L, N, 3), retreat (L,)):
-    ``R = R0 exp(q [r0])``, ``b = (1 - q) t0 + delta 4 q (1 - q) e3``, ``X = R X* + b`` (L, N, 3)
-    and ``dX/dt = q' ((R r0) x (R X*) + db/dq)``, q' = dq (per unit of normalised time).
-    """
-    R, Rr = rigid_rotations(R0, r0, q)
-    b, db = rigid_offsets(t0, retreat, q)
-    RX = np.matmul(R, np.swapaxes(X_star, -1, -2)).transpose(0, 2, 1)  # (L, N, 3)
-    # dX/dq = R [r0] X* + db/dq = (R r0) x (R X*) + db/dq
-    dX = np.cross(Rr[:, None, :], RX) + db[:, None, :]
-    return R, b, db, RX + b[:, None, :], dX * dq[:, None, None], Rr
-
-
-def rigid_path_pixels(X, dX, K):
-    """K-hat pixels of points X (L, N, 3) and their velocities from dX: ``x = (K X)_12 / (K X)_3``; K (3, 3) or (L, 3, 3)."""
-    KT = np.swapaxes(K, -1, -2)
-    h, dh = X @ KT, dX @ KT
-    x = h[..., :2] / h[..., 2:3]
-    return x, (dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3]
-
-
-def rigid_twists(dq, Rr, b, db, d_star_hat):
-    """Body twist per unit of normalised time: ``w = -q' R r0``, ``v = d-hat* q' ((R r0) x b - db/dq)``."""
-    return d_star_hat * dq * (np.cross(Rr, b) - db), -dq * Rr
 
 
 class RigidImagePath:
@@ -326,6 +183,13 @@ class RigidImagePath:
         """``(q(t), dq/dt)`` of the path's timing law, arrays like t."""
         t, _ = check_instants(t)
         return self._law(t)
+
+    @classmethod
+    def of_row(cls, rows: RigidRows, b: int, camera=None) -> "RigidImagePath":
+        """Row b of :class:`~vs_env.planning.limits_batch.RigidRows` (on ``camera``, default: its K-hat and image size)."""
+        cam = camera if camera is not None else PinholeCamera(rows.K[b], int(rows.size[b, 0]), int(rows.size[b, 1]))
+        return cls(cam, rows.R0[b], rows.t0[b], rows.X_star[b], r0=rows.r0[b], timing=law_of(rows.law[b], rows.v0[b], rows.laws[b]),
+                   retreat=float(rows.retreat[b]), duration=float(rows.duration[b]))
 
     def with_changes(self, **kw) -> "RigidImagePath":
         """A copy with other ``timing``, ``retreat`` or ``duration``."""
@@ -397,8 +261,6 @@ class RigidImagePath:
         half = float(law(np.array([0.5]))[0][0])
         if abs(half - 0.5) > 1e-12:
             raise ValueError(f"the plan's timing law {path.timing!r} does not pass q = 1/2 at t = 1/2")
-        from vs_env.planning.limits_batch import REBUILD_INSTANTS, rebuild_misses, rebuild_rows
-
         R0, t0 = path.camera_path(0.0)
         Rh, _ = path.camera_path(0.5)
         rows = rebuild_rows(camera.K[None], [(camera.width, camera.height)], R0[None], Rh[None], t0[None],
@@ -408,7 +270,7 @@ class RigidImagePath:
             raise ValueError(
                 f"the plan is not the image of a rigid motion under its own model (the rebuild misses it by {miss[0]:.3g} px)"
             )
-        rigid = rows.path(0, camera)
+        rigid = RigidImagePath.of_row(rows, 0, camera)
         return rigid if timing is None else rigid.with_changes(timing=timing)
 
 
@@ -505,14 +367,12 @@ def plan_within_limits(
         raise ValueError(f"d_star_hat must be a positive number (m), got {d_star_hat!r}") from None
     if not (np.isfinite(d_star_hat) and d_star_hat > 0):
         raise ValueError(f"d_star_hat must be a positive number (m), got {d_star_hat!r}")
-    from vs_env.planning.limits_batch import ConstraintRows, RigidRows, limit_rows
-
     xs = as_points(desired, 2, "desired points")
     base_timing = timing if isinstance(timing, str) else "min_acceleration"
     plain = plan_image_path(initial, xs, camera, on_plane=on_plane, motion=motion, timing=base_timing, **plan_kwargs)
     rigid = RigidImagePath.from_plan(plain, xs, timing=timing, duration=constraints.duration)
     # Steps 2-3, the one implementation over rows (vs_env.planning.limits_batch) at B = 1.
     rows, b_rows, a_rows = limit_rows(RigidRows.of_paths([rigid]), ConstraintRows.of(constraints, 1), [d_star_hat])
-    rigid, before, after = rows.path(0, camera), b_rows.check(0), a_rows.check(0)
+    rigid, before, after = RigidImagePath.of_row(rows, 0, camera), b_rows.check(0), a_rows.check(0)
     rigid.check_before, rigid.check_after, rigid.feasible = before, after, after.ok
     return rigid

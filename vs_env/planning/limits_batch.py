@@ -30,10 +30,23 @@ import numpy as np
 from vs_env.cameras import PinholeCamera, homogeneous
 from vs_env.geometry.se3 import log_so3, project_to_so3
 from vs_env.planning.collineation import basis_coefficients
+from vs_env.planning.rigid_model import (
+    CHECK_INSTANTS,
+    REBUILD_TOL,
+    PlanCheck,
+    PlanConstraints,
+    _StartSpeedTiming,
+    image_margin_px,
+    rigid_offsets,
+    rigid_path_pixels,
+    rigid_path_points,
+    rigid_rotations,
+    rigid_twists,
+)
 from vs_env.planning.timing import check_instants, timing_law
 
 __all__ = ["RigidRows", "ConstraintRows", "RowChecks", "RigidPlans", "rigid_plans_batch", "plan_within_limits_batch",
-           "rebuild_rows", "rebuild_misses", "limit_rows", "required_margins", "law_code",
+           "rebuild_rows", "rebuild_misses", "limit_rows", "required_margins", "law_code", "law_of",
            "ENERGY", "ACCELERATION", "START_SPEED", "OTHER"]
 
 #: Timing laws of a row: q = t, the minimum-acceleration cubic, the start-speed cubic (``v0``), any other callable.
@@ -44,8 +57,6 @@ REBUILD_INSTANTS = 21
 
 def law_code(timing):
     """``(code, v0)`` of a timing law: a name of ``TIMING_LAWS``, a start-speed law or another callable."""
-    from vs_env.planning.constraints import _StartSpeedTiming
-
     if isinstance(timing, str):
         timing_law(timing)  # ValueError naming the law
         return (ENERGY, 0.0) if timing == "min_energy" else (ACCELERATION, 0.0)
@@ -56,9 +67,8 @@ def law_code(timing):
     raise ValueError(f"timing must be a law name or a callable t -> (q, dq/dt), got {timing!r}")
 
 
-def _law_of(code, v0, law):
-    from vs_env.planning.constraints import _StartSpeedTiming
-
+def law_of(code, v0, law=None):
+    """The timing law of a row: a name, a start-speed law or the row's own callable (``law``)."""
     return {ENERGY: "min_energy", ACCELERATION: "min_acceleration"}.get(int(code)) or (
         _StartSpeedTiming(float(v0)) if code == START_SPEED else law)
 
@@ -111,21 +121,10 @@ class RigidRows:
                    [p.retreat for p in paths], [p.duration for p in paths],
                    laws=[p.timing if c == OTHER else None for p, (c, _) in zip(paths, codes)])
 
-    def path(self, b: int, camera=None):
-        """Row b as a :class:`~vs_env.planning.constraints.RigidImagePath` (on ``camera``, default: K-hat and size)."""
-        from vs_env.planning.constraints import RigidImagePath
-
-        cam = camera if camera is not None else PinholeCamera(self.K[b], int(self.size[b, 0]), int(self.size[b, 1]))
-        return RigidImagePath(cam, self.R0[b], self.t0[b], self.X_star[b], r0=self.r0[b],
-                              timing=_law_of(self.law[b], self.v0[b], self.laws[b]),
-                              retreat=float(self.retreat[b]), duration=float(self.duration[b]))
-
     # -- evaluation ---------------------------------------------------------------------------------
 
     def timing(self, t):
         """``(q, dq/dt)`` (B, T) of every row's law at instants t (T,) shared or (B, T) per row."""
-        from vs_env.planning.constraints import _StartSpeedTiming
-
         B = len(self)
         t = np.asarray(t, float)
         tt = check_instants(t.reshape(-1))[0].reshape(t.shape) if t.ndim == 2 else check_instants(t)[0][None]
@@ -150,8 +149,6 @@ class RigidRows:
         Shapes (B, T), (B, T), (B, T, 3, 3), (B, T, 3) x 2, (B, T, N, 3) x 2, (B, T, 3):
         :func:`~vs_env.planning.constraints.rigid_path_points` on the B*T (row, instant) pairs.
         """
-        from vs_env.planning.constraints import rigid_path_points
-
         q, dq = self.timing(t)
         B, T = q.shape
         rep = lambda a: np.repeat(a, T, axis=0)  # noqa: E731
@@ -162,8 +159,6 @@ class RigidRows:
 
     def pixels(self, t, retreat=None):
         """Planned pixels and their velocities per unit of normalised time, (B, T, N, 2) each."""
-        from vs_env.planning.constraints import rigid_path_pixels
-
         *_, X, dX, _ = self.evaluate(t, retreat)
         B, T = X.shape[:2]
         x, v = rigid_path_pixels(X.reshape((B * T,) + X.shape[2:]), dX.reshape((B * T,) + X.shape[2:]),
@@ -178,8 +173,6 @@ class RigidRows:
 
         Shapes (B, T), (B, T), (B*T, 3), (B, T, N, 3).
         """
-        from vs_env.planning.constraints import rigid_rotations
-
         q, dq = self.timing(t)
         B, T = q.shape
         R, Rr = rigid_rotations(self._flat(self.R0, T), self._flat(self.r0, T), q.reshape(-1))
@@ -200,8 +193,6 @@ class RigidRows:
         ``retreat`` (B,)); ``rotated`` (:meth:`rotated` of these rows at t) spares the rotations
         when only the retreat changes.
         """
-        from vs_env.planning.constraints import image_margin_px, rigid_offsets
-
         q, _, _, KRX = self.rotated(t) if rotated is None else rotated
         B, T = q.shape
         delta = self.retreat if retreat is None else np.broadcast_to(np.asarray(retreat, float), (B,))
@@ -217,8 +208,6 @@ class RigidRows:
 
         ``rotated``: :meth:`rotated` of these rows at t, if already made.
         """
-        from vs_env.planning.constraints import rigid_offsets, rigid_twists
-
         q, dq, Rr, _ = self.rotated(t) if rotated is None else rotated
         B, T = q.shape
         b, db = rigid_offsets(self._flat(self.t0, T), self._flat(self.retreat, T), q.reshape(-1))
@@ -243,8 +232,6 @@ class ConstraintRows:
     @classmethod
     def of(cls, constraints, B: int) -> "ConstraintRows":
         """From one PlanConstraints (every row) or a sequence of B of them."""
-        from vs_env.planning.constraints import PlanConstraints
-
         cs = [constraints] * B if isinstance(constraints, PlanConstraints) else list(constraints)
         if len(cs) != B or not all(isinstance(c, PlanConstraints) for c in cs):
             raise ValueError(f"constraints must be a PlanConstraints or a sequence of {B} of them")
@@ -274,8 +261,6 @@ class RowChecks:
 
     def check(self, b: int):
         """Row b as a PlanCheck."""
-        from vs_env.planning.constraints import PlanCheck
-
         return PlanCheck(float(self.margin_px[b]), float(self.peak_v[b]), float(self.peak_w[b]),
                          float(self.duration[b]), bool(self.in_image[b]), bool(self.speed_ok[b]))
 
@@ -305,8 +290,6 @@ def _peaks(rows: RigidRows, t, d_star, rotated=None):
 
 def check_rows(rows: RigidRows, c: ConstraintRows, d_star_hat, duration=None) -> RowChecks:
     """Check B rigid paths against their constraints at ``duration`` (B,) (default: the rows')."""
-    from vs_env.planning.constraints import CHECK_INSTANTS
-
     t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
     rotated = rows.rotated(t)
     m = rows.margins(t, rotated=rotated)
@@ -332,8 +315,6 @@ def limit_rows(rows: RigidRows, c: ConstraintRows, d_star_hat):
     the time-scaled durations, ``before`` checks the plain paths at the nominal durations and
     ``after`` the returned ones (:class:`RowChecks`).
     """
-    from vs_env.planning.constraints import CHECK_INSTANTS
-
     d_star = np.asarray(d_star_hat, float)
     t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
     rows = rows.replace(duration=c.duration.copy(), retreat=rows.retreat.copy())
@@ -394,8 +375,6 @@ def rebuild_rows(K, size, R0, Rh, t0, rho_star, desired, timing, duration) -> Ri
 
 def rebuild_misses(rows: RigidRows, planned) -> np.ndarray:
     """(B,) True where the rebuilt rows miss the plan's pixels ``planned`` (B, REBUILD_INSTANTS, N, 2)."""
-    from vs_env.planning.constraints import REBUILD_TOL
-
     miss = np.abs(rows.pixels(np.linspace(0.0, 1.0, REBUILD_INSTANTS))[0] - planned).max(axis=(1, 2, 3))
     return ~(miss <= REBUILD_TOL * rows.size.max(axis=1)), miss
 
@@ -484,8 +463,6 @@ def plan_within_limits_batch(initial, desired, camera, on_plane=None, motion: st
     ``before``/``after`` :class:`RowChecks` of all B rows (NaN where not ok); ``after.ok`` is
     each row's ``feasible``.
     """
-    from vs_env.planning.constraints import PlanConstraints
-
     B = np.shape(desired)[0]
     c = ConstraintRows.of(PlanConstraints() if constraints is None else constraints, B)
     d_star = np.broadcast_to(np.asarray(d_star_hat, float), (B,)).copy()
