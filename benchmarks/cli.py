@@ -188,7 +188,8 @@ def _bench_suite(a, suite, out, specs, params) -> None:
         from benchmarks.report.summary import representative_episodes
 
         t1 = time.perf_counter()
-        trajs = record_trajectories(specs, representative_episodes(rows), suite, n_eps, a.seed, env_id)
+        workers = 1 if a.backend == "serial" else (a.workers or os.cpu_count() or 1)
+        trajs = record_trajectories(specs, representative_episodes(rows), suite, n_eps, a.seed, env_id, workers)
         paths = write_figures(out, rows, doc["controllers"], trajs, f"suite {suite.key} on {env_id}")
         written += [os.path.basename(p) for p in paths]
         wall_fig = time.perf_counter() - t1

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import pytest
 
 from benchmarks.cli import bench_main
@@ -59,3 +60,20 @@ def test_a_folder_without_timing_is_an_error(tmp_path, capsys):
     assert "cannot read" in capsys.readouterr().err
     with pytest.raises(ValueError, match="main_job.json"):
         main_job_tables(str(tmp_path))
+
+
+def test_figure_trajectories_from_worker_processes_equal_the_serial_ones():
+    """The figures' re-runs on two spawn workers give the serial re-runs' trajectories, bit for bit, in the agents' order."""
+    from benchmarks.run.agents import resolve_controllers
+    from benchmarks.run.runner import record_trajectories
+
+    specs = resolve_controllers(["ibvs", "pbvs", "planned-ibvs"])
+    picks = {"ibvs": [0, 1], "pbvs": [1], "planned-ibvs": [0]}
+    serial = record_trajectories(specs, picks, TINY, 2, 0)
+    pooled = record_trajectories(specs, picks, TINY, 2, 0, workers=2)
+    assert list(pooled) == list(serial) == ["ibvs", "pbvs", "planned-ibvs"]
+    for name, by_index in serial.items():
+        assert sorted(pooled[name]) == sorted(by_index) == picks[name]
+        for i, traj in by_index.items():
+            for key, value in traj.items():
+                assert np.array_equal(np.asarray(pooled[name][i][key]), np.asarray(value)), (name, i, key)

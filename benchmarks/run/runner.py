@@ -290,18 +290,35 @@ def _dispatch(tasks, backend, n_workers, ray_address, consume):
 
 
 def record_trajectories(specs: list[ControllerSpec], picks: dict, suite: Suite, n_episodes: int, seed: int = 0,
-                        env_id: str | None = None) -> dict:
+                        env_id: str | None = None, workers: int = 1) -> dict:
     """Re-run the picked episodes ``{controller: [episode index]}`` keeping their trajectories.
 
     Returns ``{controller: {index: trajectory}}``. An episode is fixed by its seed,
-    so the re-run is the episode whose row is in episodes.csv.
+    so the re-run is the episode whose row is in episodes.csv. With ``workers`` > 1 the
+    agents' re-runs go to that many spawn worker processes (the process backend's pool).
     """
     eps = suite.episodes(n_episodes, seed)
-    out: dict = {}
+    tasks = []
     for spec in specs:
         idx = sorted(set(picks.get(spec.name, ())))
-        if not idx:
-            continue
-        res = run_task(spec, [eps[i] for i in idx], env_id or suite.env_id, suite.env_kwargs, keep=True)
-        out[spec.name] = {i: traj for i, (_, traj) in zip(idx, res) if traj is not None}
-    return out
+        if idx:
+            tasks.append((spec, idx, [eps[i] for i in idx], env_id or suite.env_id, suite.env_kwargs))
+    out: dict = {}
+
+    def keep(result):
+        name, idx, res = result
+        out[name] = {i: traj for i, (_, traj) in zip(idx, res) if traj is not None}
+
+    if workers > 1 and len(tasks) > 1:
+        from benchmarks.run.workers import run_process_pool
+
+        run_process_pool(_record_task, tasks, workers, keep)
+    else:
+        for task in tasks:
+            keep(_record_task(task))
+    return {spec.name: out[spec.name] for spec in specs if spec.name in out}  # the agents' order
+
+
+def _record_task(task):
+    spec, idx, episodes, env_id, env_kwargs = task
+    return spec.name, idx, run_task(spec, episodes, env_id, env_kwargs, keep=True)
