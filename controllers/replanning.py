@@ -243,11 +243,10 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         if pinhole.any():
             rows = RigidRows(*(np.zeros((b,) + sh) for sh in ((3, 3), (2,), (3, 3), (3,), (3,), s_start.shape[1:2] + (3,))),
                              np.zeros(b, int), np.zeros(b), np.zeros(b), T.copy())
-            for key in {None if c.on_plane is None else tuple(np.asarray(c.on_plane, bool)) for c in ctxs}:
-                m = np.flatnonzero(pinhole & np.array([(None if c.on_plane is None else tuple(np.asarray(c.on_plane, bool)))
-                                                       == key for c in ctxs]))
-                if not len(m):
-                    continue
+            # One batched call per target layout (its on-plane mask); a suite has one.
+            keys = [None if c.on_plane is None else tuple(np.asarray(c.on_plane, bool)) for c in ctxs]
+            for key in dict.fromkeys(k for k, p in zip(keys, pinhole) if p):
+                m = np.flatnonzero(pinhole & np.array([k == key for k in keys]))
                 on_plane = None if key is None else np.array(key)
                 cams = [ctxs[j].camera for j in m]
                 if self.keep_in_image or speed:
@@ -299,10 +298,17 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         if self.timing == "min_acceleration" or velocity is None:
             return np.full(b, START_SPEED), np.zeros(b)
         P0 = geometry.pixels(np.array([0.0]))[1][:, 0]  # px per unit of q (q = t here)
+        return np.full(b, START_SPEED), self._start_speed_v0(P0, velocity, T)
+
+    def _start_speed_v0(self, P0, velocity, T):
+        """``v0 = clip(T <P0, ds/dt> / |P0|^2, 0, 3)`` per row ([0, 1.5] with ``limit_speed``; 0 where P0 = 0), (b,).
+
+        P0 (b, N, 2) is the new plan's pixel velocity per unit of q at its start, ``velocity`` the
+        reference velocity to continue (px/s), T (b,) the plan durations (module docstring).
+        """
         den = np.sum(P0 * P0, axis=(1, 2))
         k = np.sum(P0 * velocity, axis=(1, 2)) / np.where(den > 0, den, 1.0)  # dq/ds (1/s)
-        v0 = np.where(den > 0, np.clip(k * T, 0.0, 1.5 if self.limit_speed else 3.0), 0.0)
-        return np.full(b, START_SPEED), v0
+        return np.where(den > 0, np.clip(k * T, 0.0, 1.5 if self.limit_speed else 3.0), 0.0)
 
     def _retimed_plan(self, ctx, s_start, s_desired, t, T, velocity):
         """One re-timed plan (:class:`~vs_env.planning.constraints.RetimedPath`): a unified camera, or no rigid rebuild."""
@@ -317,12 +323,7 @@ class ReplanningPlannedIBVS(PlannedIBVS):
         if self.timing == "min_acceleration" or velocity is None:
             return start_speed_timing(0.0)
         P0 = np.asarray(geometry.point_velocities(0.0), float)  # px per unit of q (q = t here)
-        den = float(np.sum(P0 * P0))
-        if not den > 0:
-            return start_speed_timing(0.0)
-        k = float(np.sum(P0 * velocity)) / den  # dq/ds (1/s)
-        v0 = np.clip(k * T, 0.0, 1.5 if self.limit_speed else 3.0)
-        return start_speed_timing(float(v0))
+        return start_speed_timing(float(self._start_speed_v0(P0[None], np.asarray(velocity, float)[None], np.array([T]))[0]))
 
     # -- the law ----------------------------------------------------------------------------------
 
@@ -331,8 +332,8 @@ class ReplanningPlannedIBVS(PlannedIBVS):
     def twists(self, stack, obs: dict) -> np.ndarray:
         """The tracking law of :class:`PlannedIBVS` on the whole batch, each row on its agent's own reference.
 
-        The references and the re-plan decisions are stacked (:meth:`references`); only the plans
-        themselves are made sub-env by sub-env, at the steps where one is due.
+        The references, the re-plan decisions and the plans due at this step are stacked
+        (:meth:`references`, :meth:`plan_rows`).
         """
         self.replan_state(stack, obs)
         rows = np.arange(len(stack))
@@ -455,8 +456,8 @@ class ReplanState:
         self.t_last[rows] = t
         self.armed[rows] = self.border_armed[rows] = True
         self.replans[rows] = self.failed[rows] = self.res_n[rows] = 0
-        for i in rows:
-            self.width[i], self.height[i] = stack.contexts[i].camera.width, stack.contexts[i].camera.height
+        cams = [stack.contexts[i].camera for i in rows]
+        self.width[rows], self.height[rows] = [c.width for c in cams], [c.height for c in cams]
 
     def replaced(self, rows, disarm, border) -> None:
         """Re-plans of sub-envs ``rows``: the error trigger (and the border trigger) that made each is disarmed."""
