@@ -30,19 +30,9 @@ import numpy as np
 from vs_env.cameras import PinholeCamera, homogeneous
 from vs_env.geometry.se3 import log_so3, project_to_so3
 from vs_env.planning.collineation import basis_coefficients
-from vs_env.planning.rigid_model import (
-    CHECK_INSTANTS,
-    REBUILD_TOL,
-    PlanCheck,
-    PlanConstraints,
-    _StartSpeedTiming,
-    image_margin_px,
-    rigid_offsets,
-    rigid_path_pixels,
-    rigid_path_points,
-    rigid_rotations,
-    rigid_twists,
-)
+from vs_env.planning.rigid_model import (CHECK_INSTANTS, REBUILD_TOL, PlanCheck, PlanConstraints, _StartSpeedTiming,
+                                         image_margin_px, rigid_offsets, rigid_path_pixels, rigid_path_points,
+                                         rigid_rotations, rigid_twists)
 from vs_env.planning.timing import check_instants, timing_law
 
 __all__ = ["RigidRows", "ConstraintRows", "RowChecks", "RigidPlans", "rigid_plans_batch", "plan_within_limits_batch",
