@@ -6,7 +6,7 @@ implementation, over rows:
 
 1. :func:`rigid_plans_batch`: the plans (:func:`~vs_env.planning.plan_image_paths_batch`,
    which hands the rows it cannot decide to ``plan_image_path``) and their rebuild as rigid
-   paths (:func:`rebuild_rows`, ``X*_i = rho*_i K-hat^-1 [x*_i; 1]``, ``[r0] = 2 log(R0^T R(1/2))``,
+   paths (:func:`rebuild_rows`, ``X*_i = rho*_i K-hat^-1 [x*_i; 1]``, ``r0 = 2 log(R0^T R(1/2))``,
    checked against the plan's pixels to ``REBUILD_TOL`` of the image size);
 2. :func:`limit_rows`: the check on the dense grid, the retreat search (one pass per value
    of the grid ``delta``, over the rows still searching: the smallest delta that keeps
@@ -299,7 +299,7 @@ def _retreat_grids(c: ConstraintRows):
 
 
 def limit_rows(rows: RigidRows, c: ConstraintRows, d_star_hat):
-    """Steps 2-3 of ``plan_within_limits`` on B rigid paths: ``(rows, before, after)`` (module docstring).
+    """Step 2 of the module docstring on B rigid paths (check, retreat, time-scaling): ``(rows, before, after)``.
 
     ``rows`` carry the nominal durations ``c.duration``; the result has the chosen retreats and
     the time-scaled durations, ``before`` checks the plain paths at the nominal durations and
@@ -350,7 +350,7 @@ def limit_rows(rows: RigidRows, c: ConstraintRows, d_star_hat):
 def rebuild_rows(K, size, R0, Rh, t0, rho_star, desired, timing, duration) -> RigidRows:
     """Rigid rows of B plans from their pose at q = 0 (``R0``, ``t0``), their rotation at q = 1/2 and ``rho*`` (B, N).
 
-    Half the rotation is below 90°, so ``[r0] = 2 log(R0^T R(1/2))`` is unambiguous even when
+    Half the rotation is below 90°, so ``r0 = 2 log(R0^T R(1/2))`` is unambiguous even when
     R0 is near 180°; ``X*_i = rho*_i K-hat^-1 [x*_i; 1]``.
     """
     K = np.asarray(K, float)
