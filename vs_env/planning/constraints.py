@@ -68,14 +68,37 @@ the planning layer, which sits below ``sim``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from vs_env._checks import as_points
-from vs_env.cameras import Camera, PinholeCamera, homogeneous
-from vs_env.geometry.se3 import exp_so3, log_so3
+from vs_env.cameras import Camera, PinholeCamera
+from vs_env.geometry.se3 import log_so3
+from vs_env.planning.limits_batch import (
+    REBUILD_INSTANTS,
+    ConstraintRows,
+    RigidRows,
+    check_rows,
+    law_of,
+    limit_rows,
+    rebuild_misses,
+    rebuild_rows,
+    required_margins,
+)
 from vs_env.planning.planner import plan_image_path
+from vs_env.planning.rigid_model import (  # noqa: F401 - the rigid model's primitives, re-exported
+    CHECK_INSTANTS,
+    REBUILD_TOL,
+    PlanCheck,
+    PlanConstraints,
+    _StartSpeedTiming,
+    image_margin_px,
+    rigid_offsets,
+    rigid_path_pixels,
+    rigid_path_points,
+    rigid_rotations,
+    rigid_twists,
+    start_speed_timing,
+)
 from vs_env.planning.timing import check_instants, timing_law
 
 __all__ = [
@@ -84,7 +107,10 @@ __all__ = [
     "RigidImagePath",
     "RetimedPath",
     "rigid_path_points",
+    "rigid_rotations",
+    "rigid_offsets",
     "rigid_path_pixels",
+    "rigid_twists",
     "plan_within_limits",
     "check_plan",
     "start_speed_timing",
@@ -92,179 +118,28 @@ __all__ = [
     "required_margin_px",
 ]
 
-#: Instants of the dense grid on which margins and speed peaks are measured.
-CHECK_INSTANTS = 2001
-#: A rebuilt rigid path must reproduce the plan's pixels to this fraction of the image size.
-REBUILD_TOL = 1e-7
-
-
-# -- timing ----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _StartSpeedTiming:
-    v0: float
-
-    def __call__(self, t):
-        t = np.asarray(t, float)
-        v0 = self.v0
-        q = v0 * t + (3.0 - 2.0 * v0) * t**2 + (v0 - 2.0) * t**3
-        dq = (1.0 - t) * (v0 + (6.0 - 3.0 * v0) * t)
-        return q, dq
-
-
-def start_speed_timing(v0: float):
-    """The cubic timing law that starts at ``q'(0) = v0`` and stops at t = 1 (module docstring).
-
-    ``v0`` is per unit of normalised time, in [0, 3] (beyond 3 the law would
-    overshoot q = 1 and come back). Returns ``t -> (q, dq/dt)``, like
-    :func:`~vs_env.planning.timing.timing_law`.
-    """
-    try:
-        v0 = float(v0)
-    except (TypeError, ValueError):
-        raise ValueError(f"v0 (the start speed dq/dt) must be a number, got {v0!r}") from None
-    if not (np.isfinite(v0) and 0.0 <= v0 <= 3.0):
-        raise ValueError(f"the start speed v0 = dq/dt(0) must lie in [0, 3] for a monotone law, got {v0}")
-    return _StartSpeedTiming(v0)
-
-
 def _as_timing(timing):
     if callable(timing):
         return timing
     return timing_law(timing)
 
 
-# -- constraints and checks ---------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PlanConstraints:
-    """Limits a plan must respect (None switches a check off).
-
-    Attributes
-    ----------
-    image_margin_px : every planned point keeps this distance (px) from the image border; default 20.
-    v_max, w_max : per-component limits of the camera twist (m/s, rad/s); default None (unchecked).
-    duration : the nominal duration T (s); time-scaling only ever lengthens it. Default 4.
-    max_retreat : largest retreat delta tried, in units of d* (default 2).
-    retreat_steps : number of retreat values on the grid [0, max_retreat] (default 41).
-    """
-
-    image_margin_px: float | None = 20.0
-    v_max: float | None = None
-    w_max: float | None = None
-    duration: float = 4.0
-    max_retreat: float = 2.0
-    retreat_steps: int = 41
-
-    def __post_init__(self):
-        def number(name, allow_zero, allow_none, what):
-            v = getattr(self, name)
-            if v is None and allow_none:
-                return
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                x = np.nan
-            if not (np.isfinite(x) and (x > 0 or (allow_zero and x == 0))):
-                raise ValueError(f"{name} must be {what}, got {v!r}")
-
-        number("image_margin_px", True, True, "a finite number of pixels >= 0, or None")
-        number("v_max", False, True, "a positive finite speed (m/s), or None")
-        number("w_max", False, True, "a positive finite angular speed (rad/s), or None")
-        number("duration", False, False, "a positive number of seconds")
-        number("max_retreat", True, False, "a finite number >= 0 (units of d*)")
-        if not isinstance(self.retreat_steps, (int, np.integer)) or self.retreat_steps < 1:
-            raise ValueError(f"retreat_steps must be an integer >= 1, got {self.retreat_steps!r}")
-
-
-@dataclass(frozen=True)
-class PlanCheck:
-    """What a plan does against the constraints, at a given duration.
-
-    ``margin_px`` is the smallest distance of a planned point to the image
-    border (negative outside); ``peak_v``/``peak_w`` the largest twist
-    components (m/s, rad/s) at ``duration``.
-    """
-
-    margin_px: float
-    peak_v: float
-    peak_w: float
-    duration: float
-    in_image: bool
-    speed_ok: bool
-
-    @property
-    def ok(self) -> bool:
-        return self.in_image and self.speed_ok
-
-
-def image_margin_px(points, camera: Camera) -> np.ndarray:
-    """Signed distance (px) of pixels (..., 2) to the border of ``camera``'s image (negative outside).
-
-    The image spans ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` (pixel centres at integers).
-    """
-    p = np.asarray(points, float)
-    u, v = p[..., 0], p[..., 1]
-    return np.minimum.reduce([u + 0.5, camera.width - 0.5 - u, v + 0.5, camera.height - 0.5 - v])
-
-
 def required_margin_px(path, margin_px: float) -> float:
     """The margin a plan can be held to: ``min(margin_px, margin at t = 0, margin at t = 1)``.
 
-    The ends are fixed (the measured and the desired image): a plan that starts
-    (or must end) nearer the border than the margin is asked never to come
-    nearer than its ends, less a hundredth of a pixel for the rounding of the ends.
+    :func:`~vs_env.planning.limits_batch.required_margins` of the plan's ends.
     """
     ends = float(image_margin_px(path.points(np.array([0.0, 1.0])), path.camera).min())
-    return min(float(margin_px), ends - 1e-2)
+    return float(required_margins(float(margin_px), ends))
 
 
 def check_plan(path, constraints: PlanConstraints, d_star_hat: float, duration: float | None = None) -> PlanCheck:
-    """Check a :class:`RigidImagePath` against ``constraints`` at ``duration`` (default: the path's)."""
-    T = float(path.duration if duration is None else duration)
-    t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-    margin = float(image_margin_px(path.points(t), path.camera).min())
-    v, w = path.twists(t, d_star_hat)  # per unit of normalised time
-    peak_v = float(np.abs(v).max()) / T
-    peak_w = float(np.abs(w).max()) / T
-    c = constraints
-    in_image = c.image_margin_px is None or margin >= required_margin_px(path, c.image_margin_px)
-    # Relative slack of a few ulps: a time-scaled plan meets its limit with equality.
-    speed_ok = (c.v_max is None or peak_v <= c.v_max * (1 + 1e-12)) and (c.w_max is None or peak_w <= c.w_max * (1 + 1e-12))
-    return PlanCheck(margin, peak_v, peak_w, T, bool(in_image), bool(speed_ok))
+    """Check a :class:`RigidImagePath` against ``constraints`` at ``duration`` (default: the path's).
 
-
-# -- paths ------------------------------------------------------------------------------
-
-
-def rigid_path_points(R0, r0, t0, X_star, retreat, q, dq):
-    """The rigid model at L instants q (L,) (module docstring): ``(R, b, db/dq, X, dX/dt, R r0)``.
-
-    One path at L instants (R0 (3, 3), r0, t0 (3,), X_star (N, 3), a float retreat), or L
-    paths at one instant each (R0 (L, 3, 3), r0, t0 (L, 3), X_star (L, N, 3), retreat (L,)):
-    ``R = R0 exp(q [r0])``, ``b = (1 - q) t0 + delta 4 q (1 - q) e3``, ``X = R X* + b`` (L, N, 3)
-    and ``dX/dt = q' ((R r0) x (R X*) + db/dq)``, q' = dq (per unit of normalised time).
+    :func:`~vs_env.planning.limits_batch.check_rows` at B = 1.
     """
-    retreat = np.asarray(retreat, float)
-    R = R0 @ exp_so3(q[:, None] * r0)
-    e3 = np.array([0.0, 0.0, 1.0])
-    b = (1.0 - q)[:, None] * t0 + (retreat * 4.0 * q * (1.0 - q))[:, None] * e3
-    db = -t0 + (retreat * 4.0 * (1.0 - 2.0 * q))[:, None] * e3
-    X = np.matmul(R, np.swapaxes(X_star, -1, -2)).transpose(0, 2, 1) + b[:, None, :]  # (L, N, 3)
-    Rr = R @ r0 if np.ndim(r0) == 1 else np.matmul(R, r0[:, :, None])[..., 0]  # (L, 3)
-    # dX/dq = R [r0] X* + db/dq = (R r0) x (R X*) + db/dq
-    dX = np.cross(Rr[:, None, :], X - b[:, None, :]) + db[:, None, :]
-    return R, b, db, X, dX * dq[:, None, None], Rr
-
-
-def rigid_path_pixels(X, dX, K):
-    """K-hat pixels of points X (L, N, 3) and their velocities from dX: ``x = (K X)_12 / (K X)_3``; K (3, 3) or (L, 3, 3)."""
-    KT = np.swapaxes(K, -1, -2)
-    h, dh = X @ KT, dX @ KT
-    x = h[..., :2] / h[..., 2:3]
-    return x, (dh[..., :2] - x * dh[..., 2:3]) / h[..., 2:3]
+    T = float(path.duration if duration is None else duration)
+    return check_rows(RigidRows.of_paths([path]), ConstraintRows.of(constraints, 1), [float(d_star_hat)], [T]).check(0)
 
 
 class RigidImagePath:
@@ -308,6 +183,13 @@ class RigidImagePath:
         """``(q(t), dq/dt)`` of the path's timing law, arrays like t."""
         t, _ = check_instants(t)
         return self._law(t)
+
+    @classmethod
+    def of_row(cls, rows: RigidRows, b: int, camera=None) -> "RigidImagePath":
+        """Row b of :class:`~vs_env.planning.limits_batch.RigidRows` (on ``camera``, default: its K-hat and image size)."""
+        cam = camera if camera is not None else PinholeCamera(rows.K[b], int(rows.size[b, 0]), int(rows.size[b, 1]))
+        return cls(cam, rows.R0[b], rows.t0[b], rows.X_star[b], r0=rows.r0[b], timing=law_of(rows.law[b], rows.v0[b], rows.laws[b]),
+                   retreat=float(rows.retreat[b]), duration=float(rows.duration[b]))
 
     def with_changes(self, **kw) -> "RigidImagePath":
         """A copy with other ``timing``, ``retreat`` or ``duration``."""
@@ -361,8 +243,7 @@ class RigidImagePath:
         divide by the duration for m/s and rad/s.
         """
         scalar, q, dq, R, b, db, X, dX, Rr = self._eval(t)
-        w = -dq[:, None] * Rr
-        v = float(d_star_hat) * dq[:, None] * (np.cross(Rr, b) - db)
+        v, w = rigid_twists(dq[:, None], Rr, b, db, float(d_star_hat))
         return self._out(v, scalar), self._out(w, scalar)
 
     @classmethod
@@ -382,17 +263,14 @@ class RigidImagePath:
             raise ValueError(f"the plan's timing law {path.timing!r} does not pass q = 1/2 at t = 1/2")
         R0, t0 = path.camera_path(0.0)
         Rh, _ = path.camera_path(0.5)
-        # Half the rotation is below 90°, so its log is unambiguous even when R0 is near 180°.
-        r0 = 2.0 * log_so3(R0.T @ Rh)
-        X_star = path.depth_ratios(1.0)[:, None] * (homogeneous(desired) @ camera.K_inv.T)
-        rigid = cls(camera, R0, t0, X_star, timing=path.timing, duration=duration, r0=r0)
-        t = np.linspace(0.0, 1.0, 21)
-        miss = float(np.abs(rigid.points(t) - path.points(t)).max())
-        scale = max(camera.width, camera.height)
-        if not miss <= REBUILD_TOL * scale:
+        rows = rebuild_rows(camera.K[None], [(camera.width, camera.height)], R0[None], Rh[None], t0[None],
+                            path.depth_ratios(1.0)[None], np.asarray(desired, float)[None], path.timing, duration)
+        bad, miss = rebuild_misses(rows, path.points(np.linspace(0.0, 1.0, REBUILD_INSTANTS))[None])
+        if bad[0]:
             raise ValueError(
-                f"the plan is not the image of a rigid motion under its own model (the rebuild misses it by {miss:.3g} px)"
+                f"the plan is not the image of a rigid motion under its own model (the rebuild misses it by {miss[0]:.3g} px)"
             )
+        rigid = RigidImagePath.of_row(rows, 0, camera)
         return rigid if timing is None else rigid.with_changes(timing=timing)
 
 
@@ -493,32 +371,8 @@ def plan_within_limits(
     base_timing = timing if isinstance(timing, str) else "min_acceleration"
     plain = plan_image_path(initial, xs, camera, on_plane=on_plane, motion=motion, timing=base_timing, **plan_kwargs)
     rigid = RigidImagePath.from_plan(plain, xs, timing=timing, duration=constraints.duration)
-    before = check_plan(rigid, constraints, d_star_hat)
-
-    c = constraints
-    if c.image_margin_px is not None and not before.in_image and c.max_retreat > 0:
-        t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-        best, best_margin = rigid, before.margin_px
-        need = required_margin_px(rigid, c.image_margin_px)
-        for delta in np.linspace(0.0, c.max_retreat, int(c.retreat_steps))[1:]:
-            trial = rigid.with_changes(retreat=float(delta))
-            m = float(image_margin_px(trial.points(t), camera).min())
-            if m >= need:
-                best, best_margin = trial, m
-                break
-            if m > best_margin:
-                best, best_margin = trial, m
-        rigid = best
-
-    T = c.duration
-    if c.v_max is not None or c.w_max is not None:
-        t = np.linspace(0.0, 1.0, CHECK_INSTANTS)
-        v, w = rigid.twists(t, d_star_hat)
-        if c.v_max is not None:
-            T = max(T, float(np.abs(v).max()) / c.v_max)
-        if c.w_max is not None:
-            T = max(T, float(np.abs(w).max()) / c.w_max)
-    rigid = rigid.with_changes(duration=T)
-    after = check_plan(rigid, constraints, d_star_hat)
+    # Steps 2-3, the one implementation over rows (vs_env.planning.limits_batch) at B = 1.
+    rows, b_rows, a_rows = limit_rows(RigidRows.of_paths([rigid]), ConstraintRows.of(constraints, 1), [d_star_hat])
+    rigid, before, after = RigidImagePath.of_row(rows, 0, camera), b_rows.check(0), a_rows.check(0)
     rigid.check_before, rigid.check_after, rigid.feasible = before, after, after.ok
     return rigid
