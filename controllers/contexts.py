@@ -57,9 +57,9 @@ class ContextStack:
     """The contexts of B sub-envs as arrays, rebuilt row by row when a sub-env starts an episode.
 
     Attributes (row i is sub-env i): ``K``, ``K_inv`` (B, 3, 3) of the assumed
-    camera; ``pinhole`` (B,) bool, True where the assumed camera is a pinhole
-    one (xi = 0), whose interaction matrices are built stacked; ``d_star_hat``
-    (B,); ``action_scale`` (B, 6); ``dt`` (B,); ``ready`` (B,) bool; ``steps``
+    camera; ``xi`` (B,) its mirror parameter (0 for a pinhole camera);
+    ``pinhole`` (B,) bool, True where the assumed camera is a pinhole one
+    (xi = 0); ``d_star_hat`` (B,); ``action_scale`` (B, 6); ``dt`` (B,); ``ready`` (B,) bool; ``steps``
     (B,) acts since the episode start; ``first_twist`` (B, 6) and
     ``has_first`` (B,) for the smooth start. ``contexts`` is the list itself.
     """
@@ -70,6 +70,7 @@ class ContextStack:
         self.K = np.zeros((n, 3, 3))
         self.K_inv = np.zeros((n, 3, 3))
         self.pinhole = np.zeros(n, bool)
+        self.xi = np.zeros(n)
         self.d_star_hat = np.ones(n)
         self.action_scale = np.ones((n, 6))
         self.dt = np.zeros(n)
@@ -106,7 +107,8 @@ class ContextStack:
         self.ready[i] = ctx.ready
         if ctx.camera is not None:
             self.K[i], self.K_inv[i] = ctx.camera.K, ctx.camera.K_inv
-            self.pinhole[i] = getattr(ctx.camera, "xi", 0.0) == 0.0
+            self.xi[i] = getattr(ctx.camera, "xi", 0.0)
+            self.pinhole[i] = self.xi[i] == 0.0
         if ctx.d_star_hat is not None:
             self.d_star_hat[i] = ctx.d_star_hat
         if ctx.action_scale is not None:

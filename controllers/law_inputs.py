@@ -10,8 +10,9 @@ env is B = 1), so a law runs as a few stacked numpy calls whatever B is.
   group when every point is visible, the usual case);
 * :func:`interaction_matrices`: the assumed cameras' pixel interaction
   matrices ``L_px = K_2x2 L(K^-1 x, Z)`` (docs/math.md §Interaction matrix and
-  control), stacked over the pinhole sub-envs; a unified (catadioptric)
-  assumed camera is asked sub-env by sub-env, its own ``interaction_matrix``;
+  control), stacked over the pinhole sub-envs, and the unified (catadioptric)
+  assumed cameras' :func:`~vs_env.cameras.unified.unified_interaction_matrices`,
+  stacked over theirs with a per-row K-hat and xi;
 * :func:`pinv`: ``np.linalg.pinv`` over the stack, small singular values dropped.
 
 Row by row the results are bit-identical to the camera's own
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vs_env.cameras.unified import unified_interaction_matrices
 from vs_env.geometry.distortion import ideal_pixel_velocities, ideal_pixels
 
 from controllers.contexts import ContextStack
@@ -184,14 +186,10 @@ def interaction_matrices(stack: ContextStack, rows, uv: np.ndarray, Z=None, dist
     at = np.flatnonzero(pinhole)
     if len(at):
         L[at] = _pinhole(K[at], K_inv[at], uv[at], Z[at])
-    contexts = stack.contexts
-    idx = np.arange(len(contexts))[rows]
-    for j in np.flatnonzero(~pinhole):  # unified cameras: their own model, one sub-env at a time
-        cam = contexts[idx[j]].camera
-        if distance is not None:
-            L[j] = cam.interaction_matrix(uv[j], distance=distance[j])
-        else:
-            L[j] = cam.interaction_matrix(uv[j], Z[j])
+    at = np.flatnonzero(~pinhole)  # unified cameras: their own model, stacked with a per-row K and xi
+    far = distance is not None  # a distance fixes a point that a depth cannot (Z <= 0)
+    L[at] = unified_interaction_matrices(K[at], K_inv[at], stack.xi[rows][at], uv[at], None if far else Z[at],
+                                         distance[at] if far else None)
     return L
 
 

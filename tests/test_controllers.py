@@ -220,7 +220,7 @@ def test_a_large_batch_acts_as_each_sub_env_alone_bit_for_bit(name):
 
 @pytest.mark.parametrize("name", ["ibvs", "ibvs-mean", "planned-ibvs"])
 def test_a_batch_of_unified_cameras_acts_as_each_sub_env_alone(name):
-    """The catadioptric assumed camera builds its L sub-env by sub-env; the rest is stacked, bit for bit."""
+    """The catadioptric assumed cameras' L are one stacked call (per-row K-hat and xi); row i equals sub-env i alone, bit for bit."""
     obs_list, infos = _env_batch(6, target="square4", env_id="vs_env/OmniEyeInHand-v0", hide=1, seed=11)
     assert all(info["assumed_camera"].xi > 0 for info in infos)
     batch = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}

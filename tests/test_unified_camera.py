@@ -177,6 +177,76 @@ def test_interaction_matrix_with_xi_zero_is_the_pinhole_one():
     np.testing.assert_allclose(uni.interaction_matrix(uv, P[:, 2]), pin.interaction_matrix(uv, P[:, 2]), rtol=0, atol=2**7 * np.finfo(float).eps * np.abs(pin.interaction_matrix(uv, P[:, 2])).max())
 
 
+def _batch_of_cameras(rng, B, n):
+    """B unified cameras, each with its own skewed K and xi in (0, 1], and n visible points each
+    (some behind the camera plane), their pixels, depths and distances."""
+    cams, P = [], []
+    for _ in range(B):
+        xi = float(rng.uniform(0.05, 1.0))
+        Kb = intrinsics(*rng.uniform(250.0, 900.0, 2), *rng.uniform(300.0, 500.0, 2), skew=rng.uniform(-2.0, 2.0))
+        cams.append(UnifiedCamera(Kb, xi))
+        P.append(_visible_points(rng, xi, n, margin=0.1, min_abs_z=0.05))
+    P = np.stack(P)
+    uv = np.stack([c.project(p) for c, p in zip(cams, P)])
+    return cams, P, uv
+
+
+def _stacked(cams):
+    return (np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams]), np.array([c.xi for c in cams]))
+
+
+def test_batched_interaction_matrices_match_finite_differences_row_by_row():
+    """Oracle: central differences of each row's own unified projection as its camera moves (per-row K and xi)."""
+    from vs_env.cameras.unified import unified_interaction_matrices
+
+    rng = np.random.default_rng(21)
+    cams, P, uv = _batch_of_cameras(rng, 12, 6)
+    K_, K_inv, xi = _stacked(cams)
+    for L in (unified_interaction_matrices(K_, K_inv, xi, uv, P[..., 2]),
+              unified_interaction_matrices(K_, K_inv, xi, uv, distance=np.linalg.norm(P, axis=-1))):
+        assert L.shape == (12, 12, 6)
+        for b, cam in enumerate(cams):
+            fd = finite_difference_interaction_matrix(cam, P[b])
+            # the oracle's step h = 1e-6: its rounding is eps |uv| / h; its truncation h^2 |d3 uv| is far below
+            np.testing.assert_allclose(L[b], fd, rtol=0, atol=2**8 * np.finfo(float).eps / 1e-6 * np.abs(uv[b]).max(),
+                                       err_msg=f"camera {b}")
+
+
+def test_batched_interaction_matrices_equal_the_single_camera_call_bit_for_bit():
+    """Row b of a batch is the camera's own interaction_matrix (the function at B = 1), whatever B and the row's place."""
+    from vs_env.cameras.unified import unified_interaction_matrices
+
+    rng = np.random.default_rng(22)
+    cams, P, uv = _batch_of_cameras(rng, 33, 5)
+    K_, K_inv, xi = _stacked(cams)
+    dist = np.linalg.norm(P, axis=-1)
+    L_Z = unified_interaction_matrices(K_, K_inv, xi, uv, P[..., 2])
+    L_d = unified_interaction_matrices(K_, K_inv, xi, uv, distance=dist)
+    for b, cam in enumerate(cams):
+        assert np.array_equal(L_Z[b], cam.interaction_matrix(uv[b], P[b, :, 2]))
+        assert np.array_equal(L_d[b], cam.interaction_matrix(uv[b], distance=dist[b]))
+    sub = [7, 3, 30]
+    assert np.array_equal(unified_interaction_matrices(K_[sub], K_inv[sub], xi[sub], uv[sub], P[sub, :, 2]), L_Z[sub])
+
+
+def test_batched_interaction_matrices_name_the_sub_env_and_point_at_fault():
+    from vs_env.cameras.unified import unified_interaction_matrices
+
+    rng = np.random.default_rng(23)
+    cams, P, uv = _batch_of_cameras(rng, 4, 3)
+    K_, K_inv, xi = _stacked(cams)
+    Z = P[..., 2].copy()
+    Z[2, 1] = -Z[2, 1]
+    with pytest.raises(ValueError, match=r"\(sub-env, point\) \[\[2, 1\]\]: the sign of Z"):
+        unified_interaction_matrices(K_, K_inv, xi, uv, Z)
+    with pytest.raises(ValueError, match="zero"):
+        unified_interaction_matrices(K_, K_inv, xi, uv, np.zeros_like(Z))
+    with pytest.raises(ValueError, match="positive"):
+        unified_interaction_matrices(K_, K_inv, xi, uv, distance=-np.ones_like(Z))
+    with pytest.raises(ValueError, match="exactly one"):
+        unified_interaction_matrices(K_, K_inv, xi, uv)
+
+
 def test_interaction_matrix_bad_depths():
     cam = UnifiedCamera(K, 0.8)
     horizon = cam.project(np.array([[1.0, 0.5, 0.0]]))

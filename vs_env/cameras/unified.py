@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from vs_env._checks import as_points
-from vs_env.cameras.base import Camera, _depths, _finite_image, _stack_rows
-from vs_env.geometry.se3 import skew as _skew
+from vs_env.cameras.base import Camera, _depths, _finite_image
 
-__all__ = ["UnifiedCamera", "FOV_EPS", "EQUATOR_EPS", "DEGENERATE_RTOL"]
+__all__ = ["UnifiedCamera", "unified_interaction_matrices", "FOV_EPS", "EQUATOR_EPS", "DEGENERATE_RTOL"]
 
 
 #: A point is inside the unified model's field of view when ``Z + xi |X| > FOV_EPS |X|``,
@@ -130,25 +129,16 @@ class UnifiedCamera(Camera):
         paper's quadratic has a typo, ``(x + y)^2`` for ``x^2 + y^2``.
         """
         m = self.normalised(uv)
-        r2 = m[:, 0] ** 2 + m[:, 1] ** 2
-        xi = self.xi
-        lam = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * r2)) / (1.0 + r2)
-        return np.stack([lam * m[:, 0], lam * m[:, 1], lam - xi], axis=1)
+        return np.stack(_sphere_point(m[:, 0], m[:, 1], self.xi), axis=1)
 
     def interaction_matrix(self, uv, Z=None, *, distance=None) -> np.ndarray:
         """Pixel interaction matrix of image points, shape (2N, 6), twist ``[v; w]``.
 
-        The point is rebuilt from its pixel and depth as ``X = (Z / z_s) X_s``,
-        with ``X_s = lift(uv)``; or, when ``distance`` (``|X|``) is given, as
-        ``X = distance X_s``. Then, with ``D = Z + xi |X|`` and ``m = (X, Y)/D``
-        (Barreto et al.'s unified-model Jacobian written by the chain rule):
-
-            dm/dX = (1/D) ([I_2 | 0] - m (e_3 + xi X/|X|)^T),
-            dX/dt = -v + [X]x w,
-            L_px  = K_2x2 dm/dX [-I_3 | [X]x].
-
-        For xi = 0 this is the pinhole matrix. Rows ``2i``, ``2i+1`` belong to
-        point i, as for :class:`PinholeCamera`.
+        :func:`unified_interaction_matrices` at B = 1 (the formula and the
+        checks are there): the point is rebuilt from its pixel and either its
+        depth Z (``X = (Z / z_s) X_s``) or its distance ``|X|`` (``X = distance
+        X_s``), with ``X_s = lift(uv)``. For xi = 0 this is the pinhole matrix.
+        Rows ``2i``, ``2i+1`` belong to point i, as for :class:`PinholeCamera`.
 
         Z is the depth coordinate (``Z_hat = d_hat* rho`` from ``path.depth_ratios``).
         Raises ValueError when it cannot fix the point: |Z| < 1e-12 (the point
@@ -157,42 +147,14 @@ class UnifiedCamera(Camera):
         every distance. Catadioptric paths cross that plane; a caller that can
         hit it should pass ``distance`` (``path.distance_ratios`` times d-hat*).
         """
-        Xs = self.lift(uv)
-        n = len(Xs)
+        uv = as_points(uv, 2, "uv")
+        n = len(uv)
         if (Z is None) == (distance is None):
             raise ValueError("give exactly one of Z (depths) and distance (|X|) per point")
-        if distance is not None:
-            dist = _depths(distance, n)
-            if np.any(dist <= 0):
-                raise ValueError("distances |X| must be positive")
-        else:
-            Z = _depths(Z, n)
-            zs = Xs[:, 2]
-            if np.any(np.abs(zs) < EQUATOR_EPS):
-                bad = np.flatnonzero(np.abs(zs) < EQUATOR_EPS).tolist()
-                raise ValueError(
-                    f"points {bad} lie on the camera's Z = 0 plane (|z_s| < {EQUATOR_EPS}): their depth Z "
-                    "does not determine their distance; pass distance=|X| instead"
-                )
-            dist = Z / zs
-            if np.any(dist <= 0):
-                bad = np.flatnonzero(dist <= 0).tolist()
-                raise ValueError(f"points {bad}: the sign of Z disagrees with the pixel's ray (z_s); check the depths")
-        X = dist[:, None] * Xs
-        J = self._dm_dX(X)  # (N, 2, 3)
-        M = np.concatenate([-np.broadcast_to(np.eye(3), (n, 3, 3)), _skew(X)], axis=2)  # dX/dt per twist
-        return _stack_rows(np.einsum("ij,njk->nik", self.K2, J @ M))
-
-    def _dm_dX(self, X) -> np.ndarray:
-        """(..., 2, 3) derivative of the normalised image point m = (X, Y)/(Z + xi |X|)."""
-        rho = np.linalg.norm(X, axis=-1)
-        D = X[..., 2] + self.xi * rho
-        m = X[..., :2] / D[..., None]
-        g = self.xi * X / rho[..., None]
-        g[..., 2] += 1.0
-        P2 = np.zeros(X.shape[:-1] + (2, 3))
-        P2[..., 0, 0] = P2[..., 1, 1] = 1.0
-        return (P2 - m[..., :, None] * g[..., None, :]) / D[..., None, None]
+        Z = None if Z is None else _depths(Z, n)[None]
+        distance = None if distance is None else _depths(distance, n)[None]
+        return unified_interaction_matrices(self.K[None], self.K_inv[None], np.array([self.xi]), uv[None], Z,
+                                            distance)[0]
 
     # -- lines ---------------------------------------------------------------------
 
@@ -290,6 +252,90 @@ class UnifiedCamera(Camera):
                     f"or a point); with xi = {self.xi} the image of a 3D line is a proper conic"
                 )
         return C
+
+
+def _sphere_point(x, y, xi):
+    """The unit-sphere point ``(lambda x, lambda y, lambda - xi)`` of normalised coordinates (x, y), any
+    broadcastable shapes: the lifting formula of :meth:`UnifiedCamera.lift`, written once."""
+    r2 = x**2 + y**2
+    lam = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * r2)) / (1.0 + r2)
+    return lam * x, lam * y, lam - xi
+
+
+def unified_interaction_matrices(K, K_inv, xi, uv, Z=None, distance=None) -> np.ndarray:
+    """Pixel interaction matrices of image points of B unified cameras, (B, 2N, 6), twist ``[v; w]``.
+
+    Row b is camera ``(K[b], xi[b])`` (K_inv[b] its inverse) at its pixels
+    ``uv[b]`` (B, N, 2), each point rebuilt from ``X_s = lift(uv)`` and its
+    depth ``Z[b]`` (B, N), ``X = (Z / z_s) X_s``, or its distance
+    ``distance[b]`` (B, N), ``X = |X| X_s``: give exactly one. With
+    ``D = Z + xi |X|`` and ``m = (X, Y)/D`` (Barreto et al.'s unified-model
+    Jacobian written by the chain rule, docs/math.md §Central catadioptric cameras):
+
+        J = dm/dX = (1/D) ([I_2 | 0] - m g^T),   g = e_3 + xi X/|X|,
+        dX/dt = -v + [X]x w,
+        L_px = K_2x2 J [-I_3 | [X]x] = K_2x2 [-J | J [X]x],
+
+    where row r of ``J [X]x`` is ``J_r x X``. For xi = 0 this is the pinhole
+    matrix. Rows ``2i``, ``2i+1`` of a camera belong to its point i.
+    :meth:`UnifiedCamera.interaction_matrix` is this function at B = 1; every
+    operation is elementwise over (B, N), so a row's bits do not depend on B.
+
+    Raises ValueError where a point is not fixed: ``|Z| < 1e-12``, a ray with
+    ``|z_s| < EQUATOR_EPS`` given a depth (on the camera's Z = 0 plane the
+    depth does not fix the distance), Z of the wrong sign for the ray, or a
+    non-positive distance. The inputs' shapes and finiteness are the caller's
+    (:meth:`UnifiedCamera.interaction_matrix`, ``controllers.law_inputs``).
+    """
+    if (Z is None) == (distance is None):
+        raise ValueError("give exactly one of Z (depths) and distance (|X|) per point")
+    u, v = uv[..., 0], uv[..., 1]
+    Ki = K_inv[:, None]  # (B, 1, 3, 3): broadcasts over the points
+    x = Ki[..., 0, 0] * u + Ki[..., 0, 1] * v + Ki[..., 0, 2]
+    y = Ki[..., 1, 0] * u + Ki[..., 1, 1] * v + Ki[..., 1, 2]
+    xi = np.asarray(xi, dtype=float)[:, None]
+    sx, sy, sz = _sphere_point(x, y, xi)
+    if distance is not None:
+        dist = distance
+        if np.any(dist <= 0):
+            raise ValueError(f"distances |X| must be positive{_at(dist <= 0)}")
+    else:
+        if not (np.abs(Z) >= 1e-12).all():
+            raise ValueError(f"a depth Z is zero{_at(~(np.abs(Z) >= 1e-12))}: the interaction matrix is undefined there")
+        on_plane = np.abs(sz) < EQUATOR_EPS
+        if on_plane.any():
+            raise ValueError(
+                f"points{_at(on_plane)} lie on the camera's Z = 0 plane (|z_s| < {EQUATOR_EPS}): their depth Z "
+                "does not determine their distance; pass distance=|X| instead"
+            )
+        dist = Z / sz
+        if np.any(dist <= 0):
+            raise ValueError(f"points{_at(dist <= 0)}: the sign of Z disagrees with the pixel's ray (z_s); check the depths")
+    X = np.stack([dist * sx, dist * sy, dist * sz], axis=-1)  # (B, N, 3)
+    rho = np.sqrt(X[..., 0] ** 2 + X[..., 1] ** 2 + X[..., 2] ** 2)
+    D = X[..., 2] + xi * rho
+    m = X[..., :2] / D[..., None]
+    g = (xi / rho)[..., None] * X
+    g[..., 2] += 1.0
+    J = -m[..., :, None] * g[..., None, :]  # (B, N, 2, 3)
+    J[..., 0, 0] += 1.0
+    J[..., 1, 1] += 1.0
+    J /= D[..., None, None]
+    Xr = X[..., None, :]
+    M = np.empty(J.shape[:-1] + (6,))
+    M[..., :3] = -J
+    M[..., 3] = J[..., 1] * Xr[..., 2] - J[..., 2] * Xr[..., 1]  # J_r x X
+    M[..., 4] = J[..., 2] * Xr[..., 0] - J[..., 0] * Xr[..., 2]
+    M[..., 5] = J[..., 0] * Xr[..., 1] - J[..., 1] * Xr[..., 0]
+    K2 = K[:, None, :2, :2, None]  # (B, 1, 2, 2, 1): K_2x2 row by row, elementwise
+    L = K2[..., 0, :] * M[..., None, 0, :] + K2[..., 1, :] * M[..., None, 1, :]
+    return L.reshape(len(L), -1, 6)
+
+
+def _at(bad: np.ndarray) -> str:
+    """Where a (B, N) check failed: ``" [i, ...]"`` point indices for one camera, ``[[b, i], ...]`` for a batch."""
+    idx = np.argwhere(bad)
+    return f" {idx[:, 1].tolist()}" if len(bad) == 1 else f" (sub-env, point) {idx[:10].tolist()}"
 
 
 def _unit_scale(P: np.ndarray) -> np.ndarray:
