@@ -169,15 +169,16 @@ def batch_feasibility(ref: Reference, bp, K_hat, camera, margin_px: float, dt: f
                       w_max: float, robot=None, wMc_star=None, q_seed=None, n_ik: int = 11) -> list[dict]:
     """:func:`plan_feasibility` of a batch of plans (``joints_ok`` None for the free camera; on the numpy arm
     ``robot.plans_joints_ok`` of every row at once, ``wMc_star`` (B, 4, 4), ``q_seed`` (B, n)). Only the camera path
-    comes from elsewhere, the batch's collineation: ``H(t) = K^-1 G(t) K = R(t) + (1 - q) t0 n*^T`` with
-    ``t0 = K^-1 e0``, so ``R = H - (1 - q) t0 n*^T`` and ``b/d* = (1 - q) t0`` (docs/math.md §Conventions),
-    the scalar path's ``camera_path`` to rounding."""
+    comes from elsewhere, the batch's Euclidean path: ``H(t) = R(t) + (1 - q) t0 n*^T`` with ``t0 = K^-1 e0``, so
+    ``R = H - (1 - q) t0 n*^T`` and ``b/d* = (1 - q) t0`` (docs/math.md §Conventions), the scalar path's
+    ``camera_path`` to rounding. (H itself, not ``K^-1 G(t) K`` of the collineation ``G = K H K^-1``: four stacked
+    3x3 products per instant fewer, half this function's time at B = 1,024.)"""
     from vs_env.planning.timing import timing_law
 
     in_image = _in_image(ref.points, camera, margin_px)
     q, _ = timing_law(bp.timing)(ref.phase)
     Kinv = np.linalg.inv(K_hat)
-    Hq = Kinv[:, None] @ bp.collineation(ref.phase) @ K_hat[:, None]
+    Hq = bp.euclidean(ref.phase)
     B = len(ref.points)
     t0 = np.einsum("bij,bj->bi", Kinv, np.nan_to_num(bp.e0)) if bp.motion != "rotation" else np.zeros((B, 3))
     b = (1.0 - q)[None, :, None] * t0[:, None, :]

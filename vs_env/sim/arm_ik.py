@@ -62,8 +62,12 @@ def solve_ik(arm, wMc_target, q_seed=None, margin: float = 0.0, max_iter: int = 
         if q.shape != (B, arm.n) or not np.isfinite(q).all():
             raise ValueError(f"q_seed: expected finite joint angles of shape {(B, arm.n)}, got {q.shape}")
     idx = slice(None)  # every row, until some converge
+    # The numpy model gives the pose and the Jacobian from one forward pass (its kinematics()); the others
+    # (PyBullet's arm) a pose here and the Jacobian below.
+    fused = hasattr(arm, "frames_kinematics")
     for _ in range(max_iter):
-        e = pose_error(T[idx], arm.camera_pose(q[idx]))
+        wMc, J = arm.kinematics(q[idx]) if fused else (arm.camera_pose(q[idx]), None)
+        e = pose_error(T[idx], wMc)
         err = np.linalg.norm(e, axis=1)
         going = err >= tol
         if not going.all():
@@ -71,8 +75,10 @@ def solve_ik(arm, wMc_target, q_seed=None, margin: float = 0.0, max_iter: int = 
                 break
             idx = np.arange(B)[idx][going]
             e, err = e[going], err[going]
+            J = None if J is None else J[going]
         damping = np.where(err > 1e-3, 1e-2, 1e-6)
-        step = dls_batch(arm.camera_jacobian(q[idx]), e, float(damping[0]) if len(err) == 1 else damping)[0]
+        J = arm.camera_jacobian(q[idx]) if J is None else J
+        step = dls_batch(J, e, float(damping[0]) if len(err) == 1 else damping)[0]
         nrm = np.linalg.norm(step, axis=1)
         big = nrm > 0.5
         if big.any():
