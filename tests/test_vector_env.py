@@ -225,3 +225,37 @@ def test_planned_ibvs_on_the_batch_succeeds_like_on_single_envs():
             done = te or tr
         singles.append(inf["termination"] == "success")
     assert success.tolist() == singles
+
+
+@pytest.mark.parametrize("camera,target", [("pinhole", "plane8"), ("pinhole", "lines4"), ("unified", "square4")])
+def test_batched_scenario_checks_give_each_pose_its_own_answer_and_agree_with_the_camera(camera, target):
+    """The reset checks many rows' candidates at once (ScenarioSampler.feasible_many). Oracles: each pose alone
+    gives the same reason whatever the batch around it, and a pose it accepts has every feature in front beyond
+    1.5 min_depth, inside the image by the margin in the camera's own project(), and at least the spacing apart."""
+    from vs_env.envs.config import EnvConfig, make_camera, target_pose
+    from vs_env.envs.scenarios import MIN_FEATURE_SPACING_PX, VISIBILITY_MARGIN_PX, ScenarioSampler
+    from vs_env.geometry.se3 import exp_so3, inverse_pose, make_pose
+    from vs_env.sim.robots import FreeCamera
+    from vs_env.sim.targets import make_target
+
+    cfg = EnvConfig.from_kwargs(camera=camera, target=target)
+    cam, tgt = make_camera(cfg), make_target(target)
+    sampler = ScenarioSampler(cam, tgt, target_pose(cfg), FreeCamera(), cfg.scenario, cfg.min_depth, 10, cfg.is_unified)
+    rng = np.random.default_rng(5)
+    poses = np.stack([inverse_pose(make_pose(exp_so3(rng.normal(size=3) * rng.uniform(0.0, 0.6)) @ np.diag([1.0, -1.0, -1.0]),
+                                             [*rng.normal(0.0, 0.15, 2), rng.uniform(0.05, 1.2)])) for _ in range(400)])
+    got = sampler.feasible_many(poses)
+    assert got[:7] == sampler.feasible_many(poses[:7]) and got[100:101] == sampler.feasible_many(poses[100:101])
+    assert 50 < got.count(None) < 350  # both answers are exercised
+    P = np.concatenate([tgt.points, tgt.line_ends.reshape(-1, 3)])
+    for cMo, why in zip(poses, got):
+        assert why == sampler.feasible(cMo)
+        if why is None:
+            X = P @ cMo[:3, :3].T + cMo[:3, 3]
+            dist = np.linalg.norm(X[: tgt.n_points], axis=1) if cfg.is_unified else X[: tgt.n_points, 2]
+            assert dist.min() >= 1.5 * cfg.min_depth
+            uv = cam.project(X)
+            m = VISIBILITY_MARGIN_PX
+            assert (uv >= m).all() and (uv[:, 0] <= cam.width - 1 - m).all() and (uv[:, 1] <= cam.height - 1 - m).all()
+            pts = uv[: tgt.n_points]
+            assert min(np.linalg.norm(a - b) for i, a in enumerate(pts) for b in pts[i + 1:]) >= MIN_FEATURE_SPACING_PX

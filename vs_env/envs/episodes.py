@@ -28,7 +28,7 @@ import numpy as np
 from vs_env.envs.config import assumed_distortion
 from vs_env.envs.options import calibrated_K, parse_options
 from vs_env.envs.reference import Reference, batch_feasibility, plan_feasibility
-from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, Episode
+from vs_env.envs.scenarios import VISIBILITY_MARGIN_PX, Draw, Episode
 from vs_env.geometry.distortion import distorted_pixel_velocities, distorted_pixels, ideal_pixels
 from vs_env.geometry.se3 import inverse_pose
 from vs_env.planning import PlanningError, plan_image_path
@@ -190,8 +190,7 @@ class EpisodeMaker:
         eps = [None] * len(reqs)
         pending = list(range(len(reqs)))
         while pending:
-            batch_reach = hasattr(self.sampler.robot, "reach_many") and len(pending) > 1  # the vector env's arm
-            draws = self._reached(tries, pending) if batch_reach else {}
+            draws = self._candidates(tries, pending) if len(pending) > 1 else {}  # the vector env's rows
             for j in pending:
                 while True:
                     draw = draws.pop(j, None) or next(tries[j])
@@ -211,21 +210,32 @@ class EpisodeMaker:
             self.tabulate(ep)
         return eps
 
-    def _reached(self, tries: list, rows: list) -> dict:
-        """The next draw of each row that the robot reaches, the reach of all rows checked in one batch per
-        round (rows whose draw it refuses draw again): the draws :meth:`Tries.__next__` gives row by row."""
+    def _candidates(self, tries: list, rows: list) -> dict:
+        """The next draw of each row that the geometry allows and the robot reaches: the draws
+        :meth:`Tries.__next__` gives row by row, checked for all rows at once per round (the geometry in one
+        :meth:`ScenarioSampler.check_many`, the reach in one :meth:`ScenarioSampler.reach_many`; rows whose
+        draw fails draw again). Neither check consumes random numbers, so each row's draws are its own."""
         out, rows = {}, list(rows)
         while rows:
-            cand = [tries[j].candidate(reach=False) for j in rows]
-            again = []
-            for j, draw, (state, why) in zip(rows, cand, self.sampler.reach_many(cand)):
+            proposals = [tries[j].propose() for j in rows]
+            whys = self.sampler.check_many(np.stack([np.asarray(p[0], float) for p in proposals]),
+                                           np.stack([np.asarray(p[1], float) for p in proposals]))
+            again, passed = [], []
+            for j, (cdMo, cMo), why in zip(rows, proposals, whys):
                 if why is None:
-                    draw.robot_state = state
-                    out[j] = draw
+                    passed.append((j, Draw(cdMo, cMo, None)))
                 else:
                     tries[j].reject(why)
                     again.append(j)
-            rows = again
+            if passed:
+                for (j, draw), (state, why) in zip(passed, self.sampler.reach_many([d for _, d in passed])):
+                    if why is None:
+                        draw.robot_state = state
+                        out[j] = draw
+                    else:
+                        tries[j].reject(why)
+                        again.append(j)
+            rows = sorted(again)
         return out
 
     def draft(self, draw, req, rng):

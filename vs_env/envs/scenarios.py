@@ -36,7 +36,7 @@ import numpy as np
 
 from vs_env.envs.options import MAX_TRANSLATION, ResetRequest, check_rotation_option, check_translation_option
 from vs_env.geometry.se3 import exp_so3, inverse_pose, make_pose
-from vs_env.sim.targets import FEATURE_HEIGHT, camera_housing_hits_board
+from vs_env.sim.targets import FEATURE_HEIGHT, camera_housing_hits_board_batch
 
 __all__ = [
     "ScenarioConfig", "ScenarioSampler", "Tries", "Draw", "Episode", "sample_desired", "initial_from_desired", "draw_knobs",
@@ -207,45 +207,64 @@ class ScenarioSampler:
 
     def feasible(self, cMo) -> str | None:
         """None when every feature is in front (beyond 1.5 min_depth), inside the image with the margin,
-        distinct (``MIN_FEATURE_SPACING_PX``), and the camera housing is clear of the board; else why not."""
-        P = (cMo[:3, :3] @ self.target.points.T + cMo[:3, 3:4]).T
-        dist = np.linalg.norm(P, axis=1) if self._unified else P[:, 2]
-        if np.any(dist < 1.5 * self.min_depth):
-            return "too close to the target"
-        if len(self._ends):
-            P = np.concatenate([P, self._ends @ cMo[:3, :3].T + cMo[:3, 3]])
-        uv, vis = self.camera.project_masked(P)
-        m, W, H = VISIBILITY_MARGIN_PX, self.camera.width, self.camera.height
-        inside = (uv[:, 0] >= m) & (uv[:, 0] <= W - 1 - m) & (uv[:, 1] >= m) & (uv[:, 1] <= H - 1 - m)
-        if not bool(np.all(vis & inside)):
-            return "a feature is not visible"
-        pts = uv[: self.target.n_points]
-        gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2)[self._pairs]
-        if gaps.size and float(gaps.min()) < MIN_FEATURE_SPACING_PX:
-            return f"two features are closer than {MIN_FEATURE_SPACING_PX:g} px (the target is too far away)"
-        c_o = inverse_pose(cMo)[:3, 3]
-        if self.board_side and c_o[2] <= FEATURE_HEIGHT:
-            return "the camera is behind the board"
-        if camera_housing_hits_board(c_o):
-            return "the camera housing hits the board"
-        return None
+        distinct (``MIN_FEATURE_SPACING_PX``), and the camera housing is clear of the board; else why not
+        (:meth:`feasible_many` of one pose)."""
+        return self.feasible_many(np.asarray(cMo, float)[None])[0]
 
-    def draw(self, rng, req: ResetRequest, reach: bool = True) -> tuple[Draw | None, str | None]:
-        """One candidate (consuming ``rng`` in a fixed order: desired pose, then knobs). ``reach=False``: the
-        geometric checks only, ``robot_state`` None (the caller checks the reach of many draws at once,
-        :meth:`reach_many`; the reach consumes no random numbers, so the draws are the same)."""
+    def feasible_many(self, cMo: np.ndarray) -> list:
+        """:meth:`feasible` of K poses cMo (K, 4, 4) at once: a list of K reasons (None: feasible), each the
+        first check in :meth:`feasible`'s order that its pose fails. Every product is the one the pose alone
+        would make (a stacked matmul of the same 2-D shapes), so a row's answer does not depend on K."""
+        R, t = cMo[:, :3, :3], cMo[:, :3, 3]
+        P = np.swapaxes(R @ self.target.points.T + t[:, :, None], 1, 2)  # (K, N, 3)
+        dist = np.linalg.norm(P, axis=2) if self._unified else P[..., 2]
+        close = np.any(dist < 1.5 * self.min_depth, axis=1)
+        if len(self._ends):
+            P = np.concatenate([P, self._ends @ np.swapaxes(R, 1, 2) + t[:, None, :]], axis=1)
+        K, n_all = P.shape[:2]
+        uv, vis = self.camera.project_masked(P.reshape(-1, 3))
+        uv, vis = uv.reshape(K, n_all, 2), vis.reshape(K, n_all)
+        m, W, H = VISIBILITY_MARGIN_PX, self.camera.width, self.camera.height
+        inside = (uv[..., 0] >= m) & (uv[..., 0] <= W - 1 - m) & (uv[..., 1] >= m) & (uv[..., 1] <= H - 1 - m)
+        hidden = ~np.all(vis & inside, axis=1)
+        pts = uv[:, : self.target.n_points]
+        gaps = np.linalg.norm(pts[:, :, None] - pts[:, None], axis=3)[:, self._pairs[0], self._pairs[1]]
+        crowded = gaps.min(axis=1) < MIN_FEATURE_SPACING_PX if gaps.shape[1] else np.zeros(K, bool)
+        c_o = -np.swapaxes(R, 1, 2) @ t[:, :, None]  # the camera centre in the object frame, as inverse_pose
+        c_o = c_o[..., 0]
+        behind = (c_o[:, 2] <= FEATURE_HEIGHT) if self.board_side else np.zeros(K, bool)
+        hits = camera_housing_hits_board_batch(c_o)
+        out = [None] * K
+        for k in np.flatnonzero(close | hidden | crowded | behind | hits):
+            out[k] = ("too close to the target" if close[k] else "a feature is not visible" if hidden[k]
+                      else f"two features are closer than {MIN_FEATURE_SPACING_PX:g} px (the target is too far away)"
+                      if crowded[k] else "the camera is behind the board" if behind[k]
+                      else "the camera housing hits the board")
+        return out
+
+    def propose(self, rng, req: ResetRequest) -> tuple:
+        """``(cdMo, cMo)`` of one candidate, consuming ``rng`` in a fixed order: desired pose, then knobs."""
         cdMo = req.cdMo if req.cdMo is not None else sample_desired(rng, self.cfg)
         if req.cMo is not None:
-            cMo = req.cMo
-        else:
-            theta, axis, t = draw_knobs(rng, self.cfg, req.motion, req.rotation_deg, req.axis, req.translation)
-            cMo = initial_from_desired(cdMo, theta, axis, t, pivot_on_target=req.motion != "rotation")
-        why = self.feasible(cdMo)
+            return cdMo, req.cMo
+        theta, axis, t = draw_knobs(rng, self.cfg, req.motion, req.rotation_deg, req.axis, req.translation)
+        return cdMo, initial_from_desired(cdMo, theta, axis, t, pivot_on_target=req.motion != "rotation")
+
+    def check_many(self, cdMo: np.ndarray, cMo: np.ndarray) -> list:
+        """Why each of K candidates (cdMo, cMo) (K, 4, 4) fails the geometry (the desired pose first), None
+        where it passes: :meth:`feasible_many` of both ends."""
+        at_star, at_0 = self.feasible_many(cdMo), self.feasible_many(cMo)
+        return [None if a is None and b is None else
+                f"at the desired pose: {a}" if a is not None else f"at the initial pose: {b}" for a, b in zip(at_star, at_0)]
+
+    def draw(self, rng, req: ResetRequest, reach: bool = True) -> tuple[Draw | None, str | None]:
+        """One candidate (:meth:`propose`), checked (:meth:`check_many`). ``reach=False``: the geometric
+        checks only, ``robot_state`` None (the caller checks the reach of many draws at once,
+        :meth:`reach_many`; the reach consumes no random numbers, so the draws are the same)."""
+        cdMo, cMo = self.propose(rng, req)
+        why = self.check_many(np.asarray(cdMo, float)[None], np.asarray(cMo, float)[None])[0]
         if why is not None:
-            return None, f"at the desired pose: {why}"
-        why = self.feasible(cMo)
-        if why is not None:
-            return None, f"at the initial pose: {why}"
+            return None, why
         if not reach:
             return Draw(cdMo, cMo, None), None
         state, why = self.robot.reach(self.wMo @ inverse_pose(cdMo), self.wMo @ inverse_pose(cMo), JOINT_MARGIN)
@@ -300,6 +319,14 @@ class Tries:
                 return draw
             self.reject(why)
         self._give_up()
+
+    def propose(self) -> tuple:
+        """The next candidate ``(cdMo, cMo)``, unchecked (the caller checks many rows' at once and rejects
+        those that fail): one try of the budget, as :meth:`candidate` spends it."""
+        if self.budget <= 0:
+            self._give_up()
+        self.budget -= 1
+        return self.sampler.propose(self.rng, self.req)
 
     def reject(self, why: str) -> None:
         self.reasons[why] += 1
