@@ -259,3 +259,21 @@ def test_batched_scenario_checks_give_each_pose_its_own_answer_and_agree_with_th
             assert (uv >= m).all() and (uv[:, 0] <= cam.width - 1 - m).all() and (uv[:, 1] <= cam.height - 1 - m).all()
             pts = uv[: tgt.n_points]
             assert min(np.linalg.norm(a - b) for i, a in enumerate(pts) for b in pts[i + 1:]) >= MIN_FEATURE_SPACING_PX
+
+
+def test_relative_rotation_vectors_agree_with_scipy():
+    """The plan's angular speeds (reference._camera_speeds) come from relative_rotation_vectors(Ra, Rb), the
+    rotation vector of Ra Rb^T; oracle: scipy's Rotation on the full product, to rounding of the angle (<= pi/2)."""
+    from scipy.spatial.transform import Rotation
+
+    from vs_env.envs.reference import relative_rotation_vectors, rotation_vectors
+
+    Ra = Rotation.random(500, random_state=1)
+    step = Rotation.from_rotvec(np.random.default_rng(2).normal(size=(500, 3)) * np.geomspace(1e-9, 1.5, 500)[:, None])
+    Rb = step.inv() * Ra  # Ra Rb^T = step
+    got = relative_rotation_vectors(Ra.as_matrix(), Rb.as_matrix())
+    ref = (Ra * Rb.inv()).as_rotvec()
+    np.testing.assert_allclose(got, ref, rtol=0, atol=64 * np.finfo(float).eps)
+    np.testing.assert_allclose(got, step.as_rotvec(), rtol=0, atol=64 * np.finfo(float).eps)
+    np.testing.assert_allclose(rotation_vectors(Ra.as_matrix() @ np.swapaxes(Rb.as_matrix(), 1, 2)), got, rtol=0,
+                               atol=16 * np.finfo(float).eps)
