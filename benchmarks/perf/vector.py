@@ -6,12 +6,16 @@
   and the same loop with ``planned-ibvs`` acting;
 * ``vector_env``: ``make_vec(..., vectorization_mode="vector_entry_point")`` at B = 1,024, zero
   actions for more than one episode length, so that every sub-env auto-resets at least once
-  (resets included); and the same with ``planned-ibvs`` acting on the whole batch;
+  (resets included); and the same with ``planned-ibvs`` acting on the whole batch (``act_ms``: one ``act()`` on
+  the batch; ``act_share``: its part of the loop's time);
 * ``reset_ms_per_env``: a batched reset of B sub-envs over B, against one single-env reset;
 * ``sb3_ppo``: PPO ``MultiInputPolicy`` env steps per second (collection and updates) on
   ``make_sb3_vec_env`` with 64 and 256 sub-envs, against SB3's ``SubprocVecEnv`` of 8 single envs;
 * ``memory_mb_B4096``: peak RSS of a process that builds B = 4,096 sub-envs and steps them.
 
+``--act ID`` times ``planned-ibvs``'s ``act()`` alone on a batch of 1,024 sub-envs of ID (:func:`act_time`),
+``--reset ID`` a batched reset of 1,024 (:func:`reset_time`); run as a script (``python benchmarks/perf/vector.py
+--act ID``) they time whichever checkout ``PYTHONPATH`` names, for a before/after in one run.
 ``--env ID`` times another id with a native vector env (default ``vs_env/FreeCamera-v2``; ``-v1`` is the
 same env in results; the arms: ``vs_env/EyeInHand-v2``, ``vs_env/OmniEyeInHand-v2``); ``--no-ppo`` skips the SB3
 figures and the memory probe (the env figures alone); ``--also-single ID`` times one more single env in the same
@@ -31,7 +35,7 @@ import numpy as np
 
 from vs_env._json import dumps_json
 
-__all__ = ["perf_vector"]
+__all__ = ["perf_vector", "act_time", "reset_time"]
 
 ENV_ID = "vs_env/FreeCamera-v2"
 
@@ -72,16 +76,65 @@ def _vector(B: int, agent_name: str | None, n_steps: int) -> dict:
     if agent:
         agent.reset(obs, info)
     zero = np.zeros((B, 6), np.float32)
-    ends = 0
+    ends, act_s = 0, 0.0
     t0 = time.perf_counter()
     for _ in range(n_steps):
-        obs, _, te, tr, info = venv.step(agent.act(obs) if agent else zero)
+        if agent:
+            t_act = time.perf_counter()
+            action = agent.act(obs)
+            act_s += time.perf_counter() - t_act
+        obs, _, te, tr, info = venv.step(action if agent else zero)
         ends += int((te | tr).sum())
         if agent and "assumed_camera" in info:
             agent.reset(obs, info)
     dt = time.perf_counter() - t0
-    return {"steps_per_s": B * n_steps / dt, "episode_ends": ends, "reset_ms_per_env": 1e3 * reset_s / B, "B": B,
-            "steps": n_steps}
+    out = {"steps_per_s": B * n_steps / dt, "episode_ends": ends, "reset_ms_per_env": 1e3 * reset_s / B, "B": B,
+           "steps": n_steps}
+    if agent:
+        out["act_share"] = act_s / dt  # the agent's part of the loop's time
+        out["act_ms"] = 1e3 * act_s / n_steps  # one act() on the whole batch
+    return out
+
+
+def act_time(env_id: str, B: int = 1024, n_steps: int = 30, agent_name: str = "planned-ibvs") -> dict:
+    """The median time of one ``act()`` of ``agent_name`` on a batch of B sub-envs of ``env_id`` over ``n_steps``
+    steps of its own actions (``--act ID``): the agent alone, without the env's step."""
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401  (registers the ids)
+    from controllers import make_controller
+
+    venv = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point")
+    obs, info = venv.reset(seed=0)
+    agent = make_controller(agent_name)
+    agent.reset(obs, info)
+    times = []
+    for _ in range(n_steps):
+        t0 = time.perf_counter()
+        action = agent.act(obs)
+        times.append(time.perf_counter() - t0)
+        obs, _, _, _, info = venv.step(action)
+        if "assumed_camera" in info:
+            agent.reset(obs, info)
+    return {"env_id": env_id, "agent": agent_name, "B": B, "act_ms_median": 1e3 * float(np.median(times)),
+            "loadavg_1min": __import__("os").getloadavg()[0]}
+
+
+def reset_time(env_id: str, B: int = 1024, repeats: int = 2) -> dict:
+    """A batched reset of B sub-envs of ``env_id`` over B (``--reset ID``): the best of ``repeats`` resets after a
+    first one (which builds the caches), in ms per sub-env."""
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401  (registers the ids)
+
+    venv = gym.make_vec(env_id, num_envs=B, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    best = float("inf")
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        venv.reset(seed=1 + k)
+        best = min(best, time.perf_counter() - t0)
+    return {"env_id": env_id, "B": B, "reset_ms_per_env": 1e3 * best / B, "loadavg_1min": __import__("os").getloadavg()[0]}
 
 
 def _ppo(make_venv, total: int) -> float:
@@ -176,7 +229,8 @@ def table(res: dict) -> str:
         (f"vector env B={v['zero_actions']['B']}, zero actions, resets included",
          f"{v['zero_actions']['steps_per_s']:,.0f} steps/s ({res['ratios']['vector_over_single']:.1f}x)"),
         (f"vector env B={v['planned_ibvs']['B']}, planned-ibvs on the batch",
-         f"{v['planned_ibvs']['steps_per_s']:,.0f} steps/s ({res['ratios']['planned_ibvs_vector_over_single']:.1f}x)"),
+         f"{v['planned_ibvs']['steps_per_s']:,.0f} steps/s ({res['ratios']['planned_ibvs_vector_over_single']:.1f}x; "
+         f"act {v['planned_ibvs']['act_ms']:.1f} ms, {100 * v['planned_ibvs']['act_share']:.0f}% of the loop)"),
         ("reset per env, batched / single", f"{res['reset_ms_per_env']['batched']:.3f} / {res['reset_ms_per_env']['single']:.3f} ms"),
     ]
     if "also" in s:
@@ -189,6 +243,12 @@ def table(res: dict) -> str:
 
 
 if __name__ == "__main__":
+    if "--act" in sys.argv:
+        print(dumps_json(act_time(sys.argv[sys.argv.index("--act") + 1]), indent=2))
+        sys.exit(0)
+    if "--reset" in sys.argv:
+        print(dumps_json(reset_time(sys.argv[sys.argv.index("--reset") + 1]), indent=2))
+        sys.exit(0)
     env = sys.argv[sys.argv.index("--env") + 1] if "--env" in sys.argv else None
     also = sys.argv[sys.argv.index("--also-single") + 1] if "--also-single" in sys.argv else None
     res = perf_vector(quick="--quick" in sys.argv, env_id=env, ppo="--no-ppo" not in sys.argv, also_single=also)
