@@ -243,6 +243,9 @@ def table(res: dict) -> str:
 
 
 if __name__ == "__main__":
+    # Run as a script, this folder heads sys.path, and its controllers.py would hide the controllers package.
+    here = __import__("os").path.dirname(__import__("os").path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if __import__("os").path.abspath(p or ".") != here]
     if "--act" in sys.argv:
         print(dumps_json(act_time(sys.argv[sys.argv.index("--act") + 1]), indent=2))
         sys.exit(0)
