@@ -3,7 +3,8 @@
 :class:`EpisodeMaker` makes the episodes of some rows at once (one row for the single env):
 
 1. each row's scenario is drawn from the TRUE geometry with that row's own generator
-   (:class:`~vs_env.envs.scenarios.ScenarioSampler`), and its two images are measured
+   (:class:`~vs_env.envs.scenarios.ScenarioSampler`; the candidates of many rows are checked at once,
+   :meth:`EpisodeMaker._candidates`), and its two images are measured
    (:meth:`EpisodeMaker.draft`: the sensor's ``end_images``, then noise from the same generator);
 2. :meth:`EpisodeMaker.plan` plans them (with lens distortion, on the images undistorted with the assumed
    model d-hat, and the reference is mapped back through d-hat into the image's pixels): the ONE entry
