@@ -28,7 +28,6 @@ import csv
 import json
 import math
 import os
-import platform
 import shlex
 import sys
 import time
@@ -37,6 +36,7 @@ from functools import partial
 import numpy as np
 
 from benchmarks.out_paths import check_writable_folder
+from benchmarks.train_record import git_state, plot_curve, uptime, versions
 
 __all__ = ["main", "make_env", "evaluate_policy_file", "eval_target", "EVAL_COLUMNS"]
 
@@ -74,7 +74,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="twist | error-scaled: a policy acting alone outputs the normalised twist, or a twist scaled "
                          "by the goal error (default: error-scaled; a residual policy composes on planned-ibvs)")
     ap.add_argument("--preprocessing", default=None,
-                    help="image-relative-v1 | image-relative-v2 (default: v2, which adds the goal direction and size)")
+                    help="image-relative-v1 | image-relative-v2 (default: v2, which adds the goal direction and size) | "
+                         "pixels-v1 (the image and desired image of a -v3 free camera's pixel observation, a CNN policy)")
+    ap.add_argument("--cnn", default="small", help="pixels-v1: small | nature, the image encoder (default: small)")
+    ap.add_argument("--n-epochs", type=int, default=5, help="PPO: passes over each rollout (default: 5)")
     ap.add_argument("--batch-size", type=int, default=256, help="minibatch size (default: 256)")
     ap.add_argument("--shaping", default="none",
                     help="none | log: add k (phi(s') - phi(s)), phi = -ln(goal error + 0.1 px), to each decision's reward")
@@ -139,11 +142,13 @@ def make_env(env_id: str, env_kwargs: dict, residual: str | None, residual_bound
                           error_scale_px=error_scale_px)
 
 
-def eval_target(env_id: str) -> tuple[str, str | None]:
+def eval_target(env_id: str, preprocessing: str | None = None) -> tuple[str, str | None]:
     """``(suite, env override)`` evaluating a policy trained on ``env_id``: the free camera runs ``default`` on the
     suite's own id, as every free-camera result so far; an arm runs its camera's newest suite (``arm``, ``omni``) on
     the training id (e.g. ``arm@v2``, made on ``EyeInHand-v1``'s PyBullet arm, on the ``-v2`` numpy arm trained on)."""
     family = env_id.split("/")[-1].rsplit("-v", 1)[0]
+    if preprocessing == "pixels-v1":  # default's episodes with the pixel observation (a -v3 free camera)
+        return "default-pixels", None
     return {"FreeCamera": ("default", None), "EyeInHand": ("arm", env_id), "OmniEyeInHand": ("omni", env_id)}[family]
 
 
@@ -156,7 +161,9 @@ def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "po
     from benchmarks.run.runner import run_benchmark
     from benchmarks.run.suites import get_suite
 
-    suite, env = eval_target(env_id)
+    from controllers.learning.agent import read_policy_meta
+
+    suite, env = eval_target(env_id, read_policy_meta(path)["preprocessing"])
     rows = run_benchmark(get_suite(suite), [ControllerSpec(name, "policy", {}, os.path.abspath(path))], out_dir, episodes, 0, backend, env_id=env, progress=False)
     f = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     succ = np.array([r["success"] == "true" for r in rows])
@@ -168,42 +175,6 @@ def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "po
         "mean_tracking_error_px_median": float(np.nanmedian(f("mean_tracking_error_px"))),
         "max_tracking_error_px_median": float(np.nanmedian(f("max_tracking_error_px"))),
     }
-
-
-def _versions() -> dict:
-    import gymnasium
-    import pybullet  # noqa: F401
-    import stable_baselines3
-    import torch
-
-    import vs_env
-
-    from importlib.metadata import PackageNotFoundError, version
-
-    def v(pkg):
-        try:
-            return version(pkg)
-        except PackageNotFoundError:
-            return None
-
-    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
-            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
-            "pybullet": v("pybullet"), "scipy": v("scipy"), "vs_env": vs_env.__version__, "platform": platform.platform()}
-
-
-def _git_state() -> dict:
-    """The commit this checkout trains from, and whether tracked files differ from it (None outside git)."""
-    import subprocess
-
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-    def git(*args):
-        return subprocess.run(["git", "-C", root, *args], capture_output=True, text=True, timeout=30, check=True).stdout.strip()
-
-    try:
-        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
 
 
 def _check(a):
@@ -218,7 +189,8 @@ def _check(a):
         raise ValueError(f"unknown algo {a.algo!r}; valid choices: {', '.join(ALGOS)}")
     if a.reward not in (None, "tracking", "goal", "progress"):
         raise ValueError(f"unknown reward {a.reward!r}; valid choices: tracking, goal, progress")
-    for name in ("steps", "n_envs", "eval_episodes", "n_steps", "batch_size", "gradient_steps", "bc_decisions", "bc_epochs"):
+    for name in ("steps", "n_envs", "eval_episodes", "n_steps", "batch_size", "gradient_steps", "bc_decisions", "bc_epochs",
+                 "n_epochs"):
         if getattr(a, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     if a.time_budget is not None and not (math.isfinite(a.time_budget) and a.time_budget > 0):
@@ -287,8 +259,22 @@ def _check(a):
     if not 0.0 < a.gamma <= 1.0:
         raise ValueError(f"--gamma must be in (0, 1], got {a.gamma}")
     env_kwargs = {**({"reward": a.reward} if a.reward else {}), **kw}
+    if a.preprocessing == "pixels-v1":
+        _check_pixels(a, env_kwargs)
     _check_env_kwargs(a.env, env_kwargs, a.env_kwargs)
     return arch, env_kwargs
+
+
+def _check_pixels(a, env_kwargs: dict) -> None:
+    """--preprocessing pixels-v1: PPO with a CNN, acting alone on a -v3 free camera's pixel observation."""
+    from controllers.learning.pixel_cnn import CNNS
+
+    if a.cnn not in CNNS:
+        raise ValueError(f"unknown --cnn {a.cnn!r}; valid choices: {', '.join(CNNS)}")
+    if a.algo != "ppo" or a.residual or a.curriculum is not None or "FreeCamera" not in a.env:
+        raise ValueError("--preprocessing pixels-v1 trains PPO acting alone (no --residual, no --curriculum) on a "
+                         "FreeCamera -v3 id")
+    env_kwargs["observation"] = "pixels"
 
 
 def _check_env_kwargs(env_id: str, env_kwargs: dict, given: str) -> None:
@@ -396,9 +382,12 @@ def _train(a, argv, driver: str | None = None) -> int:
         except Exception as exc:  # SB3 raises assorted errors for a foreign zip or another observation layout
             raise ValueError(f"--init {a.init!r}: cannot continue it on this env: {exc}") from None
     elif a.algo in ("ppo", "bc"):  # bc fits the same actor-critic network, so PPO can fine-tune its output
-        model = PPO("MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps, batch_size=min(a.batch_size, a.n_steps * a.n_envs),
-                    n_epochs=5, gamma=a.gamma,
-                    gae_lambda=0.95, policy_kwargs={"net_arch": arch, "log_std_init": log_std}, seed=a.seed,
+        from controllers.learning.pixel_cnn import CNNS
+
+        cnn = {} if a.preprocessing != "pixels-v1" else {"features_extractor_class": CNNS[a.cnn]}
+        model = PPO("CnnPolicy" if cnn else "MlpPolicy", vec, learning_rate=a.lr, n_steps=a.n_steps,
+                    batch_size=min(a.batch_size, a.n_steps * a.n_envs), n_epochs=a.n_epochs, gamma=a.gamma,
+                    gae_lambda=0.95, policy_kwargs={"net_arch": arch, "log_std_init": log_std, **cnn}, seed=a.seed,
                     device="cpu", verbose=0)
     else:
         model = SAC("MlpPolicy", vec, learning_rate=a.lr, buffer_size=500_000, learning_starts=1000, batch_size=a.batch_size,
@@ -414,9 +403,11 @@ def _train(a, argv, driver: str | None = None) -> int:
         "algo": "PPO" if a.algo == "bc" else a.algo.upper(), "trained_by": a.algo, "preprocessing": a.preprocessing, "action": a.action, "residual": a.residual,
         "residual_bound": float(a.residual_bound), "decision_every": a.decision_every, "base_params": {}, "env_id": a.env, "reward": a.reward,
         "seed": a.seed, "net_arch": arch, "error_scale_px": a.error_scale_px,
+        **({"cnn": a.cnn} if a.preprocessing == "pixels-v1" else {}),
     }
     eval_csv = os.path.join(a.out, "eval.csv")
-    git = _git_state()  # before training: the code that trains, even if the tree changes meanwhile
+    up_start = uptime()
+    git = git_state()  # before training: the code that trains, even if the tree changes meanwhile
     load_start = os.getloadavg()
     t_start = time.perf_counter()
     eval_wall = [0.0]
@@ -513,12 +504,15 @@ def _train(a, argv, driver: str | None = None) -> int:
         "n_envs": a.n_envs,
         "vector": bool(a.vector),
         "preprocessing": a.preprocessing,
+        "cnn": a.cnn if a.preprocessing == "pixels-v1" else None,
+        "n_epochs": a.n_epochs,
         "action": a.action,
         "time_budget_min": a.time_budget,
         "budget": {"env_steps": a.steps, "train_minutes": a.time_budget},
         "env_steps": env_steps,
         "stopped_by": stopped[0] or ("dagger_rounds" if a.algo == "bc" else "env_steps"),
         "load_average_1min": {"start": round(load_start[0], 2), "end": round(os.getloadavg()[0], 2)},
+        "uptime": {"start": up_start, "end": uptime()},
         "shaping": a.shaping,
         "shaping_scale": a.shaping_scale,
         "error_scale_px": a.error_scale_px,
@@ -530,9 +524,9 @@ def _train(a, argv, driver: str | None = None) -> int:
         "wall_time_s": round(train_wall, 1),
         "eval_wall_time_s": round(eval_wall[0], 1),
         "eval_backend": a.eval_backend,
-        "eval_suite": dict(zip(("suite", "env_id"), eval_target(a.env))),
+        "eval_suite": dict(zip(("suite", "env_id"), eval_target(a.env, a.preprocessing))),
         "cpu_count": os.cpu_count(),
-        "versions": _versions(),
+        "versions": versions(),
         "final_eval": final,
         "policy": os.path.basename(policy),
         "policy_bytes": os.path.getsize(policy),
@@ -540,9 +534,9 @@ def _train(a, argv, driver: str | None = None) -> int:
     with open(os.path.join(a.out, "train_meta.json"), "w") as f:
         dump_json(doc, f, indent=2)
     if len(history) > 1:
-        _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"], eval_target(a.env)[0])
+        plot_curve(history, os.path.join(a.out, "learning_curve.png"), doc["command"], eval_target(a.env, a.preprocessing)[0])
     print(f"policy {policy} ({doc['policy_bytes'] / 1e3:.0f} kB), {doc['steps']} steps in {train_wall:.0f} s; "
-          f"{eval_target(a.env)[0]} suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
+          f"{eval_target(a.env, a.preprocessing)[0]} suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
           f"final error median {final['final_error_px_median']:.3g} px")
     return 0
 
@@ -571,25 +565,6 @@ def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
     hist = dagger(model, vec, a.dagger_rounds, a.bc_decisions, epochs=a.bc_epochs, batch_size=a.batch_size, lr=a.lr,
                   seed=a.seed, on_round=on_round, stop=stop)
     return hist[-1]["env_steps"]
-
-
-def _plot(history, path, title, suite="default"):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [r["steps"] for r in history]
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(steps, [r["success_rate"] for r in history], "o-")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel(f"success rate, {suite} suite")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title, fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 if __name__ == "__main__":  # python -m benchmarks.train ... runs vs-train from this checkout

@@ -15,6 +15,9 @@ same episodes. The zip carries its own description in an extra member
   :func:`~controllers.learning.policy_input.policy_vector` of sub-env b), the very functions of the
   training envs :class:`~controllers.learning.training_env.ServoPolicyEnv` and
   :class:`~controllers.learning.vector_training_env.VectorPolicyEnv`;
+* ``"pixels-v1"``: the input is the pixel observation's image and desired image
+  (:func:`~controllers.learning.policy_input.pixel_input`), for a CNN policy trained on a ``-v3`` id with
+  ``observation="pixels"``; it runs on such an env only (the ``default-pixels`` suite);
 * ``"none"`` (a plain SB3 zip without the member): the raw Dict observation is
   given to the model, whose algorithm is read from the zip's ``policy_class``;
 * ``residual``: the policy output corrects planned-ibvs, as a bounded gain
@@ -42,7 +45,7 @@ import numpy as np
 
 from controllers.base import Agent
 from controllers.learning.actions import ERROR_SCALE_PX, check_action, check_decision_every, check_error_scale, scale_action
-from controllers.learning.policy_input import PREPROCESSING, PREPROCESSINGS, policy_matrix
+from controllers.learning.policy_input import PREPROCESSING, PREPROCESSINGS, is_pixels, pixel_input, policy_matrix
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from vs_env._json import dumps_json
 
@@ -189,8 +192,11 @@ class LearnedAgent(Agent):
             rows = slice(None) if due.all() else np.flatnonzero(due)
             sel = obs if due.all() else {k: v[rows] for k, v in obs.items()}
             extra = None if self._parts is None else base_inputs(T_ff[rows], T_fb[rows], stack.action_scale[rows])
-            W, H, T = self._geometry[rows].T
-            X = policy_matrix(sel, W, H, T, extra, self.meta["preprocessing"])
+            if is_pixels(self.meta["preprocessing"]):
+                X = pixel_input(sel)
+            else:
+                W, H, T = self._geometry[rows].T
+                X = policy_matrix(sel, W, H, T, extra, self.meta["preprocessing"])
             self._check_input(X, obs)
             self._held[rows] = np.asarray(self.model.predict(X, deterministic=True)[0], np.float64).reshape(len(X), -1)
         a = compose_action(self._held, self.residual_bound, self.residual, T_ff, T_fb, action_scale=stack.action_scale)

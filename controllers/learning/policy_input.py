@@ -35,6 +35,11 @@ block is the same at 100 px and at 1 px, so a policy that learned where to move 
 100 px knows where to move at 1 px (the error-scaled action sets how fast).
 Only observation entries and the reset info's assumed values are read, never
 ``info["ground_truth"]``.
+
+``pixels-v1`` is the input of a policy that learns from images (``observation="pixels"``, the ``-v3``
+ids, :mod:`vs_env.envs.pixels`): the camera's image and the desired image stacked as the 6 channels of
+one ``(6, h, w)`` uint8 array, channel first, as SB3's ``CnnPolicy`` takes it (:func:`pixel_input`).
+It reads no feature, reference or depth: only the two images.
 """
 
 from __future__ import annotations
@@ -42,14 +47,17 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["PREPROCESSING", "PREPROCESSINGS", "LATEST", "TRACK_SCALE", "CLIP", "DEPTH_CLIP", "E_FLOOR", "check_preprocessing",
+__all__ = ["PREPROCESSING", "PREPROCESSINGS", "LATEST", "PIXELS", "is_pixels", "pixel_input", "pixel_space",
+           "TRACK_SCALE", "CLIP", "DEPTH_CLIP", "E_FLOOR", "check_preprocessing",
            "policy_vector", "policy_matrix", "policy_space", "policy_size", "goal_rms_px"]
 
 #: The first preprocessing (the shipped v0-era policies).
 PREPROCESSING = "image-relative-v1"
 #: Every preprocessing this build can compute; LATEST is what vs-train writes by default.
-PREPROCESSINGS = ("image-relative-v1", "image-relative-v2")
+PREPROCESSINGS = ("image-relative-v1", "image-relative-v2", "pixels-v1")
 LATEST = "image-relative-v2"
+#: The pixel input: the image and the desired image as 6 channels (see the module docstring).
+PIXELS = "pixels-v1"
 #: The tracking error is divided by TRACK_SCALE * max(W, H) (12.8 px at 640x480).
 TRACK_SCALE = 0.02
 #: Bound of the clipped blocks (tracking error, reference velocity).
@@ -67,7 +75,44 @@ def check_preprocessing(name) -> str:
 
 
 def _v2(preprocessing: str) -> bool:
-    return check_preprocessing(preprocessing) == "image-relative-v2"
+    if check_preprocessing(preprocessing) == PIXELS:
+        raise ValueError(f"preprocessing {PIXELS!r} is an image (pixel_input, pixel_space), not a feature vector")
+    return preprocessing == "image-relative-v2"
+
+
+def is_pixels(preprocessing: str) -> bool:
+    """Whether ``preprocessing`` is the image input (:data:`PIXELS`)."""
+    return check_preprocessing(preprocessing) == PIXELS
+
+
+def pixel_space(height: int, width: int) -> spaces.Box:
+    """The Box of :func:`pixel_input`: (6, h, w) uint8 in [0, 255]."""
+    return spaces.Box(0, 255, (6, int(height), int(width)), np.uint8)
+
+
+def pixel_input(obs: dict) -> np.ndarray:
+    """``image`` and ``desired_image`` ((..., h, w, 3) uint8, channel last) -> (..., 6, h, w) uint8, channel first.
+
+    Channels 0-2 are the current image, 3-5 the desired one. One observation (h, w, 3) gives (6, h, w),
+    a batch (B, h, w, 3) gives (B, 6, h, w)."""
+    if "image" not in obs or "desired_image" not in obs:
+        raise ValueError(f"preprocessing {PIXELS!r} needs the pixel observation (observation='pixels' on a -v3 id: "
+                         "the keys 'image' and 'desired_image')")
+    im, des = (_as_uint8(obs[k], k) for k in ("image", "desired_image"))
+    if im.shape != des.shape or im.ndim not in (3, 4) or im.shape[-1] != 3:
+        raise ValueError(f"obs['image'] and obs['desired_image'] must be (..., h, w, 3) images of one shape, "
+                         f"got {im.shape} and {des.shape}")
+    return np.moveaxis(np.concatenate([im, des], axis=-1), -1, -3).copy()
+
+
+def _as_uint8(x, name: str) -> np.ndarray:
+    """A uint8 image, or a numeric copy of one (an agent's float64 view of the observation), as uint8."""
+    x = np.asarray(x)
+    if x.dtype == np.uint8:
+        return x
+    if not (np.issubdtype(x.dtype, np.number) and np.all((x >= 0) & (x <= 255) & (x == np.round(x)))):
+        raise ValueError(f"obs[{name!r}] must hold uint8 pixel values (integers in [0, 255]), got {x.dtype}")
+    return x.astype(np.uint8)
 
 
 def goal_rms_px(features, desired) -> np.ndarray:

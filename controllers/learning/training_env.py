@@ -13,7 +13,8 @@ import numpy as np
 from gymnasium import spaces
 
 from controllers.learning.actions import ERROR_SCALE_PX, check_action_for, check_decision_every, check_error_scale, scale_action
-from controllers.learning.policy_input import PREPROCESSING, check_preprocessing, policy_space, policy_vector
+from controllers.learning.policy_input import (PREPROCESSING, check_preprocessing, is_pixels, pixel_input, pixel_space,
+                                              policy_space, policy_vector)
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.learning.shaping import check_shaping, check_shaping_scale, log_potential
 
@@ -40,7 +41,8 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         measurable effect and a 10 times shorter horizon.
     base_params : dict, optional
         Keyword parameters of the planned-ibvs base (default gains).
-    preprocessing : "image-relative-v1" (default) | "image-relative-v2", see :mod:`controllers.learning.policy_input`.
+    preprocessing : "image-relative-v1" (default) | "image-relative-v2" | "pixels-v1" (the images of a pixel
+        observation, ``observation="pixels"``; a policy acting alone), see :mod:`controllers.learning.policy_input`.
     action : "twist" (default) | "error-scaled" (policies acting alone, see
         :mod:`controllers.learning.actions`: the gain follows the current goal error at every env step).
     error_scale_px : float, default 50: the error-scaled action's scale (:func:`~controllers.learning.actions.error_gain`).
@@ -71,7 +73,15 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.shaping_scale = check_shaping_scale(shaping_scale)
         self.error_scale_px = check_error_scale(error_scale_px)
         n_points = env.observation_space["features"].shape[0] // 2
-        self.observation_space = policy_space(n_points, self.residual is not None, self.preprocessing)
+        if is_pixels(self.preprocessing):
+            if self.residual is not None:
+                raise ValueError("preprocessing 'pixels-v1' is for a policy acting alone; a residual reads the plan's parts")
+            if "image" not in env.observation_space.spaces:
+                raise ValueError("preprocessing 'pixels-v1' needs the pixel observation: make the env with "
+                                 "observation='pixels' (a -v3 id)")
+            self.observation_space = pixel_space(*env.observation_space["image"].shape[:2])
+        else:
+            self.observation_space = policy_space(n_points, self.residual is not None, self.preprocessing)
         self.action_space = spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32)
         self._parts = PlannerParts(self.base_params) if self.residual is not None else None
         self._ctx = None
@@ -88,6 +98,8 @@ class ServoPolicyEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _vector(self, obs) -> np.ndarray:
         self._update_twists(obs)
+        if is_pixels(self.preprocessing):
+            return pixel_input(obs)
         extra = None if self._parts is None else base_inputs(*self._twists, self._ctx.action_scale)
         return policy_vector(obs, *self._geom, extra=extra, preprocessing=self.preprocessing)
 

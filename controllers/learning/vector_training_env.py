@@ -20,6 +20,14 @@ So sub-env b's first episode is the single training env's ``reset(seed=seed + b)
 restart within the step, ``infos[b]["terminal_observation"]`` holds the ending input,
 ``infos[b]["TimeLimit.truncated"]`` marks a time-out, and ``infos[b]["is_success"]``,
 ``"termination"``, ``"error_px"`` and ``"tracking_error_px"`` are the ending step's.
+
+With ``preprocessing="pixels-v1"`` the input is the pixel observation's two images
+(:func:`controllers.learning.policy_input.pixel_input`). The pixel env draws its images at every env
+step; the policy sees them only at its decisions, so here the vector env runs with feature
+observations and the images are drawn by the pixel observation's own renderer
+(:class:`vs_env.envs.pixels.PixelObservation`, with the env's image settings and true camera) at the
+decision steps only, from the same camera poses: the inputs equal the pixel env's images there
+(tested, bit for bit), at a tenth of the rendering.
 """
 
 from __future__ import annotations
@@ -33,12 +41,16 @@ from controllers.base import saturate
 from controllers.contexts import ContextStack
 from controllers.learning.actions import ERROR_SCALE_PX, check_action_for, check_decision_every, check_error_scale, error_gain, scale_action
 from controllers.learning.curriculum import ToleranceCurriculum
-from controllers.learning.policy_input import PREPROCESSING, check_preprocessing, policy_matrix, policy_space
+from controllers.learning.policy_input import (PREPROCESSING, check_preprocessing, is_pixels, pixel_input, pixel_space,
+                                              policy_matrix, policy_space)
 from controllers.learning.residual import PlannerParts, action_size, base_inputs, check_bound, check_mode, compose_action
 from controllers.learning.shaping import check_shaping, check_shaping_scale, log_potential
+from vs_env.envs.config import EnvConfig
+from vs_env.envs.pixels import PixelObservation
 from vs_env.envs.randomizer import RETRIES, draw_training_options, randomizer_config
 from vs_env.envs.sb3_vec_env import NativeVecEnv
 from vs_env.envs.vector_episodes import RESET_KEYS
+from vs_env.geometry.se3 import inverse_pose
 
 __all__ = ["VectorPolicyEnv"]
 
@@ -85,13 +97,24 @@ class VectorPolicyEnv(NativeVecEnv):
         self.shaping = check_shaping(shaping)
         self.shaping_scale = check_shaping_scale(shaping_scale)
         self.error_scale_px = check_error_scale(error_scale_px)
+        kw = dict(env_kwargs or {})
+        pixels = is_pixels(self.preprocessing)
+        if pixels:
+            if self.residual is not None or curriculum is not None:
+                raise ValueError("preprocessing 'pixels-v1' is for a policy acting alone, without the curriculum")
+            # The settings must make a pixel env (a -v3 id: the planar renderer); the images are drawn here.
+            EnvConfig.from_kwargs(**{**gym.spec(env_id).kwargs, **kw, "observation": "pixels"})
+            kw["observation"] = "features"
         self.venv = gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode="vector_entry_point",
-                                 autoreset_mode="disabled", ground_truth=False, **dict(env_kwargs or {}))
+                                 autoreset_mode="disabled", ground_truth=False, **kw)
         B = self.venv.num_envs
         n_points = self.venv.single_observation_space["features"].shape[0] // 2
         self.render_mode = None
-        super().__init__(B, policy_space(n_points, self.residual is not None, self.preprocessing),
-                         spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32))
+        u = self.venv.unwrapped
+        self._pixels = PixelObservation(u.config, u.camera, u.target, u.wMo, B) if pixels else None
+        space = (pixel_space(self._pixels.height, self._pixels.width) if pixels
+                 else policy_space(n_points, self.residual is not None, self.preprocessing))
+        super().__init__(B, space, spaces.Box(-1.0, 1.0, (action_size(self.residual),), np.float32))
         self._parts = PlannerParts(base_params) if (self.residual is not None or expert) else None
         self._stack = None
         self._W, self._H, self._T = np.zeros(B), np.zeros(B), np.zeros(B)
@@ -152,6 +175,10 @@ class VectorPolicyEnv(NativeVecEnv):
         return obs
 
     def _take_infos(self, info, mask) -> None:
+        if self._pixels is not None:  # the desired images of the new episodes, as the pixel env draws them
+            u = self.venv.unwrapped
+            rows = np.flatnonzero(mask)
+            self._pixels.start(rows, np.stack([u.wMo @ inverse_pose(u.tables.cdMo[b]) for b in rows]))
         for b in np.flatnonzero(mask):
             one = {k: info[k][b] for k in RESET_KEYS if k in info}
             self.reset_infos[b] = one
@@ -171,6 +198,9 @@ class VectorPolicyEnv(NativeVecEnv):
     def _inputs(self, obs, rows=None) -> np.ndarray:
         """The policy input of the current observation (rows: a subset, default all)."""
         sel = slice(None) if rows is None else rows
+        if self._pixels is not None:  # the images at the sub-envs' current camera poses (the pixel env's rule)
+            image = self._pixels.render(self.venv.unwrapped.robot.wMc[sel])
+            return pixel_input({"image": image, "desired_image": self._pixels.desired[sel]})
         one = {k: np.asarray(v)[sel] for k, v in obs.items()}
         extra = None
         if self.residual is not None:
