@@ -6,12 +6,12 @@ import os
 from benchmarks.report.learning import discover_runs
 
 
-def _run(root, name, env_id):
+def _run(root, name, env_id, **meta):
     path = os.path.join(root, name)
     os.makedirs(path)
     open(os.path.join(path, "policy.zip"), "wb").close()
     with open(os.path.join(path, "train_meta.json"), "w") as f:
-        json.dump({"env_id": env_id}, f)
+        json.dump({"env_id": env_id, **meta}, f)
     return path
 
 
@@ -21,6 +21,7 @@ def test_runs_trained_on_another_camera_are_left_out(tmp_path):
     ppo1 = _run(root, "ppo_s1", "vs_env/FreeCamera-v2")
     _run(root, "residual-arm_s0", "vs_env/EyeInHand-v2")
     _run(root, "omni_s0", "vs_env/OmniEyeInHand-v2")
+    _run(root, "pixel-ppo_s0", "vs_env/FreeCamera-v3", preprocessing="pixels-v1")  # its input is the pixel observation
     os.makedirs(os.path.join(root, "notarun"))
     assert discover_runs(root) == {"ppo": {0: ppo0, 1: ppo1}}
 

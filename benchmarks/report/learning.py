@@ -41,7 +41,8 @@ RUN_NAME = re.compile(r"^(?P<algo>[a-z0-9-]+)_s(?P<seed>\d+)$")
 def discover_runs(root: str) -> dict:
     """{algo: {seed: run folder}} of the folders ``<algo>_s<seed>`` under ``root`` that hold a policy trained on
     the free camera: the report's suites are free-camera suites, so a policy trained on another id (the arm's
-    ``residual-arm_s0``, evaluated on its own camera's suite, docs/learning.md "On the arm") is left out."""
+    ``residual-arm_s0``, evaluated on its own camera's suite, docs/learning.md "On the arm") is left out, and so is a
+    pixel policy (``pixel-ppo_s0``: its input is the pixel observation, evaluated on ``default-pixels``)."""
     out = {}
     for name in sorted(os.listdir(root)):
         m = RUN_NAME.match(name)
@@ -54,10 +55,10 @@ def discover_runs(root: str) -> dict:
 def _free_camera_run(path: str) -> bool:
     try:
         with open(os.path.join(path, "train_meta.json")) as f:
-            env_id = json.load(f).get("env_id", "")
+            meta = json.load(f)
     except (OSError, ValueError):
         return True  # no readable record: main() reports it
-    return env_id.startswith("vs_env/FreeCamera")
+    return str(meta.get("env_id", "")).startswith("vs_env/FreeCamera") and meta.get("preprocessing") != "pixels-v1"
 
 
 def _rows(suite_name, spec, out_dir, episodes, backend):
