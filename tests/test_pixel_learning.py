@@ -126,7 +126,7 @@ def test_vs_train_pixels_writes_a_cnn_policy_that_vs_bench_runs_on_default_pixel
     out = tmp_path / "train"
     argv = ["--env", V3, "--preprocessing", PIXELS, "--action", "twist", "--vector", "4", "--n-steps", "8",
             "--batch-size", "16", "--n-epochs", "1", "--steps", "400", "--seed", "0", "--eval-episodes", "2",
-            "--eval-backend", "vector", "--out", str(out), "--quiet"]
+            "--out", str(out), "--quiet"]
     assert main(argv) == 0
     meta = json.loads((out / "train_meta.json").read_text())
     assert meta["preprocessing"] == PIXELS and meta["cnn"] == "small" and meta["env_kwargs"]["observation"] == "pixels"
@@ -138,10 +138,10 @@ def test_vs_train_pixels_writes_a_cnn_policy_that_vs_bench_runs_on_default_pixel
     rows = [line.split(",") for line in (bench / "episodes.csv").read_text().splitlines()]
     col = {k: i for i, k in enumerate(rows[0])}
     assert len(rows) == 3 and all(r[col["error"]] == "" for r in rows[1:])
-    # The same policy on the same episodes, serial here and vector in training: the same outcomes.
+    # The same policy on the same episodes: vs-bench and the in-training evaluation agree.
     final = [float(r[col["final_error_px"]]) for r in rows[1:]]
     assert meta["final_eval"]["episodes"] == 2
-    assert meta["final_eval"]["final_error_px_mean"] == pytest.approx(float(np.mean(final)), rel=1e-6)
+    assert meta["final_eval"]["final_error_px_mean"] == pytest.approx(float(np.mean(final)), rel=1e-12)
 
 
 def test_vs_train_refuses_pixels_where_they_do_not_apply(tmp_path, capsys):
