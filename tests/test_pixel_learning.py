@@ -9,6 +9,7 @@ episodes; ``default@v2`` for the suite's episodes (same seeds and scenarios).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -117,6 +118,15 @@ def test_default_pixels_runs_defaults_episodes():
     a, b = get_suite("default@v2").episodes(), get_suite("default-pixels").episodes()
     assert [(e.seed, e.options, e.label) for e in a] == [(e.seed, e.options, e.label) for e in b]
     assert get_suite("default-pixels").env_kwargs["observation"] == "pixels"
+    # Its settings are FreeCamera-v3's, which a pixel policy trains on (arm_model means nothing to the free camera).
+    from vs_env.envs.config import EnvConfig
+
+    s = get_suite("default-pixels")
+    here = EnvConfig.from_kwargs(**{**gym.spec(s.env_id).kwargs, **s.env_kwargs})
+    v3 = EnvConfig.from_kwargs(**{**gym.spec(V3).kwargs, **s.env_kwargs})
+    same = lambda x, y: np.array_equal(np.asarray(x, dtype=object), np.asarray(y, dtype=object))  # noqa: E731
+    assert [f.name for f in dataclasses.fields(v3) if not same(getattr(here, f.name), getattr(v3, f.name))] == ["arm_model"]
+    assert here.robot == "free"
 
 
 def test_vs_train_pixels_writes_a_cnn_policy_that_vs_bench_runs_on_default_pixels(tmp_path):

@@ -275,11 +275,13 @@ for _s in _RENDERING:
     if _s.version >= SUITES.get(_s.name, _s).version:
         SUITES[_s.name] = _s
 
-# default-pixels@v2 (issue 27): default@v2's very episodes (seed_name, and the version of the suite it varies) on the
-# -v3 free camera with the pixel observation (observation="pixels": 84x84 images), so that a policy that learns
-# from pixels runs on default's episodes; the analytic agents read its features and score as on default@v2.
-_PIXELS = Suite("default-pixels", 2, "vs_env/FreeCamera-v3", "default@v2's episodes with pixel observations (84x84)",
-                _DEFAULT, env_kwargs={"observation": "pixels"}, default_episodes=200, seed_name="default")
+# default-pixels@v2 (issue 27): default@v2's very episodes (seed_name, and the version of the suite it varies) on its
+# id with the planar renderer and the pixel observation (observation="pixels": 84x84 images; for the free camera
+# these settings are FreeCamera-v3's, which a pixel policy trains on), so that a policy that learns from pixels runs
+# on default's episodes; the analytic agents read its features and score as on default@v2.
+_PIXELS = Suite("default-pixels", 2, "vs_env/FreeCamera-v1", "default@v2's episodes with pixel observations (84x84)",
+                _DEFAULT, env_kwargs={"renderer": "planar", "observation": "pixels"}, default_episodes=200,
+                seed_name="default")
 SUITE_VERSIONS[_PIXELS.key] = SUITES[_PIXELS.name] = _PIXELS
 
 
