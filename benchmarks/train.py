@@ -28,7 +28,6 @@ import csv
 import json
 import math
 import os
-import platform
 import shlex
 import sys
 import time
@@ -37,6 +36,7 @@ from functools import partial
 import numpy as np
 
 from benchmarks.out_paths import check_writable_folder
+from benchmarks.train_record import git_state, plot_curve, versions
 
 __all__ = ["main", "make_env", "evaluate_policy_file", "eval_target", "EVAL_COLUMNS"]
 
@@ -113,6 +113,11 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--time-budget", type=float, default=None,
                     help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the env's suite: default, or arm for the arm (0: at the end)")
+    ap.add_argument("--patience", type=int, default=0, metavar="P",
+                    help="stop after P evaluations in a row without a better one (bc: per DAgger round with --eval-every 1) (default: 0, never)")
+    ap.add_argument("--keep-best", action="store_true",
+                    help="OUT/policy.zip is the best evaluated checkpoint (more successes, then smaller median final error); "
+                         "the last weights go to OUT/last_policy.zip")
     ap.add_argument("--eval-episodes", type=int, default=20, help="suite episodes per evaluation (default: 20)")
     ap.add_argument("--eval-backend", default="serial",
                     help="serial | vector: the benchmark runner's backend for the evaluations (default: serial)")
@@ -170,42 +175,6 @@ def evaluate_policy_file(path: str, out_dir: str, episodes: int, name: str = "po
     }
 
 
-def _versions() -> dict:
-    import gymnasium
-    import pybullet  # noqa: F401
-    import stable_baselines3
-    import torch
-
-    import vs_env
-
-    from importlib.metadata import PackageNotFoundError, version
-
-    def v(pkg):
-        try:
-            return version(pkg)
-        except PackageNotFoundError:
-            return None
-
-    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
-            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
-            "pybullet": v("pybullet"), "scipy": v("scipy"), "vs_env": vs_env.__version__, "platform": platform.platform()}
-
-
-def _git_state() -> dict:
-    """The commit this checkout trains from, and whether tracked files differ from it (None outside git)."""
-    import subprocess
-
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-    def git(*args):
-        return subprocess.run(["git", "-C", root, *args], capture_output=True, text=True, timeout=30, check=True).stdout.strip()
-
-    try:
-        return {"commit": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-
-
 def _check(a):
     import gymnasium as gym
 
@@ -225,8 +194,10 @@ def _check(a):
         raise ValueError(f"--time-budget must be a positive number of minutes, got {a.time_budget}")
     if a.eval_backend not in ("serial", "vector"):
         raise ValueError(f"unknown --eval-backend {a.eval_backend!r}; valid choices: serial, vector")
-    if a.eval_every < 0:
-        raise ValueError(f"--eval-every must be >= 0, got {a.eval_every}")
+    if a.eval_every < 0 or a.patience < 0:
+        raise ValueError(f"--eval-every and --patience must be >= 0, got {a.eval_every} and {a.patience}")
+    if (a.patience or a.keep_best) and not a.eval_every:
+        raise ValueError("--patience and --keep-best need --eval-every (they act on the evaluations)")
     try:
         arch = [int(x) for x in a.net_arch.split(",") if x.strip()]
     except ValueError:
@@ -366,6 +337,7 @@ def _train(a, argv, driver: str | None = None) -> int:
     from tqdm import tqdm
 
     from controllers.learning.agent import write_policy_meta
+    from controllers.learning.imitation import BestScore
     from vs_env._json import dump_json
     # Two shared cores: one torch thread, the envs in their own processes.
     torch.set_num_threads(1)
@@ -416,8 +388,9 @@ def _train(a, argv, driver: str | None = None) -> int:
         "seed": a.seed, "net_arch": arch, "error_scale_px": a.error_scale_px,
     }
     eval_csv = os.path.join(a.out, "eval.csv")
-    git = _git_state()  # before training: the code that trains, even if the tree changes meanwhile
-    load_start = os.getloadavg()
+    git = git_state()  # before training: the code that trains, even if the tree changes meanwhile
+    load_start = os.getloadavg()  # uptime's 1, 5 and 15 min load averages
+    best = BestScore(a.patience)
     t_start = time.perf_counter()
     eval_wall = [0.0]
     history = []
@@ -434,6 +407,8 @@ def _train(a, argv, driver: str | None = None) -> int:
         wall = t0 - t_start  # when the evaluation started: the curve's time axis leaves this evaluation out
         row = {"steps": steps, "wall_s": round(wall, 2), "train_wall_s": round(wall - eval_wall[0], 2), **res}
         history.append(row)
+        if best.update(row):
+            best.best["checkpoint"] = ck
         new = not os.path.exists(eval_csv)
         with open(eval_csv, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
@@ -464,6 +439,9 @@ def _train(a, argv, driver: str | None = None) -> int:
                 self.bar.set_postfix(success=f"{row['success_rate']:.2f}", err=f"{row['final_error_px_median']:.2g}")
                 while self.next_eval <= self.env_steps:
                     self.next_eval += a.eval_every
+                if best.exhausted:
+                    stopped[0] = "patience"
+                    return False
             if self.env_steps >= a.steps:
                 return False
             if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
@@ -479,7 +457,7 @@ def _train(a, argv, driver: str | None = None) -> int:
     if a.eval_every:
         evaluate(0)
     if a.algo == "bc":
-        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped)
+        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped, best)
     else:
         progress = Progress()
         # Decisions never outnumber env steps: the callback stops at --steps env steps.
@@ -491,6 +469,11 @@ def _train(a, argv, driver: str | None = None) -> int:
     model.save(policy)
     write_policy_meta(policy, {**meta, "steps": env_steps, "decisions": int(model.num_timesteps)})
     final = history[-1] if history and history[-1]["steps"] == env_steps else evaluate(env_steps)
+    if a.keep_best:  # the best evaluated checkpoint is the run's policy; the last weights stay beside it
+        import shutil
+
+        os.replace(policy, os.path.join(a.out, "last_policy.zip"))
+        shutil.copyfile(best.best["checkpoint"], policy)
     doc = {
         "command": "vs-train " + " ".join(shlex.quote(x) for x in argv),
         "driver_command": driver,
@@ -519,6 +502,7 @@ def _train(a, argv, driver: str | None = None) -> int:
         "env_steps": env_steps,
         "stopped_by": stopped[0] or ("dagger_rounds" if a.algo == "bc" else "env_steps"),
         "load_average_1min": {"start": round(load_start[0], 2), "end": round(os.getloadavg()[0], 2)},
+        "load_average_1_5_15min": {"start": [round(x, 2) for x in load_start], "end": [round(x, 2) for x in os.getloadavg()]},
         "shaping": a.shaping,
         "shaping_scale": a.shaping_scale,
         "error_scale_px": a.error_scale_px,
@@ -532,22 +516,25 @@ def _train(a, argv, driver: str | None = None) -> int:
         "eval_backend": a.eval_backend,
         "eval_suite": dict(zip(("suite", "env_id"), eval_target(a.env))),
         "cpu_count": os.cpu_count(),
-        "versions": _versions(),
+        "versions": versions(),
         "final_eval": final,
+        "best_eval": None if best.best is None else {k: v for k, v in best.best.items() if k != "checkpoint"},
+        "patience": a.patience,
         "policy": os.path.basename(policy),
+        "policy_is": "best" if a.keep_best else "last",
         "policy_bytes": os.path.getsize(policy),
     }
     with open(os.path.join(a.out, "train_meta.json"), "w") as f:
         dump_json(doc, f, indent=2)
     if len(history) > 1:
-        _plot(history, os.path.join(a.out, "learning_curve.png"), doc["command"], eval_target(a.env)[0])
+        plot_curve(history, os.path.join(a.out, "learning_curve.png"), doc["command"], eval_target(a.env)[0])
     print(f"policy {policy} ({doc['policy_bytes'] / 1e3:.0f} kB), {doc['steps']} steps in {train_wall:.0f} s; "
           f"{eval_target(a.env)[0]} suite ({final['episodes']} episodes): success {final['success_rate']:.0%}, "
           f"final error median {final['final_error_px_median']:.3g} px")
     return 0
 
 
-def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
+def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped, best) -> int:
     """--algo bc: behaviour cloning of planned-ibvs and DAgger rounds (:func:`controllers.learning.imitation.dagger`)."""
     from controllers.learning.imitation import dagger
 
@@ -564,6 +551,8 @@ def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
         print(line, file=sys.stderr)
 
     def stop():
+        if best.exhausted:
+            stopped[0] = "patience"
         if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
             stopped[0] = "time_budget"
         return stopped[0] is not None
@@ -571,25 +560,6 @@ def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
     hist = dagger(model, vec, a.dagger_rounds, a.bc_decisions, epochs=a.bc_epochs, batch_size=a.batch_size, lr=a.lr,
                   seed=a.seed, on_round=on_round, stop=stop)
     return hist[-1]["env_steps"]
-
-
-def _plot(history, path, title, suite="default"):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [r["steps"] for r in history]
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(steps, [r["success_rate"] for r in history], "o-")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel(f"success rate, {suite} suite")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title, fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 if __name__ == "__main__":  # python -m benchmarks.train ... runs vs-train from this checkout

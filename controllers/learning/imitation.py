@@ -21,7 +21,41 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["dagger", "fit_policy_mean"]
+__all__ = ["BestScore", "dagger", "fit_policy_mean"]
+
+
+class BestScore:
+    """The best evaluation so far, and how many evaluations since it: the best checkpoint and the stopping rule.
+
+    An evaluation's score is ``(success_rate, -final_error_px_median)``, compared lexicographically: more
+    successes first, then a smaller median final error. ``update(row)`` returns True when ``row`` beats
+    every earlier one (the first always does). ``stale`` counts the evaluations since the best; with
+    ``patience`` P > 0, ``exhausted`` is True once P evaluations in a row brought no gain (DAgger "to
+    convergence": rounds stop when the evaluation stops improving).
+    """
+
+    def __init__(self, patience: int = 0):
+        if int(patience) < 0:
+            raise ValueError(f"patience must be >= 0 evaluations, got {patience}")
+        self.patience = int(patience)
+        self.best = None  # the best evaluation row
+        self.stale = 0
+
+    @staticmethod
+    def score(row: dict) -> tuple:
+        err = float(row["final_error_px_median"])
+        return float(row["success_rate"]), -err if np.isfinite(err) else -np.inf
+
+    def update(self, row: dict) -> bool:
+        if self.best is None or self.score(row) > self.score(self.best):
+            self.best, self.stale = dict(row), 0
+            return True
+        self.stale += 1
+        return False
+
+    @property
+    def exhausted(self) -> bool:
+        return self.patience > 0 and self.stale >= self.patience
 
 
 def fit_policy_mean(policy, X: np.ndarray, Y: np.ndarray, epochs: int, batch_size: int, lr: float, seed: int) -> float:
