@@ -396,7 +396,7 @@ def _train(a, argv, driver: str | None = None) -> int:
     history = []
     stopped = [None]  # what ended training: "time_budget", else the step count or the DAgger rounds
 
-    def evaluate(steps: int):
+    def evaluate(steps: int, rank: bool = True):
         t0 = time.perf_counter()
         ck = os.path.join(a.out, "checkpoints", f"step_{steps:09d}.zip")
         os.makedirs(os.path.dirname(ck), exist_ok=True)
@@ -407,7 +407,7 @@ def _train(a, argv, driver: str | None = None) -> int:
         wall = t0 - t_start  # when the evaluation started: the curve's time axis leaves this evaluation out
         row = {"steps": steps, "wall_s": round(wall, 2), "train_wall_s": round(wall - eval_wall[0], 2), **res}
         history.append(row)
-        if best.update(row):
+        if rank and best.update(row):
             best.best["checkpoint"] = ck
         new = not os.path.exists(eval_csv)
         with open(eval_csv, "a", newline="") as f:
@@ -454,8 +454,8 @@ def _train(a, argv, driver: str | None = None) -> int:
 
     if os.path.exists(eval_csv):
         os.remove(eval_csv)
-    if a.eval_every:
-        evaluate(0)
+    if a.eval_every:  # bc's untrained weights are no candidate: its best and patience start with round 0
+        evaluate(0, rank=a.algo != "bc")
     if a.algo == "bc":
         env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped, best)
     else:
