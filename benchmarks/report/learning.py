@@ -5,17 +5,18 @@
 A run is a folder ``<algo>_s<seed>`` holding what ``vs-train`` wrote (``policy.zip``,
 ``train_meta.json``, ``eval.csv``). Each run's final policy runs the v2 ``default`` and
 ``large`` suites (all their episodes unless ``--episodes``), beside planned-ibvs on the same
-episodes; the residual runs also run ``calibration`` (216 episodes), compared with
-planned-ibvs episode by episode.
+episodes; the residual runs and the imitation runs (``vs-train --algo bc`` and PPO fine-tuned from one with
+``--init``) also run ``calibration`` (216 episodes), compared with planned-ibvs episode by episode.
 
 Written to ``RUNS/summary.json`` and ``RUNS/summary.md``:
 
 * every seed's success (Wilson 95% interval) on each suite, its env steps and wall time;
 * per algorithm, the interquartile mean over (seeds x suites) of the success rates with its
   stratified-bootstrap 95% interval (:func:`benchmarks.report.stats.iqm_interval`, as rliable);
-* per residual run on ``calibration``: the paired success difference against planned-ibvs
-  with its bootstrap interval (:func:`benchmarks.report.stats.paired_difference_interval`) and
-  McNemar's exact test (:func:`benchmarks.report.stats.compare_paired`).
+* per algorithm and suite, the IQM over seeds with its bootstrap interval;
+* per run on ``calibration``, and on every suite for those runs: the paired success difference against
+  planned-ibvs with its bootstrap interval (:func:`benchmarks.report.stats.paired_difference_interval`)
+  and McNemar's exact test (:func:`benchmarks.report.stats.compare_paired`).
 
 Episodes are cached under ``RUNS/bench/`` (the runner resumes), so a re-run only computes
 what is new.
@@ -84,6 +85,7 @@ def summarise(results: dict) -> dict:
         M = np.array([[seeds[s][k] for k in SUITES] for s in order])
         lo, hi = iqm_interval(M)
         out[algo] = {"seeds": order, "scores": M.tolist(), "iqm": iqm(M), "iqm_ci": [lo, hi],
+                     "per_suite": {k: {"iqm": iqm(M[:, j]), "iqm_ci": list(iqm_interval(M[:, j]))} for j, k in enumerate(SUITES)},
                      "best_seed": int(order[int(np.argmax(M[:, 0]))])}
     return out
 
@@ -118,7 +120,8 @@ def main(argv=None) -> int:
             entry = {"algo": algo, "seed": seed, "command": meta["command"], "steps": meta["steps"],
                      "wall_time_s": meta["wall_time_s"], "eval_wall_time_s": meta.get("eval_wall_time_s", 0.0),
                      "time_budget_min": meta.get("time_budget_min"), "suites": {}}
-            for suite in SUITES + (("calibration",) if meta.get("residual") else ()):
+            calibration = meta.get("residual") or meta.get("algo") == "BC" or meta.get("init")
+            for suite in SUITES + (("calibration",) if calibration else ()):
                 s, fe, te = _episode_arrays(_rows(suite, spec, os.path.join(bench, run, suite), a.episodes, a.backend))
                 entry["suites"][suite] = {"n": int(s.size), "successes": int(s.sum()),
                                           "ci": wilson_interval(int(s.sum()), s.size),
@@ -165,23 +168,30 @@ def _markdown(rec) -> str:
                      + f" | {v['mcnemar_b']}/{v['mcnemar_c']}, {v['p_value']:.2g} |")
     lines += ["", "Per algorithm: interquartile mean of the success rates over (seeds x suites), "
               "stratified-bootstrap 95% interval over seeds.", "",
-              "| algorithm | seeds | IQM | 95% interval | best seed (on `default`) |", "|---|---|---|---|---|"]
+              "| algorithm | seeds | IQM | 95% interval | " + " | ".join(f"`{k}` IQM [95%]" for k in SUITES)
+              + " | best seed (on `default`) |", "|---|---|---|---|" + "---|" * len(SUITES) + "---|"]
+
+    def interval(ci):
+        return "n/a (one seed)" if ci[0] is None or ci[0] != ci[0] else f"[{pct(ci[0])}, {pct(ci[1])}]"
+
     for algo, s in rec["summary"].items():
-        ci = s["iqm_ci"]
-        ci_txt = "n/a (one seed)" if ci[0] is None or ci[0] != ci[0] else f"[{pct(ci[0])}, {pct(ci[1])}]"
-        lines.append(f"| {algo} | {len(s['seeds'])} | {pct(s['iqm'])} | {ci_txt} | {s['best_seed']} |")
+        per = [f"{pct(s['per_suite'][k]['iqm'])} {interval(s['per_suite'][k]['iqm_ci'])}" for k in SUITES]
+        lines.append(f"| {algo} | {len(s['seeds'])} | {pct(s['iqm'])} | {interval(s['iqm_ci'])} | " + " | ".join(per)
+                     + f" | {s['best_seed']} |")
     calib = [(run, e) for run, e in rec["runs"].items() if "versus_planned_ibvs" in e]
     if calib:
-        lines += ["", "Residual against planned-ibvs on `calibration` (paired, same episodes):", "",
-                  "| run | successes | planned-ibvs | difference [95% CI] | McNemar b/c, p | verdict |",
-                  "|---|---|---|---|---|---|"]
-        p = pib["calibration"]
+        lines += ["", "Against planned-ibvs on every suite, paired (same episodes), for the runs that also ran "
+                  "`calibration` (difference in success points, bootstrap 95% interval; McNemar's exact test; the "
+                  "verdict compares success first, then the final error):", "",
+                  "| run | suite | successes | planned-ibvs | difference [95% CI] | McNemar b/c, p | verdict |",
+                  "|---|---|---|---|---|---|---|"]
         for run, e in calib:
-            v, c = e["versus_planned_ibvs"], e["suites"]["calibration"]
-            lo, hi = v["difference_ci"]
-            lines.append(f"| {run} | {c['successes']}/{c['n']} | {p['successes']}/{p['n']} | "
-                         f"{100 * v['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] points | "
-                         f"{v['success']['b']}/{v['success']['c']}, {v['success']['p_value']:.2g} | {v['verdict']} |")
+            for suite in SUITES + ("calibration",):
+                v, c, p = e["suites"][suite]["versus_planned_ibvs"], e["suites"][suite], pib[suite]
+                lo, hi = v["difference_ci"]
+                lines.append(f"| {run} | `{suite}` | {c['successes']}/{c['n']} | {p['successes']}/{p['n']} | "
+                             f"{100 * v['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
+                             f"{v['mcnemar_b']}/{v['mcnemar_c']}, {v['p_value']:.2g} | {v['verdict']} |")
     return "\n".join(lines) + "\n"
 
 
