@@ -84,3 +84,30 @@ def test_dagger_stops_after_patience_flat_rounds_and_ships_the_best_round(tmp_pa
     again = evaluate_policy_file(str(out / "policy.zip"), str(tmp_path / "again"), 2, backend="vector")
     assert again["success_rate"] == float(best["success_rate"])
     assert again["final_error_px_median"] == pytest.approx(float(best["final_error_px_median"]), rel=1e-9)
+
+
+def test_learning_report_scores_a_kept_best_run_on_its_held_out_default_episodes(tmp_path):
+    """The report's held-out figure is the runner's outcome on the default episodes the checkpoint choice did not see."""
+    import shutil
+
+    from benchmarks.report import learning as learning_report
+    from benchmarks.run.agents import ControllerSpec
+    from benchmarks.run.runner import run_benchmark
+    from benchmarks.run.suites import get_suite
+    from benchmarks.train import main
+
+    out = tmp_path / "train"
+    assert main(["--algo", "bc", "--vector", "4", "--dagger-rounds", "1", "--bc-decisions", "3", "--bc-epochs", "1",
+                 "--eval-every", "1", "--eval-episodes", "2", "--eval-backend", "vector", "--keep-best",
+                 "--out", str(out), "--quiet"]) == 0
+    runs = tmp_path / "runs"
+    shutil.copytree(out, runs / "bc-dagger_s0", ignore=shutil.ignore_patterns("eval", "checkpoints"))
+    assert learning_report.main(["--runs", str(runs), "--episodes", "4", "--backend", "vector"]) == 0
+    rec = json.loads((runs / "summary.json").read_text())["runs"]["bc-dagger_s0"]
+    assert set(rec["suites"]) == {"default", "large", "calibration"}  # an imitation run also runs calibration
+    spec = ControllerSpec("direct", "policy", {}, str(runs / "bc-dagger_s0" / "policy.zip"))
+    rows = run_benchmark(get_suite("default"), [spec], str(tmp_path / "direct"), 4, seed=0, backend="serial", progress=False)
+    held = rec["suites"]["default"]["held_out"]
+    assert held["first_episode"] == 2 and held["n"] == 2
+    assert held["successes"] == sum(r["success"] == "true" for r in rows[2:])
+    assert "held out (episodes 2+)" in (runs / "summary.md").read_text()

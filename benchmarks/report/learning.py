@@ -133,6 +133,15 @@ def main(argv=None) -> int:
                 entry["suites"][suite]["versus_planned_ibvs"] = {
                     **difference, "mcnemar_b": paired["success"]["b"], "mcnemar_c": paired["success"]["c"],
                     "p_value": paired["success"]["p_value"], "verdict": paired["verdict"]}
+                if suite == "default" and meta.get("policy_is") == "best":
+                    # --keep-best chose the checkpoint on default's first episodes: the rest are held out from that choice
+                    k = int(meta["best_eval"]["episodes"])
+                    p = compare_paired(s[k:], bs[k:], fe[k:], bf[k:], te[k:], bt[k:])
+                    entry["suites"][suite]["held_out"] = {
+                        "first_episode": k, "n": int(s[k:].size), "successes": int(s[k:].sum()),
+                        "planned_ibvs_successes": int(bs[k:].sum()), "difference": float(s[k:].mean() - bs[k:].mean()),
+                        "difference_ci": paired_difference_interval(s[k:], bs[k:]), "mcnemar_b": p["success"]["b"],
+                        "mcnemar_c": p["success"]["c"], "p_value": p["success"]["p_value"], "verdict": p["verdict"]}
                 if suite == "calibration":  # the residual's headline comparison, with every paired test
                     entry["versus_planned_ibvs"] = {**difference, **paired}
             record["runs"][run] = entry
@@ -192,6 +201,12 @@ def _markdown(rec) -> str:
                 lines.append(f"| {run} | `{suite}` | {c['successes']}/{c['n']} | {p['successes']}/{p['n']} | "
                              f"{100 * v['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
                              f"{v['mcnemar_b']}/{v['mcnemar_c']}, {v['p_value']:.2g} | {v['verdict']} |")
+                h = c.get("held_out")
+                if h:  # the default episodes the best-checkpoint choice did not see
+                    lo, hi = h["difference_ci"]
+                    lines.append(f"| {run} | `{suite}` held out (episodes {h['first_episode']}+) | {h['successes']}/{h['n']} | "
+                                 f"{h['planned_ibvs_successes']}/{h['n']} | {100 * h['difference']:+.1f} [{100 * lo:+.1f}, "
+                                 f"{100 * hi:+.1f}] | {h['mcnemar_b']}/{h['mcnemar_c']}, {h['p_value']:.2g} | {h['verdict']} |")
     return "\n".join(lines) + "\n"
 
 
