@@ -116,6 +116,11 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--time-budget", type=float, default=None,
                     help="stop after this many minutes of training wall time, evaluations excluded (the steps reached are recorded)")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate every N steps on the env's suite: default, or arm for the arm (0: at the end)")
+    ap.add_argument("--patience", type=int, default=0, metavar="P",
+                    help="stop after P evaluations in a row without a better one (bc: per DAgger round with --eval-every 1) (default: 0, never)")
+    ap.add_argument("--keep-best", action="store_true",
+                    help="OUT/policy.zip is the best evaluated checkpoint (more successes, then smaller median final error); "
+                         "the last weights go to OUT/last_policy.zip")
     ap.add_argument("--eval-episodes", type=int, default=20, help="suite episodes per evaluation (default: 20)")
     ap.add_argument("--eval-backend", default="serial",
                     help="serial | vector: the benchmark runner's backend for the evaluations (default: serial)")
@@ -197,8 +202,10 @@ def _check(a):
         raise ValueError(f"--time-budget must be a positive number of minutes, got {a.time_budget}")
     if a.eval_backend not in ("serial", "vector"):
         raise ValueError(f"unknown --eval-backend {a.eval_backend!r}; valid choices: serial, vector")
-    if a.eval_every < 0:
-        raise ValueError(f"--eval-every must be >= 0, got {a.eval_every}")
+    if a.eval_every < 0 or a.patience < 0:
+        raise ValueError(f"--eval-every and --patience must be >= 0, got {a.eval_every} and {a.patience}")
+    if (a.patience or a.keep_best) and not a.eval_every:
+        raise ValueError("--patience and --keep-best need --eval-every (they act on the evaluations)")
     try:
         arch = [int(x) for x in a.net_arch.split(",") if x.strip()]
     except ValueError:
@@ -352,6 +359,7 @@ def _train(a, argv, driver: str | None = None) -> int:
     from tqdm import tqdm
 
     from controllers.learning.agent import write_policy_meta
+    from controllers.learning.imitation import BestScore
     from vs_env._json import dump_json
     # Two shared cores: one torch thread, the envs in their own processes.
     torch.set_num_threads(1)
@@ -408,13 +416,14 @@ def _train(a, argv, driver: str | None = None) -> int:
     eval_csv = os.path.join(a.out, "eval.csv")
     up_start = uptime()
     git = git_state()  # before training: the code that trains, even if the tree changes meanwhile
-    load_start = os.getloadavg()
+    load_start = os.getloadavg()  # uptime's 1, 5 and 15 min load averages
+    best = BestScore(a.patience)
     t_start = time.perf_counter()
     eval_wall = [0.0]
     history = []
     stopped = [None]  # what ended training: "time_budget", else the step count or the DAgger rounds
 
-    def evaluate(steps: int):
+    def evaluate(steps: int, rank: bool = True):
         t0 = time.perf_counter()
         ck = os.path.join(a.out, "checkpoints", f"step_{steps:09d}.zip")
         os.makedirs(os.path.dirname(ck), exist_ok=True)
@@ -425,6 +434,8 @@ def _train(a, argv, driver: str | None = None) -> int:
         wall = t0 - t_start  # when the evaluation started: the curve's time axis leaves this evaluation out
         row = {"steps": steps, "wall_s": round(wall, 2), "train_wall_s": round(wall - eval_wall[0], 2), **res}
         history.append(row)
+        if rank and best.update(row):
+            best.best["checkpoint"] = ck
         new = not os.path.exists(eval_csv)
         with open(eval_csv, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
@@ -455,6 +466,9 @@ def _train(a, argv, driver: str | None = None) -> int:
                 self.bar.set_postfix(success=f"{row['success_rate']:.2f}", err=f"{row['final_error_px_median']:.2g}")
                 while self.next_eval <= self.env_steps:
                     self.next_eval += a.eval_every
+                if best.exhausted:
+                    stopped[0] = "patience"
+                    return False
             if self.env_steps >= a.steps:
                 return False
             if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
@@ -467,10 +481,10 @@ def _train(a, argv, driver: str | None = None) -> int:
 
     if os.path.exists(eval_csv):
         os.remove(eval_csv)
-    if a.eval_every:
-        evaluate(0)
+    if a.eval_every:  # bc's untrained weights are no candidate: its best and patience start with round 0
+        evaluate(0, rank=a.algo != "bc")
     if a.algo == "bc":
-        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped)
+        env_steps = _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped, best)
     else:
         progress = Progress()
         # Decisions never outnumber env steps: the callback stops at --steps env steps.
@@ -482,6 +496,11 @@ def _train(a, argv, driver: str | None = None) -> int:
     model.save(policy)
     write_policy_meta(policy, {**meta, "steps": env_steps, "decisions": int(model.num_timesteps)})
     final = history[-1] if history and history[-1]["steps"] == env_steps else evaluate(env_steps)
+    if a.keep_best:  # the best evaluated checkpoint is the run's policy; the last weights stay beside it
+        import shutil
+
+        os.replace(policy, os.path.join(a.out, "last_policy.zip"))
+        shutil.copyfile(best.best["checkpoint"], policy)
     doc = {
         "command": "vs-train " + " ".join(shlex.quote(x) for x in argv),
         "driver_command": driver,
@@ -513,6 +532,7 @@ def _train(a, argv, driver: str | None = None) -> int:
         "stopped_by": stopped[0] or ("dagger_rounds" if a.algo == "bc" else "env_steps"),
         "load_average_1min": {"start": round(load_start[0], 2), "end": round(os.getloadavg()[0], 2)},
         "uptime": {"start": up_start, "end": uptime()},
+        "load_average_1_5_15min": {"start": [round(x, 2) for x in load_start], "end": [round(x, 2) for x in os.getloadavg()]},
         "shaping": a.shaping,
         "shaping_scale": a.shaping_scale,
         "error_scale_px": a.error_scale_px,
@@ -528,7 +548,10 @@ def _train(a, argv, driver: str | None = None) -> int:
         "cpu_count": os.cpu_count(),
         "versions": versions(),
         "final_eval": final,
+        "best_eval": None if best.best is None else {k: v for k, v in best.best.items() if k != "checkpoint"},
+        "patience": a.patience,
         "policy": os.path.basename(policy),
+        "policy_is": "best" if a.keep_best else "last",
         "policy_bytes": os.path.getsize(policy),
     }
     with open(os.path.join(a.out, "train_meta.json"), "w") as f:
@@ -541,7 +564,7 @@ def _train(a, argv, driver: str | None = None) -> int:
     return 0
 
 
-def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
+def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped, best) -> int:
     """--algo bc: behaviour cloning of planned-ibvs and DAgger rounds (:func:`controllers.learning.imitation.dagger`)."""
     from controllers.learning.imitation import dagger
 
@@ -558,6 +581,8 @@ def _imitate(a, model, vec, evaluate, t_start, eval_wall, stopped) -> int:
         print(line, file=sys.stderr)
 
     def stop():
+        if best.exhausted:
+            stopped[0] = "patience"
         if a.time_budget is not None and time.perf_counter() - t_start - eval_wall[0] > 60.0 * a.time_budget:
             stopped[0] = "time_budget"
         return stopped[0] is not None
