@@ -8,9 +8,9 @@ env is B = 1), so a law runs as a few stacked numpy calls whatever B is.
 * :func:`visibility_groups`: the sub-envs grouped by which points they see, so
   a group's matrices all have the same shape and are solved as one stack (one
   group when every point is visible, the usual case);
-* :func:`interaction_matrices`: the assumed cameras' pixel interaction
-  matrices ``L_px = K_2x2 L(K^-1 x, Z)`` (docs/math.md §Interaction matrix and
-  control), stacked over the pinhole sub-envs, and the unified (catadioptric)
+* :func:`interaction_matrices`: the pinhole assumed cameras'
+  :func:`~vs_env.cameras.pinhole.pinhole_interaction_matrices` (``L_px = K_2x2 L(K^-1 x, Z)``,
+  docs/math.md §Interaction matrix and control), stacked over their sub-envs, and the unified (catadioptric)
   assumed cameras' :func:`~vs_env.cameras.unified.unified_interaction_matrices`,
   stacked over theirs with a per-row K-hat and xi;
 * :func:`pinv`: ``np.linalg.pinv`` over the stack, small singular values dropped.
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vs_env.cameras.pinhole import pinhole_interaction_matrices
 from vs_env.cameras.unified import unified_interaction_matrices
 from vs_env.geometry.distortion import ideal_pixel_velocities, ideal_pixels
 
@@ -175,49 +176,19 @@ def interaction_matrices(stack: ContextStack, rows, uv: np.ndarray, Z=None, dist
     if rows is None:
         rows = slice(None)
         if stack.all_pinhole:
-            return _pinhole(stack.K, stack.K_inv, uv, Z)
+            return pinhole_interaction_matrices(stack.K, stack.K_inv, uv, Z)
     K, K_inv, pinhole = stack.K[rows], stack.K_inv[rows], stack.pinhole[rows]
     b, n = uv.shape[:2]
     if n == 0:
         return np.zeros((b, 0, 6))
     if pinhole.all():
-        return _pinhole(K, K_inv, uv, Z)
+        return pinhole_interaction_matrices(K, K_inv, uv, Z)
     L = np.empty((b, 2 * n, 6))
     at = np.flatnonzero(pinhole)
     if len(at):
-        L[at] = _pinhole(K[at], K_inv[at], uv[at], Z[at])
+        L[at] = pinhole_interaction_matrices(K[at], K_inv[at], uv[at], Z[at])
     at = np.flatnonzero(~pinhole)  # unified cameras: their own model, stacked with a per-row K and xi
     far = distance is not None  # a distance fixes a point that a depth cannot (Z <= 0)
     L[at] = unified_interaction_matrices(K[at], K_inv[at], stack.xi[rows][at], uv[at], None if far else Z[at],
                                          distance[at] if far else None)
     return L
-
-
-#: (y, x) * _SWAP_SIGN = (y, -x), the last column of the point Jacobian.
-_SWAP_SIGN = np.array([1.0, -1.0])
-
-
-def _pinhole(K, K_inv, uv, Z):
-    if Z is None:
-        raise ValueError("a pinhole interaction matrix needs the points' depths Z")
-    if not (np.abs(Z) >= 1e-12).all():
-        raise ValueError("a depth Z is zero: the interaction matrix is undefined there")
-    b, n = uv.shape[:2]
-    # m = K^-1 [u, v, 1], as PinholeCamera.lift computes it, over the stack.
-    m = np.matmul(np.concatenate([uv, np.ones((b, n, 1))], axis=-1), K_inv.transpose(0, 2, 1))
-    xy, iZ = m[..., :2], 1.0 / Z
-    # The entries of vs_env.cameras.normalised_point_jacobian,
-    #     [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
-    #     [   0   -1/Z   y/Z  1 + y^2     -x y      -x ],
-    # written into one array, two at a time where a column allows (its np.stack copies cost three
-    # times the arithmetic at N = 8); then K_2x2 as PinholeCamera applies it: the same bits (test).
-    J = np.zeros((b, n, 2, 6))
-    J[..., 0, 0] = J[..., 1, 1] = -iZ
-    J[..., 2] = xy * iZ[..., None]
-    J[..., 0, 3] = x_y = xy[..., 0] * xy[..., 1]
-    J[..., 1, 4] = -x_y
-    sq = 1.0 + xy * xy
-    J[..., 0, 4] = -sq[..., 0]
-    J[..., 1, 3] = sq[..., 1]
-    J[..., 5] = xy[..., ::-1] * _SWAP_SIGN
-    return np.einsum("bij,bnjk->bnik", K[:, :2, :2], J).reshape(b, 2 * n, 6)

@@ -125,3 +125,58 @@ def test_project_line_contains_projected_points():
         uv = cam.project(X)
         d = np.einsum("ij,ij->i", lines, np.c_[uv, np.ones(len(uv))])
         np.testing.assert_allclose(d, 0.0, atol=2**7 * np.finfo(float).eps * np.abs(uv).max())  # l . [u, v, 1] sums pixel-sized terms
+
+
+def _batch_of_cameras(rng, b, n, distortion=None):
+    cams = [PinholeCamera(intrinsics(*rng.uniform(300, 900, 2), *rng.uniform(200, 400, 2), skew=rng.uniform(-2, 2)),
+                          640, 480, distortion) for _ in range(b)]
+    P = np.stack([_points(rng, n) for _ in range(b)])
+    uv = np.stack([c.project(p) for c, p in zip(cams, P)])
+    return cams, P, uv
+
+
+@pytest.mark.parametrize("distortion", [None, (-0.12, 0.03, 1e-3, -2e-3, 0.004)])
+def test_batched_interaction_matrices_match_finite_differences_row_by_row(distortion):
+    """Oracle: central differences of each row's own projection (per-row K, with and without distortion)."""
+    from vs_env.cameras.pinhole import pinhole_interaction_matrices
+
+    rng = np.random.default_rng(31)
+    cams, P, uv = _batch_of_cameras(rng, 12, 6, distortion)
+    K_, K_inv = np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
+    L = pinhole_interaction_matrices(K_, K_inv, uv, P[..., 2], cams[0].distortion)
+    assert L.shape == (12, 12, 6)
+    for b, cam in enumerate(cams):
+        fd = finite_difference_interaction_matrix(cam, P[b])
+        # the oracle's step h = 1e-6: its rounding is eps |uv| / h; its truncation h^2 |d3 uv| is far below
+        np.testing.assert_allclose(L[b], fd, rtol=0, atol=2**8 * np.finfo(float).eps / 1e-6 * np.abs(uv[b]).max(),
+                                   err_msg=f"camera {b}")
+
+
+@pytest.mark.parametrize("distortion", [None, (-0.12, 0.03, 1e-3, -2e-3, 0.004)])
+def test_batched_interaction_matrices_equal_the_single_camera_call_bit_for_bit(distortion):
+    """Row b of a batch is the camera's own interaction_matrix (the function at B = 1), whatever B and the row's place."""
+    from vs_env.cameras.pinhole import pinhole_interaction_matrices
+
+    rng = np.random.default_rng(32)
+    cams, P, uv = _batch_of_cameras(rng, 33, 5, distortion)
+    K_, K_inv = np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
+    L = pinhole_interaction_matrices(K_, K_inv, uv, P[..., 2], cams[0].distortion)
+    for b, cam in enumerate(cams):
+        ref = cam.interaction_matrix(uv[b], P[b, :, 2])
+        assert np.array_equal(L[b], ref) and np.array_equal(np.signbit(L[b]), np.signbit(ref)), f"camera {b}"
+    sub = [7, 3, 30]
+    assert np.array_equal(pinhole_interaction_matrices(K_[sub], K_inv[sub], uv[sub], P[sub, :, 2], cams[0].distortion), L[sub])
+
+
+def test_batched_interaction_matrices_refuse_missing_or_zero_depths():
+    from vs_env.cameras.pinhole import pinhole_interaction_matrices
+
+    rng = np.random.default_rng(33)
+    cams, P, uv = _batch_of_cameras(rng, 3, 4)
+    K_, K_inv = np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
+    Z = P[..., 2].copy()
+    Z[1, 2] = 0.0
+    with pytest.raises(ValueError, match="zero"):
+        pinhole_interaction_matrices(K_, K_inv, uv, Z)
+    with pytest.raises(ValueError, match="needs the points' depths"):
+        pinhole_interaction_matrices(K_, K_inv, uv, None)

@@ -139,13 +139,27 @@ class Camera:
 
 
 def normalised_point_jacobian(x, y, Z) -> np.ndarray:
-    """(N, 2, 6) interaction matrices of normalised points (x, y) at depth Z."""
+    """(..., 2, 6) interaction matrices of normalised points (x, y) at depth Z, over any leading axes.
+
+        [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
+        [   0   -1/Z   y/Z  1 + y^2     -x y      -x ]
+
+    The entries are written into one array, two at a time where a column allows: np.stack's
+    copies cost about three times the arithmetic at N = 8 points.
+    """
     x, y, Z = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(Z, float))
     iZ = 1.0 / Z
-    zero = np.zeros_like(x)
-    row_x = np.stack([-iZ, zero, x * iZ, x * y, -(1.0 + x * x), y], axis=-1)
-    row_y = np.stack([zero, -iZ, y * iZ, 1.0 + y * y, -x * y, -x], axis=-1)
-    return np.stack([row_x, row_y], axis=-2)
+    J = np.zeros(x.shape + (2, 6))
+    J[..., 0, 0] = J[..., 1, 1] = -iZ
+    J[..., 0, 2] = x * iZ
+    J[..., 1, 2] = y * iZ
+    J[..., 0, 3] = x_y = x * y
+    J[..., 1, 4] = -x_y
+    J[..., 0, 4] = -(1.0 + x * x)
+    J[..., 1, 3] = 1.0 + y * y
+    J[..., 0, 5] = y
+    J[..., 1, 5] = -x
+    return J
 
 
 def _stack_rows(J: np.ndarray) -> np.ndarray:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from vs_env._checks import as_points
-from vs_env.cameras.base import Camera, _depths, _finite_image, _stack_rows, normalised_point_jacobian
+from vs_env.cameras.base import Camera, _depths, _finite_image, normalised_point_jacobian
 from vs_env.geometry.distortion import as_distortion, distort, distortion_jacobian, undistort
 from vs_env.geometry.projective import normalise_lines
 
-__all__ = ["PinholeCamera"]
+__all__ = ["PinholeCamera", "pinhole_interaction_matrices"]
 
 
 class PinholeCamera(Camera):
@@ -75,25 +75,15 @@ class PinholeCamera(Camera):
         return m
 
     def interaction_matrix(self, uv, Z) -> np.ndarray:
-        """Pixel interaction matrix ``L_px = K_2x2 L(m, Z)``, shape (2N, 6).
+        """Pixel interaction matrix ``L_px = K_2x2 L(m, Z)`` of image points, shape (2N, 6), twist ``[v; w]``.
 
-        ``L(m, Z)`` is the classical point Jacobian for normalised coordinates
-        (Mezouar & Chaumette, Section 8, after Espiau et al.):
-
-            [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
-            [   0   -1/Z   y/Z  1 + y^2     -x y      -x ]
-
-        with ``(x, y) = K^-1 (u, v)``. docs/math.md §Interaction matrix and control notes the
-        seed's L is for normalised coordinates: using it on pixel errors scales
-        the gain by about f, hence the ``K_2x2`` factor. Rows ``2i`` and ``2i+1``
-        belong to point i; the twist is ``[v; w]`` in the camera frame.
+        :func:`pinhole_interaction_matrices` at B = 1 (the formula is there), with this
+        camera's distortion. Rows ``2i`` and ``2i+1`` belong to point i. Z is a scalar or
+        one depth per point; ValueError if one is zero or not finite.
         """
-        m = self.lift(uv)
-        Z = _depths(Z, len(m))
-        L = normalised_point_jacobian(m[:, 0], m[:, 1], Z)
-        if self.distortion is not None:  # the chain rule through d: K_2x2 (dd/dm) L(m, Z)
-            L = distortion_jacobian(m[:, :2], self.distortion) @ L
-        return _stack_rows(np.einsum("ij,njk->nik", self.K2, L))
+        uv = as_points(uv, 2, "uv")
+        Z = _depths(Z, len(uv))
+        return pinhole_interaction_matrices(self.K[None], self.K_inv[None], uv[None], Z[None], self.distortion)[0]
 
     def with_intrinsics(self, K) -> "PinholeCamera":
         """A copy with other intrinsics and the same distortion."""
@@ -121,3 +111,39 @@ class PinholeCamera(Camera):
             raise ValueError(f"P1 and P2 must hold as many points, got {len(P1)} and {len(P2)}")
         h = np.cross(P1, P2)
         return normalise_lines(h @ self.K_inv)
+
+
+def pinhole_interaction_matrices(K, K_inv, uv, Z, distortion=None) -> np.ndarray:
+    """Pixel interaction matrices of image points of B pinhole cameras, (B, 2N, 6), twist ``[v; w]``.
+
+    Row b is camera ``K[b]`` (K_inv[b] its inverse) at its pixels ``uv[b]`` (B, N, 2) and
+    depths ``Z[b]`` (B, N): ``L_px = K_2x2 L(m, Z)`` with ``m = K^-1 [u, v, 1]`` and ``L(m, Z)``
+    the classical point Jacobian for normalised coordinates (Mezouar & Chaumette, Section 8,
+    after Espiau et al.; :func:`~vs_env.cameras.base.normalised_point_jacobian`):
+
+        [ -1/Z    0    x/Z    x y    -(1 + x^2)    y ]
+        [   0   -1/Z   y/Z  1 + y^2     -x y      -x ]
+
+    docs/math.md §Interaction matrix and control notes the seed's L is for normalised
+    coordinates: on pixel errors it scales the gain by about f, hence the ``K_2x2`` factor.
+    With OpenCV's ``distortion`` (k1, k2, p1, p2, k3), one for every row, m is undistorted
+    first and the chain rule through d gives ``K_2x2 (dd/dm) L(m, Z)`` (docs/math.md §Ray-plane
+    rendering and lens distortion). Rows ``2i``, ``2i+1`` of a camera belong to its point i.
+    :meth:`PinholeCamera.interaction_matrix` is this function at B = 1; every operation acts
+    row by row, so a row's bits do not depend on B (test).
+
+    Raises ValueError when Z is missing or a depth is zero; the inputs' shapes and
+    finiteness are the caller's (:meth:`PinholeCamera.interaction_matrix`, ``controllers.law_inputs``).
+    """
+    if Z is None:
+        raise ValueError("a pinhole interaction matrix needs the points' depths Z")
+    if not (np.abs(Z) >= 1e-12).all():
+        raise ValueError("a depth Z is zero: the interaction matrix is undefined there")
+    b, n = uv.shape[:2]
+    m = np.matmul(np.concatenate([uv, np.ones((b, n, 1))], axis=-1), K_inv.transpose(0, 2, 1))[..., :2]
+    if distortion is not None:
+        m = undistort(m, distortion, "pixels")
+    L = normalised_point_jacobian(m[..., 0], m[..., 1], Z)  # (B, N, 2, 6)
+    if distortion is not None:
+        L = distortion_jacobian(m, distortion) @ L
+    return np.einsum("bij,bnjk->bnik", K[:, :2, :2], L).reshape(b, 2 * n, 6)
