@@ -52,14 +52,17 @@ class ArmBatch:
 
     # -- the arm protocol of arm_dls: the model's kinematics, keeping the last pass's joint frames -------
 
+    # The joints here are the batch's state or arm_dls's iterates, never a caller's: the model's unchecked
+    # passes (its public methods check q, where it enters).
+
     def camera_pose(self, q):
-        return self.model.camera_pose(q)
+        return self.model._camera_pose(q)
 
     def camera_jacobian(self, q):
-        return self.model.camera_jacobian(q)
+        return self.model.frames_kinematics(self.model._frames(q))[1]
 
     def kinematics(self, q):
-        self._frames = G = self.model.joint_frames(q)
+        self._frames = G = self.model._frames(q)
         return self.model.frames_kinematics(G)
 
     # -- RobotBatch ------------------------------------------------------------------------------
@@ -77,7 +80,7 @@ class ArmBatch:
         self.q[rows], self._wMc[rows], self._J[rows] = q, wMc, J
         G = self._frames
         # The final pass covered every row unless some were singular (they keep their joints and frames).
-        self._G[rows] = G if G is not None and len(G) == len(q) else self.model.joint_frames(q)
+        self._G[rows] = G if G is not None and len(G) == len(q) else self.model._frames(q)
         return reason
 
     def move(self, twist_cols, dt: float, live: np.ndarray) -> np.ndarray:

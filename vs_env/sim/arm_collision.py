@@ -40,6 +40,10 @@ CONTACT_DEPTH = 1e-4
 FIT_DIRECTIONS = 400
 #: Board distances are exact within this band (m) of contact, lower bounds beyond (all ``collides`` needs).
 EXACT_BAND = 0.05
+#: The board slab in its object frame: ``|x_o|, |y_o| <= BOARD_HALF``, ``-BOARD_THICKNESS <= z_o <= 0``.
+_BOARD_LO = np.array([-BOARD_HALF, -BOARD_HALF, -BOARD_THICKNESS])
+_BOARD_HI = np.array([BOARD_HALF, BOARD_HALF, 0.0])
+_BOARD_LO.setflags(write=False), _BOARD_HI.setflags(write=False)
 
 
 def _capsules_along(X, U):
@@ -158,8 +162,7 @@ class ArmCollision:
         if self.wMo is not None:
             Ro, to = self.wMo[:3, :3], self.wMo[:3, 3]
             ao, bo = (a - to) @ Ro, (b - to) @ Ro
-            h = BOARD_HALF
-            lo, hi = np.array([-h, -h, -BOARD_THICKNESS]), np.array([h, h, 0.0])
+            lo, hi = _BOARD_LO, _BOARD_HI
             # The gap between the segment's bounding box and the board is a lower bound of their distance:
             # only capsules it puts within EXACT_BAND of contact need the exact one.
             gap = np.maximum(np.maximum(lo - np.maximum(ao, bo), np.minimum(ao, bo) - hi), 0.0)

@@ -145,7 +145,11 @@ class ArmModel:
 
     def joint_frames(self, q) -> np.ndarray:
         """(B, n, 4, 4) world poses ``G_k`` of the driven joints' frames (z = joint axis), after their rotation."""
-        q = self._check_q(q)
+        return self._frames(self._check_q(q))
+
+    def _frames(self, q) -> np.ndarray:
+        # joint_frames of trusted joints (the arm batch's state and the rules' own iterates): q is checked
+        # once, where it enters (the public methods), not on every forward pass of a step.
         c, s = np.cos(q)[..., None], np.sin(q)[..., None]
         C = self._C
         # C_k Rz(q_k): the first two columns turn, the others stay.
@@ -182,6 +186,10 @@ class ArmModel:
     def camera_pose(self, q) -> np.ndarray:
         """wMc (B, 4, 4) of joint angles (B, n)."""
         return self._camera(self.joint_frames(q))
+
+    def _camera_pose(self, q) -> np.ndarray:
+        # camera_pose of trusted joints (see _frames).
+        return self._camera(self._frames(q))
 
     def camera_jacobian(self, q) -> np.ndarray:
         """(B, 6, n) world-frame Jacobian ``[J_v; J_w]`` of the camera centre."""
