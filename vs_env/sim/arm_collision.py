@@ -145,23 +145,33 @@ class ArmCollision:
         if arm.name not in _FITTED:
             _FITTED[arm.name] = _fit_arm(arm)
         self.links, self.k, self.a, self.b, self.radius = _FITTED[arm.name]
+        # Both end points of every capsule in one product (capsules()).
+        self._k2, self._ab = np.concatenate([self.k, self.k]), np.concatenate([self.a, self.b])
 
     def capsules(self, q, G=None):
         """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n) (``G``: their joint
         frames, if the caller has them)."""
-        G = (self.arm.joint_frames(q) if G is None else G)[:, self.k]  # (B, L, 4, 4)
-        R, p = G[..., :3, :3], G[..., :3, 3]
-        return np.sum(R * self.a[:, None, :], axis=-1) + p, np.sum(R * self.b[:, None, :], axis=-1) + p
+        ends = self._ends(q, G)
+        L = len(self.k)
+        return ends[:, :L], ends[:, L:]
+
+    def _ends(self, q, G):
+        # (B, 2L, 3): the a end of every capsule, then the b end, in one product.
+        G = (self.arm.joint_frames(q) if G is None else G)[:, self._k2]
+        return np.sum(G[..., :3, :3] * self._ab[:, None, :], axis=-1) + G[..., :3, 3]
 
     def signed_distances(self, q, G=None):
         """(B, L, 2) signed distances of every capsule to the table (``[..., 0]``) and to the board (``[..., 1]``,
         +inf without a board; exact up to ``EXACT_BAND``, a lower bound beyond); negative means penetration."""
-        a, b = self.capsules(q, G)
+        ends = self._ends(q, G)
+        L = len(self.k)
+        a, b = ends[:, :L], ends[:, L:]
         out = np.full(a.shape[:2] + (2,), np.inf)
         out[..., 0] = np.minimum(a[..., 2], b[..., 2]) - self.table_z - self.radius
         if self.wMo is not None:
             Ro, to = self.wMo[:3, :3], self.wMo[:3, 3]
-            ao, bo = (a - to) @ Ro, (b - to) @ Ro
+            ends_o = (ends - to) @ Ro
+            ao, bo = ends_o[:, :L], ends_o[:, L:]
             lo, hi = _BOARD_LO, _BOARD_HI
             # The gap between the segment's bounding box and the board is a lower bound of their distance:
             # only capsules it puts within EXACT_BAND of contact need the exact one.

@@ -45,6 +45,8 @@ __all__ = ["ArmModel", "REASON_NAMES", "REACH_WHY"]
 
 REASON_NAMES = arm_dls.REASON_NAMES
 REACH_WHY = arm_ik.REACH_WHY
+# The cyclic index shifts of a cross product: (a x b)_i = a_{i+1} b_{i+2} - a_{i+2} b_{i+1}.
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 
 def _z_to_axis(a) -> np.ndarray:
@@ -121,6 +123,8 @@ class ArmModel:
             raise ValueError(f"ee_link: {spec.ee_link!r} is not below the last arm joint of {spec.urdf}")
         self.link_frames = frames
         self._C = np.array(C)  # (n, 4, 4)
+        self._C_turn_c = self._C[..., :2].copy()  # [c_0, c_1]: the columns that cos(q) multiplies
+        self._C_turn_s = np.stack([self._C[..., 1], -self._C[..., 0]], axis=-1)  # [c_1, -c_0]: sin(q)'s
         eMc = np.eye(4)
         eMc[:3, 3] = spec.camera_offset
         self._E = frames[spec.ee_link][1] @ eMc  # camera in the frame of the last driven joint
@@ -150,13 +154,13 @@ class ArmModel:
     def _frames(self, q) -> np.ndarray:
         # joint_frames of trusted joints (the arm batch's state and the rules' own iterates): q is checked
         # once, where it enters (the public methods), not on every forward pass of a step.
-        c, s = np.cos(q)[..., None], np.sin(q)[..., None]
-        C = self._C
-        # C_k Rz(q_k): the first two columns turn, the others stay.
+        c, s = np.cos(q)[..., None, None], np.sin(q)[..., None, None]
+        # C_k Rz(q_k): the first two columns turn, [c_0 c + c_1 s, c_1 c - c_0 s], the others stay. Both
+        # turned columns are one product of the constant pairs [c_0, c_1] and [c_1, -c_0] (at B = 1 the
+        # pass costs what its count of numpy calls does).
         M = np.empty((len(q), self.n, 4, 4))
-        M[..., 0] = C[..., 0] * c + C[..., 1] * s
-        M[..., 1] = C[..., 1] * c - C[..., 0] * s
-        M[..., 2:] = C[..., 2:]
+        M[..., :2] = self._C_turn_c * c + self._C_turn_s * s
+        M[..., 2:] = self._C[..., 2:]
         G = np.empty_like(M)
         G[:, 0] = M[:, 0]
         for k in range(1, self.n):
@@ -173,9 +177,8 @@ class ArmModel:
         wMc = self._camera(G)
         z, d = G[:, :, :3, 2], wMc[:, None, :3, 3] - G[:, :, :3, 3]
         J = np.empty((len(G), 6, self.n))
-        J[:, 0] = z[..., 1] * d[..., 2] - z[..., 2] * d[..., 1]
-        J[:, 1] = z[..., 2] * d[..., 0] - z[..., 0] * d[..., 2]
-        J[:, 2] = z[..., 0] * d[..., 1] - z[..., 1] * d[..., 0]
+        # z x d, its three rows at once: (z_1 d_2 - z_2 d_1, z_2 d_0 - z_0 d_2, z_0 d_1 - z_1 d_0).
+        J[:, :3] = np.swapaxes(z[..., _NEXT] * d[..., _PREV] - z[..., _PREV] * d[..., _NEXT], 1, 2)
         J[:, 3:] = np.swapaxes(z, 1, 2)
         return wMc, J
 
