@@ -132,7 +132,7 @@ def _batch_of_cameras(rng, b, n, distortion=None):
                           640, 480, distortion) for _ in range(b)]
     P = np.stack([_points(rng, n) for _ in range(b)])
     uv = np.stack([c.project(p) for c, p in zip(cams, P)])
-    return cams, P, uv
+    return cams, P, uv, np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
 
 
 @pytest.mark.parametrize("distortion", [None, (-0.12, 0.03, 1e-3, -2e-3, 0.004)])
@@ -141,8 +141,7 @@ def test_batched_interaction_matrices_match_finite_differences_row_by_row(distor
     from vs_env.cameras.pinhole import pinhole_interaction_matrices
 
     rng = np.random.default_rng(31)
-    cams, P, uv = _batch_of_cameras(rng, 12, 6, distortion)
-    K_, K_inv = np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
+    cams, P, uv, K_, K_inv = _batch_of_cameras(rng, 12, 6, distortion)
     L = pinhole_interaction_matrices(K_, K_inv, uv, P[..., 2], cams[0].distortion)
     assert L.shape == (12, 12, 6)
     for b, cam in enumerate(cams):
@@ -158,8 +157,7 @@ def test_batched_interaction_matrices_equal_the_single_camera_call_bit_for_bit(d
     from vs_env.cameras.pinhole import pinhole_interaction_matrices
 
     rng = np.random.default_rng(32)
-    cams, P, uv = _batch_of_cameras(rng, 33, 5, distortion)
-    K_, K_inv = np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
+    cams, P, uv, K_, K_inv = _batch_of_cameras(rng, 33, 5, distortion)
     L = pinhole_interaction_matrices(K_, K_inv, uv, P[..., 2], cams[0].distortion)
     for b, cam in enumerate(cams):
         ref = cam.interaction_matrix(uv[b], P[b, :, 2])
@@ -172,8 +170,7 @@ def test_batched_interaction_matrices_refuse_missing_or_zero_depths():
     from vs_env.cameras.pinhole import pinhole_interaction_matrices
 
     rng = np.random.default_rng(33)
-    cams, P, uv = _batch_of_cameras(rng, 3, 4)
-    K_, K_inv = np.stack([c.K for c in cams]), np.stack([c.K_inv for c in cams])
+    cams, P, uv, K_, K_inv = _batch_of_cameras(rng, 3, 4)
     Z = P[..., 2].copy()
     Z[1, 2] = 0.0
     with pytest.raises(ValueError, match="zero"):

@@ -158,7 +158,7 @@ class ArmCollision:
     def _ends(self, q, G):
         # (B, 2L, 3): the a end of every capsule, then the b end, in one product.
         G = (self.arm.joint_frames(q) if G is None else G)[:, self._k2]
-        return np.sum(G[..., :3, :3] * self._ab[:, None, :], axis=-1) + G[..., :3, 3]
+        return (G[..., :3, :3] * self._ab[:, None, :]).sum(axis=-1) + G[..., :3, 3]
 
     def signed_distances(self, q, G=None):
         """(B, L, 2) signed distances of every capsule to the table (``[..., 0]``) and to the board (``[..., 1]``,
@@ -176,7 +176,7 @@ class ArmCollision:
             # The gap between the segment's bounding box and the board is a lower bound of their distance:
             # only capsules it puts within EXACT_BAND of contact need the exact one.
             gap = np.maximum(np.maximum(lo - np.maximum(ao, bo), np.minimum(ao, bo) - hi), 0.0)
-            d = np.sqrt(np.sum(gap * gap, axis=-1)) - self.radius
+            d = np.sqrt((gap * gap).sum(axis=-1)) - self.radius
             near = d < EXACT_BAND
             if near.any():
                 d[near] = segment_box_distance(ao[near], bo[near], lo, hi) - np.broadcast_to(self.radius, d.shape)[near]
@@ -194,5 +194,6 @@ class ArmCollision:
     def collides(self, q, G=None, wMc=None) -> np.ndarray:
         """(B,) bool: any link or the housing in contact (module docstring). ``G``, ``wMc``: the joint frames and
         camera poses at ``q``, if the caller has them (the arm batch keeps its last pass's)."""
-        links = np.min(self.signed_distances(q, G), axis=(1, 2)) < -CONTACT_DEPTH
+        # (the array methods reduce as np.min does, without its Python wrapper: a step makes several)
+        links = self.signed_distances(q, G).min(axis=(1, 2)) < -CONTACT_DEPTH
         return links | self.housing_hits(self.arm.camera_pose(q) if wMc is None else wMc)

@@ -54,7 +54,7 @@ def joint_velocities(wMc, J, twist_c, damping: float, qd_max):
     T_w[:, 3:] = (R @ twist_c[:, 3:, None])[..., 0]
     qdot, S, factors = dls_batch(J, T_w, damping)
     # 1 / max(ratio, 1): exactly 1 within the limits, 1 / ratio beyond.
-    scale = 1.0 / np.maximum(np.max(np.abs(qdot) / qd_max, axis=1), 1.0)
+    scale = 1.0 / np.maximum((np.abs(qdot) / qd_max).max(axis=1), 1.0)
     return qdot * scale[:, None], S[:, -1], scale, factors
 
 

@@ -162,9 +162,10 @@ class ArmModel:
         M[..., :2] = self._C_turn_c * c + self._C_turn_s * s
         M[..., 2:] = self._C[..., 2:]
         G = np.empty_like(M)
-        G[:, 0] = M[:, 0]
+        Gk, Mk = G.swapaxes(0, 1), M.swapaxes(0, 1)  # joint-major views: Gk[k] is G[:, k]
+        Gk[0] = Mk[0]
         for k in range(1, self.n):
-            np.matmul(G[:, k - 1], M[:, k], out=G[:, k])
+            np.matmul(Gk[k - 1], Mk[k], out=Gk[k])
         return G
 
     def kinematics(self, q):
