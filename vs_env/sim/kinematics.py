@@ -269,8 +269,9 @@ SE3_EXP_ROWS_SCALAR = 8
 def se3_exp_rows(twist: np.ndarray, dt: float) -> np.ndarray:
     """(B, 4, 4) ``exp(dt [v; w]^)`` of body twists (B, 6), by whichever of :func:`twist_exp_fast` (per row)
     and :func:`se3_exp_batch` (the same formula, stacked) is cheaper at this B; they agree to rounding."""
-    if len(twist) == 1:
-        return twist_exp_fast(twist[0, :3], twist[0, 3:], dt)[None]
+    if len(twist) == 1:  # Python floats: numpy scalars would cost several times more per operation (same bits)
+        t = twist[0].tolist()
+        return twist_exp_fast(t[:3], t[3:], dt)[None]
     if len(twist) < SE3_EXP_ROWS_SCALAR:
         return np.array([twist_exp_fast(t[:3], t[3:], dt) for t in twist])
     return se3_exp_batch(twist, dt)
