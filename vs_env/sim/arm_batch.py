@@ -77,10 +77,13 @@ class ArmBatch:
         self._frames, self._hits = None, None
         q, wMc, reason, J = arm_dls.twist_step(self, self.q[rows], self._wMc[rows], twist_c, dt, self.damping,
                                                self.singular_threshold, self._J[rows], return_jacobian=True)
-        self.q[rows], self._wMc[rows], self._J[rows] = q, wMc, J
         G = self._frames
         # The final pass covered every row unless some were singular (they keep their joints and frames).
-        self._G[rows] = G if G is not None and len(G) == len(q) else self.model._frames(q)
+        G = G if G is not None and len(G) == len(q) else self.model._frames(q)
+        if isinstance(rows, slice) and rows == slice(None):  # every row: the step's fresh arrays are the state
+            self.q, self._wMc, self._J, self._G = q, wMc, J, G
+        else:
+            self.q[rows], self._wMc[rows], self._J[rows], self._G[rows] = q, wMc, J, G
         return reason
 
     def move(self, twist_cols, dt: float, live: np.ndarray) -> np.ndarray:

@@ -49,9 +49,7 @@ def joint_velocities(wMc, J, twist_c, damping: float, qd_max):
     velocity limits imposed, and ``(U, gain, Vt)`` the damped inverse of J for reuse.
     """
     R = wMc[:, :3, :3]
-    T_w = np.empty((len(R), 6))
-    T_w[:, :3] = (R @ twist_c[:, :3, None])[..., 0]
-    T_w[:, 3:] = (R @ twist_c[:, 3:, None])[..., 0]
+    T_w = np.concatenate([(R @ twist_c[:, :3, None])[..., 0], (R @ twist_c[:, 3:, None])[..., 0]], axis=1)
     qdot, S, factors = dls_batch(J, T_w, damping)
     # 1 / max(ratio, 1): exactly 1 within the limits, 1 / ratio beyond.
     scale = 1.0 / np.maximum((np.abs(qdot) / qd_max).max(axis=1), 1.0)
