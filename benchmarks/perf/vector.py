@@ -14,7 +14,8 @@
 * ``memory_mb_B4096``: peak RSS of a process that builds B = 4,096 sub-envs and steps them.
 
 ``--act ID`` times ``planned-ibvs``'s ``act()`` alone on a batch of 1,024 sub-envs of ID (:func:`act_time`),
-``--reset ID`` a batched reset of 1,024 (:func:`reset_time`); run as a script (``python benchmarks/perf/vector.py
+``--reset ID`` a batched reset of 1,024 (:func:`reset_time`), ``--single-pair ID1 ID2`` two single envs alternated
+in one process (:func:`single_pair`); run as a script (``python benchmarks/perf/vector.py
 --act ID``) they time whichever checkout ``PYTHONPATH`` names, for a before/after in one run.
 ``--env ID`` times another id with a native vector env (default ``vs_env/FreeCamera-v2``; ``-v1`` is the
 same env in results; the arms: ``vs_env/EyeInHand-v2``, ``vs_env/OmniEyeInHand-v2``); ``--no-ppo`` skips the SB3
@@ -35,7 +36,7 @@ import numpy as np
 
 from vs_env._json import dumps_json
 
-__all__ = ["perf_vector", "act_time", "reset_time"]
+__all__ = ["perf_vector", "act_time", "reset_time", "single_pair"]
 
 ENV_ID = "vs_env/FreeCamera-v2"
 
@@ -60,6 +61,36 @@ def _single(agent_name: str | None, n_steps: int, env_id: str | None = None) -> 
             if agent:
                 agent.reset(obs, info)
     return n_steps / (time.perf_counter() - t0)
+
+
+def single_pair(env_ids, rounds: int = 120, chunk: int = 100) -> dict:
+    """Two (or more) single envs in one process, :func:`_single`'s loop (zero actions, resets included), alternated
+    in chunks of ``chunk`` steps (the order flipped every round): ``{id: steps/s}`` of the median chunk of each, and
+    the ratios to the first id. On a loaded machine the median chunk is what one env costs between pre-emptions."""
+    import gymnasium as gym
+
+    import vs_env  # noqa: F401  (registers the ids)
+
+    envs = {i: gym.make(i) for i in env_ids}
+    zero = np.zeros(6, np.float32)
+
+    def run(env, n):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            _, _, te, tr, _ = env.step(zero)
+            if te or tr:
+                env.reset()
+        return time.perf_counter() - t0
+
+    for env in envs.values():
+        env.reset(seed=0)
+        run(env, 200)  # warm-up
+    times = {i: [] for i in env_ids}
+    for r in range(rounds):
+        for i in env_ids if r % 2 == 0 else env_ids[::-1]:
+            times[i].append(run(envs[i], chunk))
+    sps = {i: chunk / float(np.median(times[i])) for i in env_ids}
+    return {"steps_per_s": sps, "ratio_to_first": {i: sps[i] / sps[env_ids[0]] for i in env_ids}}
 
 
 def _vector(B: int, agent_name: str | None, n_steps: int) -> dict:
@@ -248,6 +279,10 @@ if __name__ == "__main__":
     sys.path[:] = [p for p in sys.path if __import__("os").path.abspath(p or ".") != here]
     if "--act" in sys.argv:
         print(dumps_json(act_time(sys.argv[sys.argv.index("--act") + 1]), indent=2))
+        sys.exit(0)
+    if "--single-pair" in sys.argv:
+        k = sys.argv.index("--single-pair")
+        print(dumps_json(single_pair(tuple(sys.argv[k + 1:k + 3])), indent=2))
         sys.exit(0)
     if "--reset" in sys.argv:
         print(dumps_json(reset_time(sys.argv[sys.argv.index("--reset") + 1]), indent=2))
