@@ -125,6 +125,7 @@ class ArmModel:
         self._C = np.array(C)  # (n, 4, 4)
         self._C_turn_c = self._C[..., :2].copy()  # [c_0, c_1]: the columns that cos(q) multiplies
         self._C_turn_s = np.stack([self._C[..., 1], -self._C[..., 0]], axis=-1)  # [c_1, -c_0]: sin(q)'s
+        self._M = np.empty((0,) + self._C.shape)  # _frames' work array (never returned)
         eMc = np.eye(4)
         eMc[:3, 3] = spec.camera_offset
         self._E = frames[spec.ee_link][1] @ eMc  # camera in the frame of the last driven joint
@@ -158,9 +159,11 @@ class ArmModel:
         # C_k Rz(q_k): the first two columns turn, [c_0 c + c_1 s, c_1 c - c_0 s], the others stay. Both
         # turned columns are one product of the constant pairs [c_0, c_1] and [c_1, -c_0] (at B = 1 the
         # pass costs what its count of numpy calls does).
-        M = np.empty((len(q), self.n, 4, 4))
+        M = self._M
+        if len(M) != len(q):  # a work array of the last batch size, its constant columns written once
+            self._M = M = np.empty((len(q), self.n, 4, 4))
+            M[..., 2:] = self._C[..., 2:]
         M[..., :2] = self._C_turn_c * c + self._C_turn_s * s
-        M[..., 2:] = self._C[..., 2:]
         G = np.empty_like(M)
         Gk, Mk = G.swapaxes(0, 1), M.swapaxes(0, 1)  # joint-major views: Gk[k] is G[:, k]
         Gk[0] = Mk[0]
