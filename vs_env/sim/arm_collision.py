@@ -40,6 +40,10 @@ CONTACT_DEPTH = 1e-4
 FIT_DIRECTIONS = 400
 #: Board distances are exact within this band (m) of contact, lower bounds beyond (all ``collides`` needs).
 EXACT_BAND = 0.05
+#: The board slab in its object frame: ``|x_o|, |y_o| <= BOARD_HALF``, ``-BOARD_THICKNESS <= z_o <= 0``.
+_BOARD_LO = np.array([-BOARD_HALF, -BOARD_HALF, -BOARD_THICKNESS])
+_BOARD_HI = np.array([BOARD_HALF, BOARD_HALF, 0.0])
+_BOARD_LO.setflags(write=False), _BOARD_HI.setflags(write=False)
 
 
 def _capsules_along(X, U):
@@ -141,29 +145,38 @@ class ArmCollision:
         if arm.name not in _FITTED:
             _FITTED[arm.name] = _fit_arm(arm)
         self.links, self.k, self.a, self.b, self.radius = _FITTED[arm.name]
+        # Both end points of every capsule in one product (capsules()).
+        self._k2, self._ab = np.concatenate([self.k, self.k]), np.concatenate([self.a, self.b])
 
     def capsules(self, q, G=None):
         """World end points ``(a, b)`` (B, L, 3) of every capsule at joint angles (B, n) (``G``: their joint
         frames, if the caller has them)."""
-        G = (self.arm.joint_frames(q) if G is None else G)[:, self.k]  # (B, L, 4, 4)
-        R, p = G[..., :3, :3], G[..., :3, 3]
-        return np.sum(R * self.a[:, None, :], axis=-1) + p, np.sum(R * self.b[:, None, :], axis=-1) + p
+        ends = self._ends(q, G)
+        L = len(self.k)
+        return ends[:, :L], ends[:, L:]
+
+    def _ends(self, q, G):
+        # (B, 2L, 3): the a end of every capsule, then the b end, in one product.
+        G = (self.arm.joint_frames(q) if G is None else G)[:, self._k2]
+        return (G[..., :3, :3] * self._ab[:, None, :]).sum(axis=-1) + G[..., :3, 3]
 
     def signed_distances(self, q, G=None):
         """(B, L, 2) signed distances of every capsule to the table (``[..., 0]``) and to the board (``[..., 1]``,
         +inf without a board; exact up to ``EXACT_BAND``, a lower bound beyond); negative means penetration."""
-        a, b = self.capsules(q, G)
+        ends = self._ends(q, G)
+        L = len(self.k)
+        a, b = ends[:, :L], ends[:, L:]
         out = np.full(a.shape[:2] + (2,), np.inf)
         out[..., 0] = np.minimum(a[..., 2], b[..., 2]) - self.table_z - self.radius
         if self.wMo is not None:
             Ro, to = self.wMo[:3, :3], self.wMo[:3, 3]
-            ao, bo = (a - to) @ Ro, (b - to) @ Ro
-            h = BOARD_HALF
-            lo, hi = np.array([-h, -h, -BOARD_THICKNESS]), np.array([h, h, 0.0])
+            ends_o = (ends - to) @ Ro
+            ao, bo = ends_o[:, :L], ends_o[:, L:]
+            lo, hi = _BOARD_LO, _BOARD_HI
             # The gap between the segment's bounding box and the board is a lower bound of their distance:
             # only capsules it puts within EXACT_BAND of contact need the exact one.
             gap = np.maximum(np.maximum(lo - np.maximum(ao, bo), np.minimum(ao, bo) - hi), 0.0)
-            d = np.sqrt(np.sum(gap * gap, axis=-1)) - self.radius
+            d = np.sqrt((gap * gap).sum(axis=-1)) - self.radius
             near = d < EXACT_BAND
             if near.any():
                 d[near] = segment_box_distance(ao[near], bo[near], lo, hi) - np.broadcast_to(self.radius, d.shape)[near]
@@ -181,5 +194,6 @@ class ArmCollision:
     def collides(self, q, G=None, wMc=None) -> np.ndarray:
         """(B,) bool: any link or the housing in contact (module docstring). ``G``, ``wMc``: the joint frames and
         camera poses at ``q``, if the caller has them (the arm batch keeps its last pass's)."""
-        links = np.min(self.signed_distances(q, G), axis=(1, 2)) < -CONTACT_DEPTH
+        # (the array methods reduce as np.min does, without its Python wrapper: a step makes several)
+        links = self.signed_distances(q, G).min(axis=(1, 2)) < -CONTACT_DEPTH
         return links | self.housing_hits(self.arm.camera_pose(q) if wMc is None else wMc)
