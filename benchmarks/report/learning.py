@@ -192,7 +192,8 @@ def _markdown(rec) -> str:
     if calib:
         lines += ["", "Against planned-ibvs on every suite, paired (same episodes), for the runs that also ran "
                   "`calibration` (difference in success points, bootstrap 95% interval; McNemar's exact test; the "
-                  "verdict compares success first, then the final error):", "",
+                  "verdict compares success first, then the final error: a verdict without a significant success difference "
+                  "was decided by the final error):", "",
                   "| run | suite | successes | planned-ibvs | difference [95% CI] | McNemar b/c, p | verdict |",
                   "|---|---|---|---|---|---|---|"]
         for run, e in calib:
@@ -201,14 +202,21 @@ def _markdown(rec) -> str:
                 lo, hi = v["difference_ci"]
                 lines.append(f"| {run} | `{suite}` | {c['successes']}/{c['n']} | {p['successes']}/{p['n']} | "
                              f"{100 * v['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
-                             f"{v['mcnemar_b']}/{v['mcnemar_c']}, {v['p_value']:.2g} | {v['verdict']} |")
+                             f"{v['mcnemar_b']}/{v['mcnemar_c']}, {v['p_value']:.2g} | {_named(v['verdict'])} |")
                 h = c.get("held_out")
                 if h:  # the default episodes the best-checkpoint choice did not see
                     lo, hi = h["difference_ci"]
                     lines.append(f"| {run} | `{suite}` held out (episodes {h['first_episode']}+) | {h['successes']}/{h['n']} | "
                                  f"{h['planned_ibvs_successes']}/{h['n']} | {100 * h['difference']:+.1f} [{100 * lo:+.1f}, "
-                                 f"{100 * hi:+.1f}] | {h['mcnemar_b']}/{h['mcnemar_c']}, {h['p_value']:.2g} | {h['verdict']} |")
+                                 f"{100 * hi:+.1f}] | {h['mcnemar_b']}/{h['mcnemar_c']}, {h['p_value']:.2g} | {_named(h['verdict'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _named(verdict: str) -> str:
+    """compare_paired's verdict with the run as A and planned-ibvs as B, in words."""
+    from benchmarks.report.stats import A_BETTER, B_BETTER
+
+    return {A_BETTER: "run better", B_BETTER: "planned-ibvs better"}.get(verdict, verdict)
 
 
 if __name__ == "__main__":
