@@ -67,15 +67,16 @@ def undistorted(obs: dict, contexts) -> dict:
     for key in PIXEL_KEYS + ("reference_velocity",):
         if key in obs:
             out[key] = np.array(obs[key], dtype=float)
-    for i in rows:
-        K, d = contexts[i].camera.K, contexts[i].distortion
-        if "reference_velocity" in obs and "reference" in obs:
-            ref = np.asarray(obs["reference"][i], float).reshape(-1, 2)
-            vel = np.asarray(obs["reference_velocity"][i], float).reshape(-1, 2)
-            out["reference_velocity"][i] = ideal_pixel_velocities(ref, vel, K, d).reshape(-1)
-        for key in PIXEL_KEYS:
-            if key in obs:
-                out[key][i] = ideal_pixels(np.asarray(obs[key][i], float).reshape(-1, 2), K, d)[0].reshape(-1)
+    K = np.stack([contexts[i].camera.K for i in rows])
+    d = np.stack([contexts[i].distortion for i in rows])
+    R = len(rows)
+    if "reference_velocity" in obs and "reference" in obs:
+        ref = np.asarray(obs["reference"], float)[rows].reshape(R, -1, 2)
+        vel = np.asarray(obs["reference_velocity"], float)[rows].reshape(R, -1, 2)
+        out["reference_velocity"][rows] = ideal_pixel_velocities(ref, vel, K, d).reshape(R, -1)
+    for key in PIXEL_KEYS:
+        if key in obs:
+            out[key][rows] = ideal_pixels(np.asarray(obs[key], float)[rows].reshape(R, -1, 2), K, d)[0].reshape(R, -1)
     return out
 
 

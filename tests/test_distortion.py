@@ -115,3 +115,36 @@ def test_distortion_copies_and_errors():
         PinholeCamera(K, 640, 480, distortion="barrel")
     with pytest.raises(ValueError, match="curves"):
         cam.project_line(np.array([[0.0, 0.0, 1.0]]), np.array([[0.1, 0.0, 1.0]]))
+
+
+def test_a_lens_per_row_equals_one_call_per_row():
+    """A batch of cameras (B, 3, 3) with a lens per row (B, 5) gives each row's own result, bit for bit."""
+    from vs_env.geometry.distortion import distorted_pixel_velocities, distorted_pixels, ideal_pixel_velocities, ideal_pixels
+
+    rng = np.random.default_rng(3)
+    d = _coefficients(rng, 6)
+    Ks = np.stack([fov_intrinsics(a, 640, 480) for a in (50.0, 55.0, 60.0, 65.0, 70.0, 60.0)])
+    Ks[:, 0, 1] = rng.uniform(-2.0, 2.0, 6)  # a skew, which the triangular K^-1 must handle
+    uv = rng.uniform([0, 0], [640, 480], (6, 9, 2))
+    vel = rng.normal(0.0, 30.0, (6, 9, 2))
+    ideal, ok = ideal_pixels(uv, Ks, d)
+    back = distorted_pixels(ideal, Ks, d)
+    iv = ideal_pixel_velocities(uv, vel, Ks, d)
+    for b in range(6):
+        i_b, ok_b = ideal_pixels(uv[b], Ks[b], d[b])
+        np.testing.assert_array_equal(ideal[b], i_b)
+        np.testing.assert_array_equal(ok[b], ok_b)
+        np.testing.assert_array_equal(iv[b], ideal_pixel_velocities(uv[b], vel[b], Ks[b], d[b]))
+        np.testing.assert_array_equal(back[b], distorted_pixels(i_b, Ks[b], d[b]))
+    # The oracle: cv2.undistortPoints (which ignores a skew, hence K without one) maps to the same ideal pixels.
+    K0 = Ks.copy()
+    K0[:, 0, 1] = 0.0
+    ideal0, ok0 = ideal_pixels(uv, K0, d)
+    for b in range(6):
+        ref = cv2.undistortPoints(uv[b].reshape(-1, 1, 2), K0[b], d[b], P=K0[b],
+                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))[:, 0]
+        np.testing.assert_allclose(ideal0[b][ok0[b]], ref[ok0[b]], rtol=0, atol=1e-6)
+    # The velocities are the inverse of distorted_pixel_velocities at the ideal points.
+    np.testing.assert_allclose(distorted_pixel_velocities(ideal, iv, Ks, d)[ok], vel[ok], rtol=0, atol=1e3 * EPS * 30.0 * 10)
+    with pytest.raises(ValueError, match="distortion"):
+        ideal_pixels(uv, Ks, d[:, :4])
