@@ -89,3 +89,37 @@ def test_detector_rejects_bad_input():
         ColourFeatureDetector([])
     with pytest.raises(ValueError, match="uint8"):
         ColourFeatureDetector([0.1]).detect(np.zeros((10, 10, 3)))
+
+
+def test_batched_detection_is_each_images_own():
+    """One colour segmentation for a batch finds, in every image, what the image alone gives, and the moment
+    centroids are the means of cv2.connectedComponentsWithStats' own blobs (an independent segmentation of the
+    same colour mask)."""
+    from vs_env.cameras import PinholeCamera, fov_intrinsics
+    from vs_env.sim.planar_renderer import PlanarSceneRenderer
+    from vs_env.sim.rendering import look_at
+    from vs_env.sim.targets import make_target
+
+    target = make_target("lines4")
+    cam = PinholeCamera(fov_intrinsics(60.0, 320, 240), 320, 240)
+    rng = np.random.default_rng(2)
+    poses = np.array([look_at(rng.uniform([-0.1, -0.1, 0.3], [0.1, 0.1, 0.5]), rng.uniform(-0.02, 0.02, 3))
+                      for _ in range(6)])
+    images = PlanarSceneRenderer(cam, target, walls=False).render(poses)
+    images[3] = 128  # an image without the colours
+    n = target.n_points
+    det = ColourFeatureDetector(target.hues[:n], target.hues[n:])
+    batch = det.detect_batch(images)
+    for b, img in enumerate(images):
+        for got, own in zip(batch, det.detect(img)):
+            np.testing.assert_array_equal(got[b], own)
+    assert not batch[1][3].any() and batch[1][[0, 1, 2, 4, 5]].all()
+    hsv = cv2.cvtColor(images[0], cv2.COLOR_RGB2HSV)
+    for i, hue in enumerate(det.hues_cv[:n]):
+        d = np.abs(hsv[:, :, 0].astype(float) - hue)
+        mask = (np.minimum(d, 180 - d) <= det.half_width) & (hsv[:, :, 1] >= 120) & (hsv[:, :, 2] >= 60)
+        _, _, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+        assert len(stats) == 2  # one blob per disc
+        np.testing.assert_allclose(batch[0][0, i], cents[1], rtol=0, atol=1e3 * np.finfo(float).eps * 320)
+    with pytest.raises(ValueError, match="uint8"):
+        det.detect_batch(images.astype(float))

@@ -55,42 +55,79 @@ class ColourFeatureDetector:
         The segmentation that :meth:`detect` uses, for detectors that fit other models to the
         same pixels (e.g. on the unit sphere, :mod:`vs_env.perception.sphere`).
         """
-        return list(self._masks(rgb))
+        return self.batch_feature_pixels(_check_image(rgb)[None])[0]
 
-    def _masks(self, rgb: np.ndarray):
-        rgb = np.asarray(rgb)
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
-        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-        h = hsv[:, :, 0].astype(np.int16)
-        strong = (hsv[:, :, 1] >= self.min_saturation) & (hsv[:, :, 2] >= self.min_value)
-        ys, xs = np.nonzero(strong)
-        hv = h[ys, xs]
-        for hue in self.hues_cv:
+    def batch_feature_pixels(self, images: np.ndarray) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+        """:meth:`feature_pixels` of every image of a (B, H, W, 3) batch: ``out[b][i] = (xs, ys)``, row-major."""
+        key, xs, ys, B, F = self._labelled(images)
+        starts = np.searchsorted(key, np.arange(B * F + 1))
+        return [[(xs[starts[b * F + i]:starts[b * F + i + 1]], ys[starts[b * F + i]:starts[b * F + i + 1]])
+                 for i in range(F)] for b in range(B)]
+
+    def _labelled(self, images: np.ndarray):
+        """The feature pixels of a batch: ``(key, xs, ys, B, F)`` sorted by ``key = b F + i`` (image b, feature i),
+        row-major within a key.
+
+        One HSV conversion and one threshold for the whole batch (``cv2.inRange`` on saturation and value);
+        the hue test runs on the strong pixels only, which are few.
+        """
+        images = np.asarray(images)
+        if images.ndim != 4 or images.shape[3] != 3 or images.dtype != np.uint8:
+            raise ValueError(f"expected (B, H, W, 3) uint8 RGB images, got {images.shape} {images.dtype}")
+        B, H, W, _ = images.shape
+        F = len(self.hues_cv)
+        hsv = cv2.cvtColor(np.ascontiguousarray(images).reshape(B * H, W, 3), cv2.COLOR_RGB2HSV)
+        strong = cv2.inRange(hsv, (0, self.min_saturation, self.min_value), (255, 255, 255))
+        idx = np.flatnonzero(strong)
+        hv = hsv.reshape(-1, 3)[idx, 0].astype(np.int16)
+        label = np.full(len(idx), -1, np.int64)
+        for i, hue in enumerate(self.hues_cv):
             d = np.abs(hv - hue)
             d = np.minimum(d, 180 - d)  # the hue circle wraps at 180
-            sel = d <= self.half_width
-            yield xs[sel], ys[sel]
+            label[d <= self.half_width] = i  # the hue bands do not overlap (half_width < spacing / 2)
+        keep = label >= 0
+        idx, label = idx[keep], label[keep]
+        b, rem = np.divmod(idx, H * W)
+        key = b * F + label
+        order = np.argsort(key, kind="stable")  # idx is increasing: row-major within a key
+        ys, xs = np.divmod(rem[order], W)
+        return key[order], xs, ys, B, F
 
     def detect(self, rgb: np.ndarray):
         """``(points (N, 2), found (N,) bool, lines (M, 3), lines_found (M,) bool)``.
 
         Missing features get NaN coordinates and ``found = False``.
         """
-        pts = np.full((self.n_points, 2), np.nan)
-        found = np.zeros(self.n_points, bool)
-        lines = np.full((self.n_lines, 3), np.nan)
-        lfound = np.zeros(self.n_lines, bool)
-        for i, (xs, ys) in enumerate(self._masks(rgb)):
-            if len(xs) < self.min_area:
-                continue
-            if i < self.n_points:
-                # First-order image moments of the binary mask: the centroid.
-                pts[i] = xs.mean(), ys.mean()
-                found[i] = True
-            else:
-                data = np.stack([xs, ys], axis=1).astype(np.float32)
+        return tuple(a[0] for a in self.detect_batch(_check_image(rgb)[None]))
+
+    def detect_batch(self, images: np.ndarray):
+        """:meth:`detect` of a (B, H, W, 3) batch: ``(points (B, N, 2), found (B, N), lines (B, M, 3),
+        lines_found (B, M))``, each image's own result."""
+        key, xs, ys, B, F = self._labelled(images)
+        N = self.n_points
+        count = np.bincount(key, minlength=B * F).reshape(B, F)
+        # First-order image moments of the binary masks: the centroids (integer sums, exact in float64).
+        sx = np.bincount(key, weights=xs, minlength=B * F).reshape(B, F)
+        sy = np.bincount(key, weights=ys, minlength=B * F).reshape(B, F)
+        ok = count >= self.min_area
+        found = ok[:, :N].copy()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            pts = np.where(found[..., None], np.stack([sx[:, :N], sy[:, :N]], axis=-1) / count[:, :N, None], np.nan)
+        lines = np.full((B, self.n_lines, 3), np.nan)
+        lfound = ok[:, N:].copy()
+        if lfound.any():
+            starts = np.searchsorted(key, np.arange(B * F + 1))
+            for b, j in zip(*np.nonzero(lfound)):
+                g = slice(starts[b * F + N + j], starts[b * F + N + j + 1])
+                data = np.stack([xs[g], ys[g]], axis=1).astype(np.float32)
                 vx, vy, x0, y0 = cv2.fitLine(data, cv2.DIST_L2, 0, 1e-3, 1e-3).ravel().astype(float)
-                lines[i - self.n_points] = normalise_lines(np.array([vy, -vx, vx * y0 - vy * x0]))
-                lfound[i - self.n_points] = True
+                lines[b, j] = normalise_lines(np.array([vy, -vx, vx * y0 - vy * x0]))
         return pts, found, lines, lfound
+
+
+def _check_image(rgb) -> np.ndarray:
+    """One (H, W, 3) uint8 RGB image, validated."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
+    return rgb

@@ -204,11 +204,7 @@ class RenderedSensor(AnalyticSensor):
 
     def detect_images(self, images, drawn=None):
         """``(uv (B, N, 2), found (B, N), lines (B, M, ...), lines_found (B, M))`` in B images (0 where not found)."""
-        found_all = [self.detector.detect(img) for img in images]
-        pts = np.stack([f[0] for f in found_all])
-        found = np.stack([f[1] for f in found_all])
-        lines = np.stack([f[2] for f in found_all])
-        lfound = np.stack([f[3] for f in found_all])
+        pts, found, lines, lfound = self.detector.detect_batch(np.asarray(images))
         if drawn is not None:
             found &= drawn[:, None]
             lfound &= drawn[:, None]

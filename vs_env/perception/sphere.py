@@ -96,12 +96,12 @@ class SphereFeatureDetector:
         self._Xs, w = _pixel_tables(camera)
         self._w = w if weighting == "solid_angle" else np.ones_like(w)
 
-    def _pixels(self, rgb):
-        rgb = np.asarray(rgb)
+    def _check(self, images):
+        images = np.asarray(images)
         shape = (self.camera.height, self.camera.width, 3)
-        if rgb.shape != shape:
-            raise ValueError(f"expected an image of the camera's size {shape}, got {rgb.shape}")
-        return self.colours.feature_pixels(rgb)
+        if images.shape[-3:] != shape:
+            raise ValueError(f"expected images of the camera's size {shape}, got {images.shape}")
+        return images
 
     def detect_sphere(self, rgb: np.ndarray):
         """``(directions (N, 3), found (N,), normals h (M, 3), found_lines (M,))`` on the unit sphere.
@@ -110,26 +110,36 @@ class SphereFeatureDetector:
         bar j's interpretation plane (sign: largest |component| positive). Missing features are NaN
         with ``found = False``.
         """
-        dirs = np.full((self.n_points, 3), np.nan)
-        found = np.zeros(self.n_points, bool)
-        h = np.full((self.n_lines, 3), np.nan)
-        lfound = np.zeros(self.n_lines, bool)
-        for i, (xs, ys) in enumerate(self._pixels(rgb)):
-            if len(xs) < self.colours.min_area:
-                continue
-            X, w = self._Xs[ys, xs], self._w[ys, xs]
-            if i < self.n_points:
-                c = w @ X
-                dirs[i] = c / np.linalg.norm(c)
-                found[i] = True
-            else:
-                _, sv, Vt = np.linalg.svd(np.sqrt(w)[:, None] * X, full_matrices=False)
-                if sv[1] <= 1e-12 * sv[0]:  # all pixels on one ray: no plane is defined
+        rgb = self._check(rgb)
+        if rgb.ndim != 3:
+            raise ValueError(f"expected one (H, W, 3) image, got shape {rgb.shape}")
+        return tuple(a[0] for a in self.detect_sphere_batch(rgb[None]))
+
+    def detect_sphere_batch(self, images: np.ndarray):
+        """:meth:`detect_sphere` of a (B, H, W, 3) batch (one colour segmentation for the batch)."""
+        images = self._check(images)
+        B = len(images)
+        dirs = np.full((B, self.n_points, 3), np.nan)
+        found = np.zeros((B, self.n_points), bool)
+        h = np.full((B, self.n_lines, 3), np.nan)
+        lfound = np.zeros((B, self.n_lines), bool)
+        for b, groups in enumerate(self.colours.batch_feature_pixels(images)):
+            for i, (xs, ys) in enumerate(groups):
+                if len(xs) < self.colours.min_area:
                     continue
-                n = Vt[2]
-                j = i - self.n_points
-                h[j] = n * np.sign(n[np.argmax(np.abs(n))])
-                lfound[j] = True
+                X, w = self._Xs[ys, xs], self._w[ys, xs]
+                if i < self.n_points:
+                    c = w @ X
+                    dirs[b, i] = c / np.linalg.norm(c)
+                    found[b, i] = True
+                else:
+                    _, sv, Vt = np.linalg.svd(np.sqrt(w)[:, None] * X, full_matrices=False)
+                    if sv[1] <= 1e-12 * sv[0]:  # all pixels on one ray: no plane is defined
+                        continue
+                    n = Vt[2]
+                    j = i - self.n_points
+                    h[b, j] = n * np.sign(n[np.argmax(np.abs(n))])
+                    lfound[b, j] = True
         return dirs, found, h, lfound
 
     def detect(self, rgb: np.ndarray):
@@ -139,14 +149,22 @@ class SphereFeatureDetector:
         with unit Frobenius norm (the sign convention of ``UnifiedCamera.project_line``).
         A disc whose centre direction falls outside the field of view or the image is not found.
         """
-        dirs, found, h, lfound = self.detect_sphere(rgb)
-        pts = np.full((self.n_points, 2), np.nan)
+        rgb = self._check(rgb)
+        if rgb.ndim != 3:
+            raise ValueError(f"expected one (H, W, 3) image, got shape {rgb.shape}")
+        return tuple(a[0] for a in self.detect_batch(rgb[None]))
+
+    def detect_batch(self, images: np.ndarray):
+        """:meth:`detect` of a (B, H, W, 3) batch: ``(points (B, N, 2), found (B, N), conics (B, M, 3, 3),
+        found_lines (B, M))``."""
+        dirs, found, h, lfound = self.detect_sphere_batch(images)
+        pts = np.full(found.shape + (2,), np.nan)
         if found.any():
             uv, ok = self.camera.project_masked(dirs[found])
             idx = np.flatnonzero(found)
-            pts[idx[ok]] = uv[ok]
-            found[idx[~ok]] = False
-        conics = np.full((self.n_lines, 3, 3), np.nan)
+            pts.reshape(-1, 2)[idx[ok]] = uv[ok]
+            found.reshape(-1)[idx[~ok]] = False
+        conics = np.full(lfound.shape + (3, 3), np.nan)
         if lfound.any():
             C = self.camera.line_conic(h[lfound])
             conics[lfound] = C / np.linalg.norm(C, axis=(1, 2), keepdims=True)

@@ -37,12 +37,18 @@ from vs_env.sim.planar_scene import build_scene, shade
 
 __all__ = ["PlanarSceneRenderer", "render_camera_of"]
 
-#: TinyRenderer's clear colour: what no surface covers.
+#: TinyRenderer's clear colour: what no surface covers (white: frames are cleared with a fill of 255).
 BACKGROUND = (255, 255, 255)
+_WARP = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 _FAR = 1e9  # a ray slope that maps outside every texture (transparent)
 #: Texture level: the coarsest mip level with at least this many texels per (sub-)pixel everywhere,
 #: so that a look-up is a point sample blurred by at most 1/MIP_TEXELS_PER_PIXEL of a pixel.
 MIP_TEXELS_PER_PIXEL = 4.0
+#: The cost of one look-up call of the homography path, in looked-up pixels (its fixed cost over its cost per
+#: pixel, measured on cv2.warpPerspective): separate content boxes are looked up as their union below this.
+_CALL_PIXELS = 3000.0
+#: Frames of at most this many sub-pixels are composited over the whole batch at once (:meth:`_paint_boxes`).
+_BATCH_OVER_PIXELS = 20000
 
 
 def _scaled_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
@@ -134,6 +140,12 @@ class PlanarSceneRenderer:
         nan4 = (np.nan,) * 4
         self._opaque = np.array([l.opaque if l.opaque is not None else nan4 for l in self.layers], float)
         self._post_samples = _post_samples(self.scene.posts)
+        # Level-0 texel corners (j, i, 1) of every layer's content boxes, 4 per box (texel edges at +-1/2).
+        self._box_corners = []
+        for l in self.layers:
+            j0, j1, i0, i1 = (l.boxes.astype(float) + [-0.5, 0.5, -0.5, 0.5]).T
+            c = np.stack([np.stack([j0, i0], -1), np.stack([j1, i0], -1), np.stack([j0, i1], -1), np.stack([j1, i1], -1)], 1)
+            self._box_corners.append(np.concatenate([c, np.ones(c.shape[:2] + (1,))], -1).reshape(-1, 3))
         # Smallest angle (rad) between neighbouring sub-pixel rays: a plane at height h below the
         # camera is seen with at least h * alpha_min metres per sub-pixel.
         q = self._rays / np.linalg.norm(self._rays, axis=1, keepdims=True)
@@ -213,51 +225,21 @@ class PlanarSceneRenderer:
         B, Hs, Ws, s, L = len(oMc), self._Hs, self._Ws, self.s, len(self.layers)
         frames = np.empty((B * Hs, Ws, 3), np.uint8)
         frames4 = frames.reshape(B, Hs, Ws, 3)
-        buf = np.empty((B, Hs, Ws, 4), np.uint8)
-        tall = buf.reshape(B * Hs, Ws, 4)
         if self._homography:
             Hm, horizon, covers = self._homographies(oMc)
             # The highest layer that covers a frame opaquely hides every layer below it.
             first = np.where(covers.any(axis=1), L - 1 - np.argmax(covers[:, ::-1], axis=1), 0)
         else:
             first = np.zeros(B, int)
-            ab = [self._ray_slopes(oMc[b]) for b in range(B)]
         zbuf = np.full((B, Hs, Ws), -np.inf, np.float32) if self.scene.posts else None
         level = self._levels(oMc)
         if self._homography:
             f = 0.5 ** level  # level k: u_k = f u + (f - 1)/2 (Layer.mip_affine)
-            Hm = Hm.copy()
-            Hm[..., :2, :] = f[..., None, None] * Hm[..., :2, :] + (0.5 * (f - 1.0))[..., None, None] * Hm[..., 2:3, :]
-        for i, layer in enumerate(self.layers):
-            if not (first <= i).any():
-                continue
-            for b in range(B):
-                k = level[b, i]
-                bottom = first[b] == i  # the frame's lowest layer goes straight in, over the background
-                if first[b] > i:
-                    buf[b] = 0
-                    continue
-                tex, dst = (layer.mips_on_background[k], frames4[b]) if bottom else (layer.mips_straight[k], buf[b])
-                border = BACKGROUND if bottom else (0, 0, 0, 0)
-                if self._homography:
-                    cv2.warpPerspective(tex, Hm[b, i], (Ws, Hs), dst=dst, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=border)
-                    if horizon[b, i]:  # pixels beyond the plane's horizon see the plane behind the camera
-                        den = Hm[b, i, 2]  # the third row (any positive scale): r_3 . K_s^-1 [u, v, 1]
-                        u, v = np.meshgrid(np.arange(Ws), np.arange(Hs))
-                        dst[den[0] * u + den[1] * v + den[2] >= 0.0] = border[:dst.shape[2]]
-                else:
-                    self._remap(tex, i, k, oMc[b], ab[b], dst, border)
-                if bottom:
-                    buf[b] = 0
-                    if zbuf is not None:
-                        zbuf[b][self._remap_alpha(layer, i, k, oMc[b], Hm[b, i] if self._homography else ab[b])] = layer.height
-            if (first < i).any():
-                _over(frames, tall)  # where alpha >= 1/2
-                if zbuf is not None:
-                    sel = (first < i)[:, None, None] & (buf[..., 3] >= 128)
-                    zbuf[sel] = layer.height
-        frames4 = frames.reshape(B, Hs, Ws, 3)
+            Hk = Hm.copy()
+            Hk[..., :2, :] = f[..., None, None] * Hm[..., :2, :] + (0.5 * (f - 1.0))[..., None, None] * Hm[..., 2:3, :]
+            self._paint_boxes(Hm, Hk, horizon, first, level, frames4, zbuf)
+        else:
+            self._paint_remapped(oMc, level, frames, zbuf)
         if zbuf is not None:
             for b in range(B):
                 self._draw_posts(frames4[b], zbuf[b], oMc[b])
@@ -268,6 +250,132 @@ class PlanarSceneRenderer:
                                                                         interpolation=cv2.INTER_AREA)
         else:
             out[:] = frames4
+
+    def _paint_remapped(self, oMc, level, frames, zbuf) -> None:
+        """The ray-table path of :meth:`_render` (unified, distorted): each layer through ``cv2.remap`` of the
+        frame's ray slopes, into one tall RGBA image painted over the batch at once (:func:`_over`)."""
+        B = len(oMc)
+        frames4 = frames.reshape(B, self._Hs, self._Ws, 3)
+        buf = np.empty((B, self._Hs, self._Ws, 4), np.uint8)
+        tall = buf.reshape(B * self._Hs, self._Ws, 4)
+        ab = [self._ray_slopes(oMc[b]) for b in range(B)]
+        for i, layer in enumerate(self.layers):
+            for b in range(B):
+                k = level[b, i]
+                bottom = i == 0  # the lowest layer goes straight in, over the background
+                tex, dst = (layer.mips_on_background[k], frames4[b]) if bottom else (layer.mips_straight[k], buf[b])
+                self._remap(tex, i, k, oMc[b], ab[b], dst, BACKGROUND if bottom else (0, 0, 0, 0))
+                if bottom:
+                    buf[b] = 0
+                    if zbuf is not None:
+                        zbuf[b][self._remap_alpha(layer, i, k, oMc[b], ab[b])] = layer.height
+            if i > 0:
+                _over(frames, tall)  # where alpha >= 1/2
+                if zbuf is not None:
+                    zbuf[buf[..., 3] >= 128] = layer.height
+
+    def _paint_boxes(self, Hm0, Hm, horizon, first, level, frames4, zbuf) -> None:
+        """The homography path of :meth:`_render`: each layer is looked up only inside the image boxes of its
+        texture's content boxes (:attr:`Layer.boxes`, :meth:`_box_rois`), a frame's lowest layer over the
+        background. Outside the boxes a layer is transparent, so this paints what a whole-frame look-up paints.
+        """
+        B, Hs, Ws = len(Hm), self._Hs, self._Ws
+        full = [(0, Ws, 0, Hs)]
+        # Small frames: a layer over the frames is looked up into one tall RGBA image and painted over the whole
+        # batch at once (:func:`_over`: a few calls in all); large ones: box by box (a few calls per box).
+        batched = Hs * Ws <= _BATCH_OVER_PIXELS
+        buf = np.empty((B, Hs, Ws, 4), np.uint8) if batched else None
+        for i, layer in enumerate(self.layers):
+            todo = first <= i
+            if not todo.any():
+                continue
+            rois = self._box_rois(i, Hm0[:, i], horizon[:, i])
+            over_any = batched and (first < i).any()
+            if over_any:
+                buf.fill(0)
+            for b in np.flatnonzero(todo).tolist():
+                k = int(level[b, i])
+                bottom = first[b] == i
+                tex = layer.mips_on_background[k] if bottom else layer.mips_straight[k]
+                border = BACKGROUND if bottom else (0, 0, 0, 0)
+                H = Hm[b, i]
+                dst = frames4[b]
+                if bottom and rois[b] != full:
+                    dst.fill(255)  # BACKGROUND, white
+                for u0, u1, v0, v1 in rois[b]:
+                    Ht = H.copy()  # H @ [[1, 0, u0], [0, 1, v0], [0, 0, 1]]: the box's pixels from (u0, v0)
+                    Ht[:, 2] += H[:, 0] * u0 + H[:, 1] * v0
+                    size = (u1 - u0, v1 - v0)
+                    region = dst[v0:v1, u0:u1]
+                    if bottom:  # straight into the frame (OpenCV writes into the view)
+                        look = cv2.warpPerspective(tex, Ht, size, dst=region, flags=_WARP, borderMode=cv2.BORDER_CONSTANT,
+                                                   borderValue=BACKGROUND)
+                    elif batched:
+                        look = cv2.warpPerspective(tex, Ht, size, dst=buf[b, v0:v1, u0:u1], flags=_WARP,
+                                                   borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
+                    else:
+                        look = cv2.warpPerspective(tex, Ht, size, flags=_WARP, borderMode=cv2.BORDER_CONSTANT,
+                                                   borderValue=(0, 0, 0, 0))
+                    if horizon[b, i]:  # pixels beyond the plane's horizon see the plane behind the camera
+                        u, v = np.meshgrid(np.arange(Ws), np.arange(Hs))
+                        look[H[2, 0] * u + H[2, 1] * v + H[2, 2] >= 0.0] = border[:look.shape[2]]
+                    if bottom:
+                        if zbuf is not None:
+                            a = cv2.warpPerspective(layer.mips[k], Ht, size, flags=_WARP, borderMode=cv2.BORDER_CONSTANT,
+                                                    borderValue=(0, 0, 0, 0))
+                            zbuf[b, v0:v1, u0:u1][a[:, :, 3] >= 128] = layer.height
+                    elif not batched:
+                        over = cv2.compare(cv2.extractChannel(look, 3), 127, cv2.CMP_GT)  # a point sample (:func:`_over`)
+                        cv2.copyTo(cv2.cvtColor(look, cv2.COLOR_RGBA2RGB), over, region)
+                        if zbuf is not None:
+                            zbuf[b, v0:v1, u0:u1][over > 0] = layer.height
+            if over_any:
+                _over(frames4.reshape(B * Hs, Ws, 3), buf.reshape(B * Hs, Ws, 4))
+                if zbuf is not None:
+                    zbuf[(first < i)[:, None, None] & (buf[..., 3] >= 128)] = layer.height
+
+    def _box_rois(self, i: int, Hm0: np.ndarray, horizon: np.ndarray) -> list:
+        """Per frame, the (u0, u1, v0, v1) sub-pixel boxes to look layer i up in, from the (B, 3, 3) pixels ->
+        level-0 texels homographies Hm0.
+
+        A content box's image is inside the bounding box of its four corners mapped by ``Hm0^-1`` (a homography
+        maps the box to a quadrilateral), grown by 2 sub-pixels for the bilinear look-ups (a texel of the level
+        looked up is at most 1/MIP_TEXELS_PER_PIXEL of a sub-pixel). The boxes are looked up one by one, or as
+        their union when that costs less (:data:`_CALL_PIXELS`); the whole frame where the plane's horizon
+        crosses it (``horizon``) or a box straddles the camera's plane.
+        """
+        Ws, Hs = self._Ws, self._Hs
+        P = np.einsum("nj,bij->bni", self._box_corners[i], np.linalg.inv(Hm0))  # (B, 4 n, 3)
+        B, n = len(Hm0), len(self.layers[i].boxes)
+        P = P.reshape(B, n, 4, 3)
+        w = P[..., 2]
+        straddle = ~((w > 0.0).all(axis=-1) | (w < 0.0).all(axis=-1))  # (B, n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = P[..., :2] / w[..., None]
+        lo = np.clip(np.floor(uv.min(axis=2)) - 2.0, 0, [Ws, Hs])  # (B, n, 2)
+        hi = np.clip(np.ceil(uv.max(axis=2)) + 3.0, 0, [Ws, Hs])
+        lo, hi = np.nan_to_num(lo), np.nan_to_num(hi)
+        valid = (lo < hi).all(axis=-1)
+        area = np.where(valid, (hi - lo).prod(axis=-1), 0.0)
+        separate = area.sum(axis=1) + _CALL_PIXELS * valid.sum(axis=1)
+        ulo = np.where(valid[..., None], lo, np.inf).min(axis=1)
+        uhi = np.where(valid[..., None], hi, -np.inf).max(axis=1)
+        union = np.where(valid.any(axis=1), (uhi - ulo).prod(axis=-1), 0.0) + _CALL_PIXELS
+        whole = horizon | straddle.any(axis=1)
+        box = np.concatenate([lo[..., :1], hi[..., :1], lo[..., 1:], hi[..., 1:]], axis=-1).astype(int).tolist()
+        ubox = np.concatenate([ulo[:, :1], uhi[:, :1], ulo[:, 1:], uhi[:, 1:]], axis=-1)
+        ubox = np.where(np.isfinite(ubox), ubox, 0).astype(int).tolist()
+        out = []
+        for b in range(B):
+            if whole[b]:
+                out.append([(0, Ws, 0, Hs)])
+            elif not valid[b].any():
+                out.append([])
+            elif separate[b] < union[b]:
+                out.append([tuple(box[b][j]) for j in range(n) if valid[b, j]])
+            else:
+                out.append([tuple(ubox[b])])
+        return out
 
     def _ray_slopes(self, oMc: np.ndarray):
         """Object-frame ray slopes ``(a, b) = (d_x, d_y) / d_z`` of every sub-pixel, (Hs, Ws) float32 each.
@@ -292,14 +400,10 @@ class PlanarSceneRenderer:
         k = np.floor(np.log2(np.maximum(texels / MIP_TEXELS_PER_PIXEL, 1.0))).astype(int)
         return np.minimum(k, self._n_mips[None] - 1)
 
-    def _remap_alpha(self, layer, i, k, oMc, H_or_ab) -> np.ndarray:
+    def _remap_alpha(self, layer, i, k, oMc, ab) -> np.ndarray:
         """(Hs, Ws) bool: where the lowest layer of a frame is opaque (>= 1/2), for the posts' depth test."""
         a = np.empty((self._Hs, self._Ws, 4), np.uint8)
-        if self._homography:
-            cv2.warpPerspective(layer.mips[k], H_or_ab, (self._Ws, self._Hs), dst=a, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
-        else:
-            self._remap(layer.mips[k], i, k, oMc, H_or_ab, a, (0, 0, 0, 0))
+        self._remap(layer.mips[k], i, k, oMc, ab, a, (0, 0, 0, 0))
         return a[:, :, 3] >= 128
 
     def _remap(self, tex, i: int, k: int, oMc: np.ndarray, ab, dst: np.ndarray, border) -> None:

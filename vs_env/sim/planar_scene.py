@@ -73,6 +73,9 @@ class Layer:
     mips: list = field(default_factory=list)
     mips_on_background: list = field(default_factory=list)
     mips_straight: list = field(default_factory=list)
+    #: (n, 4) level-0 texel boxes ``(j0, j1, i0, i1)`` (inclusive) that hold every non-transparent texel: one per
+    #: group of touching shapes, so that a frame looks up only where the layer has something (the renderer's ROIs).
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), int))
 
     def build_mips(self, background=(255, 255, 255), smallest: int = 8) -> None:
         """Fill :attr:`mips` (premultiplied RGBA averages correctly with INTER_AREA)."""
@@ -82,6 +85,7 @@ class Layer:
             n += 1
         pad = np.zeros((-(-h >> n) << n, -(-w >> n) << n, 4), np.uint8)  # sizes divisible by 2^n
         pad[:h, :w] = self.texture
+        self.boxes = _content_boxes(self.texture[:, :, 3])
         self.mips = [self.texture]
         for k in range(1, n + 1):
             pad = cv2.resize(pad, (pad.shape[1] // 2, pad.shape[0] // 2), interpolation=cv2.INTER_AREA)
@@ -175,6 +179,27 @@ class _Canvas:
         tex[:, :, :3] = np.rint(255.0 * self.rgb * self.alpha[:, :, None])
         tex[:, :, 3] = np.rint(255.0 * self.alpha)
         return Layer(name, oMl, tex, self.x0, self.y0, self.texel, opaque)
+
+
+def _content_boxes(alpha: np.ndarray, grow: int = 2) -> np.ndarray:
+    """Bounding boxes (j0, j1, i0, i1) of the connected groups of non-zero texels, each grown by ``grow`` texels
+    and merged with the boxes it then overlaps (so no box's bilinear look-ups read another's texels)."""
+    n, _, stats, _ = cv2.connectedComponentsWithStats((alpha > 0).astype(np.uint8), connectivity=8)
+    boxes = [[x - grow, x + w - 1 + grow, y - grow, y + h - 1 + grow] for x, y, w, h, _ in stats[1:]]
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(boxes)):
+            for b in range(a + 1, len(boxes)):
+                p, q = boxes[a], boxes[b]
+                if p[0] <= q[1] and q[0] <= p[1] and p[2] <= q[3] and q[2] <= p[3]:
+                    boxes[a] = [min(p[0], q[0]), max(p[1], q[1]), min(p[2], q[2]), max(p[3], q[3])]
+                    del boxes[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return np.array(boxes, int).reshape(-1, 4)
 
 
 def _flat(rgb, n=(0.0, 0.0, 1.0)):
