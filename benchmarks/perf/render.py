@@ -34,13 +34,13 @@ from vs_env._json import dumps_json
 
 __all__ = ["run", "run_env", "poses", "unified_camera"]
 
-def _fps(fn, frames: int, repeat: int) -> float:
-    """Best of ``repeat`` runs (the least disturbed by other processes), frames per second."""
+def _fps(fn, frames: int, repeat: int, clock=time.perf_counter) -> float:
+    """Best of ``repeat`` runs (the least disturbed by other processes), frames per second of ``clock``."""
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return frames / best
 
 
@@ -61,6 +61,10 @@ def _case(camera, target, B, sim, tiny, repeat, supersample=1, n_tiny=8):
         r = PlanarSceneRenderer(camera, target, WMO, table=True, supersample=supersample, threads=threads)
         r.render(P[:2])  # warm up (textures are cached)
         out[f"planar_fps_{threads}_thread{'s' if threads > 1 else ''}"] = _fps(lambda: r.render(P), B, repeat)
+        if threads == 1:
+            # Frames per CPU-second of this process (its threads' CPU time): what a core gives it, which moves
+            # far less with the machine's load than the wall-clock figure.
+            out["planar_frames_per_cpu_second"] = _fps(lambda: r.render(P), B, repeat, time.process_time)
     if tiny is not None:
         Pt = P[:n_tiny]
         out["tinyrenderer_fps"] = _fps(lambda: [tiny(sim, wMc) for wMc in Pt], len(Pt), repeat)
@@ -151,8 +155,8 @@ def _tinyrenderer_env_steps(steps: int, repeat: int) -> float:
 
 
 def markdown(res: dict) -> str:
-    rows = ["| case | batch | planar, 1 thread | planar, 2 threads | TinyRenderer | ratio (2 threads) |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| case | batch | planar, 1 thread | planar, 2 threads | planar, per CPU-second | TinyRenderer | ratio (2 threads) |",
+            "|---|---|---|---|---|---|---|"]
     for k, v in res.items():
         if not isinstance(v, dict):
             continue
@@ -160,7 +164,7 @@ def markdown(res: dict) -> str:
         tr_s = "" if tr is None else f"{tr:,.1f}"
         ratio = "" if tr is None else f"{v['speedup_2_threads']:,.0f}x"
         rows.append(f"| {k} | {v['batch']} | {v['planar_fps_1_thread']:,.0f} | {v['planar_fps_2_threads']:,.0f} | "
-                    f"{tr_s} | {ratio} |")
+                    f"{v['planar_frames_per_cpu_second']:,.0f} | {tr_s} | {ratio} |")
     rows.append(f"\nload average (1 min) {res['load_average_1min']:.1f} on {res['cpus']} CPUs")
     return "\n".join(rows)
 
@@ -171,7 +175,7 @@ def main(argv=None):
     ap.add_argument("--env", action="store_true", help="pixel observations through the vector env (run_env)")
     args = ap.parse_args(argv)
     if args.env:
-        print(json.dumps(run_env(quick=args.quick), indent=2))
+        print(dumps_json(run_env(quick=args.quick), indent=2))
         return
     res = run(quick=args.quick)
     print(dumps_json(res, indent=2))

@@ -130,6 +130,8 @@ class PlanarSceneRenderer:
         self._rays_cv = self._rays.astype(np.float32).reshape(-1, 1, 3)
         self._ok2d = self._ok.reshape(self._Hs, self._Ws)
         self._bad = None if self._ok.all() else ~self._ok2d
+        self._no_ray = (~self._ok2d).astype(np.uint8) * 255
+        self._far = np.full((self._Hs, self._Ws), _FAR, np.float32)
         for layer, lMo in zip(self.layers, self._lMo):
             if not np.allclose(lMo[2, :3], [0.0, 0.0, 1.0], atol=1e-12):
                 raise ValueError(f"layer {layer.name!r} is not a horizontal plane of the object frame")
@@ -140,6 +142,7 @@ class PlanarSceneRenderer:
         nan4 = (np.nan,) * 4
         self._opaque = np.array([l.opaque if l.opaque is not None else nan4 for l in self.layers], float)
         self._post_samples = _post_samples(self.scene.posts)
+        self._box_edges = [_box_edges(l) for l in self.layers]
         # Level-0 texel corners (j, i, 1) of every layer's content boxes, 4 per box (texel edges at +-1/2).
         self._box_corners = []
         for l in self.layers:
@@ -253,26 +256,31 @@ class PlanarSceneRenderer:
 
     def _paint_remapped(self, oMc, level, frames, zbuf) -> None:
         """The ray-table path of :meth:`_render` (unified, distorted): each layer through ``cv2.remap`` of the
-        frame's ray slopes, into one tall RGBA image painted over the batch at once (:func:`_over`)."""
+        frame's ray slopes (:meth:`_remap`); the lowest layer over the whole frame and the background, every
+        other one only inside the image box of its content (:meth:`_image_box` of its content boxes' edges),
+        painted where its alpha is at least 1/2 (:func:`_over`)."""
         B = len(oMc)
         frames4 = frames.reshape(B, self._Hs, self._Ws, 3)
-        buf = np.empty((B, self._Hs, self._Ws, 4), np.uint8)
-        tall = buf.reshape(B * self._Hs, self._Ws, 4)
-        ab = [self._ray_slopes(oMc[b]) for b in range(B)]
-        for i, layer in enumerate(self.layers):
-            for b in range(B):
+        slopes = [self._ray_slopes(oMc[b]) for b in range(B)]
+        for i, layer in enumerate(self.layers):  # layer by layer: one texture in cache for the batch
+            for b, ab in enumerate(slopes):
                 k = level[b, i]
-                bottom = i == 0  # the lowest layer goes straight in, over the background
-                tex, dst = (layer.mips_on_background[k], frames4[b]) if bottom else (layer.mips_straight[k], buf[b])
-                self._remap(tex, i, k, oMc[b], ab[b], dst, BACKGROUND if bottom else (0, 0, 0, 0))
-                if bottom:
-                    buf[b] = 0
+                if i == 0:  # the lowest layer goes straight in, over the background
+                    self._remap(layer.mips_on_background[k], i, k, oMc[b], ab, frames4[b], BACKGROUND)
                     if zbuf is not None:
-                        zbuf[b][self._remap_alpha(layer, i, k, oMc[b], ab[b])] = layer.height
-            if i > 0:
-                _over(frames, tall)  # where alpha >= 1/2
+                        zbuf[b][self._remap_alpha(layer, i, k, oMc[b], ab)] = layer.height
+                    continue
+                box = self._image_box(self._box_edges[i], oMc[b])
+                if box is None:
+                    continue
+                u0, u1, v0, v1 = box
+                look = np.empty((v1 - v0, u1 - u0, 4), np.uint8)
+                self._remap(layer.mips_straight[k], i, k, oMc[b], (ab[0][v0:v1, u0:u1], ab[1][v0:v1, u0:u1]), look,
+                            (0, 0, 0, 0))
+                over = cv2.compare(cv2.extractChannel(look, 3), 127, cv2.CMP_GT)
+                cv2.copyTo(cv2.cvtColor(look, cv2.COLOR_RGBA2RGB), over, frames4[b, v0:v1, u0:u1])
                 if zbuf is not None:
-                    zbuf[buf[..., 3] >= 128] = layer.height
+                    zbuf[b, v0:v1, u0:u1][over > 0] = layer.height
 
     def _paint_boxes(self, Hm0, Hm, horizon, first, level, frames4, zbuf) -> None:
         """The homography path of :meth:`_render`: each layer is looked up only inside the image boxes of its
@@ -289,10 +297,10 @@ class PlanarSceneRenderer:
             todo = first <= i
             if not todo.any():
                 continue
-            rois = self._box_rois(i, Hm0[:, i], horizon[:, i])
+            # Small frames are looked up whole: there a call's fixed cost outweighs the pixels a box saves.
+            rois = [full] * B if batched else self._box_rois(i, Hm0[:, i], horizon[:, i])
             over_any = batched and (first < i).any()
-            if over_any:
-                buf.fill(0)
+            warped = np.zeros(B, bool)
             for b in np.flatnonzero(todo).tolist():
                 k = int(level[b, i])
                 bottom = first[b] == i
@@ -303,14 +311,17 @@ class PlanarSceneRenderer:
                 if bottom and rois[b] != full:
                     dst.fill(255)  # BACKGROUND, white
                 for u0, u1, v0, v1 in rois[b]:
-                    Ht = H.copy()  # H @ [[1, 0, u0], [0, 1, v0], [0, 0, 1]]: the box's pixels from (u0, v0)
-                    Ht[:, 2] += H[:, 0] * u0 + H[:, 1] * v0
+                    Ht = H
+                    if u0 or v0:  # H @ [[1, 0, u0], [0, 1, v0], [0, 0, 1]]: the box's pixels from (u0, v0)
+                        Ht = H.copy()
+                        Ht[:, 2] += H[:, 0] * u0 + H[:, 1] * v0
                     size = (u1 - u0, v1 - v0)
                     region = dst[v0:v1, u0:u1]
                     if bottom:  # straight into the frame (OpenCV writes into the view)
                         look = cv2.warpPerspective(tex, Ht, size, dst=region, flags=_WARP, borderMode=cv2.BORDER_CONSTANT,
                                                    borderValue=BACKGROUND)
-                    elif batched:
+                    elif batched:  # the whole frame (rois is [full])
+                        warped[b] = True
                         look = cv2.warpPerspective(tex, Ht, size, dst=buf[b, v0:v1, u0:u1], flags=_WARP,
                                                    borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
                     else:
@@ -330,6 +341,7 @@ class PlanarSceneRenderer:
                         if zbuf is not None:
                             zbuf[b, v0:v1, u0:u1][over > 0] = layer.height
             if over_any:
+                buf[~warped] = 0
                 _over(frames4.reshape(B * Hs, Ws, 3), buf.reshape(B * Hs, Ws, 4))
                 if zbuf is not None:
                     zbuf[(first < i)[:, None, None] & (buf[..., 3] >= 128)] = layer.height
@@ -385,12 +397,11 @@ class PlanarSceneRenderer:
         have no pixel ray get slopes that read outside every texture.
         """
         d = cv2.transform(self._rays_cv, oMc[:3, :3].astype(np.float32)).reshape(self._Hs, self._Ws, 3)
-        dz = d[:, :, 2]
-        down = (dz < 0.0) & self._ok2d
-        inv = np.where(down, 1.0 / np.where(down, dz, -1.0), 0.0).astype(np.float32)
-        a, b = d[:, :, 0] * inv, d[:, :, 1] * inv
-        a[~down] = _FAR
-        b[~down] = _FAR
+        dx, dy, dz = cv2.split(d)
+        a, b = cv2.divide(dx, dz), cv2.divide(dy, dz)
+        up = cv2.bitwise_or(cv2.compare(dz, 0.0, cv2.CMP_GE), self._no_ray)  # no ray, or a ray that goes up
+        cv2.copyTo(self._far, up, a)
+        cv2.copyTo(self._far, up, b)
         return a, b
 
     def _levels(self, oMc: np.ndarray) -> np.ndarray:
@@ -488,6 +499,23 @@ def _over(frame: np.ndarray, layer: np.ndarray) -> None:
     """
     mask = cv2.compare(cv2.extractChannel(layer, 3), 127, cv2.CMP_GT)
     cv2.copyTo(cv2.cvtColor(layer, cv2.COLOR_RGBA2RGB), mask, frame)
+
+
+def _box_edges(layer, per_edge: int = 16) -> np.ndarray:
+    """Object-frame points along the edges of the layer's content boxes, ``per_edge`` per edge: their images
+    bound the content's image (an edge images as a conic arc whose sagitta between samples stays inside the
+    2-pixel margin of :meth:`PlanarSceneRenderer._image_box`)."""
+    t = np.linspace(0.0, 1.0, per_edge)
+    pts = []
+    for j0, j1, i0, i1 in layer.boxes.astype(float):
+        x0, x1 = layer.x0 + (j0 - 0.5) * layer.texel, layer.x0 + (j1 + 0.5) * layer.texel
+        y0, y1 = layer.y0 + (i0 - 0.5) * layer.texel, layer.y0 + (i1 + 0.5) * layer.texel
+        xs, ys = x0 + (x1 - x0) * t, y0 + (y1 - y0) * t
+        pts += [np.stack([xs, np.full_like(xs, y0)], 1), np.stack([xs, np.full_like(xs, y1)], 1),
+                np.stack([np.full_like(ys, x0), ys], 1), np.stack([np.full_like(ys, x1), ys], 1)]
+    P = np.concatenate(pts) if pts else np.zeros((0, 2))
+    P = np.concatenate([P, np.zeros((len(P), 1)), np.ones((len(P), 1))], axis=1) @ layer.oMl.T  # layer -> object
+    return P[:, :3]
 
 
 def _post_samples(posts) -> list:
