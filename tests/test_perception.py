@@ -123,3 +123,23 @@ def test_batched_detection_is_each_images_own():
         np.testing.assert_allclose(batch[0][0, i], cents[1], rtol=0, atol=1e3 * np.finfo(float).eps * 320)
     with pytest.raises(ValueError, match="uint8"):
         det.detect_batch(images.astype(float))
+
+
+def test_colour_prefilter_misses_no_saturated_pixel():
+    """On random colours (every chroma, value and hue), the detector's masks are exactly the full-image HSV
+    masks of cv2.cvtColor: the cheap chroma pre-test drops no pixel that the thresholds keep."""
+    rng = np.random.default_rng(7)
+    images = rng.integers(0, 256, (3, 60, 80, 3), dtype=np.uint8)
+    images[1] = rng.integers(40, 90, (60, 80, 3))  # dim, weakly saturated colours near the thresholds
+    hues = np.array([0.0, 0.2, 0.45, 0.7])
+    det = ColourFeatureDetector(hues[:3], hues[3:])
+    groups = det.batch_feature_pixels(images)
+    for b, img in enumerate(images):
+        hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+        strong = (hsv[:, :, 1] >= 120) & (hsv[:, :, 2] >= 60)
+        for i, hue in enumerate(det.hues_cv):
+            d = np.abs(hsv[:, :, 0].astype(float) - hue)
+            ys, xs = np.nonzero(strong & (np.minimum(d, 180 - d) <= det.half_width))
+            np.testing.assert_array_equal(groups[b][i][0], xs)
+            np.testing.assert_array_equal(groups[b][i][1], ys)
+    assert sum(len(g[0]) for g in groups[1]) > 0  # the dim image has pixels at the thresholds

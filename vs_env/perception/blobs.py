@@ -68,18 +68,22 @@ class ColourFeatureDetector:
         """The feature pixels of a batch: ``(key, xs, ys, B, F)`` sorted by ``key = b F + i`` (image b, feature i),
         row-major within a key.
 
-        One HSV conversion and one threshold for the whole batch (``cv2.inRange`` on saturation and value);
-        the hue test runs on the strong pixels only, which are few.
+        A cheap test finds the pixels that can be saturated (:func:`_colourful_pixels`), which are few; the
+        HSV conversion, the saturation and value thresholds and the hue test run on those only.
         """
         images = np.asarray(images)
         if images.ndim != 4 or images.shape[3] != 3 or images.dtype != np.uint8:
             raise ValueError(f"expected (B, H, W, 3) uint8 RGB images, got {images.shape} {images.dtype}")
         B, H, W, _ = images.shape
         F = len(self.hues_cv)
-        hsv = cv2.cvtColor(np.ascontiguousarray(images).reshape(B * H, W, 3), cv2.COLOR_RGB2HSV)
-        strong = cv2.inRange(hsv, (0, self.min_saturation, self.min_value), (255, 255, 255))
-        idx = np.flatnonzero(strong)
-        hv = hsv.reshape(-1, 3)[idx, 0].astype(np.int16)
+        images = np.ascontiguousarray(images)
+        idx = _colourful_pixels(images.reshape(B * H, W * 3), W, self.min_saturation * self.min_value / 255.0)
+        hsv = np.zeros((0, 3), np.uint8)
+        if len(idx):  # per pixel, as over the whole image
+            hsv = cv2.cvtColor(images.reshape(-1, 1, 3)[idx], cv2.COLOR_RGB2HSV)[:, 0]
+        strong = (hsv[:, 1] >= self.min_saturation) & (hsv[:, 2] >= self.min_value)
+        idx = idx[strong]
+        hv = hsv[strong, 0].astype(np.int16)
         label = np.full(len(idx), -1, np.int64)
         for i, hue in enumerate(self.hues_cv):
             d = np.abs(hv - hue)
@@ -123,6 +127,23 @@ class ColourFeatureDetector:
                 vx, vy, x0, y0 = cv2.fitLine(data, cv2.DIST_L2, 0, 1e-3, 1e-3).ravel().astype(float)
                 lines[b, j] = normalise_lines(np.array([vy, -vx, vx * y0 - vy * x0]))
         return pts, found, lines, lfound
+
+
+def _colourful_pixels(rows: np.ndarray, W: int, min_chroma: float) -> np.ndarray:
+    """Flat indices (sorted) of a superset of the pixels whose chroma ``max(R, G, B) - min(R, G, B)`` is at least
+    ``min_chroma``, from (n, 3 W) uint8 rows of interleaved RGB.
+
+    HSV's saturation ``S = 255 (max - min) / max`` of at least S_min with a value ``max`` of at least V_min needs a
+    chroma of at least ``S_min V_min / 255``; the chroma is at most ``|R - G| + |G - B|``, so one of the two
+    differences is at least half of it. Those differences are the absolute differences of neighbouring bytes
+    of a row (``cv2.absdiff`` of the row and itself shifted by a byte, a single pass); a byte pair that
+    straddles two pixels marks the left one, which only adds candidates. The margin of 2 grey levels covers
+    OpenCV's rounding of S.
+    """
+    d = cv2.absdiff(rows[:, :-1], rows[:, 1:])
+    q = np.flatnonzero(d >= max(min_chroma / 2.0 - 2.0, 1.0))
+    r, c = np.divmod(q, rows.shape[1] - 1)
+    return np.unique(r * W + c // 3)
 
 
 def _check_image(rgb) -> np.ndarray:
