@@ -65,6 +65,18 @@ def write_all(out_dir: str, rows: list[dict], summary: dict, trajectories: dict,
     return paths
 
 
+def _margins(fig, left, right, bottom, top, wspace=0.0, hspace=0.0, nrows=1, ncols=1) -> None:
+    """A fixed layout, margins and gaps in inches (the suptitle sits 0.1 in from the top edge).
+
+    ``tight_layout`` measured every text box of every panel, about half of a figure's drawing
+    time, to find margins that these fixed panel sizes and title lengths already give."""
+    w, h = fig.get_size_inches()
+    aw = (w - left - right - wspace * (ncols - 1)) / ncols
+    ah = (h - bottom - top - hspace * (nrows - 1)) / nrows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace / aw, hspace=hspace / ah)
+
+
 def _save(fig, out_dir, name) -> str:
     import matplotlib.pyplot as plt
 
@@ -162,8 +174,9 @@ def _error_curves(out_dir, summary, trajs, picks, labels, title) -> str:
         ax.set_ylabel("max feature error to s* (px)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(loc="best", fontsize=7)
-    fig.suptitle(f"Error curves, {title}: median and worst episode (by final error) of each controller")
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.suptitle(f"Error curves, {title}: median and worst episode (by final error) of each controller",
+                 y=1 - 0.1 / fig.get_figheight())
+    _margins(fig, 0.75, 0.15, 0.5, 0.85, wspace=0.75, hspace=0.95, nrows=nrows, ncols=ncols)
     return _save(fig, out_dir, "error_curves.png")
 
 
@@ -206,8 +219,8 @@ def _image_trajectories(out_dir, summary, trajs, picks, labels, title) -> str:
             ax.set_xlabel("u (px)")
             ax.set_ylabel("v (px)")
     fig.suptitle(f"Image trajectories, {title}\nplanned reference (dashed grey) vs followed; o start, x desired",
-                 fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.2 / len(names)))
+                 fontsize=10, y=1 - 0.1 / fig.get_figheight())
+    _margins(fig, 0.7, 0.15, 0.5, 1.15, wspace=0.8, hspace=1.0, nrows=len(names), ncols=2)
     return _save(fig, out_dir, "image_trajectories.png")
 
 
@@ -244,6 +257,7 @@ def _camera_paths(out_dir, summary, trajs, picks, labels, title) -> str:
         ax.set_zlabel("z* (m)")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper left", fontsize=7)
-    fig.suptitle(f"Camera centres in the desired camera frame, {title}: median (solid) and worst (dashed) episode")
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.suptitle(f"Camera centres in the desired camera frame, {title}: median (solid) and worst (dashed) episode",
+                 y=1 - 0.1 / fig.get_figheight())
+    _margins(fig, 0.3, 0.3, 0.3, 1.0, wspace=0.5, hspace=0.6, nrows=nrows, ncols=ncols)
     return _save(fig, out_dir, "camera_paths.png")
