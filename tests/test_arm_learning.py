@@ -15,6 +15,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from training_checks import assert_bench_matches_training_eval
+
 import vs_env  # noqa: F401
 from benchmarks.run.suites import get_suite
 from controllers import make_controller
@@ -109,11 +111,4 @@ def test_vs_train_vector_on_the_arm_evaluates_on_the_arm_and_the_policy_runs_in_
     bench = tmp_path / "bench"
     assert bench_main(["--suite", get_suite("arm").key, "--env", ARM, "--controllers", f"arm={out / 'policy.zip'}",
                        "--episodes", "2", "--backend", "serial", "--no-figures", "--quiet", "--out", str(bench)]) == 0
-    rows = [line.split(",") for line in (bench / "episodes.csv").read_text().splitlines()]
-    col = {k: i for i, k in enumerate(rows[0])}
-    assert len(rows) == 3 and all(r[col["error"]] == "" for r in rows[1:])
-    # The same policy on the same arm episodes: vs-bench and the in-training evaluation agree.
-    final = [float(r[col["final_error_px"]]) for r in rows[1:]]
-    assert meta["final_eval"]["episodes"] == 2
-    assert meta["final_eval"]["final_error_px_mean"] == pytest.approx(float(np.mean(final)), rel=1e-12)
-    assert meta["final_eval"]["success_rate"] == np.mean([r[col["success"]] == "true" for r in rows[1:]])
+    assert_bench_matches_training_eval(meta, bench, episodes=2)

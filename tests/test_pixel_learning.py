@@ -17,6 +17,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from training_checks import assert_bench_matches_training_eval
+
 import vs_env  # noqa: F401
 from benchmarks.run.suites import get_suite
 from controllers.learning.policy_input import PIXELS, pixel_input, pixel_space
@@ -145,13 +147,7 @@ def test_vs_train_pixels_writes_a_cnn_policy_that_vs_bench_runs_on_default_pixel
     bench = tmp_path / "bench"
     assert bench_main(["--suite", "default-pixels", "--controllers", f"pix={out / 'policy.zip'}", "--episodes", "2",
                        "--backend", "serial", "--no-figures", "--quiet", "--out", str(bench)]) == 0
-    rows = [line.split(",") for line in (bench / "episodes.csv").read_text().splitlines()]
-    col = {k: i for i, k in enumerate(rows[0])}
-    assert len(rows) == 3 and all(r[col["error"]] == "" for r in rows[1:])
-    # The same policy on the same episodes: vs-bench and the in-training evaluation agree.
-    final = [float(r[col["final_error_px"]]) for r in rows[1:]]
-    assert meta["final_eval"]["episodes"] == 2
-    assert meta["final_eval"]["final_error_px_mean"] == pytest.approx(float(np.mean(final)), rel=1e-12)
+    assert_bench_matches_training_eval(meta, bench, episodes=2)
 
 
 def test_vs_train_refuses_pixels_where_they_do_not_apply(tmp_path, capsys):
